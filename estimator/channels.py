@@ -19,6 +19,7 @@ unimpaired IMU vectors into post-stroke frames with :data:`UNIMPAIRED_TO_POSTSTR
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 SAMPLE_RATE_HZ: float = 100.0
 SAMPLE_PERIOD_S: float = 1.0 / SAMPLE_RATE_HZ
@@ -53,9 +54,12 @@ GRF = "vertical_grf_n"
 STANCE = "stance"
 ASSIST = "assist_torque_nm"
 ESTIMATE = "estimate_nm_per_kg"
+# 1 where the moment and stance ground truth are valid, 0 where they are not (overground walking
+# off the force plates). Inputs stay valid everywhere; a trial without the column is valid throughout.
+GT_VALID = "gt_valid"
 
 TRIAL_COLUMNS: tuple[str, ...] = (TIME, SPEED, *IMU_COLUMNS, ENCODER, MOMENT, GRF, STANCE, ASSIST)
-OPTIONAL_COLUMNS: tuple[str, ...] = (ESTIMATE,)
+OPTIONAL_COLUMNS: tuple[str, ...] = (ESTIMATE, GT_VALID)
 # Columns that may be empty (NaN): the encoder where no exo was worn.
 NULLABLE_COLUMNS: tuple[str, ...] = (ENCODER,)
 
@@ -91,6 +95,7 @@ PHYSICAL_RANGES: dict[str, tuple[float, float]] = {
     STANCE: (0.0, 1.0),
     ASSIST: (-150.0, 150.0),
     ESTIMATE: (-10.0, 10.0),
+    GT_VALID: (0.0, 1.0),
     **{c: (-180.0, 180.0) for c in IMU_COLUMNS if "_angle_" in c},
     **{c: (-2000.0, 2000.0) for c in IMU_COLUMNS if "_gyro_" in c},
     **{c: (-160.0, 160.0) for c in IMU_COLUMNS if "_acc_" in c},
@@ -104,3 +109,10 @@ PARTICIPANT_COLUMNS: tuple[str, ...] = (
     "paretic_side",
     "comfortable_speed_mps",
 )
+
+
+def gt_valid_mask(frame: pd.DataFrame) -> np.ndarray:
+    """Boolean mask of the samples whose ground truth is valid; all True without a ``gt_valid`` column."""
+    if GT_VALID not in frame.columns:
+        return np.ones(len(frame), dtype=bool)
+    return frame[GT_VALID].to_numpy(dtype=np.float64) == 1.0

@@ -182,13 +182,14 @@ def validate_trial(df: pd.DataFrame, source: str = "<frame>") -> None:
             f"is outside the physical range [{low:g}, {high:g}]{_more(count)}"
         )
 
-    stance = values[:, names.index(channels.STANCE)]
-    not_binary = (stance != 0.0) & (stance != 1.0)
-    if not_binary.any():
-        row = int(np.argmax(not_binary))
-        raise TrialFormatError(
-            f"{source}: {row_label(row)}, column {channels.STANCE}: {stance[row]:g} must be 0 or 1"
-        )
+    for flag in (channels.STANCE, channels.GT_VALID):
+        if flag not in names:
+            continue
+        flags = values[:, names.index(flag)]
+        not_binary = (flags != 0.0) & (flags != 1.0)
+        if not_binary.any():
+            row = int(np.argmax(not_binary))
+            raise TrialFormatError(f"{source}: {row_label(row)}, column {flag}: {flags[row]:g} must be 0 or 1")
 
     _check_time(values[:, names.index(channels.TIME)], source)
 
