@@ -10,17 +10,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy import signal
-
 from estimator import channels
+from estimator.delivery import ASSIST_FILTER_CUTOFF_HZ, ASSIST_FILTER_ORDER, assist_filter_sos
 
 # Host-side device limit. Layers: this (40 Nm) < MCU firmware limit (45 Nm) < DBC range (50 Nm).
 DEVICE_LIMIT_NM: float = 40.0
 # Gain-fraction ramp rate: 0 → 0.3 takes 3 s.
 GAIN_RAMP_PER_S: float = 0.1
 MAX_GAIN_FRACTION: float = 1.0
-FILTER_ORDER: int = 2
-FILTER_CUTOFF_HZ: float = 7.0
+FILTER_ORDER: int = ASSIST_FILTER_ORDER
+FILTER_CUTOFF_HZ: float = ASSIST_FILTER_CUTOFF_HZ
 
 
 class AssistFilter:
@@ -34,7 +33,7 @@ class AssistFilter:
     def __init__(
         self, cutoff_hz: float = FILTER_CUTOFF_HZ, order: int = FILTER_ORDER, fs_hz: float = channels.SAMPLE_RATE_HZ
     ) -> None:
-        self.sos = signal.butter(order, cutoff_hz, fs=fs_hz, output="sos")
+        self.sos = assist_filter_sos(cutoff_hz, order, fs_hz)
         self._sections = [tuple(float(v) for v in row) for row in self.sos]
         self._state = [[0.0, 0.0] for _ in self._sections]
 
