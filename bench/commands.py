@@ -1,11 +1,11 @@
-"""`exostride bench streaming|training|loop`: each benchmark prints one JSON object (SPEC §9)."""
+"""`exostride bench streaming|training|loop|timing|abuse`: each benchmark prints one JSON object (SPEC §9)."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 
-BENCHMARKS = ("streaming", "training", "loop")
+BENCHMARKS = ("streaming", "training", "loop", "timing", "abuse")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -12,17 +12,20 @@ never reached this process plus ticks the loop skipped after falling more than a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import multiprocessing as mp
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from hardware.runtime import EStop, LoopConfig, LoopProcess, Rearm, Start, Stop, Telemetry
 
 HEARTBEAT_PERIOD_S = 0.05
+BENCH_PASSWORD = "bench-operator-pass"
 ESTOP_CODES = {"estop"}
 
 
@@ -149,9 +152,13 @@ def _watch_session(port: int, session_id: int, token: str, viewers: int, done: A
     seqs: list[list[int]] = [[] for _ in range(viewers)]
     health: dict[str, Any] = {}
     fault_times: list[float] = []
+    other_faults: list[str] = []  # fault codes other than the e-stops asked for
 
     async def viewer(k: int) -> None:
-        async with connect(f"ws://127.0.0.1:{port}/api/sessions/{session_id}/live?token={token}", max_queue=None) as ws:
+        async with connect(
+            f"ws://127.0.0.1:{port}/api/sessions/{session_id}/live",
+            additional_headers={"Authorization": f"Bearer {token}"}, max_queue=None,
+        ) as ws:
             next_beat = 0.0
             while not done.is_set():
                 try:
@@ -164,6 +171,8 @@ def _watch_session(port: int, session_id: int, token: str, viewers: int, done: A
                 if not text:
                     continue
                 frame = json.loads(text)
+                if k == 0 and frame["type"] == "telemetry":
+                    other_faults.extend(f["code"] for f in frame["faults"] if f["code"] not in ESTOP_CODES)
                 if frame["type"] != "telemetry" or not frame["time_s"]:
                     continue
                 seqs[k].append(frame["seq"])
@@ -175,21 +184,24 @@ def _watch_session(port: int, session_id: int, token: str, viewers: int, done: A
         await asyncio.gather(*(viewer(k) for k in range(viewers)), return_exceptions=True)
 
     asyncio.run(run())
-    results.put({"seqs": seqs, "health": health, "fault_times": fault_times})
+    results.put({"seqs": seqs, "health": health, "fault_times": fault_times, "other_faults": other_faults})
 
 
-def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.0, model_path: str = "") -> dict[str, Any]:
-    """The same measures with the real server in its own process and ``viewers`` live WebSocket clients.
+@dataclass
+class BenchServer:
+    """``exostride serve`` in a subprocess on a throwaway data directory, and a signed-in client."""
 
-    A throwaway data directory gets an operator, a participant and a simulated session; ``exostride
-    serve`` runs as a subprocess, a viewer process opens ``viewers`` sockets on the session, and this
-    process e-stops through ``POST /api/sessions/{id}/estop`` every ``estop_every_s``, re-arming in
-    between. E-stop latency runs from the API call to the zero-torque frame: (the loop's e-stop
-    fault time − the API call time), both CLOCK_MONOTONIC, plus the bus tap's p99 from command to
-    zero frame (a conservative sum). ``samples_lost`` is the most samples any viewer missed (gaps in
-    the frame sequence). Jitter, compute time and deadline misses are the loop's own statistics.
-    """
-    import multiprocessing as mp
+    port: int
+    http: Any  # httpx.Client with the bench operator's bearer header
+    token: str
+    pid: int
+    model_id: str | None
+
+
+@contextlib.contextmanager
+def bench_server(model_path: str = "") -> Iterator[BenchServer]:
+    """A fresh data directory with the operator ``bench`` (and ``model_path`` registered), the server
+    on a free loopback port, healthy and signed in; everything is removed afterwards."""
     import os
     import shutil
     import socket
@@ -198,21 +210,19 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
     from pathlib import Path
 
     import httpx
-    import numpy as np
 
     from server.auth import Role, create_user
     from server.db.engine import Database
     from server.migrate import upgrade
     from server.settings import Settings
 
-    password = "bench-operator-pass"
     tmp = Path(tempfile.mkdtemp(prefix="exostride-bench-"))
     settings = Settings(data_dir=tmp)
     settings.ensure_data_dir()
     upgrade(settings.db_url)
     database = Database(settings.db_url)
     with database.session() as db:
-        create_user(db, "bench", Role.operator, password)
+        create_user(db, "bench", Role.operator, BENCH_PASSWORD)
     database.dispose()
     model_id = None
     if model_path:
@@ -228,9 +238,6 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
         [sys.executable, "-m", "server.cli", "serve", "--port", str(port)],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
-    ctx = mp.get_context("spawn")
-    done, results = ctx.Event(), ctx.Queue()
-    watcher = None
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60.0) as http:
             for _ in range(600):
@@ -240,29 +247,76 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
                 except httpx.HTTPError:
                     pass
                 time.sleep(0.1)
-            token = http.post("/api/auth/login", json={"username": "bench", "password": password}).json()["access_token"]
+            token = http.post("/api/auth/login", json={"username": "bench", "password": BENCH_PASSWORD}).json()["access_token"]
             http.headers["Authorization"] = f"Bearer {token}"
-            participant = http.post("/api/participants", json={"code": "BENCH-01", "body_mass_kg": 70.0, "gain_fraction": 0.3})
-            session = http.post("/api/sessions", json={"participant_id": participant.json().get("id"), "source_options": {"seed": 0}, "model_id": model_id})
-            if session.status_code != 201:
-                raise RuntimeError(f"cannot create the bench session: {participant.text} {session.text}")
-            sid = session.json()["id"]
+            yield BenchServer(port, http, token, server.pid, model_id)
+    finally:
+        server.terminate()
+        try:
+            server.wait(15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def create_session(bench: BenchServer, code: str = "BENCH-01") -> int:
+    """A participant ``code`` and a simulated session on it; returns the session id."""
+    http = bench.http
+    participant = http.post("/api/participants", json={"code": code, "body_mass_kg": 70.0, "gain_fraction": 0.3})
+    session = http.post("/api/sessions", json={"participant_id": participant.json().get("id"), "source_options": {"seed": 0}, "model_id": bench.model_id})
+    if session.status_code != 201:
+        raise RuntimeError(f"cannot create the bench session: {participant.text} {session.text}")
+    return int(session.json()["id"])
+
+
+def estop_cycles(http: Any, sid: int, seconds: float, estop_every_s: float) -> tuple[list[float], int]:
+    """E-stop session ``sid`` through the API every ``estop_every_s`` for ``seconds``, re-arming 0.2 s
+    after each; returns the e-stop call times (CLOCK_MONOTONIC) and the number of failed re-arms."""
+    calls: list[float] = []
+    rearm_failures = 0
+    start = time.monotonic()
+    while time.monotonic() < start + seconds:
+        time.sleep(estop_every_s / 2)
+        calls.append(time.monotonic())
+        http.post(f"/api/sessions/{sid}/estop", json={"reason": "bench"})
+        time.sleep(0.2)
+        rearm_failures += 0 if http.post(f"/api/sessions/{sid}/rearm").json()["ok"] else 1
+        time.sleep(max(0.0, estop_every_s / 2 - 0.2))
+    return calls, rearm_failures
+
+
+def samples_lost_per_viewer(watched: dict[str, Any]) -> list[int]:
+    """Samples each viewer of :func:`_watch_session` missed (gaps in the frame sequence, 4 per frame)."""
+    return [sum(b - a - 1 for a, b in zip(s, s[1:])) * 4 for s in watched["seqs"] if s]
+
+
+def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.0, model_path: str = "") -> dict[str, Any]:
+    """The same measures with the real server in its own process and ``viewers`` live WebSocket clients.
+
+    A throwaway data directory gets an operator, a participant and a simulated session; ``exostride
+    serve`` runs as a subprocess, a viewer process opens ``viewers`` sockets on the session, and this
+    process e-stops through ``POST /api/sessions/{id}/estop`` every ``estop_every_s``, re-arming in
+    between. E-stop latency runs from the API call to the zero-torque frame: (the loop's e-stop
+    fault time − the API call time), both CLOCK_MONOTONIC, plus the bus tap's p99 from command to
+    zero frame (a conservative sum). ``samples_lost`` is the most samples any viewer missed (gaps in
+    the frame sequence). Jitter, compute time and deadline misses are the loop's own statistics.
+    """
+    import numpy as np
+
+    ctx = mp.get_context("spawn")
+    done, results = ctx.Event(), ctx.Queue()
+    watcher = None
+    try:
+        with bench_server(model_path) as bench:
+            http, port, token = bench.http, bench.port, bench.token
+            sid = create_session(bench)
             watcher = ctx.Process(target=_watch_session, args=(port, sid, token, viewers, done, results), daemon=True)
             watcher.start()
             http.post(f"/api/sessions/{sid}/control")
             time.sleep(1.0)  # viewers connected
             if not http.post(f"/api/sessions/{sid}/start").json()["ok"] or not http.post(f"/api/sessions/{sid}/rearm").json()["ok"]:
                 raise RuntimeError("the session did not start and arm")
-            calls: list[float] = []
-            rearm_failures = 0
-            start = time.monotonic()
-            while time.monotonic() < start + seconds:
-                time.sleep(estop_every_s / 2)
-                calls.append(time.monotonic())
-                http.post(f"/api/sessions/{sid}/estop", json={"reason": "bench"})
-                time.sleep(0.2)
-                rearm_failures += 0 if http.post(f"/api/sessions/{sid}/rearm").json()["ok"] else 1
-                time.sleep(max(0.0, estop_every_s / 2 - 0.2))
+            calls, rearm_failures = estop_cycles(http, sid, seconds, estop_every_s)
             time.sleep(0.3)
             done.set()
             watched = results.get(timeout=30)
@@ -271,14 +325,8 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
         done.set()
         if watcher is not None:
             watcher.join(5)
-        server.terminate()
-        try:
-            server.wait(15)
-        except subprocess.TimeoutExpired:
-            server.kill()
-        shutil.rmtree(tmp, ignore_errors=True)
     health = watched["health"]
-    lost = [sum(b - a - 1 for a, b in zip(s, s[1:])) * 4 for s in watched["seqs"] if s]
+    lost = samples_lost_per_viewer(watched)
     api_to_fault_s = np.array([f - c for c, f in zip(calls, watched["fault_times"])])
     tap_ms = float(health.get("estop_latency_ms_p99") or 0.0)
     api_ms_p99 = float(np.percentile(api_to_fault_s, 99) * 1e3) if len(api_to_fault_s) else math.nan

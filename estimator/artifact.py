@@ -1,9 +1,14 @@
-"""The model artifact: one torch-free ``.npz`` file with weights and a JSON metadata blob (SPEC §5).
+"""The model artifact: one torch-free ``.npz`` file with weights and a JSON metadata blob.
 
 Layout: every weight array under ``weight/<torch state_dict name>`` (float32) and ``metadata``, the
 UTF-8 bytes of a JSON object (model_id, kind, hyperparameters, channels, standardizer, fingerprint,
-metrics, created_utc, provenance). ``numpy.load(..., allow_pickle=False)`` reads it, so run-time
-inference needs numpy only.
+training_trials, baselines, metrics, created_utc, provenance). ``numpy.load(..., allow_pickle=False)``
+reads it, so run-time inference needs numpy only.
+
+``fingerprint`` is one hash over all training trials; ``training_trials`` lists each trial with
+the SHA-256 of its file, so ``exostride evaluate`` can tell which evaluation trials the model was
+trained on. ``baselines`` holds the phase template fitted on the training targets. Both are absent
+(empty) in models written before they existed.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ FORMAT_VERSION = 1
 _WEIGHT_PREFIX = "weight/"
 _METADATA_KEY = "metadata"
 MODEL_KINDS: tuple[str, ...] = ("tcn1out", "tcn2out")
+TRAINING_TRIAL_KEYS: tuple[str, ...] = ("participant_id", "trial_id", "sha256")
 
 
 class ArtifactError(ValueError):
@@ -47,6 +53,11 @@ def data_fingerprint(entries: Iterable[tuple[str, str, str]]) -> str:
     for participant_id, trial_id, file_hash in sorted(entries):
         h.update(f"{participant_id}\t{trial_id}\t{file_hash}\n".encode())
     return h.hexdigest()
+
+
+def training_trial_entries(entries: Iterable[tuple[str, str, str]]) -> list[dict[str, str]]:
+    """The per-trial fingerprints of (participant_id, trial_id, file sha256) triples, sorted."""
+    return [dict(zip(TRAINING_TRIAL_KEYS, e)) for e in sorted(set(entries))]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -71,12 +82,22 @@ class ModelArtifact:
     created_utc: str = field(default_factory=utc_now_iso)
     model_id: str = ""
     provenance: dict[str, Any] = field(default_factory=dict)
+    # One {"participant_id", "trial_id", "sha256"} per training trial (pretraining included).
+    training_trials: list[dict[str, str]] = field(default_factory=list)
+    # Baselines fitted on the training data, e.g. {"phase_template": PhaseTemplate.to_dict()}.
+    baselines: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in MODEL_KINDS:
             raise ArtifactError(f"unknown model kind {self.kind!r}; expected one of {MODEL_KINDS}")
         self.channels = tuple(self.channels)
         self.weights = {k: np.asarray(v, dtype=np.float32) for k, v in self.weights.items()}
+        for i, entry in enumerate(self.training_trials):
+            if not isinstance(entry, Mapping):
+                raise ArtifactError(f"training_trials[{i}] is not an object: {entry!r}")
+            missing = [k for k in TRAINING_TRIAL_KEYS if not isinstance(entry.get(k), str)]
+            if missing:
+                raise ArtifactError(f"training_trials[{i}] lacks text field(s) {missing}")
         if not self.model_id:
             stamp = self.created_utc.replace("-", "").replace(":", "")[:15]
             self.model_id = f"{self.kind}-{self.fingerprint[:8]}-{stamp}"
@@ -90,6 +111,8 @@ class ModelArtifact:
             "channels": list(self.channels),
             "standardizer": self.standardizer.to_dict(),
             "fingerprint": self.fingerprint,
+            "training_trials": self.training_trials,
+            "baselines": self.baselines,
             "metrics": self.metrics,
             "created_utc": self.created_utc,
             "provenance": self.provenance,
@@ -152,4 +175,6 @@ def _from_metadata(meta: Mapping[str, Any], weights: dict[str, np.ndarray], sour
         created_utc=meta.get("created_utc", ""),
         model_id=meta.get("model_id", ""),
         provenance=dict(meta.get("provenance", {})),
+        training_trials=list(meta.get("training_trials", [])),
+        baselines=dict(meta.get("baselines", {})),
     )

@@ -28,17 +28,47 @@ def _report(args: argparse.Namespace) -> int:
 def _participant(args: argparse.Namespace):
     from estimator.dataset import Participant
 
+    missing = [flag for flag, value in (("--participant-id", args.participant_id), ("--cohort", args.cohort),
+               ("--mass-kg", args.mass_kg), ("--height-m", args.height_m), ("--speed-mps", args.speed_mps)) if value is None]
+    if missing:
+        raise ValueError(f"{args.format}: the participant needs {', '.join(missing)}")
     side = args.paretic_side or ("none" if args.cohort == "unimpaired" else None)
     if side is None:
         raise ValueError("--paretic-side left|right is required for a post_stroke participant")
     return Participant(args.participant_id, args.cohort, args.mass_kg, args.height_m, side, args.speed_mps)
 
 
+def _import_c3d(args: argparse.Namespace) -> int:
+    from estimator.importers.c3d import import_c3d_source
+    from estimator.trial import TrialFormatError
+
+    sides = ("left", "right") if args.side == "both" else (args.side,)
+    try:
+        if not args.src.exists():
+            raise TrialFormatError(f"{args.src}: no such file or folder")
+        results = import_c3d_source(
+            args.src, args.out, sides=sides, cohort=args.cohort or "unimpaired", participant_id=args.participant_id,
+            body_mass_kg=args.mass_kg, height_m=args.height_m, subjects_csv=args.subjects,
+            encoder=not args.no_encoder, compress=args.gzip,
+        )
+    except (TrialFormatError, OSError, ValueError) as exc:
+        print(f"exostride import: {exc}", file=sys.stderr)
+        return 2
+    for result in results:
+        print(f"wrote {result.trial_path} ({result.n_samples} samples at 100 Hz)")
+        for note in result.notes:
+            print(f"note: {note}")
+    return 0
+
+
 def _import(args: argparse.Namespace) -> int:
+    if args.format == "c3d":
+        return _import_c3d(args)
     from estimator.importers import ImportFormatError
     from estimator.importers.opensim import import_opensim
     from estimator.importers.trial_csv import import_trial_csv
     from estimator.importers.xsens import find_segment_files, import_xsens
+    from estimator.importers.common import source_stem
     from estimator.trial import TrialFormatError
 
     src: Path = args.src
@@ -53,7 +83,8 @@ def _import(args: argparse.Namespace) -> int:
                 raise ImportFormatError("opensim: --imu IMU.csv is required (the IMU channels in our column names)")
             result = import_opensim(
                 src, args.imu, args.out, participant, args.trial_id, grf_path=args.grf,
-                moment_column=args.moment_column, grf_column=args.grf_column, imu_offset_s=args.imu_offset_s,
+                moment_column=args.moment_column, grf_column=args.grf_column, ik_path=args.ik,
+                ankle_angle_column=args.ankle_angle_column, imu_offset_s=args.imu_offset_s,
                 treadmill_speed_mps=args.treadmill_speed_mps, compress=args.gzip,
             )
         else:
@@ -65,7 +96,7 @@ def _import(args: argparse.Namespace) -> int:
             if missing:
                 raise ImportFormatError(f"xsens: SRC must be a folder of exports, or pass --{' --'.join(missing)}")
             result = import_xsens(
-                files, args.moments, args.out, participant, args.trial_id or src.stem, grf_path=args.grf,
+                files, args.moments, args.out, participant, args.trial_id or source_stem(src), grf_path=args.grf,
                 grf_column=args.grf_column, gyro_unit=args.gyro_unit, imu_rate_hz=args.imu_rate_hz,
                 imu_offset_s=args.imu_offset_s, treadmill_speed_mps=args.treadmill_speed_mps, compress=args.gzip,
             )
@@ -82,33 +113,53 @@ def _import(args: argparse.Namespace) -> int:
 def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "import",
-        help="convert a lab export into a dataset trial (formats: csv, opensim, xsens)",
+        help="convert a lab export into a dataset trial (formats: csv, opensim, xsens, c3d)",
         description="Convert one lab recording into DIR/<participant_id>/<trial_id>.csv at 100 Hz and add "
         "the participant to DIR/participants.csv. Layouts: docs/data-format.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="SRC per format:\n"
         "  csv      a trial CSV with the SPEC §3 columns at any sample rate (e.g. 200 or 148 Hz)\n"
-        "  opensim  an inverse-dynamics .sto/.mot (ankle_angle_l/r_moment, N·m); needs --imu, optional --grf\n"
-        "  xsens    a folder of MT Manager exports *foot*, *shank*, *thigh* (.txt/.csv); needs --moments",
+        "  opensim  an inverse-dynamics .sto/.mot[.gz] (ankle_angle_l/r_moment, N·m); needs --imu, optional --grf, --ik\n"
+        "  xsens    a folder of MT Manager exports *foot*, *shank*, *thigh* (.txt/.csv); needs --moments\n"
+        "  c3d      a Vicon Plug-in Gait .c3d with force plates, or a folder of them; participant\n"
+        "           data from the file (--body-mass-kg, --height-m, --subjects override)",
     )
-    p.add_argument("format", choices=("csv", "opensim", "xsens"))
+    p.add_argument("format", choices=("csv", "opensim", "xsens", "c3d"))
     p.add_argument("src", type=Path, metavar="SRC")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder (created if absent)")
     p.add_argument("--trial-id", help="trial file name without .csv (default: SRC's name)")
     p.add_argument("--gzip", action="store_true", help="write <trial_id>.csv.gz")
     who = p.add_argument_group("participant (a row of participants.csv, replaced if the id exists)")
-    who.add_argument("--participant-id", required=True)
-    who.add_argument("--cohort", required=True, choices=("unimpaired", "post_stroke"))
-    who.add_argument("--mass-kg", type=float, required=True, help="body mass, 20-250 kg (moments are divided by it)")
-    who.add_argument("--height-m", type=float, required=True)
+    who.add_argument("--participant-id", help="required, except for c3d (default: the file name)")
+    who.add_argument("--cohort", choices=("unimpaired", "post_stroke"), help="required, except for c3d (default unimpaired)")
+    who.add_argument(
+        "--mass-kg", "--body-mass-kg", dest="mass_kg", type=float,
+        help="body mass, 20-250 kg (moments are divided by it); c3d: overrides PROCESSING:Bodymass",
+    )
+    who.add_argument("--height-m", type=float, help="c3d: overrides PROCESSING:Height")
     who.add_argument("--paretic-side", choices=("left", "right", "none"), help="default none for unimpaired")
-    who.add_argument("--speed-mps", type=float, required=True, help="comfortable walking speed")
+    who.add_argument("--speed-mps", type=float, help="comfortable walking speed (c3d: measured)")
+    lab = p.add_argument_group("c3d sources")
+    lab.add_argument(
+        "--side", choices=("left", "right", "both"), default="left",
+        help="leg(s) to import, one trial each; a right leg is mirrored into a left-leg trial (default left)",
+    )
+    lab.add_argument(
+        "--subjects", type=Path, metavar="CSV",
+        help="per-file subject data: columns file, and any of participant_id, body_mass_kg, height_m",
+    )
+    lab.add_argument(
+        "--no-encoder", action="store_true",
+        help="c3d: leave encoder_angle_deg empty (the foot-pitch proxy then stands in) instead of the PiG ankle angle",
+    )
     src = p.add_argument_group("opensim / xsens sources")
     src.add_argument("--imu", type=Path, help="opensim: IMU CSV with time_s and the 27 IMU columns, any rate")
     src.add_argument("--moments", type=Path, help="xsens: OpenSim ID .sto, or CSV with time_s, ankle_moment_nm_per_kg")
     src.add_argument("--grf", type=Path, help="external-loads .mot with the vertical force (ground_force_vy)")
     src.add_argument("--grf-column", help="vertical force column of the instrumented foot (default: by side)")
     src.add_argument("--moment-column", help="ID column (default: ankle_angle_l_moment or ankle_angle_r_moment)")
+    src.add_argument("--ik", type=Path, help="opensim: IK .mot whose ankle angle (dorsiflexion +) becomes the encoder")
+    src.add_argument("--ankle-angle-column", help="IK column (default: ankle_angle_l or ankle_angle_r)")
     src.add_argument("--foot", type=Path, help="xsens: the foot export (instead of finding it in SRC)")
     src.add_argument("--shank", type=Path, help="xsens: the shank export")
     src.add_argument("--thigh", type=Path, help="xsens: the thigh export")

@@ -1,4 +1,4 @@
-"""`exostride train`, `exostride evaluate` and `exostride reproduce table1|table2` (SPEC §2)."""
+"""`exostride train`, `exostride evaluate` and `exostride reproduce table1|table2|real` (SPEC §2)."""
 
 from __future__ import annotations
 
@@ -27,19 +27,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_training_options(p)
     p.set_defaults(func=_train, parser=p)
 
-    p = sub.add_parser("evaluate", help="evaluate a model file on a dataset with the streaming engine")
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate a model file on a dataset with the streaming engine, beside the zero and phase_template baselines",
+        description="Run the model through the numpy streaming engine on every trial and score it beside two baselines "
+        "on the same samples (past the receptive field, gt_valid = 1): zero (predicts 0) and phase_template (the mean "
+        "gait-cycle curve of the model's training targets, read causally at the time since the last heel strike). "
+        "Reports R², RMSE, MAE, stance/swing RMSE, stance accuracy and DF/PF peak errors of the raw and the delivered "
+        "(7 Hz loop-filtered) estimate, per trial (JSON), per participant and overall. Warns on stderr when the "
+        "evaluation trials overlap the model's training data or the model does not beat phase_template.",
+    )
     p.add_argument("model", type=Path, help="model artifact (.npz)")
     p.add_argument("data", type=Path, help="dataset folder, or a folder of datasets")
     p.add_argument("--cohort", choices=("post_stroke", "unimpaired", "all"), default="post_stroke")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_evaluate, parser=p)
 
-    p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II")
-    p.add_argument("table", choices=("table1", "table2"), help="table1: feature importance; table2: model comparison")
-    p.add_argument("--data", required=True, type=Path, help="folder with the Unimpaired and Post-stroke datasets")
-    p.add_argument("--out", required=True, type=Path, help="output folder for tableN.json, tableN.md, tableN.png")
+    p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II, or evaluate on real walking")
+    p.add_argument(
+        "table",
+        choices=("table1", "table2", "real"),
+        help="table1: feature importance; table2: model comparison; real: simulator-trained models, leave one real participant out",
+    )
+    p.add_argument("--sim", "--data", dest="data", required=True, type=Path, help="folder with the Unimpaired and Post-stroke datasets (simulated)")
+    p.add_argument("--out", required=True, type=Path, help="output folder for tableN.json, tableN.md, tableN.png (real: real.json, real.md)")
     p.add_argument("--max-folds", type=int, default=None, help="run only the first N leave-one-out folds")
-    p.add_argument("--model-out", type=Path, default=None, help="table2 only: also train and write the deployable TCN2OUT")
+    p.add_argument("--model-out", type=Path, default=None, help="table2 and real: also train and write the deployable TCN2OUT")
+    g = p.add_argument_group("real only (docs/reproduction.md, real walking)")
+    g.add_argument("--real", type=Path, default=None, help="real dataset folder (e.g. from exostride import c3d), one participant per person")
+    g.add_argument("--variants", default="all", help="comma list of recipes (estimator.reproduce_real.REAL_VARIANTS) or all")
+    g.add_argument("--finetune-epochs", type=int, default=20, help="epochs of fine-tuning on the held-in real participant(s)")
+    g.add_argument("--model-variant", default=None, help="recipe of the --model-out model (one of --variants)")
     _add_training_options(p)
     p.set_defaults(func=_reproduce, parser=p)
 
@@ -57,9 +75,21 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--hidden-channels", type=int, default=None, help="TCN channels (paper: 128)")
     g.add_argument("--dropout", type=float, default=None, help="dropout after each convolution (default 0)")
     g.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
+    g = p.add_argument_group("training for transfer (docs/reproduction.md)")
+    g.add_argument("--target", choices=("net", "biological"), default="net", help="net ankle moment (default, the paper's) or net − assist / body mass")
+    g.add_argument("--lead-ms", type=float, default=0.0, help="train on the moment this far ahead, to offset the assist filter and actuator delay (default 0)")
+    g.add_argument(
+        "--inputs",
+        choices=("paper", "sagittal", "sagittal_imu"),
+        default="paper",
+        help="paper: all 16 channels; sagittal: out-of-plane channels ignored; sagittal_imu: also the encoder (the 16-channel interface is kept)",
+    )
+    g.add_argument("--augment", default="none", help="none (default), default (rotation,noise,bias,warp), all, or a comma list of rotation,mirror,noise,bias,warp")
+    g.add_argument("--rotation-deg", type=float, default=15.0, help="largest random sensor-mounting rotation per segment (default 15)")
 
 
 def _settings(args: argparse.Namespace):
+    from estimator.augment import AugmentConfig
     from estimator.reproduce import ReproduceSettings
     from estimator.training import TrainConfig
 
@@ -78,6 +108,10 @@ def _settings(args: argparse.Namespace):
         seed=args.seed,
         device=args.device,
         progress=not args.no_progress,
+        target=args.target,
+        lead_ms=args.lead_ms,
+        inputs=args.inputs,
+        augment=AugmentConfig.from_names(args.augment, rotation_deg=args.rotation_deg),
     )
     overrides = {}
     if args.hidden_channels is not None:
@@ -135,6 +169,7 @@ def _train(args: argparse.Namespace) -> int:
             fitted,
             metrics={"validation_mse": fitted.result.best_val_mse},
             provenance={"command": _command_line(args), "variant": args.variant, "train": settings.train.to_dict()},
+            template_trials=uni if args.variant == "unimpaired_only" else ps,
         )
         artifact.save(args.out)
     except ValueError as exc:
@@ -146,20 +181,16 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     try:
         from estimator.artifact import load_artifact
-        from estimator.training import evaluate_artifact
+        from estimator.evaluation import evaluate_model, format_evaluation
 
         artifact = load_artifact(args.model)
         cohorts = None if args.cohort == "all" else [args.cohort]
-        report = evaluate_artifact(artifact, args.data, cohorts)
+        report = evaluate_model(artifact, args.data, cohorts)
     except ValueError as exc:
         return _fail(str(exc))
-    if args.json:
-        print(json.dumps(report, indent=2))
-        return 0
-    print(f"model {report['model_id']} on {args.data} ({args.cohort})")
-    for pid, m in report["participants"].items():
-        print(f"  {pid:>12}: " + "  ".join(f"{k}={v:.3f}" for k, v in m.items()))
-    print("  mean ± SD: " + "  ".join(f"{k}={v['mean']:.3f}±{v['sd']:.3f}" for k, v in report["summary"].items()))
+    for warning in report["warnings"]:
+        print(f"exostride: warning: {warning}", file=sys.stderr)
+    print(json.dumps(report, indent=2) if args.json else format_evaluation(report))
     return 0
 
 
@@ -170,6 +201,25 @@ def _reproduce(args: argparse.Namespace) -> int:
         settings = _settings(args)
         from estimator import reproduce
 
+        if args.table == "real":
+            from estimator import reproduce_real
+
+            if args.real is None:
+                return _fail("reproduce real needs --real DIR (the real dataset)")
+            table = reproduce_real.run_real(
+                args.data,
+                args.real,
+                args.out,
+                settings,
+                variants=reproduce_real.parse_variants(args.variants),
+                finetune_epochs=args.finetune_epochs,
+                model_out=args.model_out,
+                model_variant=args.model_variant,
+                command=_command_line(args),
+            )
+            print((args.out / "real.md").read_text(encoding="utf-8"))
+            print(f"wrote {args.out}/real.json, real.md in {table['wall_time_s']['total_s']:.0f} s")
+            return 0
         if args.table == "table2":
             table = reproduce.run_table2(args.data, args.out, settings, model_out=args.model_out, command=_command_line(args))
             print((args.out / "table2.md").read_text(encoding="utf-8"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -50,17 +51,38 @@ def segment_strides(
     max_duration_s: float = MAX_STRIDE_S,
 ) -> tuple[list[Stride], int]:
     """Strides between successive heel strikes, and how many were excluded as implausibly short or long."""
+    strides, excluded, _ = segment_valid_strides(time_s, stance, None, min_duration_s, max_duration_s)
+    return strides, excluded
+
+
+def segment_valid_strides(
+    time_s: np.ndarray,
+    stance: np.ndarray,
+    valid: np.ndarray | None,
+    min_duration_s: float = MIN_STRIDE_S,
+    max_duration_s: float = MAX_STRIDE_S,
+) -> tuple[list[Stride], int, int]:
+    """Strides, the count excluded for an implausible duration and the count excluded as invalid.
+
+    A stride is invalid when any of its samples, or the closing heel strike that ends it, has
+    invalid ground truth (``valid`` False): its stance edges and moment cannot be trusted, so it is
+    counted as invalid whatever its duration. ``valid=None`` means every sample is valid.
+    """
     time_s = np.asarray(time_s, dtype=np.float64)
     strikes = heel_strikes(stance)
+    ok = None if valid is None else np.asarray(valid, dtype=bool)
     strides: list[Stride] = []
-    excluded = 0
-    for start, end in zip(strikes[:-1], strikes[1:]):
+    excluded = invalid = 0
+    for start, end in pairwise(strikes):
+        if ok is not None and not ok[start : end + 1].all():
+            invalid += 1
+            continue
         duration_s = float(time_s[end] - time_s[start])
         if min_duration_s <= duration_s <= max_duration_s:
             strides.append(Stride(int(start), int(end), float(time_s[start]), duration_s))
         else:
             excluded += 1
-    return strides, excluded
+    return strides, excluded, invalid
 
 
 _NAN_PEAKS = StridePeaks(np.nan, np.nan, np.nan, np.nan)

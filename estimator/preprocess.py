@@ -253,6 +253,10 @@ class PreparedTrial:
     time_s: np.ndarray  # (T,) float64
     participant_id: str
     trial_id: str
+    # (T,) bool, channels.gt_valid_mask: where the moment and stance truth may be trusted.
+    gt_valid: np.ndarray | None = None
+    # (T,) float32: net moment minus the exo's assist / body mass, low-passed like the net moment.
+    y_biological_nm_per_kg: np.ndarray | None = None
 
 
 def to_poststroke_frames(df: pd.DataFrame, cohort: str) -> pd.DataFrame:
@@ -269,14 +273,18 @@ def to_poststroke_frames(df: pd.DataFrame, cohort: str) -> pd.DataFrame:
 def prepare_trial(df: pd.DataFrame, participant: Participant, trial_id: str = "") -> PreparedTrial:
     """Apply the paper's preprocessing to one validated 100 Hz trial."""
     frame = to_poststroke_frames(df, participant.cohort)
+    moment = frame[channels.MOMENT].to_numpy(dtype=np.float64)
+    assist = frame[channels.ASSIST].to_numpy(dtype=np.float64) if channels.ASSIST in frame.columns else 0.0
     return PreparedTrial(
         x_model=select_channels(frame, channels.MODEL_CHANNELS),
         x_imu27=select_channels(frame, channels.ALL_IMU_CHANNELS),
-        y_nm_per_kg=lowpass_moment(frame[channels.MOMENT].to_numpy()).astype(np.float32),
+        y_nm_per_kg=lowpass_moment(moment).astype(np.float32),
         stance=frame[channels.STANCE].to_numpy(dtype=np.float32),
         time_s=frame[channels.TIME].to_numpy(dtype=np.float64),
         participant_id=participant.participant_id,
         trial_id=trial_id,
+        gt_valid=channels.gt_valid_mask(frame),
+        y_biological_nm_per_kg=lowpass_moment(moment - assist / participant.body_mass_kg).astype(np.float32),
     )
 
 

@@ -3,6 +3,9 @@
 Table II: TCN2OUT and TCN1OUT, each fine-tuned from Unimpaired pretraining or trained on
 Post-stroke only, by leave-one-participant-out over the post-stroke participants. Pretraining
 (random 90/10 split of all Unimpaired data) runs once per model kind and is shared by every fold.
+Beside them, on the same held-out samples, the ``zero`` and ``phase_template`` baselines
+(``estimator.baselines``); each fold's template is fitted on that fold's post-stroke training
+participants.
 
 Table I: feature importance. TCN1OUT on all 27 IMU channels of Unimpaired, by leave-one-participant-
 out; each test participant's Euler angles, accelerations or gyros are then permuted across time
@@ -22,6 +25,8 @@ from typing import Any
 import numpy as np
 
 from estimator import channels
+from estimator.baselines import BASELINES
+from estimator.evaluation import baseline_metrics, fit_phase_template
 from estimator.metrics import format_mean_sd, summarize_folds
 from estimator.tcn import TCNConfig
 from estimator.training import (
@@ -47,6 +52,8 @@ CONFIG_LABELS: dict[str, str] = {
     "tcn2out_poststroke_only": "TCN2OUT, post-stroke only",
     "tcn1out_poststroke_only": "TCN1OUT, post-stroke only",
 }
+BASELINE_LABELS: dict[str, str] = {"zero": "zero (baseline)", "phase_template": "phase template (baseline)"}
+ROW_LABELS: dict[str, str] = {**CONFIG_LABELS, **BASELINE_LABELS}
 # What we know of the paper's Table II (Weigend et al., IROS 2025, arXiv:2508.00691): the abstract
 # reports R² 0.74 ± 0.13 for the best model, the fine-tuned multi-task TCN. The other cells were not
 # available to us and are left out rather than guessed.
@@ -132,7 +139,7 @@ def run_table2(
     timings["pretraining_s"] = time.perf_counter() - t0
 
     folds = _folds(participants_of(post_stroke), settings.max_folds, "post-stroke")
-    results: dict[str, list[dict[str, Any]]] = {f"{k}_{v}": [] for k, v in TABLE2_CONFIGS}
+    results: dict[str, list[dict[str, Any]]] = {**{f"{k}_{v}": [] for k, v in TABLE2_CONFIGS}, **{b: [] for b in BASELINES}}
     t0 = time.perf_counter()
     for i, test_id in enumerate(folds):
         train_trials = [t for t in post_stroke if t.participant_id != test_id]
@@ -144,6 +151,10 @@ def run_table2(
             results[f"{kind}_{variant}"].append(
                 {"test_participant": test_id, "best_epoch": fitted.result.best_epoch, **metrics}
             )
+        template = fit_phase_template(train_trials, cfg.target, cfg.lead_samples)
+        first = fitted.model.receptive_field - 1
+        for name, metrics in baseline_metrics(template, test_trials, cfg.target, cfg.lead_samples, first).items():
+            results[name].append({"test_participant": test_id, **metrics})
         _write_json(out / "table2.partial.json", {"completed_folds": folds[: i + 1], "folds": results})
     timings["folds_s"] = time.perf_counter() - t0
 
@@ -161,7 +172,8 @@ def run_table2(
         "folds": results,
         "summary": summary,
         "paper": PAPER_TABLE2,
-        "best_config_by_r2": max(summary, key=lambda n: summary[n]["r2"]["mean"]),
+        "best_config_by_r2": max(CONFIG_LABELS, key=lambda n: summary[n]["r2"]["mean"]),
+        "beats_phase_template": {n: bool(summary[n]["r2"]["mean"] > summary["phase_template"]["r2"]["mean"]) for n in CONFIG_LABELS},
         "command": command,
     }
     if model_out is not None:
@@ -169,8 +181,13 @@ def run_table2(
         final = fit(settings.tcn("tcn2out"), post_stroke, cfg, init=pretrained["tcn2out"], desc="default model")
         artifact = to_artifact(
             final,
-            metrics={"lopo_tcn2out_finetuned": summary["tcn2out_finetuned"], "lopo_folds": results["tcn2out_finetuned"]},
+            metrics={
+                "lopo_tcn2out_finetuned": summary["tcn2out_finetuned"],
+                "lopo_folds": results["tcn2out_finetuned"],
+                "lopo_baselines": {b: summary[b] for b in BASELINES},
+            },
             provenance={"command": command, "protocol": "pretrain unimpaired 90/10, fine-tune all post-stroke 90/10"},
+            template_trials=post_stroke,
         )
         artifact.save(model_out)
         timings["default_model_s"] = time.perf_counter() - t0
@@ -251,8 +268,10 @@ def table2_markdown(table: dict[str, Any]) -> str:
     for name, summary in table["summary"].items():
         cells = [format_mean_sd(summary[m]) if m in summary else "–" for m in metrics]
         paper = table["paper"].get(name, {}).get("r2")
-        lines.append(f"| {CONFIG_LABELS[name]} | " + " | ".join(cells) + f" | {format_mean_sd(paper) if paper else 'n/a'} |")
+        lines.append(f"| {ROW_LABELS[name]} | " + " | ".join(cells) + f" | {format_mean_sd(paper) if paper else 'n/a'} |")
     n_folds = len(next(iter(table["folds"].values())))
+    beats = table.get("beats_phase_template", {})
+    winners = [CONFIG_LABELS[n] for n, ok in beats.items() if ok]
     data = table["data"]
     lines += [
         "",
@@ -262,6 +281,13 @@ def table2_markdown(table: dict[str, Any]) -> str:
         f"Epochs: {table['settings']['train']['epochs']}. Best by R²: {CONFIG_LABELS[table['best_config_by_r2']]}. "
         f"Wall time: {table['wall_time_s']['total_s']:.0f} s.",
     ]
+    if beats:
+        lines += [
+            "",
+            "Baselines on the same held-out samples: zero predicts 0; phase template is the fold's training "
+            "participants' mean gait-cycle curve, read causally from online heel strikes. "
+            + (f"Beating phase template (mean R²): {', '.join(winners)}." if winners else "No model beats phase template (mean R²)."),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -296,17 +322,18 @@ def plot_table2(table: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = list(table["summary"])
-    labels = [CONFIG_LABELS[n].replace(", ", "\n") for n in names]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    labels = [ROW_LABELS[n].replace(", ", "\n").replace(" (", "\n(") for n in names]
+    colors = ["#8c8c8c" if n in BASELINE_LABELS else "#4c72b0" for n in names]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
     for ax, metric in zip(axes, ("r2", "rmse")):
         mean = [table["summary"][n][metric]["mean"] for n in names]
         sd = [table["summary"][n][metric]["sd"] for n in names]
-        ax.bar(range(len(names)), mean, yerr=sd, capsize=4, color="#4c72b0", label="this reproduction")
+        ax.bar(range(len(names)), mean, yerr=sd, capsize=4, color=colors, label="this reproduction (grey: baselines)")
         for j, n in enumerate(names):
             paper = table["paper"].get(n, {}).get(metric)
             if paper:
                 ax.errorbar(j + 0.25, paper["mean"], yerr=paper["sd"], fmt="D", color="#dd8452", capsize=4, label="paper")
-        ax.set_xticks(range(len(names)), labels, fontsize=8)
+        ax.set_xticks(range(len(names)), labels, fontsize=7.5)
         ax.set_ylabel(METRIC_LABELS[metric])
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,10 +27,26 @@ import torch
 from torch.nn import functional as F
 from tqdm.auto import tqdm
 
+from estimator import channels
+from estimator.augment import AugmentConfig, augment_chunks
 from estimator.tcn import TCN, TCNConfig
 from estimator.windows import Chunks, TrialSequence, make_chunks
 
 TRAINING_MODES: tuple[str, ...] = ("sequence", "windowed")
+# net: the inverse-dynamics ankle moment (the paper's target); biological: net − assist / body mass.
+TARGETS: tuple[str, ...] = ("net", "biological")
+# Inputs the network may use. "sagittal" keeps the 16-channel interface but zeroes the out-of-plane
+# channels (roll/yaw angles, x/z gyros) in training and their first-layer weights afterwards.
+OUT_OF_PLANE_CHANNELS: tuple[str, ...] = tuple(
+    c for c in channels.MODEL_CHANNELS if any(f"_{k}_{a}_" in c for k in ("angle", "gyro") for a in ("x", "z"))
+)
+# "sagittal_imu" also ignores the encoder, whose meaning differs between sources (the foot-pitch proxy
+# in Unimpaired data, an ankle angle from an exo or a gait lab's model).
+INPUT_MASKS: dict[str, tuple[str, ...]] = {
+    "paper": (),
+    "sagittal": OUT_OF_PLANE_CHANNELS,
+    "sagittal_imu": (*OUT_OF_PLANE_CHANNELS, channels.ENCODER),
+}
 
 
 @dataclass(frozen=True)
@@ -48,8 +64,22 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     progress: bool = True
+    # What the model learns and from which inputs (docs/reproduction.md, "Training for transfer").
+    target: str = "net"
+    lead_ms: float = 0.0
+    inputs: str = "paper"
+    augment: AugmentConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if not 0.0 <= self.lead_ms <= 200.0:
+            raise ValueError(f"lead must be in [0, 200] ms, got {self.lead_ms}")
+        period_ms = 1000.0 / channels.SAMPLE_RATE_HZ
+        if abs(self.lead_ms / period_ms - round(self.lead_ms / period_ms)) > 1e-6:
+            raise ValueError(f"lead must be a whole number of {period_ms:g}-ms samples, got {self.lead_ms} ms")
+        if self.inputs not in INPUT_MASKS:
+            raise ValueError(f"inputs must be one of {tuple(INPUT_MASKS)}, got {self.inputs!r}")
         if self.mode not in TRAINING_MODES:
             raise ValueError(f"training mode must be one of {TRAINING_MODES}, got {self.mode!r}")
         if self.epochs < 1 or self.batch_size < 1:
@@ -59,8 +89,14 @@ class TrainConfig:
         if self.lr <= 0.0:
             raise ValueError(f"learning rate must be positive, got {self.lr}")
 
+    @property
+    def lead_samples(self) -> int:
+        return int(round(self.lead_ms / 1000.0 * channels.SAMPLE_RATE_HZ))
+
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d["augment"] = None if self.augment is None else self.augment.to_dict()
+        return d
 
 
 def resolve_device(name: str) -> torch.device:
@@ -190,9 +226,15 @@ def train(
     val_chunks: Chunks,
     config: TrainConfig,
     desc: str = "train",
+    epoch_chunks: Callable[[np.random.Generator], Chunks] | None = None,
 ) -> TrainResult:
-    """AdamW on the training chunks; returns the model at its best validation moment MSE."""
+    """AdamW on the training chunks; returns the model at its best validation moment MSE.
+
+    ``epoch_chunks(rng)``, when given, draws each epoch's training chunks afresh (augmentation);
+    ``train_chunks`` then only sizes the run.
+    """
     rng = seed_everything(config.seed)
+    augment_rng = np.random.default_rng([config.seed, 1])
     device = resolve_device(config.device)
     model.to(device).train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -205,6 +247,8 @@ def train(
     bar = tqdm(range(1, config.epochs + 1), desc=desc, unit="epoch", disable=not config.progress, leave=False)
     for epoch in bar:
         running, n_batches = 0.0, 0
+        if epoch_chunks is not None:
+            train_src = BatchSource(epoch_chunks(augment_rng), config.mode, config.batch_size, device)
         for batch in train_src.batches(rng):
             losses = task_losses(model, batch)
             loss = balancer(losses) if balancer is not None else losses[0]
@@ -258,6 +302,7 @@ class LoadedTrial:
     prepared: Any  # estimator.preprocess.PreparedTrial
     cohort: str
     file_sha256: str
+    speed_mps: float = math.nan  # median treadmill speed (the normative baseline's fallback)
 
     @property
     def participant_id(self) -> str:
@@ -268,8 +313,7 @@ class LoadedTrial:
         return self.prepared.trial_id
 
     def inputs(self, input_set: str) -> np.ndarray:
-        if input_set not in INPUT_SETS:
-            raise ValueError(f"input set must be one of {INPUT_SETS}, got {input_set!r}")
+        channel_names(input_set)  # validates the name
         return self.prepared.x_model if input_set == "model" else self.prepared.x_imu27
 
 
@@ -305,8 +349,10 @@ def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, prog
         raise ValueError(f"{data_dir}: no trials of cohort(s) {', '.join(cohorts or ['any'])}")
     out = []
     for p, path in tqdm(jobs, desc="load trials", unit="trial", disable=not progress, leave=False):
-        prepared = prepare_trial(read_trial(path), p, trial_id_of(path))
-        out.append(LoadedTrial(prepared, p.cohort, file_sha256(path)))
+        df = read_trial(path)
+        prepared = prepare_trial(df, p, trial_id_of(path))
+        speed_mps = float(np.median(df[channels.SPEED].to_numpy(dtype=np.float64)))
+        out.append(LoadedTrial(prepared, p.cohort, file_sha256(path), speed_mps))
     return out
 
 
@@ -314,17 +360,59 @@ def participants_of(trials: Sequence[LoadedTrial]) -> list[str]:
     return sorted({t.participant_id for t in trials})
 
 
-def to_sequences(trials: Sequence[LoadedTrial], standardizer: Any, input_set: str = "model") -> list[TrialSequence]:
-    return [
-        TrialSequence(
-            standardizer.transform(t.inputs(input_set)).astype(np.float32),
-            np.asarray(t.prepared.y_nm_per_kg, np.float32),
-            np.asarray(t.prepared.stance, np.float32),
-            t.participant_id,
-            t.trial_id,
+def channel_names(input_set: str) -> tuple[str, ...]:
+    if input_set not in INPUT_SETS:
+        raise ValueError(f"input set must be one of {INPUT_SETS}, got {input_set!r}")
+    return channels.MODEL_CHANNELS if input_set == "model" else channels.ALL_IMU_CHANNELS
+
+
+def targets_of(prepared: Any, target: str = "net", lead_samples: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(moment target, stance, valid) of a prepared trial for a model trained on ``target``.
+
+    With a lead the target at t is the moment at t + lead (the model anticipates the delay of the
+    assist filter and actuator); the last ``lead`` samples have no target and are invalid. Stance
+    stays at t. ``valid`` is the trial's gt_valid, needed both at t and at t + lead.
+    """
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    if lead_samples < 0:
+        raise ValueError(f"lead must be >= 0 samples, got {lead_samples}")
+    y = prepared.y_nm_per_kg if target == "net" else prepared.y_biological_nm_per_kg
+    if y is None:
+        raise ValueError(f"trial {prepared.participant_id}/{prepared.trial_id} has no {target} moment")
+    n = len(y)
+    valid = np.ones(n, bool) if prepared.gt_valid is None else np.asarray(prepared.gt_valid, bool)
+    if lead_samples:
+        y = np.concatenate([y[lead_samples:], np.zeros(min(lead_samples, n), np.float32)])
+        ahead = np.zeros(n, bool)
+        ahead[: max(n - lead_samples, 0)] = valid[lead_samples:]
+        valid = valid & ahead
+    return np.asarray(y, np.float32), np.asarray(prepared.stance, np.float32), valid
+
+
+def to_sequences(
+    trials: Sequence[LoadedTrial],
+    standardizer: Any,
+    input_set: str = "model",
+    target: str = "net",
+    lead_samples: int = 0,
+) -> list[TrialSequence]:
+    """Training sequences; ``standardizer`` None keeps the raw inputs (augmentation standardizes later)."""
+    out = []
+    for t in trials:
+        x = t.inputs(input_set)
+        y, stance, valid = targets_of(t.prepared, target, lead_samples)
+        out.append(
+            TrialSequence(
+                (x if standardizer is None else standardizer.transform(x)).astype(np.float32),
+                y,
+                stance,
+                t.participant_id,
+                t.trial_id,
+                valid=None if valid.all() else valid,
+            )
         )
-        for t in trials
-    ]
+    return out
 
 
 @dataclass
@@ -336,6 +424,29 @@ class FittedModel:
     input_set: str
     result: TrainResult
     trained_on: list[tuple[str, str, str]]  # (participant_id, trial_id, file sha256), incl. pretraining
+    target: str = "net"
+    lead_samples: int = 0
+    ignored_channels: tuple[str, ...] = ()
+    augment: dict[str, Any] | None = None
+
+
+def standardize_chunks(chunks: Chunks, standardizer: Any, ignored: Sequence[int] = ()) -> Chunks:
+    """Raw-input chunks z-scored per channel; ``ignored`` channels become 0 (the network never sees them)."""
+    x = ((chunks.x - standardizer.mean[None, :, None]) / standardizer.std[None, :, None]).astype(np.float32)
+    if len(ignored):
+        x[:, list(ignored), :] = 0.0
+    return Chunks(x, chunks.y_nm_per_kg, chunks.stance, chunks.mask, chunks.receptive_field)
+
+
+def zero_input_weights(model: TCN, ignored: Sequence[int]) -> None:
+    """Cut the ignored inputs from the network: their first-block convolution and residual weights."""
+    if not len(ignored):
+        return
+    block = model.blocks[0]
+    with torch.no_grad():
+        block.conv1.weight[:, list(ignored), :] = 0.0
+        if block.downsample is not None:
+            block.downsample.weight[:, list(ignored), :] = 0.0
 
 
 def fit(
@@ -351,39 +462,75 @@ def fit(
 
     From scratch the standardizer is fit on ``trials``. With ``init`` (fine-tuning) all weights start
     from the pretrained model and its standardizer is kept, so the inputs mean what they meant
-    during pretraining; both use training data only.
+    during pretraining; both use training data only. ``config`` sets the target, the lead, the
+    ignored inputs and the augmentation, which is redrawn every epoch on the raw training chunks;
+    validation chunks are never augmented.
     """
     from estimator.preprocess import Standardizer
 
     if not trials:
         raise ValueError("no training trials")
+    names = channel_names(input_set)
+    ignored = [names.index(c) for c in INPUT_MASKS[config.inputs] if c in names]
     standardizer = init.standardizer if init is not None else Standardizer.fit([t.inputs(input_set) for t in trials])
-    chunks = make_chunks(to_sequences(trials, standardizer, input_set), config.chunk_len, tcn_config.receptive_field)
-    train_chunks, val_chunks = chunks.split(config.val_fraction, np.random.default_rng(config.seed))
+    raw = make_chunks(
+        to_sequences(trials, None, input_set, config.target, config.lead_samples), config.chunk_len, tcn_config.receptive_field
+    )
+    train_raw, val_raw = raw.split(config.val_fraction, np.random.default_rng(config.seed))
+    epoch_chunks = None
+    if config.augment is not None:
+        augment = config.augment
+        epoch_chunks = lambda rng: standardize_chunks(augment_chunks(train_raw, names, augment, rng), standardizer, ignored)  # noqa: E731
     seed_everything(config.seed)
     model = TCN(tcn_config)
     if init is not None:
         model.load_state_dict(init.model.state_dict())
-    result = train(model, train_chunks, val_chunks, config, desc=desc)
+    result = train(
+        model,
+        standardize_chunks(train_raw, standardizer, ignored),
+        standardize_chunks(val_raw, standardizer, ignored),
+        config,
+        desc=desc,
+        epoch_chunks=epoch_chunks,
+    )
+    zero_input_weights(result.model, ignored)
     provenance = [(t.participant_id, t.trial_id, t.file_sha256) for t in trials]
     if init is not None:
         provenance = init.trained_on + provenance
-    return FittedModel(result.model.cpu(), standardizer, input_set, result, provenance)
+    return FittedModel(
+        result.model.cpu(),
+        standardizer,
+        input_set,
+        result,
+        provenance,
+        target=config.target,
+        lead_samples=config.lead_samples,
+        ignored_channels=tuple(names[i] for i in ignored),
+        augment=None if config.augment is None else config.augment.to_dict(),
+    )
 
 
-def evaluate(
-    fitted: FittedModel,
-    trials: Sequence[LoadedTrial],
-    transform: Any = None,
-) -> dict[str, float]:
-    """Metrics pooled over the outputs of ``trials`` whose receptive field lies inside the trial.
+@dataclass
+class Predictions:
+    """A model's causal outputs on trials, with the truth it is scored against (scored samples only)."""
+
+    truth_nm_per_kg: np.ndarray
+    estimate_nm_per_kg: np.ndarray
+    stance: np.ndarray
+    p_stance: np.ndarray
+    valid: np.ndarray
+    # Per trial, the whole output and the truth at the same time (no lead): what the exo delivers.
+    per_trial: list[dict[str, np.ndarray]] = field(default_factory=list)
+
+
+def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform: Any = None) -> Predictions:
+    """Run the causal model over whole trials; score outputs whose receptive field lies inside the trial.
 
     ``transform(x_raw) -> x_raw`` optionally alters the raw inputs first (feature importance).
     """
-    from estimator.metrics import torque_metrics
-
     rf = fitted.model.receptive_field
-    truth, est, stance, p = [], [], [], []
+    parts: list[tuple[np.ndarray, ...]] = []
+    per_trial = []
     for t in trials:
         x_raw = t.inputs(fitted.input_set)
         if transform is not None:
@@ -391,24 +538,49 @@ def evaluate(
         if len(x_raw) < rf:
             continue
         torque, p_stance = predict(fitted.model, fitted.standardizer.transform(x_raw).astype(np.float32))
-        truth.append(t.prepared.y_nm_per_kg[rf - 1 :])
-        est.append(torque[rf - 1 :])
-        stance.append(t.prepared.stance[rf - 1 :])
-        p.append(p_stance[rf - 1 :])
-    if not truth:
+        y, stance, valid = targets_of(t.prepared, fitted.target, fitted.lead_samples)
+        parts.append((y[rf - 1 :], torque[rf - 1 :], stance[rf - 1 :], p_stance[rf - 1 :], valid[rf - 1 :]))
+        now, _, valid_now = targets_of(t.prepared, fitted.target, 0)
+        per_trial.append({"estimate": torque, "truth_now": now, "valid_now": valid_now, "stance": stance, "start": rf - 1})
+    if not parts:
         raise ValueError("no evaluation trial is as long as the receptive field")
-    p_all = np.concatenate(p)
-    return torque_metrics(
-        np.concatenate(truth), np.concatenate(est), np.concatenate(stance), None if np.isnan(p_all).all() else p_all
-    )
+    y, e, s, p, v = (np.concatenate(a) for a in zip(*parts))
+    return Predictions(y, e, s, p, v, per_trial)
 
 
-def to_artifact(fitted: FittedModel, metrics: dict[str, Any], provenance: dict[str, Any]) -> Any:
-    """The torch-free artifact of a fitted model (SPEC §5)."""
+def evaluate(
+    fitted: FittedModel,
+    trials: Sequence[LoadedTrial],
+    transform: Any = None,
+) -> dict[str, float]:
+    """Metrics pooled over the valid outputs of ``trials`` whose receptive field lies inside the trial.
+
+    The truth is the model's own target (its moment kind, ``lead`` ahead). ``transform(x_raw) ->
+    x_raw`` optionally alters the raw inputs first (feature importance).
+    """
+    from estimator.metrics import torque_metrics
+
+    pr = predict_trials(fitted, trials, transform)
+    if not pr.valid.any():
+        raise ValueError("no valid ground truth (gt_valid) in the evaluation trials")
+    p = None if np.isnan(pr.p_stance).all() else pr.p_stance
+    return torque_metrics(pr.truth_nm_per_kg, pr.estimate_nm_per_kg, pr.stance, p, valid=pr.valid)
+
+
+def to_artifact(
+    fitted: FittedModel,
+    metrics: dict[str, Any],
+    provenance: dict[str, Any],
+    template_trials: Sequence[LoadedTrial] | None = None,
+) -> Any:
+    """The torch-free artifact of a fitted model, with per-trial fingerprints of its
+    training data and, given ``template_trials`` (the trials it was last trained on), the
+    phase-template baseline of their targets."""
     from estimator import channels
-    from estimator.artifact import ModelArtifact, data_fingerprint
+    from estimator.artifact import ModelArtifact, data_fingerprint, training_trial_entries
+    from estimator.evaluation import fit_phase_template
 
-    names = channels.MODEL_CHANNELS if fitted.input_set == "model" else channels.ALL_IMU_CHANNELS
+    names = channel_names(fitted.input_set)
     hp = fitted.model.config.to_dict()
     return ModelArtifact(
         kind=fitted.model.config.kind,
@@ -424,34 +596,22 @@ def to_artifact(fitted: FittedModel, metrics: dict[str, Any], provenance: dict[s
             "train_windows": fitted.result.n_train_windows,
             "train_wall_time_s": round(fitted.result.wall_time_s, 1),
             "participants": sorted({p for p, _, _ in fitted.trained_on}),
+            "target": fitted.target,
+            "lead_ms": fitted.lead_samples * 1000.0 / channels.SAMPLE_RATE_HZ,
+            "ignored_channels": list(fitted.ignored_channels),
+            "augment": fitted.augment,
             **provenance,
         },
+        training_trials=training_trial_entries(fitted.trained_on),
+        baselines={}
+        if template_trials is None
+        else {"phase_template": fit_phase_template(template_trials, fitted.target, fitted.lead_samples).to_dict()},
     )
 
 
 def evaluate_artifact(artifact: Any, data_dir: str | Path, cohorts: Sequence[str] | None = None) -> dict[str, Any]:
-    """Per-participant metrics of a model file run through the numpy streaming engine (reset per trial)."""
-    from estimator import channels
-    from estimator.metrics import summarize_folds, torque_metrics
-    from estimator.streaming import StreamingEstimator
+    """A model file run through the numpy streaming engine (reset per trial) beside the zero and
+    phase-template baselines, on valid samples: see :func:`estimator.evaluation.evaluate_model`."""
+    from estimator.evaluation import evaluate_model
 
-    if tuple(artifact.channels) == tuple(channels.MODEL_CHANNELS):
-        input_set = "model"
-    elif tuple(artifact.channels) == tuple(channels.ALL_IMU_CHANNELS):
-        input_set = "imu27"
-    else:
-        raise ValueError(f"model {artifact.model_id}: unsupported channel list {list(artifact.channels)[:3]}…")
-    engine = StreamingEstimator(artifact)
-    rf = engine.receptive_field
-    per: dict[str, list[tuple[np.ndarray, ...]]] = {}
-    for t in load_trials(data_dir, cohorts, progress=False):
-        engine.reset()
-        torque, p_stance = engine.run(t.inputs(input_set))
-        per.setdefault(t.participant_id, []).append(
-            (t.prepared.y_nm_per_kg[rf - 1 :], torque[rf - 1 :], t.prepared.stance[rf - 1 :], p_stance[rf - 1 :])
-        )
-    participants = {}
-    for pid, parts in sorted(per.items()):
-        y, e, s, p = (np.concatenate(a) for a in zip(*parts))
-        participants[pid] = torque_metrics(y, e, s, None if artifact.kind == "tcn1out" else p)
-    return {"model_id": artifact.model_id, "participants": participants, "summary": summarize_folds(list(participants.values()))}
+    return evaluate_model(artifact, data_dir, cohorts)

@@ -28,6 +28,8 @@ class TrialSequence:
     stance: np.ndarray  # (T,) float32, 1 stance / 0 swing
     participant_id: str = ""
     trial_id: str = ""
+    # (T,) bool: where the targets are valid (gt_valid); None = everywhere. Invalid outputs get no loss.
+    valid: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.x)
@@ -36,6 +38,8 @@ class TrialSequence:
                 f"trial {self.participant_id}/{self.trial_id}: x {self.x.shape}, y {self.y_nm_per_kg.shape}, "
                 f"stance {self.stance.shape} must be (T, C), (T,), (T,)"
             )
+        if self.valid is not None and self.valid.shape != (n,):
+            raise ValueError(f"trial {self.participant_id}/{self.trial_id}: valid mask {self.valid.shape} must be ({n},)")
 
 
 def n_windows(length: int, receptive_field: int) -> int:
@@ -87,6 +91,9 @@ class Chunks:
 def make_chunks(trials: Sequence[TrialSequence], chunk_len: int, receptive_field: int) -> Chunks:
     """Cut trials into chunks of ``chunk_len`` samples covering each window exactly once.
 
+    Windows whose target is invalid (``TrialSequence.valid``) stay in the chunk as inputs but are
+    left out of the mask, so no loss is computed on them.
+
     Trials shorter than ``chunk_len`` (but at least one receptive field long) become one chunk padded
     on the right; causal outputs never see the padding and the mask excludes it.
     """
@@ -115,7 +122,11 @@ def make_chunks(trials: Sequence[TrialSequence], chunk_len: int, receptive_field
             x[: e - s], y[: e - s], st[: e - s] = trial.x[s:e], trial.y_nm_per_kg[s:e], trial.stance[s:e]
             pos = np.arange(chunk_len) + s  # absolute time of each position
             m = (np.arange(chunk_len) >= receptive_field - 1) & (pos < length) & (pos >= covered_to)
+            if trial.valid is not None:
+                m[: e - s] &= trial.valid[s:e].astype(bool)
             covered_to = e
+            if trial.valid is not None and not m.any():
+                continue  # a chunk without one valid target adds nothing to any loss
             xs.append(x.T)
             ys.append(y)
             ss.append(st)

@@ -285,6 +285,8 @@ class ControlLoop:
             return Ack("Rearm", False, "not started: send Start first", self.state)
         if self.state == ARMED:
             return Ack("Rearm", True, "already armed", self.state)
+        if self.exhausted:
+            return Ack("Rearm", False, "the source has ended (end of the replayed trial): nothing to arm", self.state)
         self.safety.rearm()
         self.link.clear_errors()
         self._reset_signal_chain()
@@ -345,7 +347,7 @@ class ControlLoop:
         # beside the loop: strides
         gt = sample.ground_truth_nm_per_kg if sample is not None else math.nan
         stance = sample.stance if sample is not None else math.nan
-        stride = self.strides.update(t0, estimate, gt, stance, p_stance) if usable else None
+        stride = self.strides.update(t0, estimate, gt, stance, p_stance, filtered) if usable else None
         measured = status.signals["measured_torque_nm"] if status is not None else math.nan
         self._advance_world()
         return TickRecord(
@@ -371,7 +373,7 @@ class ControlLoop:
             return self.source.read()
         except SourceExhausted:
             self.exhausted = True
-            self.safety.fault(safety.SENSOR_STALE, "the replayed trial ended", now)
+            self.safety.fault(safety.SOURCE_ENDED, "the replayed trial ended", now)
         except Exception as exc:  # a driver error must fault, never kill the loop
             self.safety.fault(safety.SENSOR_ERROR, f"sensor read failed: {exc}", now)
         return None
@@ -450,7 +452,8 @@ class ControlLoop:
         self._safe_send(lambda: self.link.send_torque(command_nm, assist), now)
 
     def _safe_send(self, send: Callable[[], None], now: float) -> None:
-        """Send; a bus error, or a value the DBC refuses to encode, faults and retries with 0 Nm."""
+        """Send; a bus error, or a value the codec refuses to encode (beyond the DBC range, NaN or
+        infinite: all ``EncodeError``), faults and retries with 0 Nm."""
         try:
             send()
         except (can.CanError, cantools.database.EncodeError) as exc:

@@ -183,6 +183,8 @@ class Telemetry:
     faults: list[FaultRecord]
     orientation_deg: dict[str, tuple[float, float, float]]
     dropped_batches: int = 0
+    # The source ran out (a replayed trial without looping): this batch holds the last samples.
+    source_ended: bool = False
 
 
 _SERIES = (
@@ -209,6 +211,7 @@ def telemetry_batch(seq: int, records: list[TickRecord], loop: ControlLoop, heal
         faults=loop.new_faults(),
         orientation_deg=records[-1].orientation_deg if records else {},
         dropped_batches=dropped,
+        source_ended=loop.exhausted,
     )
 
 
@@ -686,6 +689,26 @@ class LoopProcess:
 
     def loop_heartbeat_age_s(self) -> float:
         return time.monotonic() - self._loop_beat.value
+
+    def exit_description(self) -> str:
+        """Why the loop is gone, in words: "killed by signal 9, SIGKILL", "exited with code 1",
+        "hung (no tick for 2.3 s)", with the reason from its exit record when it lost its server."""
+        if self._process.is_alive():
+            return f"hung (no tick for {self.loop_heartbeat_age_s():.1f} s)"
+        code = self._process.exitcode
+        if code is not None and code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = "unknown signal"
+            text = f"killed by signal {-code}, {name}"
+        else:
+            text = f"exited with code {code}"
+        directory = self.config.source_options.get("exit_record_dir")
+        record = exit_record(directory, self.config.session_id) if directory else None
+        if record is not None and record.get("reason"):
+            text += f"; it lost its server: {record['reason']}"
+        return text
 
     def close(self, timeout_s: float = 3.0) -> None:
         """Shut the loop down (zero torque, disarm) and reap the process."""

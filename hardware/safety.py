@@ -21,6 +21,7 @@ SENSOR_STALE = "sensor_stale"
 SENSOR_NAN = "sensor_nan"
 SENSOR_OUT_OF_RANGE = "sensor_out_of_range"
 SENSOR_ERROR = "sensor_error"
+SOURCE_ENDED = "source_ended"  # a finite source (a replayed trial) ran out: the session is complete
 ESTIMATE_NAN = "estimate_nan"
 ESTIMATE_OUT_OF_RANGE = "estimate_out_of_range"
 LOOP_OVERRUN = "loop_overrun"
@@ -33,7 +34,7 @@ DASHBOARD_LOST = "dashboard_lost"
 ESTOP = "estop"
 
 FAULT_CODES: tuple[str, ...] = (
-    SENSOR_STALE, SENSOR_NAN, SENSOR_OUT_OF_RANGE, SENSOR_ERROR, ESTIMATE_NAN, ESTIMATE_OUT_OF_RANGE,
+    SENSOR_STALE, SENSOR_NAN, SENSOR_OUT_OF_RANGE, SENSOR_ERROR, SOURCE_ENDED, ESTIMATE_NAN, ESTIMATE_OUT_OF_RANGE,
     LOOP_OVERRUN, CAN_SEND_FAILED, CAN_BUS_ERROR, MCU_TIMEOUT, MCU_FAULT, SERVER_LOST, DASHBOARD_LOST,
     ESTOP,
 )  # fmt: skip

@@ -1,8 +1,13 @@
-"""Live stride segmentation beside the loop, with DF/PF peaks per stride (DATA's ``stride_peaks``).
+"""Live stride segmentation beside the loop, with DF/PF peaks per stride (``estimator.gait_cycle``).
 
 Stance comes from the ground truth when the source knows it (simulation, replay), else from the
 estimator's stance head with hysteresis. A stride closes at the next heel strike; strides of
 implausible duration are dropped and counted.
+
+Peaks are found on the raw estimate and on the delivered one: the estimate after the loop's 7 Hz
+assist filter, the shape of the torque the exo is commanded. The filter delays it by ~30 ms, so
+delivered peaks come later (and lower) than raw ones; the delivered peaks are what assistance
+timing is judged by.
 """
 
 from __future__ import annotations
@@ -20,12 +25,14 @@ STANCE_OFF: float = 0.4
 
 @dataclass(frozen=True)
 class StrideEvent:
-    """One completed stride: peaks of the ground truth (None when unknown) and of the estimate."""
+    """One completed stride: peaks of the ground truth (None when unknown), of the raw estimate and
+    of the delivered (filtered) estimate (None when the loop gave none for part of the stride)."""
 
     start_s: float
     duration_s: float
     gt: StridePeaks | None
     estimate: StridePeaks
+    delivered: StridePeaks | None = None
 
 
 class StanceHysteresis:
@@ -58,6 +65,7 @@ class StrideMonitor:
         self._times: list[float] = []
         self._gt: list[float] = []
         self._est: list[float] = []
+        self._delivered: list[float] = []
         self._stance: list[float] = []
 
     def reset(self) -> None:
@@ -66,7 +74,7 @@ class StrideMonitor:
         self._clear()
 
     def _clear(self) -> None:
-        self._times, self._gt, self._est, self._stance = [], [], [], []
+        self._times, self._gt, self._est, self._delivered, self._stance = [], [], [], [], []
 
     def _stance_flag(self, gt_stance: float, p_stance: float) -> bool | None:
         if math.isfinite(gt_stance):
@@ -76,8 +84,15 @@ class StrideMonitor:
         return None
 
     def update(
-        self, time_s: float, estimate_nm_per_kg: float, ground_truth_nm_per_kg: float, gt_stance: float, p_stance: float
+        self,
+        time_s: float,
+        estimate_nm_per_kg: float,
+        ground_truth_nm_per_kg: float,
+        gt_stance: float,
+        p_stance: float,
+        delivered_nm_per_kg: float = math.nan,
     ) -> StrideEvent | None:
+        """One tick; ``delivered_nm_per_kg`` is the loop's filtered estimate (NaN when none)."""
         stance = self._stance_flag(gt_stance, p_stance)
         if stance is None:
             self.reset()
@@ -94,6 +109,7 @@ class StrideMonitor:
             self._times.append(time_s)
             self._gt.append(ground_truth_nm_per_kg)
             self._est.append(estimate_nm_per_kg)
+            self._delivered.append(delivered_nm_per_kg)
             self._stance.append(1.0 if stance else 0.0)
             if len(self._times) > self.max_samples:
                 self.excluded += 1
@@ -114,4 +130,6 @@ class StrideMonitor:
             return None
         gt = np.asarray(self._gt)
         gt_peaks = stride_peaks(gt, stance, 0, n) if np.isfinite(gt).all() else None
-        return StrideEvent(self._times[0], duration_s, gt_peaks, stride_peaks(estimate, stance, 0, n))
+        delivered = np.asarray(self._delivered)
+        delivered_peaks = stride_peaks(delivered, stance, 0, n) if np.isfinite(delivered).all() else None
+        return StrideEvent(self._times[0], duration_s, gt_peaks, stride_peaks(estimate, stance, 0, n), delivered_peaks)

@@ -10,7 +10,10 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from server import errors, leg_view
+from server.auth import TicketBook
 from server.db.engine import Database
+from server.edge import AuthGate, BodyLimit, Hsts, OriginCheck, redact_secrets_in_logs
+from server.login_throttle import LoginThrottle
 from server.routers import auth, live, models, participants, review, sessions
 from server.settings import Settings
 from server.supervisor import Supervisor
@@ -27,6 +30,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        redact_secrets_in_logs()  # again: uvicorn may have configured its loggers since create_app
         supervisor.mark_interrupted()
         leg_view.LEG_VIEW.start()
         try:
@@ -45,7 +49,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.db = database
     app.state.supervisor = supervisor
+    app.state.login_throttle = LoginThrottle(
+        settings.login_free_failures, settings.login_backoff_base_s, settings.login_backoff_max_s
+    )
+    app.state.ws_tickets = TicketBook()
     errors.install(app)
+    redact_secrets_in_logs()
+    # The edge, innermost first: auth gate, origin check, body limit, then HSTS outermost.
+    app.add_middleware(AuthGate, database=database)
+    app.add_middleware(OriginCheck, allowed_origins=settings.allowed_origins)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, upload_max_bytes=settings.max_upload_bytes)
+    if settings.https:
+        app.add_middleware(Hsts)
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, object]:

@@ -12,13 +12,20 @@ import hashlib
 import hmac
 import re
 import secrets
+import time
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
+import anyio
 from sqlalchemy import select
 from sqlalchemy.orm import Session as OrmSession
 
 from server.db.models import AuthToken, User
+
+if TYPE_CHECKING:
+    from server.db.engine import Database
 
 COOKIE_NAME = "exostride_session"
 
@@ -83,6 +90,42 @@ def authenticate(db: OrmSession, username: str, password: str) -> User | None:
     return user if verify_password(password, user.password_hash) else None
 
 
+# At most this many scrypt hashes run at once (each a worker thread and 16 MiB), so a flood of
+# logins can neither block the event loop nor take every core from the real-time loop process.
+HASHES_AT_ONCE = 2
+
+
+def new_hash_limiter() -> anyio.CapacityLimiter:
+    """The limiter of concurrent password hashes (create it inside the app's event loop)."""
+    return anyio.CapacityLimiter(HASHES_AT_ONCE)
+
+
+@dataclass(frozen=True)
+class SignIn:
+    """A successful sign-in: who, and the token handed to them."""
+
+    username: str
+    role: str
+    token: str
+    expires_at: datetime
+
+
+def _sign_in_sync(database: "Database", username: str, password: str, lifetime_s: float) -> SignIn | None:
+    with database.session() as db:
+        user = authenticate(db, username, password)
+        if user is None:
+            return None
+        token, expires_at = issue_token(db, user, lifetime_s)
+        return SignIn(user.username, user.role, token, expires_at)
+
+
+async def sign_in(database: "Database", username: str, password: str, lifetime_s: float) -> SignIn | None:
+    """Check the password and issue a token in a worker thread (scrypt never runs on the event loop).
+
+    Callers hold a :func:`new_hash_limiter` slot around it to bound concurrent hashes."""
+    return await anyio.to_thread.run_sync(_sign_in_sync, database, username, password, lifetime_s)
+
+
 def issue_token(db: OrmSession, user: User, lifetime_s: float) -> tuple[str, datetime]:
     """A new bearer token for ``user``; returns the token and its expiry."""
     token = secrets.token_urlsafe(32)
@@ -120,3 +163,39 @@ def create_user(db: OrmSession, username: str, role: Role, password: str) -> Use
     db.add(user)
     db.flush()
     return user
+
+
+@dataclass(frozen=True)
+class _Ticket:
+    username: str
+    role: str
+    expires_at: float
+
+
+class TicketBook:
+    """Short-lived single-use WebSocket tickets, so no long-lived token ever sits in a URL.
+
+    ``POST /api/auth/ws-ticket`` issues one to a signed-in user; the socket presents it as
+    ``?ticket=`` and it is gone at the first use or after ``lifetime_s``. Only digests are kept."""
+
+    MAX_TICKETS = 1024
+
+    def __init__(self, lifetime_s: float = 30.0) -> None:
+        self.lifetime_s = lifetime_s
+        self._tickets: dict[str, _Ticket] = {}
+
+    def issue(self, username: str, role: str) -> str:
+        now = time.monotonic()
+        self._tickets = {k: t for k, t in self._tickets.items() if t.expires_at > now}
+        while len(self._tickets) >= self.MAX_TICKETS:
+            self._tickets.pop(next(iter(self._tickets)))
+        ticket = secrets.token_urlsafe(24)
+        self._tickets[token_digest(ticket)] = _Ticket(username, role, now + self.lifetime_s)
+        return ticket
+
+    def redeem(self, ticket: str) -> tuple[str, str] | None:
+        """(username, role) for a live ticket, which is used up; None for an unknown or stale one."""
+        found = self._tickets.pop(token_digest(ticket), None)
+        if found is None or found.expires_at <= time.monotonic():
+            return None
+        return found.username, found.role

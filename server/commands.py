@@ -6,6 +6,8 @@ import argparse
 import getpass
 import secrets
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from server.settings import Settings
@@ -23,6 +25,48 @@ def _server_options(parser: argparse.ArgumentParser) -> None:
     _data_options(parser)
     parser.add_argument("--host", help="address to listen on (env EXOSTRIDE_HOST, default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port to listen on (env EXOSTRIDE_PORT, default 8000)")
+    parser.add_argument(
+        "--tls", action="store_true",
+        help="serve HTTPS with a self-signed certificate kept in the data directory (made on first use)",
+    )
+    parser.add_argument("--certfile", help="PEM certificate to serve instead (implies --tls; needs --keyfile)")
+    parser.add_argument("--keyfile", help="PEM private key of --certfile")
+    parser.add_argument(
+        "--insecure-http", action="store_true",
+        help="allow plain HTTP on an address other than loopback (passwords and tokens cross the network in clear)",
+    )
+
+
+@dataclass(frozen=True)
+class Listener:
+    """How `serve` listens: TLS files (None for plain HTTP) and the lines shown at start-up."""
+
+    certfile: str | None = None
+    keyfile: str | None = None
+    banner: str = ""
+
+
+def listener_for(args: argparse.Namespace, settings: Settings) -> Listener:
+    """TLS as the flags ask, or plain HTTP where that is safe; raises ValueError saying why not."""
+    from server import tls
+
+    certfile, keyfile = getattr(args, "certfile", None), getattr(args, "keyfile", None)
+    if (certfile is None) != (keyfile is None):
+        raise ValueError("--certfile and --keyfile go together")
+    if certfile is not None:
+        cert = tls.load(Path(certfile), Path(keyfile))
+    elif getattr(args, "tls", False):
+        cert = tls.ensure_self_signed(settings.data_dir, settings.host)
+    else:
+        if not tls.is_loopback(settings.host) and not getattr(args, "insecure_http", False):
+            raise ValueError(
+                f"refusing plain HTTP on {settings.host}: other devices would send passwords and tokens in clear. "
+                "Use --tls (self-signed, paired by QR code) or --certfile/--keyfile; "
+                "--insecure-http only on a network you trust"
+            )
+        return Listener()
+    settings.https = True
+    return Listener(str(cert.certfile), str(cert.keyfile), tls.pairing_text(tls.pairing_url(settings.host, settings.port), cert))
 
 
 def settings_from(args: argparse.Namespace) -> Settings:
@@ -45,19 +89,39 @@ def prepare(settings: Settings) -> None:
     upgrade(settings.db_url)
 
 
-def _serve(settings: Settings) -> int:
+# Dashboard messages are tiny; a bigger WebSocket frame is refused by the protocol layer.
+WS_MAX_MESSAGE_BYTES = 64 * 1024
+
+
+def _serve(settings: Settings, listener: Listener) -> int:
     import uvicorn
 
     from server.app import create_app
 
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info", ws_ping_interval=5.0)
+    if listener.banner:
+        print(listener.banner, end="")
+        sys.stdout.flush()
+    uvicorn.run(
+        create_app(settings), host=settings.host, port=settings.port, log_level="info", ws_ping_interval=5.0,
+        ws_max_size=WS_MAX_MESSAGE_BYTES, ssl_certfile=listener.certfile, ssl_keyfile=listener.keyfile,
+    )
     return 0
+
+
+def _listener_or_exit(args: argparse.Namespace, settings: Settings) -> Listener | None:
+    try:
+        return listener_for(args, settings)
+    except ValueError as exc:
+        print(f"exostride {args.command}: {exc}", file=sys.stderr)
+        return None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     settings = settings_from(args)
+    if (listener := _listener_or_exit(args, settings)) is None:
+        return 2
     prepare(settings)
-    return _serve(settings)
+    return _serve(settings, listener)
 
 
 def ensure_demo(settings: Settings) -> str | None:
@@ -88,9 +152,11 @@ def ensure_demo(settings: Settings) -> str | None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     settings = settings_from(args)
+    if (listener := _listener_or_exit(args, settings)) is None:
+        return 2
     prepare(settings)
     password = ensure_demo(settings)
-    url = f"http://{settings.host}:{settings.port}/"
+    url = f"{'https' if settings.https else 'http'}://{settings.host}:{settings.port}/"
     print(f"ExoStride demo: {url}")
     print(f"  data: {settings.data_dir}  database: {settings.db_url}")
     if password is not None:
@@ -99,7 +165,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"  operator account: {DEMO_OPERATOR} (created earlier; its password was printed then)")
     print(f"  participant {DEMO_PARTICIPANT}: simulated post-stroke walker, simulated exo on a virtual CAN bus")
     sys.stdout.flush()
-    return _serve(settings)
+    return _serve(settings, listener)
 
 
 def _read_password(args: argparse.Namespace) -> str:

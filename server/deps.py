@@ -7,8 +7,10 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Path, Request, status
 from sqlalchemy.orm import Session as OrmSession
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import HTTPConnection
 
 from server.auth import COOKIE_NAME, Role, token_digest, user_for_token
 from server.db.engine import Database
@@ -35,13 +37,21 @@ def get_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Orm
         yield db
 
 
-def request_token(request: Request) -> str | None:
+# Every path id (participants, sessions, …): a positive 32-bit integer, the range of an INTEGER
+# primary key on PostgreSQL; anything larger is a 422, never an overflow in the database driver.
+ROW_ID_MAX = 2**31 - 1
+RowId = Annotated[int, Path(ge=1, le=ROW_ID_MAX, description="database id (1 … 2^31-1)")]
+
+
+def bearer_token(connection: HTTPConnection) -> str | None:
+    """The token of an ``Authorization: Bearer …`` header, if any."""
+    scheme, _, value = connection.headers.get("authorization", "").partition(" ")
+    return value.strip() if scheme.lower() == "bearer" and value.strip() else None
+
+
+def request_token(request: HTTPConnection) -> str | None:
     """The bearer token from ``Authorization: Bearer …`` or, for browsers, the session cookie."""
-    header = request.headers.get("authorization", "")
-    scheme, _, value = header.partition(" ")
-    if scheme.lower() == "bearer" and value.strip():
-        return value.strip()
-    return request.cookies.get(COOKIE_NAME) or None
+    return bearer_token(request) or request.cookies.get(COOKIE_NAME) or None
 
 
 # Tokens that signed a request in recently (SHA-256 -> user, monotonic time), for the e-stop only.
@@ -53,6 +63,39 @@ _recent_sign_ins: OrderedDict[str, tuple[User, float]] = OrderedDict()
 def forget_sign_in(token: str) -> None:
     """Drop a token from the e-stop's recent sign-ins (at logout)."""
     _recent_sign_ins.pop(token_digest(token), None)
+
+
+def _remember_sign_in(token: str, user: User) -> None:
+    digest = token_digest(token)
+    _recent_sign_ins[digest] = (user, time.monotonic())
+    _recent_sign_ins.move_to_end(digest)
+    while len(_recent_sign_ins) > ESTOP_SIGN_IN_ENTRIES:
+        _recent_sign_ins.popitem(last=False)
+
+
+def recent_sign_in(token: str) -> User | None:
+    """The user of a token that signed a request within ``ESTOP_SIGN_IN_TTL_S`` (no database)."""
+    recent = _recent_sign_ins.get(token_digest(token))
+    if recent is not None and time.monotonic() - recent[1] < ESTOP_SIGN_IN_TTL_S:
+        return recent[0]
+    return None
+
+
+def _lookup_token(database: Database, token: str) -> User | None:
+    with database.session() as db:
+        return user_for_token(db, token)
+
+
+async def token_is_known(database: Database, token: str) -> bool:
+    """Cheap pre-check at the edge: a recent sign-in, else one lookup in a worker thread.
+
+    The route's own dependency still checks the database (expiry, revocation) afterwards."""
+    if recent_sign_in(token) is not None:
+        return True
+    user = await run_in_threadpool(_lookup_token, database, token)
+    if user is not None:
+        _remember_sign_in(token, user)
+    return user is not None
 
 
 async def current_user(request: Request, database: Annotated[Database, Depends(get_database)]) -> User:
@@ -68,11 +111,7 @@ async def current_user(request: Request, database: Annotated[Database, Depends(g
             "not signed in or session expired",
             headers={"WWW-Authenticate": "Bearer"},
         )
-    digest = token_digest(token)
-    _recent_sign_ins[digest] = (user, time.monotonic())
-    _recent_sign_ins.move_to_end(digest)
-    while len(_recent_sign_ins) > ESTOP_SIGN_IN_ENTRIES:
-        _recent_sign_ins.popitem(last=False)
+    _remember_sign_in(token, user)
     return user
 
 
@@ -81,9 +120,9 @@ async def estop_user(request: Request, database: Annotated[Database, Depends(get
     signed a request within ``ESTOP_SIGN_IN_TTL_S``. Only the e-stop uses it: an e-stop only takes
     torque away, so a token revoked on another server meanwhile can still stop, never actuate."""
     token = request_token(request)
-    recent = _recent_sign_ins.get(token_digest(token)) if token else None
-    if recent is not None and time.monotonic() - recent[1] < ESTOP_SIGN_IN_TTL_S:
-        return recent[0]
+    recent = recent_sign_in(token) if token else None
+    if recent is not None:
+        return recent
     return await current_user(request, database)
 
 

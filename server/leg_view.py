@@ -243,6 +243,19 @@ LEG_VIEW = LegView()
 router = APIRouter(tags=["leg view"])
 
 _HOP_HEADERS = {"content-type", "content-encoding", "cache-control", "last-modified", "etag"}
+# Goes first into the viser page's <head>: caps its render loop and pauses it while the dashboard
+# says so (the page shares the dashboard's main thread; see webui/js/leg_view_throttle.js).
+THROTTLE_SCRIPT = b'<script src="/js/leg_view_throttle.js"></script>'
+_PAGE_PATHS = {"", "index.html"}
+
+
+def inject_throttle(html: bytes) -> bytes:
+    """The viser page with :data:`THROTTLE_SCRIPT` as the first element of its <head>."""
+    head = html.lower().find(b"<head")
+    end = html.find(b">", head) if head >= 0 else -1
+    if end < 0:
+        raise ValueError("the 3D view's page has no <head>: cannot cap its frame rate")
+    return html[: end + 1] + THROTTLE_SCRIPT + html[end + 1 :]
 
 
 @router.get("/api/leg-view")
@@ -261,7 +274,9 @@ def _upstream_port() -> int:
 async def viser_page(path: str, request: Request, user: CurrentUser) -> Response:
     """The viser client page (and any asset), fetched from the loopback viser server."""
     port = _upstream_port()
-    headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
+    page = path in _PAGE_PATHS
+    # The page itself comes uncompressed, to be edited; assets pass through as viser encoded them.
+    headers = {"accept-encoding": "identity" if page else request.headers.get("accept-encoding", "identity")}
     try:
         async with httpx.AsyncClient(timeout=10.0) as client, client.stream(
             "GET", f"http://127.0.0.1:{port}/{path}", headers=headers
@@ -271,6 +286,12 @@ async def viser_page(path: str, request: Request, user: CurrentUser) -> Response
     except httpx.HTTPError as exc:
         raise HTTPException(status.HTTP_502_BAD_GATEWAY, f"3D view unreachable: {exc}") from exc
     kept = {k: v for k, v in upstream.headers.items() if k.lower() in _HOP_HEADERS}
+    if page and upstream.status_code == 200:
+        try:
+            body = inject_throttle(body)
+        except ValueError as exc:
+            raise HTTPException(status.HTTP_502_BAD_GATEWAY, str(exc)) from exc
+        kept = {k: v for k, v in kept.items() if k.lower() not in ("etag", "content-encoding")}
     return Response(body, status_code=upstream.status_code, headers=kept)
 
 

@@ -28,6 +28,8 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 TELEMETRY_QUEUE_FRAMES = 50  # 2 s at 25 Hz
 SLOW_CLIENT_S = 5.0
 SEND_TIMEOUT_S = 5.0
+# A client that reads nothing cannot take the close frame either: give up on it after this.
+CLOSE_TIMEOUT_S = 1.0
 CLOSE_TOO_SLOW = 4008
 
 
@@ -98,8 +100,9 @@ class LiveClient:
                 self.wakeup.clear()
                 while (self.control or self.telemetry) and not self.closed:
                     if self.too_slow:
-                        await ws.close(code=CLOSE_TOO_SLOW, reason="client too slow")
                         self.closed = True
+                        with contextlib.suppress(Exception):
+                            await asyncio.wait_for(ws.close(code=CLOSE_TOO_SLOW, reason="client too slow"), CLOSE_TIMEOUT_S)
                         return
                     text = self.control.popleft() if self.control else self.telemetry.popleft()
                     await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
@@ -109,7 +112,7 @@ class LiveClient:
         except (TimeoutError, WebSocketDisconnect, RuntimeError, OSError):
             self.closed = True
             with contextlib.suppress(Exception):
-                await ws.close(code=CLOSE_TOO_SLOW, reason="send timed out")
+                await asyncio.wait_for(ws.close(code=CLOSE_TOO_SLOW, reason="send timed out"), CLOSE_TIMEOUT_S)
 
 
 class LiveHub:

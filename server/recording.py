@@ -3,7 +3,7 @@
 Samples accumulate in memory and are committed as one ``signal_chunks`` row (a zlib-compressed
 float32 block) every ``FLUSH_INTERVAL_S`` of signal time, together with the strides and faults that
 arrived meanwhile. With SQLite in WAL mode a committed chunk survives a crash of the server, so a
-SIGKILL loses at most the uncommitted half second (SPEC §7: ≤ 1 s).
+SIGKILL loses at most the uncommitted half second (≤ 1 s).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from server.db.engine import Database
 from server.db.models import Event, SignalChunk, Stride
 
 FLUSH_INTERVAL_S = 0.5
+FLUSH_SAMPLES = round(FLUSH_INTERVAL_S / channels.SAMPLE_PERIOD_S)
 
 STATE_CODES: dict[str, int] = {"disarmed": 0, "armed": 1, "faulted": 2, "stopped": 3}
 
@@ -114,6 +115,7 @@ class SessionRecorder:
         self.samples_buffered = 0
         self.last_seq: int | None = None
         self.batches_missing = 0
+        self._last_time_s = 0.0
 
     def add(self, batch: Any) -> None:
         if self.last_seq is not None and batch.seq > self.last_seq + 1:
@@ -129,9 +131,11 @@ class SessionRecorder:
         self._faults.extend(batch.faults)
 
     def due(self) -> bool:
+        """Half a second of ticks buffered (counted, not read off the time column, which is NaN on
+        ticks without a sensor sample), or strides/faults waiting."""
         if not self._blocks:
             return bool(self._strides or self._faults)
-        return float(self._blocks[-1][-1, 0] - self._blocks[0][0, 0]) >= FLUSH_INTERVAL_S
+        return self.samples_buffered >= FLUSH_SAMPLES
 
     def take(self) -> tuple[np.ndarray | None, int, list[Any], list[Any]]:
         """Hand the buffer to a flush (event-loop side, so adding never races with writing)."""
@@ -146,13 +150,14 @@ class SessionRecorder:
         """Commit one chunk with its strides and faults in a single transaction."""
         with self.database.session() as db:
             if block is not None and len(block):
+                t_start_s, t_end_s = self._time_bounds(block)
                 db.add(
                     SignalChunk(
                         session_id=self.session_id,
                         bout_id=self.bout_id,
                         first_seq=first_seq,
-                        t_start_s=float(block[0, 0]),
-                        t_end_s=float(block[-1, 0]),
+                        t_start_s=t_start_s,
+                        t_end_s=t_end_s,
                         n_samples=len(block),
                         columns=",".join(SIGNAL_COLUMNS),
                         data=pack_block(block),
@@ -162,6 +167,17 @@ class SessionRecorder:
             db.add_all(fault_event(self.session_id, f) for f in faults)
         if block is not None:
             self.samples_recorded += len(block)
+
+    def _time_bounds(self, block: np.ndarray) -> tuple[float, float]:
+        """First and last sensor time of a block; ticks without a sample (NaN time: a failed read,
+        the tick where a replay ran out) are skipped, and a block of only such ticks takes the
+        previous chunk's end, so the NOT NULL bounds never get a NaN (SQLite stores NaN as NULL)."""
+        times = block[:, 0]
+        finite = times[np.isfinite(times)]
+        if len(finite):
+            self._last_time_s = float(finite[-1])
+            return float(finite[0]), float(finite[-1])
+        return self._last_time_s, self._last_time_s
 
 
 @dataclass(frozen=True)

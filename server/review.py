@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import io
 import math
 import tempfile
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from scipy import signal
@@ -18,7 +17,13 @@ from sqlalchemy.orm import Session as OrmSession
 
 from estimator import channels
 from server.db.models import GroundTruth, Session, Stride
-from server.recording import SIGNAL_COLUMNS, Recording, iter_chunks, load_recording, recorded_samples
+from server.recording import (
+    SIGNAL_COLUMNS,
+    Recording,
+    iter_chunks,
+    load_recording,
+    recorded_samples,
+)
 
 NORMATIVE_QUANTITY = "ankle_plantarflexor_moment"
 DEFAULT_SPEED_MPS = 0.65  # post-stroke comfortable speed when a session does not say
@@ -83,27 +88,61 @@ def _unpack(data: bytes) -> np.ndarray:
     return np.frombuffer(zlib.decompress(data), dtype="<f4").astype(np.float64)
 
 
-def ground_truth_of(db: OrmSession, session_id: int, rec: Recording) -> tuple[np.ndarray, np.ndarray, str]:
-    """Ground-truth moment and stance on the recorded time base: the latest upload, else what was recorded."""
+def _pack(values: np.ndarray) -> bytes:
+    return zlib.compress(np.asarray(values).astype("<f4").tobytes(), 1)
+
+
+@dataclass(frozen=True)
+class UploadedTruth:
+    """The latest upload on the recorded time base (NaN outside the lab file's overlap)."""
+
+    moment_nm_per_kg: np.ndarray
+    stance: np.ndarray
+    gt_valid: np.ndarray | None  # 1/0 per sample where the lab file had a gt_valid column, else None
+    source: str
+
+
+def latest_upload(db: OrmSession, session_id: int, n_samples: int) -> UploadedTruth | None:
+    """The newest ground-truth upload of a session, if it matches the recording's length."""
     upload = db.scalar(
         select(GroundTruth).where(GroundTruth.session_id == session_id).order_by(GroundTruth.id.desc()).limit(1)
     )
+    if upload is None:
+        return None
+    moment = _unpack(upload.moment_nm_per_kg)
+    if len(moment) != n_samples:
+        return None
+    valid = None if upload.gt_valid is None else _unpack(upload.gt_valid)
+    return UploadedTruth(moment, _unpack(upload.stance), valid, f"uploaded:{upload.filename}")
+
+
+def ground_truth_of(db: OrmSession, session_id: int, rec: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Ground-truth moment, stance and validity (bool) on the recorded time base: the latest
+    upload, else what was recorded. Samples without a finite ground truth are not valid."""
+    upload = latest_upload(db, session_id, rec.n_samples)
     if upload is not None:
-        moment, stance = _unpack(upload.moment_nm_per_kg), _unpack(upload.stance)
-        if len(moment) == rec.n_samples:
-            return moment, stance, f"uploaded:{upload.filename}"
-    return rec["ground_truth_nm_per_kg"], rec["stance"], "recorded"
+        moment, stance, source = upload.moment_nm_per_kg, upload.stance, upload.source
+        flags = np.ones(rec.n_samples, dtype=bool) if upload.gt_valid is None else upload.gt_valid == 1.0
+    else:
+        moment, stance, source = rec["ground_truth_nm_per_kg"], rec["stance"], "recorded"
+        flags = np.ones(rec.n_samples, dtype=bool)
+    return moment, stance, flags & np.isfinite(moment) & np.isfinite(stance), source
 
 
 def session_report(db: OrmSession, session: Session) -> dict[str, Any]:
-    """SPEC §8 on the recorded data, with the normative band at the session's speed."""
+    """The peak-error report on the recorded data, with the normative band at the session's speed.
+
+    The recorded filtered estimate (what the loop turned into torque) is the ``delivered`` signal;
+    samples an uploaded lab file flags ``gt_valid`` = 0 leave the metrics and their strides.
+    """
     from estimator.report import peak_error_report
 
     rec = load_recording(db, session.id)
     if rec.n_samples == 0:
         raise ReviewError(f"session {session.id} has no recorded data yet")
-    gt, stance, gt_source = ground_truth_of(db, session.id, rec)
-    ok = np.isfinite(gt) & np.isfinite(stance) & np.isfinite(rec["estimate_nm_per_kg"])
+    gt, stance, valid, gt_source = ground_truth_of(db, session.id, rec)
+    estimate, delivered = rec["estimate_nm_per_kg"], rec["filtered_nm_per_kg"]
+    ok = np.isfinite(gt) & np.isfinite(stance) & np.isfinite(estimate)
     if ok.sum() < 2 * channels.SAMPLE_RATE_HZ:
         raise ReviewError(
             f"session {session.id} has no ground truth for its recording; upload a lab trial with "
@@ -112,8 +151,8 @@ def session_report(db: OrmSession, session: Session) -> dict[str, Any]:
     first, last = np.flatnonzero(ok)[[0, -1]]
     span = slice(first, last + 1)
     report = peak_error_report(
-        rec[channels.TIME][span], np.nan_to_num(gt[span]), np.nan_to_num(rec["estimate_nm_per_kg"][span]),
-        np.nan_to_num(stance[span]),
+        rec[channels.TIME][span], np.nan_to_num(gt[span]), np.nan_to_num(estimate[span]), np.nan_to_num(stance[span]),
+        valid=valid[span], delivered=np.nan_to_num(delivered[span]),
     )
     report["session_id"] = session.id
     report["ground_truth"] = gt_source
@@ -144,6 +183,12 @@ class ExportPlan:
     stance: np.ndarray | None
     rows: slice  # recorded rows to export
     ground_truth: str
+    gt_valid: np.ndarray | None = None  # the upload's gt_valid flags, when its file had them
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The export's columns: ``gt_valid`` is added where the validity is known."""
+        return EXPORT_COLUMNS if self.gt_valid is None else (*EXPORT_COLUMNS, channels.GT_VALID)
 
 
 def export_plan(db: OrmSession, session: Session, include_unknown: bool = False) -> ExportPlan:
@@ -153,14 +198,12 @@ def export_plan(db: OrmSession, session: Session, include_unknown: bool = False)
     if n == 0:
         raise ReviewError(f"session {session.id} has no recorded data yet")
     speed = session_speed_mps(session) if "speed_mps" in session.source_options else math.nan
-    upload = db.scalar(
-        select(GroundTruth).where(GroundTruth.session_id == session.id).order_by(GroundTruth.id.desc()).limit(1)
-    )
-    if upload is not None and len(moment := _unpack(upload.moment_nm_per_kg)) == n:
-        stance = _unpack(upload.stance)
+    upload = latest_upload(db, session.id, n)
+    if upload is not None:
+        moment, stance = upload.moment_nm_per_kg, upload.stance
         known = np.flatnonzero(np.isfinite(moment) & np.isfinite(stance))
         rows = slice(int(known[0]), int(known[-1]) + 1) if len(known) and not include_unknown else slice(0, n)
-        return ExportPlan(speed, moment, stance, rows, f"uploaded:{upload.filename}")
+        return ExportPlan(speed, moment, stance, rows, upload.source, upload.gt_valid)
     if session.source in GROUND_TRUTH_SOURCES or include_unknown:
         return ExportPlan(speed, None, None, slice(0, n), "recorded" if session.source in GROUND_TRUTH_SOURCES else "unknown")
     raise ReviewError(
@@ -171,17 +214,18 @@ def export_plan(db: OrmSession, session: Session, include_unknown: bool = False)
 
 
 def export_block(block: np.ndarray, first_row: int, plan: ExportPlan) -> np.ndarray:
-    """Recorded rows (SIGNAL_COLUMNS, float64) starting at recorded row ``first_row`` as EXPORT_COLUMNS.
+    """Recorded rows (SIGNAL_COLUMNS, float64) starting at recorded row ``first_row`` as ``plan.columns``.
 
     Rows without a sensor sample (NaN time) are left out; a missing speed takes the session's, a
     missing measured exo torque (before the MCU's first status) is 0 Nm.
     """
     index = {name: j for j, name in enumerate(SIGNAL_COLUMNS)}
-    out = np.empty((len(block), len(EXPORT_COLUMNS)))
-    for j, name in enumerate(EXPORT_COLUMNS):
+    columns = plan.columns
+    out = np.empty((len(block), len(columns)))
+    for j, name in enumerate(columns):
         if name in _RECORDED_AS:
             out[:, j] = block[:, index[_RECORDED_AS[name]]]
-    col = {name: j for j, name in enumerate(EXPORT_COLUMNS)}
+    col = {name: j for j, name in enumerate(columns)}
     rows = np.arange(first_row, first_row + len(block))
     if plan.moment_nm_per_kg is None:
         out[:, col[channels.MOMENT]] = block[:, index["ground_truth_nm_per_kg"]]
@@ -189,6 +233,8 @@ def export_block(block: np.ndarray, first_row: int, plan: ExportPlan) -> np.ndar
     else:
         out[:, col[channels.MOMENT]] = plan.moment_nm_per_kg[rows]
         out[:, col[channels.STANCE]] = plan.stance[rows]
+    if plan.gt_valid is not None:
+        out[:, col[channels.GT_VALID]] = plan.gt_valid[rows]
     speed = out[:, col[channels.SPEED]]
     speed[np.isnan(speed)] = plan.speed_mps
     assist = out[:, col[channels.ASSIST]]
@@ -198,17 +244,18 @@ def export_block(block: np.ndarray, first_row: int, plan: ExportPlan) -> np.ndar
 
 
 def iter_export_csv(db: OrmSession, session: Session, plan: ExportPlan) -> Iterator[str]:
-    """The recording as a trial file (SPEC §3 columns + ``estimate_nm_per_kg``, DATA's number
-    formatting), one chunk of text per recorded chunk; see docs/api.md for the choices made."""
+    """The recording as a trial file (the trial columns + ``estimate_nm_per_kg``, and ``gt_valid``
+    when an upload gave it; DATA's number formatting), one chunk of text per recorded chunk; see
+    docs/api.md for the choices made."""
     from estimator.trial import format_rows
 
-    yield ",".join(EXPORT_COLUMNS) + "\n"
+    yield ",".join(plan.columns) + "\n"
     first_row = 0
     for block in iter_chunks(db, session.id):
         rows = export_block(block.astype(np.float64), first_row, plan)
         first_row += len(block)
         if len(rows):
-            yield format_rows(rows, EXPORT_COLUMNS)
+            yield format_rows(rows, plan.columns)
 
 
 # ----- ground truth upload -------------------------------------------------------------------------
@@ -221,6 +268,7 @@ class Alignment:
     moment_nm_per_kg: np.ndarray  # on the recorded time base, NaN outside the overlap
     stance: np.ndarray
     overlap_samples: int
+    gt_valid: np.ndarray | None = None  # the lab file's gt_valid on the recorded time base, if it had one
 
     @property
     def lag_s(self) -> float:
@@ -234,8 +282,18 @@ def _zscore(x: np.ndarray) -> np.ndarray:
     return (x - x.mean()) / sd if sd > 0 else x * 0.0
 
 
-def align_ground_truth(recorded_gyro_dps: np.ndarray, lab_gyro_dps: np.ndarray, lab_moment: np.ndarray, lab_stance: np.ndarray) -> Alignment:
-    """Align a lab trial to the recording by cross-correlating the shank sagittal gyro (both 100 Hz)."""
+def align_ground_truth(
+    recorded_gyro_dps: np.ndarray,
+    lab_gyro_dps: np.ndarray,
+    lab_moment: np.ndarray,
+    lab_stance: np.ndarray,
+    lab_gt_valid: np.ndarray | None = None,
+) -> Alignment:
+    """Align a lab trial to the recording by cross-correlating the shank sagittal gyro (both 100 Hz).
+
+    The lab file's moment, stance and (if given) ``gt_valid`` are carried onto the recorded time base.
+    The gyro is an input, valid everywhere, so samples off the force plates still help the alignment.
+    """
     a, b = _zscore(recorded_gyro_dps), _zscore(lab_gyro_dps)
     n_rec, n_lab = len(a), len(b)
     xcorr = signal.correlate(b, a, mode="full", method="fft")
@@ -248,43 +306,98 @@ def align_ground_truth(recorded_gyro_dps: np.ndarray, lab_gyro_dps: np.ndarray, 
     if not np.isfinite(score[best]):
         raise ReviewError(f"recording and lab file overlap by less than {MIN_OVERLAP_S:g} s; cannot align")
     lag = int(lags[best])
-    moment = np.full(n_rec, np.nan)
-    stance = np.full(n_rec, np.nan)
     rec_idx = np.arange(n_rec)
     lab_idx = rec_idx + lag
     inside = (lab_idx >= 0) & (lab_idx < n_lab)
-    moment[inside] = lab_moment[lab_idx[inside]]
-    stance[inside] = lab_stance[lab_idx[inside]]
+
+    def on_recording(lab_values: np.ndarray) -> np.ndarray:
+        out = np.full(n_rec, np.nan)
+        out[inside] = np.asarray(lab_values, dtype=np.float64)[lab_idx[inside]]
+        return out
+
     corr = float(np.corrcoef(a[inside], b[lab_idx[inside]])[0, 1]) if inside.sum() > 2 else 0.0
-    return Alignment(lag, corr, moment, stance, int(inside.sum()))
+    valid = None if lab_gt_valid is None else on_recording(lab_gt_valid)
+    return Alignment(lag, corr, on_recording(lab_moment), on_recording(lab_stance), int(inside.sum()), valid)
 
 
-def read_lab_trial(content: bytes, filename: str) -> Any:
-    """Parse an uploaded trial file strictly with DATA's reader (``TrialFormatError`` names row/column)."""
-    from estimator.trial import read_trial
+class UploadTooLargeError(ReviewError):
+    """An upload, once decompressed, is larger than the server accepts (HTTP 413)."""
 
-    suffix = ".csv.gz" if filename.endswith(".gz") else ".csv"
+
+GZIP_MAGIC = b"\x1f\x8b"
+_INFLATE_STEP_BYTES = 1 << 20
+
+
+def write_upload(content: bytes, filename: str, max_bytes: int, out: BinaryIO) -> None:
+    """Write the upload's bytes to ``out``, gunzipped when they are gzip (by content, whatever the name says).
+
+    Decompression streams in 1 MiB steps straight to ``out`` and stops as soon as the output passes
+    ``max_bytes``, so a small "zip bomb" is refused without ever being inflated in full or held in
+    memory. A plain file is checked against the same limit.
+    """
+    if not content.startswith(GZIP_MAGIC):
+        if len(content) > max_bytes:
+            raise UploadTooLargeError(f"{filename}: {len(content)} bytes, more than the {max_bytes}-byte limit")
+        out.write(content)
+        return
+    written = 0
+    data = content
+    try:
+        while data:  # one pass per gzip member (concatenated members are valid gzip)
+            inflater = zlib.decompressobj(wbits=16 + zlib.MAX_WBITS)
+            chunk = inflater.decompress(data, _INFLATE_STEP_BYTES)
+            while True:
+                written += len(chunk)
+                if written > max_bytes:
+                    raise UploadTooLargeError(
+                        f"{filename}: decompresses to more than the {max_bytes}-byte limit for uploads"
+                    )
+                out.write(chunk)
+                if inflater.eof or not (inflater.unconsumed_tail or chunk):
+                    break
+                chunk = inflater.decompress(inflater.unconsumed_tail, _INFLATE_STEP_BYTES)
+            if not inflater.eof:
+                raise ReviewError(f"{filename}: the gzip stream is truncated")
+            data = inflater.unused_data.lstrip(b"\x00")
+    except zlib.error as exc:
+        raise ReviewError(f"{filename}: not a valid gzip file ({exc})") from exc
+
+
+def read_lab_trial(content: bytes, filename: str, max_bytes: int) -> Any:
+    """Parse an uploaded trial file strictly with DATA's reader (``TrialFormatError`` names row/column).
+
+    Gzip content is inflated first (at most ``max_bytes``, see :func:`write_upload`); errors name
+    ``filename``, not the temporary file the reader saw.
+    """
+    import csv
+
+    from estimator.trial import TrialFormatError, read_trial
+
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"upload{suffix}"
-        path.write_bytes(content)
+        path = Path(tmp) / "upload.csv"
+        with open(path, "wb") as fh:
+            write_upload(content, filename, max_bytes, fh)
         try:
             return read_trial(path)
-        except (UnicodeDecodeError, EOFError, OSError) as exc:
+        except TrialFormatError as exc:
+            raise ReviewError(str(exc).replace(str(path), filename)) from exc
+        except (csv.Error, UnicodeDecodeError, EOFError, OSError) as exc:
+            # csv.Error: e.g. a header field beyond the csv module's 128 KiB field limit.
             raise ReviewError(f"{filename}: not a readable CSV trial file ({exc})") from exc
 
 
-def add_ground_truth(db: OrmSession, session: Session, filename: str, content: bytes, username: str) -> Alignment:
-    from estimator.trial import TrialFormatError
-
+def add_ground_truth(
+    db: OrmSession, session: Session, filename: str, content: bytes, username: str, max_bytes: int
+) -> Alignment:
+    """Align an uploaded lab trial (CSV or gzip, at most ``max_bytes`` decompressed) and store it."""
     rec = load_recording(db, session.id)
     if rec.n_samples == 0:
         raise ReviewError(f"session {session.id} has no recorded data to align to")
-    try:
-        lab = read_lab_trial(content, filename)
-    except TrialFormatError as exc:
-        raise ReviewError(str(exc).replace("upload.csv.gz", filename).replace("upload.csv", filename)) from exc
+    lab = read_lab_trial(content, filename, max_bytes)
+    lab_valid = lab[channels.GT_VALID].to_numpy() if channels.GT_VALID in lab.columns else None
     alignment = align_ground_truth(
-        rec[ALIGN_CHANNEL], lab[ALIGN_CHANNEL].to_numpy(), lab[channels.MOMENT].to_numpy(), lab[channels.STANCE].to_numpy()
+        rec[ALIGN_CHANNEL], lab[ALIGN_CHANNEL].to_numpy(), lab[channels.MOMENT].to_numpy(),
+        lab[channels.STANCE].to_numpy(), lab_valid,
     )
     if alignment.correlation < MIN_ALIGN_CORRELATION:
         raise ReviewError(
@@ -298,8 +411,9 @@ def add_ground_truth(db: OrmSession, session: Session, filename: str, content: b
             lag_s=alignment.lag_s,
             correlation=alignment.correlation,
             uploaded_by=username,
-            moment_nm_per_kg=zlib.compress(alignment.moment_nm_per_kg.astype("<f4").tobytes(), 1),
-            stance=zlib.compress(alignment.stance.astype("<f4").tobytes(), 1),
+            moment_nm_per_kg=_pack(alignment.moment_nm_per_kg),
+            stance=_pack(alignment.stance),
+            gt_valid=None if alignment.gt_valid is None else _pack(alignment.gt_valid),
         )
     )
     db.flush()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import re
 from datetime import datetime
 from typing import Any, Literal
+from urllib.parse import parse_qs
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -14,7 +17,10 @@ PARTICIPANT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$"
 
 PareticSide = Literal["left", "right", "none"]
 SourceName = Literal["simulated", "replay", "hardware"]
-SessionStatus = Literal["created", "running", "stopped", "interrupted"]
+# created → running → stopped (operator), completed (a replayed trial ran out) or interrupted (the
+# loop process died, or the server shut down or restarted while it ran).
+SessionStatus = Literal["created", "running", "stopped", "completed", "interrupted"]
+ENDED_STATUSES: tuple[str, ...] = ("stopped", "completed", "interrupted")
 
 
 class Strict(BaseModel):
@@ -112,8 +118,79 @@ class GainRequest(Strict):
     gain_fraction: float = Field(ge=0.0, le=1.0, allow_inf_nan=False)
 
 
-class EStopRequest(Strict):
-    reason: str = Field(default="operator", min_length=1, max_length=200)
+class EStopRequest(BaseModel):
+    """The e-stop's optional body. Never validated strictly: see :func:`estop_reason`."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    reason: Any = None
+
+
+ESTOP_DEFAULT_REASON = "operator"
+ESTOP_REASON_MAX_CHARS = 200
+ESTOP_BODY_MAX_BYTES = 4096  # read at most this much of an e-stop body; the rest is ignored
+
+
+def _printable(text: str) -> str:
+    """Control characters (NUL among them, which PostgreSQL text refuses) become spaces."""
+    return "".join(c if c.isprintable() else " " for c in text).strip()
+
+
+_JSON_REASON_START = re.compile(r'"reason"\s*:\s*"((?:[^"\\]|\\.)*)')
+
+
+def _salvage_reason(text: str) -> str | None:
+    """The start of a JSON ``reason`` string in a body that was cut off (a huge reason)."""
+    match = _JSON_REASON_START.search(text)
+    if match is None:
+        return None
+    escaped = match.group(1)
+    for end in range(len(escaped), max(len(escaped) - 6, -1), -1):  # drop a cut escape sequence
+        try:
+            return str(json.loads(f'"{escaped[:end]}"'))
+        except ValueError:
+            continue
+    return None
+
+
+def estop_reason(body: bytes, content_type: str, truncated: bool = False) -> str:
+    """The reason to record for an e-stop, from whatever body came with it; never raises.
+
+    JSON ``{"reason": "..."}``, a form field ``reason`` or a ``text/plain`` body give the reason as
+    written (control characters blanked, cut to ``ESTOP_REASON_MAX_CHARS``); no body gives
+    ``"operator"``; anything unusable gives ``"operator"`` plus a note saying what was wrong, so the
+    audit trail shows it. The e-stop itself never depends on this."""
+    media = content_type.split(";", 1)[0].strip().lower()
+    text = body.decode("utf-8", errors="replace")
+    given: object = None
+    problem = ""
+    if not body.strip():
+        return ESTOP_DEFAULT_REASON
+    if media == "application/x-www-form-urlencoded":
+        values = parse_qs(text, keep_blank_values=True).get("reason")
+        given = values[0] if values else None
+        problem = "" if values else "form without a reason field"
+    elif media == "text/plain":
+        given = text
+    else:
+        try:
+            given = EStopRequest.model_validate_json(body).reason
+            problem = "" if given is not None else "JSON body without a reason"
+        except ValueError:
+            given = _salvage_reason(text) if truncated else None
+            problem = "" if given is not None else "body is not a JSON object"
+    if not problem and not isinstance(given, str):
+        problem = f"reason is not a string ({type(given).__name__})"
+    elif not problem and not _printable(str(given)):
+        problem = "reason is empty"
+    if problem:
+        if truncated:
+            problem += f"; body cut at {ESTOP_BODY_MAX_BYTES} bytes"
+        return f"{ESTOP_DEFAULT_REASON} (invalid reason: {problem})"
+    reason = _printable(str(given))
+    if truncated or len(reason) > ESTOP_REASON_MAX_CHARS:
+        reason = reason[: ESTOP_REASON_MAX_CHARS - 14].rstrip() + " … (truncated)"
+    return reason
 
 
 class AckOut(BaseModel):

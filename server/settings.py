@@ -40,15 +40,44 @@ class Settings(BaseSettings):
     # The loop zeroes torque and exits when the server's heartbeat is older than this.
     loop_heartbeat_timeout_s: float = Field(0.5, gt=0.0, le=5.0)
     token_lifetime_s: float = Field(12 * 3600.0, gt=0.0)
-    # Serve the cookie with the Secure flag (behind TLS).
+    # Serve the cookie with the Secure flag (behind a TLS-terminating proxy).
     cookie_secure: bool = False
+    # Served over HTTPS by `serve --tls`: Secure cookies and Strict-Transport-Security.
+    https: bool = False
+    # Request bodies are capped before they are read (413); uploads get the larger cap.
+    max_body_bytes: int = Field(1024 * 1024, ge=1024)
+    max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024)
+    # An uploaded gzip file may inflate to at most this much; it is decompressed in steps and refused (413) beyond.
+    max_upload_decompressed_bytes: int = Field(128 * 1024 * 1024, ge=1024)
+    # Origins other than the server's own that may send state-changing requests (scheme://host[:port]).
+    allowed_origins: list[str] = Field(default_factory=list)
+    # Login throttle per client address and per account: after this many failures in a row, each
+    # further failure doubles a lockout starting at `login_backoff_base_s`, up to `login_backoff_max_s`.
+    login_free_failures: int = Field(5, ge=1, le=100)
+    login_backoff_base_s: float = Field(1.0, gt=0.0, le=60.0)
+    login_backoff_max_s: float = Field(60.0, gt=0.0, le=3600.0)
     limits: Limits = Field(default_factory=Limits)
+
+    @model_validator(mode="after")
+    def _check_edge(self) -> "Settings":
+        if self.login_backoff_max_s < self.login_backoff_base_s:
+            raise ValueError("login_backoff_max_s must be >= login_backoff_base_s")
+        for origin in self.allowed_origins:
+            scheme, sep, rest = origin.partition("://")
+            if scheme not in ("http", "https") or not sep or not rest or "/" in rest:
+                raise ValueError(f"allowed_origins entry {origin!r} must look like https://host[:port]")
+        return self
 
     @model_validator(mode="after")
     def _default_db_url(self) -> "Settings":
         if not self.db_url:
             self.db_url = f"sqlite:///{self.data_dir / 'exostride.db'}"
         return self
+
+    @property
+    def secure_cookies(self) -> bool:
+        """Whether the session cookie carries the Secure flag (HTTPS here or in front of us)."""
+        return self.cookie_secure or self.https
 
     @property
     def models_dir(self) -> Path:

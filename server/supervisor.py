@@ -1,9 +1,18 @@
 """Session supervision: one loop process per live session, driven through RT's typed channel.
 
-For each running session an asyncio task pumps telemetry out of the loop process (``poll`` runs in
-a worker thread, so the event loop never blocks), sends the server heartbeat the loop needs (≥ 10 Hz;
-past its timeout the loop faults ``server_lost`` and zeroes torque), records every sample, fans frames
-out to WebSocket viewers and watches the controlling dashboard's heartbeat.
+For each running session:
+
+* a heartbeat thread (:class:`server.heartbeat.LoopHeartbeat`) stamps the server heartbeat the loop
+  needs (≥ 10 Hz; past its timeout the loop faults ``server_lost`` and zeroes torque) and runs the
+  controller watchdog, so neither depends on the event loop being responsive;
+* an asyncio task pumps telemetry out of the loop process (``poll`` runs in a worker thread, so the
+  event loop never blocks), records every sample and fans frames out to WebSocket viewers.
+
+A session ends honestly in every case (see docs/api.md, "Session statuses"): an operator's stop
+(``stopped``), a replayed trial that ran out (``completed``), a loop process that died or a server
+shutdown (``interrupted``). Every end goes through :meth:`Supervisor.stop`: stop the loop, record to
+the last sample, close the bout, write the end event, reap the process. Lifecycle database writes
+run on one worker thread, in order, never on the event loop.
 """
 
 from __future__ import annotations
@@ -13,14 +22,16 @@ import logging
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from sqlalchemy import select, update
+from sqlalchemy.orm import Session as OrmSession
 
 from server.db.engine import Database
 from server.db.models import Bout, Session, User
+from server.heartbeat import LoopHeartbeat
 from server.live import LiveHub, json_floats
 from server.recording import SessionRecorder, audit
 from server.settings import Settings
@@ -30,14 +41,16 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-HEARTBEAT_PERIOD_S = 0.05  # 20 Hz, twice the minimum the loop requires
+T = TypeVar("T")
+
 POLL_TIMEOUT_S = 0.02
 COMMAND_TIMEOUT_S = 2.0
 ESTOP_TIMEOUT_S = 0.2
 ACK_POLL_S = 0.001  # how often the event loop looks for a command's Ack (a non-blocking pipe poll)
+ARMED = "armed"
 
 
-async def send_command(process: "LoopProcess", cmd: Any, timeout_s: float) -> "Ack":
+async def send_command(process: LoopProcess, cmd: Any, timeout_s: float) -> Ack:
     """Write ``cmd`` to the loop's pipe at once, from the event loop (no thread hop, no queue behind
     other commands), then await its Ack without blocking the event loop."""
     cmd_id = process.submit(cmd)
@@ -56,12 +69,23 @@ class SessionError(Exception):
     """A request the session cannot honour in its current state (mapped to HTTP 409)."""
 
 
+@dataclass(frozen=True)
+class EndEvent:
+    """The event that records how a session ended (written with the final status)."""
+
+    kind: str  # "audit" (an operator's stop), "lifecycle" or "fault"
+    action: str
+    message: str
+    username: str | None = None
+
+
 @dataclass
 class LiveSession:
-    """A running session: its loop process, recorder, viewers and dashboard watchdog."""
+    """A running session: its loop process, heartbeat thread, recorder and viewers."""
 
     session_id: int
-    process: "LoopProcess"
+    process: LoopProcess
+    heartbeat: LoopHeartbeat
     recorder: SessionRecorder
     hub: LiveHub
     bout_id: int
@@ -70,9 +94,15 @@ class LiveSession:
     state: str = "disarmed"
     gain_target: float = 0.0
     gain_applied: float = 0.0
+    # Controller watchdog (monotonic times): the controller's last dashboard heartbeat, when the
+    # loop last became armed, and whether the watchdog already fired for that arming.
     controller_heartbeat_at: float | None = None
+    armed_at: float | None = None
+    watchdog_fired: bool = False
     task: asyncio.Task[None] | None = None
     stopping: bool = False
+    stop_task: asyncio.Task[str] | None = None
+    background: set[asyncio.Task[Any]] = field(default_factory=set)
 
 
 def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
@@ -103,7 +133,10 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
             "estop_latency_ms_p99": json_floats([health.estop_latency_ms_p99], 3)[0],
             "dropped_batches": int(batch.dropped_batches),
         },
-        "strides": [stride_dict(s.start_s, s.duration_s, s.gt, s.estimate) for s in batch.strides],
+        "strides": [
+            {**stride_dict(s.start_s, s.duration_s, s.gt, s.estimate), "delivered": s.delivered.to_dict() if s.delivered else None}
+            for s in batch.strides
+        ],
         "faults": [
             {"time_s": float(f.time_s), "wall_time_utc": str(f.wall_time_utc), "code": f.code, "message": f.message}
             for f in batch.faults
@@ -123,6 +156,7 @@ class Supervisor:
         self.live: dict[int, LiveSession] = {}
         self.hubs: dict[int, LiveHub] = {}
         self._locks: dict[int, asyncio.Lock] = {}
+        self._db_thread: ThreadPoolExecutor | None = None
         # Called with (session_id, Telemetry) for every batch, after recording and fan-out; e.g. the
         # 3D leg view's ``LEG_VIEW.show_telemetry``. Observers must return at once (no I/O).
         self.observers: list[Callable[[int, Any], None]] = []
@@ -140,6 +174,22 @@ class Supervisor:
     def lock(self, session_id: int) -> asyncio.Lock:
         return self._locks.setdefault(session_id, asyncio.Lock())
 
+    @property
+    def db_thread(self) -> ThreadPoolExecutor:
+        """One worker thread for lifecycle writes: off the event loop, and in the order submitted."""
+        if self._db_thread is None:
+            self._db_thread = ThreadPoolExecutor(1, thread_name_prefix="lifecycle-db")
+        return self._db_thread
+
+    async def run_db(self, work: Callable[[OrmSession], T]) -> T:
+        """Run ``work(db)`` in one unit of work on the lifecycle thread and await its result."""
+
+        def job() -> T:
+            with self.database.session() as db:
+                return work(db)
+
+        return await asyncio.get_running_loop().run_in_executor(self.db_thread, job)
+
     def mark_interrupted(self) -> int:
         """At start-up: sessions left running by a dead server become ``interrupted``; data is kept."""
         now = datetime.now(UTC)
@@ -147,7 +197,8 @@ class Supervisor:
             ids = list(db.scalars(select(Session.id).where(Session.status == "running")))
             if ids:
                 db.execute(
-                    update(Session).where(Session.id.in_(ids)).values(status="interrupted", stopped_at=now, controller_id=None)
+                    update(Session).where(Session.id.in_(ids)).values(
+                        status="interrupted", state="faulted", stopped_at=now, controller_id=None)
                 )
                 db.execute(
                     update(Bout).where(Bout.session_id.in_(ids), Bout.ended_at.is_(None)).values(ended_at=now, end_reason="server_lost")
@@ -158,7 +209,7 @@ class Supervisor:
 
     # ----- lifecycle ---------------------------------------------------------------------------
 
-    async def start(self, session: Session, user: User) -> "Ack":
+    async def start(self, session: Session, user: User) -> Ack:
         from hardware.runtime import LoopConfig, LoopProcess, Start
 
         if session.id in self.live or session.status != "created":
@@ -185,21 +236,28 @@ class Supervisor:
             process = await loop.run_in_executor(None, LoopProcess.spawn, config)
         except (ValueError, RuntimeError) as exc:
             raise SessionError(f"the loop cannot start: {exc}") from exc
+        heartbeat = LoopHeartbeat(process, loop, name=f"heartbeat-{session.id}")
+        heartbeat.start()
         ack = await send_command(process, Start(), COMMAND_TIMEOUT_S)
         if not ack.ok:
             await loop.run_in_executor(None, process.close)
+            heartbeat.stop()
             raise SessionError(f"loop refused to start: {ack.message}")
-        now = datetime.now(UTC)
-        with self.database.session() as db:
+
+        def record_start(db: OrmSession) -> int:
+            now = datetime.now(UTC)
             bout = Bout(session_id=session.id, started_at=now)
             db.add(bout)
             db.flush()
             db.execute(update(Session).where(Session.id == session.id).values(status="running", state=ack.state, started_at=now))
             audit(db, session.id, "start", user.username, "created", "running", ack.message)
-            bout_id = bout.id
+            return bout.id
+
+        bout_id = await self.run_db(record_start)
         live = LiveSession(
             session_id=session.id,
             process=process,
+            heartbeat=heartbeat,
             recorder=SessionRecorder(self.database, session.id, bout_id),
             hub=self.hub(session.id),
             bout_id=bout_id,
@@ -209,22 +267,27 @@ class Supervisor:
             gain_target=session.gain_fraction,
         )
         self.live[session.id] = live
+        heartbeat.watch = lambda now: self._watch_controller(live, now)
         live.task = asyncio.create_task(self._pump(live), name=f"pump-{session.id}")
         return ack
 
-    async def command(self, session_id: int, cmd: Any) -> "Ack":
+    async def command(self, session_id: int, cmd: Any) -> Ack:
         """Send a command to a live session's loop and return its acknowledgement."""
+        from hardware.runtime import Rearm
+
         live = self.live.get(session_id)
-        if live is None:
+        if live is None or live.stopping:
             raise SessionError(f"session {session_id} is not running")
+        if isinstance(cmd, Rearm):  # only a Rearm arms: the watchdog's clock starts with it
+            live.armed_at, live.watchdog_fired = time.monotonic(), False
         ack = await send_command(live.process, cmd, COMMAND_TIMEOUT_S)
         live.state = ack.state
         return ack
 
-    async def estop(self, session_id: int, cmd: Any) -> "Ack":
+    async def estop(self, session_id: int, cmd: Any) -> Ack:
         """Send an e-stop: it is on the loop's pipe before this first awaits (see :func:`send_command`);
         the loop serves it between ticks. A loop that does not answer within ``ESTOP_TIMEOUT_S``
-        stops getting heartbeats soon after and faults ``server_lost`` on its own."""
+        is dead or hung; the MCU's command timeout zeroes the actuator."""
         live = self.live.get(session_id)
         if live is None:
             raise SessionError(f"session {session_id} is not running")
@@ -232,28 +295,47 @@ class Supervisor:
         live.state = ack.state
         return ack
 
-    async def stop(self, session_id: int, reason: str, status: str = "stopped") -> None:
-        """Stop the loop, flush the recording and close the bout (idempotent)."""
+    async def stop(
+        self, session_id: int, reason: str, status: str = "stopped", event: EndEvent | None = None,
+        state: str | None = None,
+    ) -> str | None:
+        """End a live session (idempotent): stop the loop, record to the last sample, close the bout,
+        write ``event`` with the final ``status``, reap the process. A second call, or one racing
+        another end (a replay that ran out as the operator pressed stop), waits for the first and
+        returns the status the session really ended with; None if the session was not live."""
+        live = self.live.get(session_id)
+        if live is None:
+            return None
+        if live.stop_task is None:
+            live.stopping = True
+            live.stop_task = asyncio.create_task(self._stop(live, reason, status, event, state), name=f"stop-{session_id}")
+        return await asyncio.shield(live.stop_task)
+
+    async def _stop(self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: str | None) -> str:
         from hardware.runtime import Stop
 
-        live = self.live.get(session_id)
-        if live is None or live.stopping:
-            return
-        live.stopping = True
         loop = asyncio.get_running_loop()
+        stopped = False
+        # A loop that died before this stop (and before the pump noticed) still gets its cause recorded.
+        died = None if live.process.alive or (event is not None and event.action == "loop_exited") else live.process.exit_description()
         if live.process.alive:
             try:
-                await send_command(live.process, Stop(), COMMAND_TIMEOUT_S)
+                stopped = (await send_command(live.process, Stop(), COMMAND_TIMEOUT_S)).ok
             except Exception as exc:  # the loop may already be gone; closing it is what matters
-                log.warning("session %s: stop command failed: %s", session_id, exc)
+                log.warning("session %s: stop command failed: %s", live.session_id, exc)
         if live.task is not None:
-            await live.task
+            await asyncio.gather(live.task, return_exceptions=True)
         await self._drain(live)
         await loop.run_in_executor(None, live.process.close)
-        now = datetime.now(UTC)
-        with self.database.session() as db:
+        live.heartbeat.stop()
+        # The loop acknowledged Stop: torque zero, disarmed. Otherwise it died: report a fault.
+        final_state = state or ("stopped" if stopped else "faulted")
+
+        def record_end(db: OrmSession) -> None:
+            now = datetime.now(UTC)
             db.execute(
-                update(Session).where(Session.id == session_id).values(status=status, state=live.state, stopped_at=now, controller_id=None)
+                update(Session).where(Session.id == live.session_id).values(
+                    status=status, state=final_state, stopped_at=now, controller_id=None)
             )
             db.execute(
                 update(Bout).where(Bout.id == live.bout_id).values(
@@ -261,21 +343,35 @@ class Supervisor:
                 )
             )
             if live.recorder.batches_missing:
-                audit(db, session_id, "telemetry_gap", None,
+                audit(db, live.session_id, "telemetry_gap", None,
                       message=f"{live.recorder.batches_missing} telemetry batches never reached the server "
                               "(the loop dropped them while the server was behind)", kind="fault")
-        live.writer.shutdown(wait=True)
-        live.poller.shutdown(wait=True)
-        self.live.pop(session_id, None)
-        live.hub.set_controller(None)
-        live.hub.publish_control({"type": "status", "status": status, "reason": reason})
+            if died is not None:
+                audit(db, live.session_id, "loop_exited", None, message=f"loop process ended unexpectedly ({died})", kind="fault")
+            if event is not None:
+                audit(db, live.session_id, event.action, event.username, "running", status, event.message, kind=event.kind)
+
+        try:
+            await self.run_db(record_end)
+        finally:
+            live.state = final_state
+            live.writer.shutdown(wait=False)
+            live.poller.shutdown(wait=False)
+            self.live.pop(live.session_id, None)
+            live.hub.set_controller(None)
+            live.hub.publish_control({"type": "status", "status": status, "reason": reason})
+        return status
 
     async def shutdown(self) -> None:
         """Server shutting down: stop every loop; their sessions become ``interrupted``."""
         for session_id in list(self.live):
-            await self.stop(session_id, "server_shutdown", status="interrupted")
+            await self.stop(session_id, "server_shutdown", status="interrupted",
+                            event=EndEvent("lifecycle", "interrupted", "the server shut down while the session ran"))
+        if self._db_thread is not None:
+            self._db_thread.shutdown(wait=True)
+            self._db_thread = None
 
-    # ----- dashboard watchdog ------------------------------------------------------------------
+    # ----- controller watchdog -----------------------------------------------------------------
 
     def dashboard_heartbeat(self, session_id: int, username: str) -> None:
         live = self.live.get(session_id)
@@ -283,62 +379,78 @@ class Supervisor:
             live.controller_heartbeat_at = time.monotonic()
 
     def controller_changed(self, session_id: int, username: str | None) -> None:
+        """Only the controller's heartbeats count; releasing control does not disarm the watchdog."""
         self.hub(session_id).set_controller(username)
-        live = self.live.get(session_id)
-        if live is not None:
-            live.controller_heartbeat_at = None  # re-armed by the new controller's first heartbeat
 
-    async def _check_dashboard(self, live: LiveSession) -> None:
+    def _watch_controller(self, live: LiveSession, now: float) -> None:
+        """Heartbeat thread, every period: an armed session whose controller's dashboard has been
+        silent for the timeout (or that has no controller) is e-stopped with ``dashboard_lost``.
+
+        Runs off the event loop, so a stalled event loop cannot starve it; such a stall also means
+        no dashboard heartbeats are being read, so it e-stops then too (the safe side). Only submits
+        the e-stop here; the Ack and the audit are handled on the lifecycle thread."""
         from hardware.runtime import EStop
 
-        last = live.controller_heartbeat_at
-        if live.stopping:
+        if live.stopping or live.state != ARMED or live.watchdog_fired:
             return
         timeout = self.settings.limits.dashboard_heartbeat_timeout_s
-        if last is None or time.monotonic() - last <= timeout:
+        last = max(live.controller_heartbeat_at or -float("inf"), live.armed_at or -float("inf"))
+        if now - last <= timeout:
             return
-        live.controller_heartbeat_at = None
-        old_state = live.state
-        ack = await self.estop(live.session_id, EStop(reason="dashboard_lost"))
-        message = f"dashboard_lost: controller {live.hub.controller} silent for more than {timeout:g} s"
+        live.watchdog_fired = True
+        cmd_id = live.process.submit(EStop(reason="dashboard_lost"))
+        controller = live.hub.controller
+        who = f"controller {controller}'s dashboard" if controller else "no operator holds control and no dashboard"
+        message = f"dashboard_lost: {who} sent no heartbeat for more than {timeout:g} s while armed"
 
-        def record() -> None:
+        def settle() -> None:
+            ack = live.process.wait_ack(cmd_id, "EStop", ESTOP_TIMEOUT_S) if cmd_id else live.process.no_ack(0, "EStop", 0.0)
+            live.state = ack.state
             with self.database.session() as db:
-                audit(db, live.session_id, "estop", None, old_state, ack.state, message, kind="fault")
+                audit(db, live.session_id, "estop", None, ARMED, ack.state, message, kind="fault")
+            live.hub.publish_control({"type": "ack", "command": "EStop", "ok": ack.ok, "message": "dashboard_lost", "by": "server"})
 
-        await asyncio.to_thread(record)  # after the e-stop, and off the event loop
-        live.hub.publish_control({"type": "ack", "command": "EStop", "ok": ack.ok, "message": "dashboard_lost", "by": "server"})
+        self.db_thread.submit(settle)
 
     # ----- the pump ----------------------------------------------------------------------------
 
     async def _pump(self, live: LiveSession) -> None:
         loop = asyncio.get_running_loop()
         process = live.process
-        next_heartbeat = 0.0
-        poll = loop.run_in_executor
-        while True:
-            now = time.monotonic()
-            if now >= next_heartbeat:
-                process.heartbeat()
-                next_heartbeat = now + HEARTBEAT_PERIOD_S
-            try:
-                batches = await poll(live.poller, process.poll, POLL_TIMEOUT_S)
-            except (EOFError, OSError, BrokenPipeError):
-                batches = []
-            for batch in batches:
-                self._deliver(live, batch)
-            if live.recorder.due():
-                await self._flush(live)
-            # Stopping: the loop has acknowledged Stop, so what it sends now is idle state frames.
-            if not process.alive or live.stopping:
-                break
-            try:
-                await self._check_dashboard(live)
-            except Exception as exc:  # an e-stop that fails must not kill the pump
-                log.error("session %s: dashboard e-stop failed: %s", live.session_id, exc)
-        if not live.stopping:
-            # The loop process died on its own: record why and close the session.
-            asyncio.get_running_loop().create_task(self._loop_exited(live))
+        ended = False
+        failure: str | None = None
+        try:
+            while True:
+                try:
+                    batches = await loop.run_in_executor(live.poller, process.poll, POLL_TIMEOUT_S)
+                except (EOFError, OSError, BrokenPipeError):
+                    batches = []
+                for batch in batches:
+                    self._deliver(live, batch)
+                    ended = ended or bool(getattr(batch, "source_ended", False))
+                if live.recorder.due() or ended:
+                    await self._flush(live)
+                # Stopping: the loop has acknowledged Stop, so what it sends now is idle state frames.
+                if ended or not process.alive or live.stopping:
+                    break
+        except Exception as exc:  # never leave a session running without its pump
+            log.exception("session %s: telemetry pump failed", live.session_id)
+            failure = f"the server's telemetry pump failed: {type(exc).__name__}: {exc}"
+        if live.stopping:
+            return
+        if ended:
+            end = EndEvent("lifecycle", "completed", "the replayed trial ended; recorded to its last sample")
+            self._in_background(live, self.stop(live.session_id, "source_ended", "completed", end))
+        else:
+            message = failure or f"loop process ended unexpectedly ({process.exit_description()})"
+            end = EndEvent("fault", "loop_exited", message)
+            self._in_background(live, self.stop(live.session_id, "loop_exited", "interrupted", end, state="faulted"))
+
+    @staticmethod
+    def _in_background(live: LiveSession, work: Any) -> None:
+        task = asyncio.get_running_loop().create_task(work)
+        live.background.add(task)  # keep a reference until it is done
+        task.add_done_callback(live.background.discard)
 
     def _deliver(self, live: LiveSession, batch: Any) -> None:
         live.state = batch.state
@@ -354,7 +466,10 @@ class Supervisor:
 
     async def _flush(self, live: LiveSession) -> None:
         payload = live.recorder.take()
-        await asyncio.get_running_loop().run_in_executor(live.writer, live.recorder.write, *payload)
+        try:
+            await asyncio.get_running_loop().run_in_executor(live.writer, live.recorder.write, *payload)
+        except Exception:  # a failed chunk is logged; it must not end the session or its recording
+            log.exception("session %s: writing a recorded chunk failed", live.session_id)
 
     async def _drain(self, live: LiveSession) -> None:
         loop = asyncio.get_running_loop()
@@ -365,12 +480,7 @@ class Supervisor:
                 self._deliver(live, batch)
             if not batches or any(b.state == "stopped" for b in batches):
                 break
+        else:  # a dead loop's last batches may still sit in the queue
+            for batch in await loop.run_in_executor(live.poller, live.process.poll, 0.0):
+                self._deliver(live, batch)
         await self._flush(live)
-
-    async def _loop_exited(self, live: LiveSession) -> None:
-        from hardware.runtime import exit_record as read_exit_record
-
-        exit_record = read_exit_record(self.exit_record_dir, live.session_id)
-        with self.database.session() as db:
-            audit(db, live.session_id, "loop_exited", None, message=f"loop process ended unexpectedly: {exit_record}", kind="fault")
-        await self.stop(live.session_id, "loop_exited")

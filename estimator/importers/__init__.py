@@ -5,13 +5,14 @@ Formats (``exostride import FORMAT SRC --out DIR``):
 - ``csv``: the documented trial CSV at another sample rate (:mod:`.trial_csv`);
 - ``opensim``: OpenSim inverse-dynamics ``.sto``/``.mot`` moments with an IMU CSV and optional
   external-loads ``.mot`` (:mod:`.opensim`);
-- ``xsens``: Xsens MT Manager exports, one per segment, with a moment/GRF file (:mod:`.xsens`).
+- ``xsens``: Xsens MT Manager exports, one per segment, with a moment/GRF file (:mod:`.xsens`);
+- ``c3d``: Vicon Plug-in Gait c3d files with force plates: virtual IMUs, PiG moment, events (:mod:`.c3d`).
 """
 
 from __future__ import annotations
 
 from estimator.importers.common import ImportFormatError, ImportResult, finish_trial
 
-FORMATS: tuple[str, ...] = ("csv", "opensim", "xsens")
+FORMATS: tuple[str, ...] = ("csv", "opensim", "xsens", "c3d")
 
 __all__ = ["FORMATS", "ImportFormatError", "ImportResult", "finish_trial"]

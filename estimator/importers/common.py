@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,8 +105,51 @@ def require_finite(frame: pd.DataFrame, columns: Sequence[str], source: str) -> 
         raise ImportFormatError(f"{source}: {row_label(row)}, column {column}: not a finite number")
 
 
+# A step this many times the sample period is a gap (lost samples), not a sample step.
+GAP_STEPS: float = 1.75
+# A rate within this fraction of a whole number of Hz is that number (time stamps are rounded).
+RATE_SNAP_FRACTION: float = 1e-3
+
+
 def source_rate_hz(time_s: np.ndarray) -> float:
-    return float(1.0 / np.median(np.diff(time_s)))
+    """A recording's sample rate from its time stamps, robust to rounded stamps and to gaps.
+
+    Time written with few decimals makes the steps alternate (600 Hz to 3 decimals: 0.002, 0.001,
+    0.002, ...), so neither one step nor the median step is the period. The period is the mean of
+    the regular steps (those under ``GAP_STEPS`` periods, starting from the larger of the median
+    step and the mean step with pauses clipped), and a rate within 0.1 % of a whole number of Hz is snapped to it.
+    """
+    t = np.asarray(time_s, dtype=np.float64)
+    steps = np.diff(t[np.isfinite(t)])
+    steps = steps[steps > 0]
+    if steps.size == 0:
+        return math.nan
+    median = float(np.median(steps))
+    period = max(median, float(np.minimum(steps, 2.5 * median).mean()))  # a long pause counts as 2.5 steps
+    for _ in range(3):
+        regular = steps[steps < GAP_STEPS * period]
+        period = float(regular.mean()) if regular.size else period
+    rate = 1.0 / period
+    whole = round(rate)
+    return float(whole) if whole > 0 and abs(rate - whole) <= RATE_SNAP_FRACTION * rate else rate
+
+
+def source_stem(path: Path) -> str:
+    """A source file's name without its format suffix and any ``.gz``: ``x.sto.gz`` -> ``x``."""
+    name = path.name[: -len(".gz")] if path.name.lower().endswith(".gz") else path.name
+    return Path(name).stem
+
+
+def format_suffix(path: Path) -> str:
+    """The lower-case suffix that names the format, under any ``.gz``: ``x.sto.gz`` -> ``.sto``."""
+    name = path.name[: -len(".gz")] if path.name.lower().endswith(".gz") else path.name
+    return Path(name).suffix.lower()
+
+
+def gt_valid_on_grid(grid_s: np.ndarray, source_time_s: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """A ``gt_valid`` flag on a new time grid: 1 only where the source samples on both sides are valid."""
+    source_ok = (np.asarray(valid, dtype=np.float64) == 1.0).astype(np.float64)
+    return (np.interp(grid_s, source_time_s, source_ok) == 1.0).astype(np.float64)
 
 
 def finish_trial(
@@ -124,10 +168,18 @@ def finish_trial(
 
     Filled when absent: ``treadmill_speed_mps`` (the flag, else the participant's comfortable
     speed), ``encoder_angle_deg`` (empty: no exo), ``assist_torque_nm`` (0). ``stance`` is always
-    re-derived from ``vertical_grf_n`` > ``channels.STANCE_GRF_THRESHOLD_N``.
+    re-derived from ``vertical_grf_n`` > ``channels.STANCE_GRF_THRESHOLD_N``. A stream's ``gt_valid``
+    is kept as a flag: a grid sample is valid only between two valid source samples.
     """
     rates = {name: source_rate_hz(s[channels.TIME].to_numpy()) for s, name in zip(streams, stream_names)}
-    frame = align_streams(streams, names=stream_names, offsets_s=offsets_s)
+    offsets = list(offsets_s or [0.0] * len(streams))
+    # gt_valid is a flag, not a signal: it is carried onto the grid apart from the resampling.
+    flags = [(s[channels.TIME].to_numpy() + o, s[channels.GT_VALID].to_numpy()) for s, o in zip(streams, offsets)
+             if channels.GT_VALID in s.columns]
+    streams = [s.drop(columns=[channels.GT_VALID], errors="ignore") for s in streams]
+    frame = align_streams(streams, names=stream_names, offsets_s=offsets)
+    for source_time_s, valid in flags:
+        frame[channels.GT_VALID] = gt_valid_on_grid(frame[channels.TIME].to_numpy(), source_time_s, valid)
     frame = frame.drop(columns=[c for c in frame.columns if c not in channels.TRIAL_COLUMNS + channels.OPTIONAL_COLUMNS])
     if channels.GRF not in frame.columns:
         raise ImportFormatError(

@@ -7,6 +7,11 @@ column labels starting with ``time``, then the rows. Inverse dynamics labels gen
 ``<coordinate>_moment`` in N·m (``ankle_angle_r_moment``, ``ankle_angle_l_moment``). OpenSim's
 ``ankle_angle`` is positive in dorsiflexion, so the plantarflexion-positive moment of SPEC §3 is
 its negative, divided by body mass.
+
+Inverse kinematics (``.mot``, ``inDegrees=yes`` as OpenSim writes it; radians with ``inDegrees=no``)
+labels coordinates by name: ``ankle_angle_l``/``ankle_angle_r`` is the ankle angle, dorsiflexion
+positive like the exo encoder, so it can stand in for ``encoder_angle_deg`` (``ik_path``).
+A gzipped storage file (``x.sto.gz``) reads like the plain one and gives trial id ``x``.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from estimator.importers.common import (
     read_numeric_table,
     require_columns,
     require_finite,
+    source_stem,
 )
 
 SIDE_LETTER = {"left": "l", "right": "r"}
@@ -83,6 +89,23 @@ def ankle_moment_from_storage(
     )
 
 
+def ankle_angle_from_storage(storage: Storage, side: str, source: str, column: str | None = None) -> pd.DataFrame:
+    """``time_s`` and the instrumented ankle's IK angle as ``encoder_angle_deg`` (dorsiflexion positive)."""
+    column = column or f"ankle_angle_{SIDE_LETTER[side]}"
+    candidates = [c for c in storage.table.columns if c.startswith("ankle_angle")]
+    require_columns(
+        storage.table, [column], source, f" (ankle angle columns present: {', '.join(candidates) or 'none'})"
+    )
+    require_finite(storage.table, [channels.TIME, column], source)
+    in_degrees = storage.header.get("inDegrees", "yes").strip().lower()
+    if in_degrees not in ("yes", "no"):
+        raise ImportFormatError(f"{source}: inDegrees={storage.header['inDegrees']!r}; expected yes or no")
+    angle = storage.table[column].to_numpy(dtype=np.float64)
+    if in_degrees == "no":
+        angle = np.rad2deg(angle)
+    return pd.DataFrame({channels.TIME: storage.table[channels.TIME], channels.ENCODER: angle})
+
+
 def vertical_grf_column(storage: Storage, side: str, source: str, column: str | None = None) -> str:
     """The external-loads column of the instrumented foot's vertical force (OpenSim y is up)."""
     if column is not None:
@@ -93,7 +116,7 @@ def vertical_grf_column(storage: Storage, side: str, source: str, column: str | 
     found = [c for c in names if c in storage.table.columns]
     if found:
         return found[0]
-    vertical = [c for c in storage.table.columns if c.endswith("ground_force_vy") or c.endswith("force_vy")]
+    vertical = [c for c in storage.table.columns if c.endswith(("ground_force_vy", "force_vy"))]
     if len(vertical) == 1:
         return vertical[0]
     raise ImportFormatError(
@@ -120,13 +143,18 @@ def import_opensim(
     grf_path: Path | None = None,
     moment_column: str | None = None,
     grf_column: str | None = None,
+    ik_path: Path | None = None,
+    ankle_angle_column: str | None = None,
     imu_offset_s: float = 0.0,
     treadmill_speed_mps: float | None = None,
     compress: bool = False,
 ) -> ImportResult:
-    """One trial from ID moments + an IMU CSV (our column names, any rate) + optional GRF ``.mot``.
+    """One trial from ID moments + an IMU CSV (our column names, any rate) + optional GRF ``.mot``
+    + optional IK ``.mot`` whose ankle angle becomes the encoder channel (it replaces an encoder
+    column of the IMU CSV).
 
     All files share the lab clock; ``imu_offset_s`` is added to the IMU CSV's time if it does not.
+    The trial id defaults to the moment file's name without ``.sto``/``.mot`` and ``.gz``.
     """
     side = participant.instrumented_side
     moments = ankle_moment_from_storage(
@@ -135,16 +163,21 @@ def import_opensim(
     imu = read_imu_csv(imu_path)
     streams, names, offsets = [moments, imu], [str(moments_path), str(imu_path)], [0.0, imu_offset_s]
     if grf_path is not None:
-        streams[1] = imu.drop(columns=[channels.GRF], errors="ignore")
+        streams[1] = streams[1].drop(columns=[channels.GRF], errors="ignore")
         streams.append(read_vertical_grf(grf_path, side, grf_column))
         names.append(str(grf_path))
+        offsets.append(0.0)
+    if ik_path is not None:
+        streams[1] = streams[1].drop(columns=[channels.ENCODER], errors="ignore")
+        streams.append(ankle_angle_from_storage(read_storage(ik_path), side, str(ik_path), ankle_angle_column))
+        names.append(str(ik_path))
         offsets.append(0.0)
     return finish_trial(
         streams,
         names,
         participant,
         out_dir,
-        trial_id or moments_path.stem,
+        trial_id or source_stem(moments_path),
         treadmill_speed_mps=treadmill_speed_mps,
         offsets_s=offsets,
         compress=compress,

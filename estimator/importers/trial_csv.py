@@ -1,9 +1,14 @@
-"""Format ``csv``: the documented trial CSV (SPEC §3 columns) recorded at another sample rate."""
+"""Format ``csv``: the documented trial CSV (the columns of docs/data-format.md) recorded at another sample rate.
+
+An optional ``gt_valid`` column (0/1) comes through resampling as a flag: a 100 Hz sample is valid
+only between two valid source samples.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from estimator import channels
@@ -16,7 +21,7 @@ from estimator.importers.common import (
     read_numeric_table,
     require_finite,
 )
-from estimator.trial import check_columns, trial_id_of
+from estimator.trial import check_columns, row_label, trial_id_of
 
 
 def read_trial_csv_any_rate(path: Path) -> pd.DataFrame:
@@ -28,7 +33,15 @@ def read_trial_csv_any_rate(path: Path) -> pd.DataFrame:
     frame = read_numeric_table(path, 0, header)
     check_columns(list(frame.columns), str(path))
     required = [c for c in channels.TRIAL_COLUMNS if c not in channels.NULLABLE_COLUMNS]
+    if channels.GT_VALID in frame.columns:
+        required.append(channels.GT_VALID)
     require_finite(frame, required, str(path))
+    if channels.GT_VALID in frame.columns:
+        flags = frame[channels.GT_VALID].to_numpy()
+        bad = ~np.isin(flags, (0.0, 1.0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ImportFormatError(f"{path}: {row_label(i)}, column {channels.GT_VALID}: {flags[i]:g} is not 0 or 1")
     return frame
 
 

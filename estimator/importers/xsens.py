@@ -1,12 +1,21 @@
 """Format ``xsens``: Xsens MT Manager exports (one file per segment) with a moment/GRF file.
 
-MT Manager's text/CSV export starts with comment lines ``// key: value`` (``// Update Rate:
-100.0Hz``, ``// Filter Profile: ...``), then one header line and the rows, separated by tabs,
-commas or semicolons. Columns used: ``PacketCounter`` (UInt16, wraps at 65536),
-``SampleTimeFine`` (UInt32 ticks of 100 µs, wraps at 2^32), ``Euler_X/Y/Z`` (or ``Roll``,
-``Pitch``, ``Yaw``) in degrees, ``Acc_X/Y/Z`` in m/s² and ``Gyr_X/Y/Z`` in rad/s (MT Manager's
-default; ``gyro_unit="deg/s"`` for exports set to degrees). Extra columns are ignored.
-Segments are aligned on the samples all of them have (``SampleTimeFine``, else ``PacketCounter``).
+MT Manager's text/CSV export (4.6 to 2022) starts with comment lines ``// key: value`` (``//
+Update Rate: 100.0Hz``, ``// Filter Profile: ...``), then one header line and the rows, separated
+by tabs, commas, semicolons or spaces (sniffed from the header). Columns used:
+
+- orientation, in the first form present: Euler angles ``Euler_X/Y/Z`` or ``Roll``, ``Pitch``,
+  ``Yaw`` (degrees); a unit quaternion ``Quat_q0..q3`` (scalar first); or the rotation matrix
+  ``Mat[i][j]`` (row i, column j of the sensor-to-global rotation). All three describe the same
+  rotation and become the Euler angles of docs/data-format.md;
+- ``Acc_X/Y/Z`` in m/s² and ``Gyr_X/Y/Z`` in rad/s (MT Manager's default; ``gyro_unit="deg/s"``
+  for exports set to degrees);
+- the clock: ``SampleTimeFine`` (UInt32 ticks of 100 µs, wraps at 2^32) where it holds values;
+  else ``PacketCounter`` (UInt16, wraps at 65536) at the ``// Update Rate:`` (or a given rate).
+  Awinda/MTw exports write ``SampleTimeFine`` empty or ``NaN``.
+
+Extra columns are ignored. Rows with a missing value in a used column are dropped (and bridged
+later). Segments are aligned on the samples all of them have.
 """
 
 from __future__ import annotations
@@ -19,6 +28,7 @@ from typing import Literal
 
 import numpy as np
 import pandas as pd
+from scipy.spatial.transform import Rotation
 
 from estimator import channels
 from estimator.dataset import Participant
@@ -26,18 +36,28 @@ from estimator.importers.common import (
     ImportFormatError,
     ImportResult,
     finish_trial,
+    format_suffix,
     open_text,
     read_numeric_table,
     require_columns,
     require_finite,
 )
-from estimator.importers.opensim import ankle_moment_from_storage, read_storage, read_vertical_grf
+from estimator.importers.opensim import (
+    ankle_moment_from_storage,
+    read_storage,
+    read_vertical_grf,
+)
 
 SAMPLE_TIME_FINE_HZ = 10_000.0
 EULER_NAMES: tuple[tuple[str, str, str], ...] = (("Euler_X", "Euler_Y", "Euler_Z"), ("Roll", "Pitch", "Yaw"))
+QUATERNION_NAMES: tuple[str, ...] = ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3")  # w, x, y, z
+MATRIX_NAMES: tuple[str, ...] = tuple(f"Mat[{i}][{j}]" for i in (1, 2, 3) for j in (1, 2, 3))  # row-major
+ACC_NAMES: tuple[str, ...] = ("Acc_X", "Acc_Y", "Acc_Z")
+GYRO_NAMES: tuple[str, ...] = ("Gyr_X", "Gyr_Y", "Gyr_Z")
+OrientationForm = Literal["euler", "quaternion", "matrix"]
 GyroUnit = Literal["rad/s", "deg/s"]
 # Columns a moment CSV (not OpenSim) may carry besides time and the moment.
-MOMENT_CSV_OPTIONAL = (channels.GRF, channels.SPEED, channels.ENCODER, channels.ASSIST)
+MOMENT_CSV_OPTIONAL = (channels.GRF, channels.SPEED, channels.ENCODER, channels.ASSIST, channels.GT_VALID)
 
 
 @dataclass(frozen=True)
@@ -51,6 +71,8 @@ class MtExport:
     gyro_dps: np.ndarray  # (n, 3)
     acc_mps2: np.ndarray  # (n, 3)
     dropped_rows: int
+    orientation: OrientationForm = "euler"  # the export's form the angles were taken from
+    clock: str = "SampleTimeFine"  # the column ``key`` came from
 
 
 def update_rate_hz(metadata: dict[str, str]) -> float | None:
@@ -63,10 +85,57 @@ def update_rate_hz(metadata: dict[str, str]) -> float | None:
     return None
 
 
+def orientation_columns(columns: pd.Index | list[str]) -> tuple[OrientationForm, tuple[str, ...]] | None:
+    """Which orientation an export holds (Euler, else quaternion, else matrix) and its columns."""
+    present = set(columns)
+    for names in EULER_NAMES:
+        if present.issuperset(names):
+            return "euler", names
+    if present.issuperset(QUATERNION_NAMES):
+        return "quaternion", QUATERNION_NAMES
+    if present.issuperset(MATRIX_NAMES):
+        return "matrix", MATRIX_NAMES
+    return None
+
+
+def euler_deg_from(form: OrientationForm, values: np.ndarray) -> np.ndarray:
+    """(n, 3) Euler angles (roll, pitch, yaw; ``R = Rz(yaw) Ry(pitch) Rx(roll)``) of any orientation form."""
+    if form == "euler":
+        return values
+    if form == "quaternion":
+        rotation = Rotation.from_quat(values, scalar_first=True)  # normalizes the rounded quaternions
+    else:
+        rotation = Rotation.from_matrix(values.reshape(-1, 3, 3))  # the nearest rotation to a rounded matrix
+    return rotation.as_euler("xyz", degrees=True)
+
+
+def _clock(
+    table: pd.DataFrame, metadata: dict[str, str], rate_hz: float | None, path: Path
+) -> tuple[str, float, float]:
+    """(column, wrap period, ticks per second) of the export's clock."""
+    if "SampleTimeFine" in table.columns and table["SampleTimeFine"].notna().any():
+        return "SampleTimeFine", 2.0**32, SAMPLE_TIME_FINE_HZ
+    if "PacketCounter" not in table.columns:
+        empty = " (present, but empty)" if "SampleTimeFine" in table.columns else ""
+        raise ImportFormatError(f"{path}: no clock: SampleTimeFine{empty} and no PacketCounter column")
+    key_hz = rate_hz or update_rate_hz(metadata)
+    if not key_hz:
+        why = "SampleTimeFine is empty" if "SampleTimeFine" in table.columns else "no SampleTimeFine column"
+        raise ImportFormatError(
+            f"{path}: {why} and no '// Update Rate:' line, so PacketCounter cannot be turned into time; "
+            "give the rate (--imu-rate-hz)"
+        )
+    return "PacketCounter", 2.0**16, float(key_hz)
+
+
 def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: float | None = None) -> MtExport:
-    """Parse one MT Manager export. ``rate_hz`` is needed only without ``SampleTimeFine`` and
-    without an ``Update Rate`` comment."""
+    """Parse one MT Manager export. ``rate_hz`` is needed only when ``SampleTimeFine`` holds no
+    values and there is no ``Update Rate`` comment (it wins over the comment when given)."""
     path = Path(path)
+    if gyro_unit not in ("rad/s", "deg/s"):
+        raise ValueError(f"gyro_unit must be 'rad/s' or 'deg/s', not {gyro_unit!r}")
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"the IMU rate must be a positive number of Hz, not {rate_hz!r}")
     metadata: dict[str, str] = {}
     header, skip = "", 0
     with open_text(path) as fh:
@@ -81,26 +150,17 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
     if not header:
         raise ImportFormatError(f"{path}: no header line after the // comments; not an MT Manager export")
     table = read_numeric_table(path, skip, header)
-    euler = next((names for names in EULER_NAMES if all(n in table.columns for n in names)), None)
-    if euler is None:
+    found = orientation_columns(table.columns)
+    if found is None:
         raise ImportFormatError(
-            f"{path}: missing orientation columns Euler_X, Euler_Y, Euler_Z (or Roll, Pitch, Yaw); "
-            "export Euler angles from MT Manager"
+            f"{path}: no orientation: the export has none of Euler_X/Y/Z, Roll/Pitch/Yaw, Quat_q0..q3 or "
+            f"Mat[1][1]..Mat[3][3] (columns: {', '.join(table.columns)}); export orientation from MT Manager"
         )
-    vectors = [*euler, "Acc_X", "Acc_Y", "Acc_Z", "Gyr_X", "Gyr_Y", "Gyr_Z"]
-    require_columns(table, vectors, str(path))
-    if "SampleTimeFine" in table.columns:
-        key_column, period, key_hz = "SampleTimeFine", 2.0**32, SAMPLE_TIME_FINE_HZ
-    elif "PacketCounter" in table.columns:
-        key_column, period = "PacketCounter", 2.0**16
-        key_hz = rate_hz or update_rate_hz(metadata) or math.nan
-        if not math.isfinite(key_hz):
-            raise ImportFormatError(
-                f"{path}: no SampleTimeFine column and no '// Update Rate' comment; give the rate (--imu-rate-hz)"
-            )
-    else:
-        raise ImportFormatError(f"{path}: missing column SampleTimeFine (or PacketCounter) to time the samples")
-    complete = np.isfinite(table[[key_column, *vectors]].to_numpy()).all(axis=1)
+    form, orientation = found
+    require_columns(table, [*ACC_NAMES, *GYRO_NAMES], str(path))
+    key_column, period, key_hz = _clock(table, metadata, rate_hz, path)
+    used = [*orientation, *ACC_NAMES, *GYRO_NAMES]
+    complete = np.isfinite(table[[key_column, *used]].to_numpy()).all(axis=1)
     table = table[complete]
     if len(table) < 2:
         raise ImportFormatError(f"{path}: fewer than 2 complete samples")
@@ -109,13 +169,12 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
     if not_increasing.any():
         i = int(np.argmax(not_increasing)) + 1
         raise ImportFormatError(f"{path}: {key_column} does not increase at data sample {i + 1}")
-    values = table[vectors].to_numpy(dtype=np.float64)
-    gyro = values[:, 6:9]
+    angle = euler_deg_from(form, table[list(orientation)].to_numpy(dtype=np.float64))
+    gyro = table[list(GYRO_NAMES)].to_numpy(dtype=np.float64)
     if gyro_unit == "rad/s":
         gyro = np.rad2deg(gyro)
-    elif gyro_unit != "deg/s":
-        raise ValueError(f"gyro_unit must be 'rad/s' or 'deg/s', not {gyro_unit!r}")
-    return MtExport(metadata, key, key_hz, values[:, 0:3], gyro, values[:, 3:6], int((~complete).sum()))
+    acc = table[list(ACC_NAMES)].to_numpy(dtype=np.float64)
+    return MtExport(metadata, key, key_hz, angle, gyro, acc, int((~complete).sum()), form, key_column)
 
 
 def align_segments(exports: dict[str, MtExport], sources: dict[str, Path]) -> tuple[pd.DataFrame, int]:
@@ -164,9 +223,10 @@ def find_segment_files(folder: Path) -> dict[str, Path]:
 
 
 def read_moment_file(path: Path, participant: Participant) -> pd.DataFrame:
-    """OpenSim ``.sto``/``.mot`` inverse dynamics, or a CSV with ``time_s`` and ``ankle_moment_nm_per_kg``
-    (optionally ``vertical_grf_n``, ``treadmill_speed_mps``, ``encoder_angle_deg``, ``assist_torque_nm``)."""
-    if path.suffix.lower() in (".sto", ".mot"):
+    """OpenSim ``.sto``/``.mot`` inverse dynamics (also gzipped), or a CSV with ``time_s`` and
+    ``ankle_moment_nm_per_kg`` (optionally ``vertical_grf_n``, ``treadmill_speed_mps``,
+    ``encoder_angle_deg``, ``assist_torque_nm``, ``gt_valid``)."""
+    if format_suffix(path) in (".sto", ".mot"):
         return ankle_moment_from_storage(
             read_storage(path), participant.instrumented_side, participant.body_mass_kg, str(path)
         )

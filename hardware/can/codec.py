@@ -5,11 +5,16 @@ value 0xFF, final XOR 0xFF) over the 11-bit arbitration id as two little-endian 
 bytes 0..6. Including the id protects against a frame delivered under the wrong id. Messages that
 stream (TorqueCommand, EStop, ArmMode, McuStatus) also carry a 4-bit rolling counter that advances by
 one per frame of that message, modulo 16. cantools computes neither; this module does.
+
+All ExoStride ids are 11-bit: a 29-bit (extended) frame is never one of ours, whatever its id, and
+encoding refuses a NaN or infinite signal value with :class:`SignalValueError` instead of the plain
+``ValueError``/``OverflowError`` that cantools would raise.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,7 +100,12 @@ def frame_checksum(arbitration_id: int, data: bytes) -> int:
 
 
 class FrameError(ValueError):
-    """A received frame that cannot be trusted (unknown id, bad length or bad checksum)."""
+    """A received frame that cannot be trusted (extended or unknown id, bad length or bad checksum)."""
+
+
+class SignalValueError(cantools.database.EncodeError):
+    """A signal value that cannot go on the wire (NaN or infinite); an ``EncodeError``, so a sender
+    that handles the DBC's range errors handles this one the same way (fault, zero torque)."""
 
 
 @dataclass(frozen=True)
@@ -134,8 +144,9 @@ class CanCodec:
     def frame_id(self, name: str) -> int:
         return self._message(name).frame_id
 
-    def name_of(self, arbitration_id: int) -> str | None:
-        message = self._by_id.get(arbitration_id)
+    def name_of(self, arbitration_id: int, is_extended_id: bool = False) -> str | None:
+        """The message an id stands for; None for unknown ids and for every 29-bit id."""
+        message = None if is_extended_id else self._by_id.get(arbitration_id)
         return message.name if message is not None else None
 
     def counter_signal(self, name: str) -> str | None:
@@ -150,6 +161,9 @@ class CanCodec:
         """Encode ``name`` strictly (out-of-range values raise) and fill in its checksum."""
         message = self._message(name)
         values = dict(signals)
+        for signal, value in values.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise SignalValueError(f"{name}.{signal} must be a finite number, got {value!r}")
         checksum_signal = self._checksum_signal[name]
         if checksum_signal is None:
             data = message.encode(values, strict=True)
@@ -162,7 +176,9 @@ class CanCodec:
         return can.Message(arbitration_id=message.frame_id, data=data, is_extended_id=False)
 
     def decode(self, msg: can.Message, timestamp_s: float | None = None) -> DecodedFrame:
-        """Decode a received frame after checking its id, length and checksum."""
+        """Decode a received frame after checking its id (11-bit, known), length and checksum."""
+        if msg.is_extended_id:
+            raise FrameError(f"extended (29-bit) CAN id 0x{msg.arbitration_id:08X}: ExoStride uses 11-bit ids only")
         message = self._by_id.get(msg.arbitration_id)
         if message is None:
             raise FrameError(f"unknown CAN id 0x{msg.arbitration_id:03X}")
@@ -177,7 +193,7 @@ class CanCodec:
         return DecodedFrame(message.name, dict(signals), stamp)
 
     def checksum_ok(self, msg: can.Message) -> bool:
-        name = self.name_of(msg.arbitration_id)
+        name = self.name_of(msg.arbitration_id, msg.is_extended_id)
         if name is None or self._checksum_signal[name] is None:
             return name is not None
         return len(msg.data) >= 8 and msg.data[7] == frame_checksum(msg.arbitration_id, msg.data)

@@ -16,7 +16,8 @@ class LatestValueListener(can.Listener):
 
     Frames are stamped with ``clock()`` on arrival (the loop's clock, so that ages are comparable
     with the loop's deadlines). Frames that fail decoding, error frames and errors reported by a
-    :class:`can.Notifier` are counted and kept for the safety supervisor.
+    :class:`can.Notifier` are counted and kept for the safety supervisor. Frames that are not ours
+    (unknown ids, and any 29-bit id even when its number matches one of ours) are only counted.
     """
 
     def __init__(self, codec: CanCodec, clock: Callable[[], float] = time.monotonic) -> None:
@@ -26,6 +27,7 @@ class LatestValueListener(can.Listener):
         self._latest: dict[str, DecodedFrame] = {}
         self.error_frames = 0
         self.bad_frames = 0
+        self.foreign_frames = 0
         self.last_error: str | None = None
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -34,8 +36,11 @@ class LatestValueListener(can.Listener):
                 self.error_frames += 1
                 self.last_error = "CAN error frame"
             return
-        if self._codec.name_of(msg.arbitration_id) is None:
-            return  # other traffic on a shared bus is not ours to judge
+        if self._codec.name_of(msg.arbitration_id, msg.is_extended_id) is None:
+            # Other traffic on a shared bus (unknown 11-bit ids, every 29-bit id) is not ours to
+            # judge, and a 29-bit frame is never taken for one of our messages.
+            self.foreign_frames += 1
+            return
         try:
             frame = self._codec.decode(msg, timestamp_s=self._clock())
         except FrameError as exc:

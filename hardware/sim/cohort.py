@@ -4,7 +4,8 @@ Unimpaired: 6 participants (4 male, 2 female), 6 trials of 4 min: 2 min at 1.0 m
 (:data:`RAMP_S`) to a target speed held to the end. Each participant walks all four targets once plus
 two more, so that across the cohort each target occurs 9 times. No exo (encoder empty), gait-lab IMU
 mounting. Post-stroke: 4 left-paretic participants, 6 trials of 2 min, two each at the comfortable,
-slow and fast speed, with the exo active and assisting (:class:`hardware.sim.assistance.PhaseBasedAssist`).
+slow and fast speed, with the belt speed changing a few times within each trial, and the exo active
+and assisting (:class:`hardware.sim.assistance.PhaseBasedAssist`) at a gain drawn per trial.
 
 Everything is drawn from numpy Generators seeded through ``SeedSequence(seed, spawn_key=...)`` per
 participant and per trial, so the output is the same for a seed whatever the number of workers.
@@ -23,9 +24,9 @@ from tqdm import tqdm
 
 from estimator.dataset import Participant, write_participants
 from estimator.trial import write_trial
-from hardware.sim.assistance import PhaseBasedAssist
+from hardware.sim.assistance import DEFAULT_GAIN_FRACTION, PhaseBasedAssist
 from hardware.sim.participant import ParticipantProfile, sample_profile
-from hardware.sim.speed_schedule import constant_speed, ramp_schedule
+from hardware.sim.speed_schedule import constant_speed, piecewise_schedule, ramp_schedule
 from hardware.sim.walker import SimulatedWalker
 
 UNIMPAIRED_PARTICIPANTS = 6
@@ -42,6 +43,13 @@ POST_STROKE_SPEED_RANGE_MPS = (0.5, 0.8)
 # Slow and fast walking relative to the comfortable speed, clipped to the range above.
 POST_STROKE_SPEED_STEP_MPS = 0.12
 POST_STROKE_CONDITIONS: tuple[str, ...] = ("comfortable", "slow", "fast", "comfortable", "slow", "fast")
+# Within a post-stroke trial the belt speed changes every so often (s, at full scale) by a few cm/s
+# around the condition's speed, over a short ramp.
+POST_STROKE_SPEED_HOLD_S = (15.0, 35.0)
+POST_STROKE_SPEED_CHANGE_MPS = (0.03, 0.10)
+POST_STROKE_SPEED_RAMP_S = 3.0
+# Assistance gain (peak Nm/kg of the phase-based assist) drawn per post-stroke trial.
+ASSIST_GAIN_RANGE = (0.12, 0.30)
 
 TRIALS_PER_PARTICIPANT = 6
 TRIAL_SUFFIX = ".csv.gz"
@@ -62,6 +70,9 @@ class TrialPlan:
     exo_active: bool
     seed: int
     path: Path
+    # (time_s, speed_mps) knots of a piecewise-linear belt speed; empty: the start/end/switch/ramp schedule.
+    speed_knots: tuple[tuple[float, float], ...] = ()
+    assist_gain_fraction: float = DEFAULT_GAIN_FRACTION
 
 
 def _seed(seed: int, *key: int) -> np.random.SeedSequence:
@@ -103,6 +114,27 @@ def post_stroke_speeds(comfortable_mps: float) -> dict[str, float]:
     }
 
 
+def post_stroke_speed_knots(
+    speed_mps: float, duration_s: float, duration_scale: float, rng: np.random.Generator
+) -> tuple[tuple[float, float], ...]:
+    """Belt-speed knots of one post-stroke trial: holds and short ramps around ``speed_mps``, within the range."""
+    lo, hi = POST_STROKE_SPEED_RANGE_MPS
+    knots = [(0.0, speed_mps)]
+    t = rng.uniform(*POST_STROKE_SPEED_HOLD_S) * duration_scale
+    current = speed_mps
+    while t < duration_s:
+        step = rng.uniform(*POST_STROKE_SPEED_CHANGE_MPS) * rng.choice([-1.0, 1.0])
+        # Wander around the condition's speed: step back towards it when already away from it.
+        if (current - speed_mps) * step > 0.0:
+            step = -step
+        target = float(np.clip(round(current + step, 3), lo, hi))
+        ramp = POST_STROKE_SPEED_RAMP_S * duration_scale
+        knots += [(round(t, 2), current), (round(t + ramp, 2), target)]
+        current = target
+        t += ramp + rng.uniform(*POST_STROKE_SPEED_HOLD_S) * duration_scale
+    return tuple(knots)
+
+
 def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[ParticipantProfile], list[TrialPlan]]:
     profiles = sample_participants(seed)
     plans: list[TrialPlan] = []
@@ -132,14 +164,19 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
                 )
             else:
                 speed = post_stroke_speeds(profile.comfortable_speed_mps)[POST_STROKE_CONDITIONS[trial]]
+                trial_rng = np.random.default_rng(_seed(seed, cohort_key, local, trial + 1, 1))
+                duration = POST_STROKE_TRIAL_S * duration_scale
+                knots = post_stroke_speed_knots(speed, duration, duration_scale, trial_rng)
                 plans.append(
                     TrialPlan(
-                        duration_s=POST_STROKE_TRIAL_S * duration_scale,
+                        duration_s=duration,
                         speed_start_mps=speed,
-                        speed_end_mps=speed,
+                        speed_end_mps=knots[-1][1],
                         switch_s=0.0,
                         ramp_s=0.0,
                         exo_active=True,
+                        speed_knots=knots,
+                        assist_gain_fraction=float(trial_rng.uniform(*ASSIST_GAIN_RANGE)),
                         **common,
                     )
                 )
@@ -148,7 +185,9 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
 
 def simulate_trial(plan: TrialPlan) -> tuple[int, int]:
     """Simulate and write one trial; returns (samples, bytes written)."""
-    if plan.speed_start_mps == plan.speed_end_mps:
+    if plan.speed_knots:
+        schedule = piecewise_schedule([t for t, _ in plan.speed_knots], [v for _, v in plan.speed_knots])
+    elif plan.speed_start_mps == plan.speed_end_mps:
         schedule = constant_speed(plan.speed_start_mps)
     else:
         schedule = ramp_schedule(plan.speed_start_mps, plan.speed_end_mps, plan.switch_s, plan.ramp_s)
@@ -160,6 +199,7 @@ def simulate_trial(plan: TrialPlan) -> tuple[int, int]:
             plan.speed_start_mps,
             plan.profile.leg_length_m,
             rng=np.random.default_rng(plan.seed + 1),
+            gain_fraction=plan.assist_gain_fraction,
         )
     frame = walker.run(plan.duration_s, assist=assist)
     write_trial(frame, plan.path)

@@ -13,7 +13,7 @@ periodic warp ``u = phase + a (1 - cos 2π phase)`` maps one onto the other.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -27,16 +27,22 @@ MOMENT_INDEX = CURVE_QUANTITIES.index("ankle_plantarflexor_moment")
 ANKLE_INDEX = CURVE_QUANTITIES.index("ankle_dorsiflexion")
 KNEE_INDEX = CURVE_QUANTITIES.index("knee_flexion")
 HIP_INDEX = CURVE_QUANTITIES.index("hip_flexion")
+PELVIS_INDEX = CURVE_QUANTITIES.index("pelvis_tilt")
 
 PHASE_GRID_POINTS = 2048
 # The moment falling below this (Nm/kg) after its plantarflexor peak marks the normative toe-off.
 TOE_OFF_MOMENT_NM_PER_KG = 0.03
-# Ankle plantarflexion (deg) that goes with a 100 % larger push-off moment in one stride.
-PUSH_OFF_COUPLING_DEG = 6.0
+# A stride with a 100 % stronger push-off plantarflexes the ankle this much more (deg) around toe-off
+# and flexes the knee this much more in early swing (a faster shank swing).
+PUSH_OFF_COUPLING_DEG = 12.0
+PUSH_OFF_KNEE_COUPLING_DEG = 15.0
 # Stride length at free speed (in leg lengths) and its speed exponent (Grieve-type λ ∝ v̂^β).
 FREE_STRIDE_LENGTH_LEGS = 1.42
 FREE_DIMENSIONLESS_SPEED = 0.41
 STRIDE_LENGTH_EXPONENT = 0.59
+# The part of a participant's personal moment deviation that their kinematics do not show; the rest
+# follows from their personal joint-angle deviations through the centre of pressure.
+PERSONAL_MOMENT_HIDDEN_FRACTION = 0.5
 # Lag-1 correlation of consecutive stride-time deviations (gait stride intervals are persistent).
 STRIDE_TIME_AUTOCORRELATION = 0.4
 
@@ -111,7 +117,7 @@ class StrideSpec:
     pf_scale: float
     pf_shift: float
     angle_deviation: np.ndarray  # (4 angles, 3): constant, cos, sin
-    moment_shape: np.ndarray  # (3,): sin(kπ u / toe-off) coefficients
+    moment_shape: np.ndarray  # (3,): centre-of-pressure path noise, sin(kπ s) coefficients over stance
     time_deviation: float  # standardized stride-time deviation (AR(1) state)
 
     @property
@@ -139,23 +145,32 @@ class GaitPattern:
         for h in range(1, PERSONAL_HARMONICS + 1):
             harmonics += [np.cos(2 * np.pi * h * grid), np.sin(2 * np.pi * h * grid)]
         self._personal_z = profile.phenotype.curve_deviation_sd @ np.stack(harmonics)
-        self._cache: dict[int, SpeedCurves] = {}
+        self._cache: dict[tuple[int, bool], SpeedCurves] = {}
 
     # Speeds are quantized to 5 mm/s for caching; far below stride-to-stride variation.
-    def curves_at(self, speed_mps: float) -> SpeedCurves:
-        key = int(round(speed_mps * 200.0))
+    def curves_at(self, speed_mps: float, reference: bool = False) -> SpeedCurves:
+        """The participant's curves at a speed; ``reference``: without their personal pelvis, hip and
+        knee deviations and with only :data:`PERSONAL_MOMENT_HIDDEN_FRACTION` of their personal moment
+        deviation (what the walker's centre-of-pressure path is calibrated to, so that the rest of a
+        person's moment follows from how their shank moves over the foot)."""
+        key = (int(round(speed_mps * 200.0)), reference)
         cached = self._cache.get(key)
         if cached is None:
-            cached = self._speed_curves(key / 200.0)
+            cached = self._speed_curves(key[0] / 200.0, reference)
             self._cache[key] = cached
         return cached
 
-    def _speed_curves(self, speed_mps: float) -> SpeedCurves:
+    def _speed_curves(self, speed_mps: float, reference: bool) -> SpeedCurves:
         weights = speed_category_weights(max(speed_mps, 0.0), self.profile.leg_length_m)
         mean = np.tensordot(weights, self.cycles.mean, axes=1)
         sd = np.tensordot(weights, self.cycles.sd, axes=1)
         toe_off = toe_off_phase(mean[MOMENT_INDEX], self.cycles.grid)
-        mean = mean + self._personal_z * sd
+        personal = self._personal_z
+        if reference:
+            personal = personal.copy()
+            personal[[PELVIS_INDEX, HIP_INDEX, KNEE_INDEX]] = 0.0
+            personal[MOMENT_INDEX] *= PERSONAL_MOMENT_HIDDEN_FRACTION
+        mean = mean + personal * sd
         self._apply_phenotype(mean, toe_off)
         return SpeedCurves(mean=mean, sd=sd, toe_off=toe_off)
 
@@ -201,10 +216,20 @@ class GaitPattern:
             speed_mps=speed_mps,
             stance_fraction=float(np.clip(stance, 0.5, 0.8)),
             pf_scale=float(max(1.0 + ph.stride_amplitude_cv * rng.standard_normal(), 0.3)),
-            pf_shift=float(ph.pf_timing_shift_pct / 100.0 + 0.2 * ph.stride_time_cv * rng.standard_normal()),
+            pf_shift=float(ph.pf_timing_shift_pct / 100.0),
             angle_deviation=rng.normal(0.0, angle_sd, (len(ANGLE_QUANTITIES), 3)),
             moment_shape=rng.normal(0.0, ph.moment_shape_noise, 3),
             time_deviation=float(z),
+        )
+
+    def nominal(self, spec: StrideSpec) -> StrideSpec:
+        """The stride with its timing but without its realization: the participant's mean pattern at its speed."""
+        return replace(
+            spec,
+            pf_scale=1.0,
+            pf_shift=self.profile.phenotype.pf_timing_shift_pct / 100.0,
+            angle_deviation=np.zeros_like(spec.angle_deviation),
+            moment_shape=np.zeros_like(spec.moment_shape),
         )
 
     def normative_phase(self, spec: StrideSpec, phase: np.ndarray) -> np.ndarray:
@@ -214,21 +239,27 @@ class GaitPattern:
         a = (toe_off - s) / (1.0 - np.cos(2.0 * np.pi * s))
         return phase + a * (1.0 - np.cos(2.0 * np.pi * phase))
 
-    def angles_deg(self, spec: StrideSpec, phase: np.ndarray) -> np.ndarray:
+    def angles_deg(self, spec: StrideSpec, phase: np.ndarray, reference: bool = False) -> np.ndarray:
         """(4, n) pelvis tilt, hip flexion, knee flexion, ankle dorsiflexion of one stride realization."""
-        curves = self.curves_at(spec.speed_mps)
+        curves = self.curves_at(spec.speed_mps, reference)
         u = self.normative_phase(spec, phase)
         angles = slice(0, len(ANGLE_QUANTITIES))
         basis = np.stack([np.ones_like(u), np.cos(2 * np.pi * u), np.sin(2 * np.pi * u)])
         mean = periodic_lookup(curves.mean[angles], u)
         sd = periodic_lookup(curves.sd[angles], u)
         out = mean + sd * (spec.angle_deviation @ basis)
-        out[ANKLE_INDEX] -= (spec.pf_scale - 1.0) * PUSH_OFF_COUPLING_DEG * bump(u, curves.toe_off, 25.0)
+        push = spec.pf_scale - 1.0
+        out[ANKLE_INDEX] -= push * PUSH_OFF_COUPLING_DEG * bump(u, curves.toe_off - 0.03, 14.0)
+        out[KNEE_INDEX] += push * PUSH_OFF_KNEE_COUPLING_DEG * bump(u, curves.toe_off + 0.06, 14.0)
         return out
 
-    def moment_nm_per_kg(self, spec: StrideSpec, phase: np.ndarray) -> np.ndarray:
-        """Biological net ankle moment (plantarflexor positive) of one stride realization."""
-        curves = self.curves_at(spec.speed_mps)
+    def moment_nm_per_kg(self, spec: StrideSpec, phase: np.ndarray, reference: bool = False) -> np.ndarray:
+        """The participant's curve-model ankle moment (plantarflexor positive) of one stride.
+
+        The walker uses it for the nominal stride (:meth:`nominal`, ``reference=True``) only, as the
+        target its centre-of-pressure path is calibrated to; the recorded moment comes from inverse dynamics.
+        """
+        curves = self.curves_at(spec.speed_mps, reference)
         toe_off = curves.toe_off
         u = self.normative_phase(spec, phase)
         in_stance = u < toe_off

@@ -26,3 +26,20 @@ def vertical_grf_n(
         + peak * push_off_scale * np.exp(-(((s - 0.76) / 0.11) ** 2))
     )
     return np.where(inside, body_weight_n * envelope * shape, 0.0)
+
+
+def fore_aft_grf_n(
+    stance_phase: np.ndarray, body_weight_n: float, speed_mps: float, push_off_scale: float = 1.0
+) -> np.ndarray:
+    """Anterior-posterior GRF (N, forward positive) at ``stance_phase``: braking then propulsion, 0 in swing.
+
+    Braking peaks near 15 % and propulsion near 85 % of stance, each about 0.09 BW at 0.6 m/s and
+    0.2 BW at 1.4 m/s; propulsion follows the stride's push-off.
+    """
+    s = np.asarray(stance_phase, dtype=np.float64)
+    inside = (s >= 0.0) & (s <= 1.0)
+    s = np.clip(s, 0.0, 1.0)
+    peak = 0.09 + 0.13 * np.clip(speed_mps - 0.6, -0.3, 1.0)
+    envelope = np.sin(np.pi * s)
+    shape = -peak * np.exp(-(((s - 0.18) / 0.12) ** 2)) + peak * push_off_scale * np.exp(-(((s - 0.80) / 0.10) ** 2))
+    return np.where(inside, body_weight_n * envelope * shape / 0.6, 0.0)

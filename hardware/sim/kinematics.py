@@ -18,7 +18,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hardware.sim.gait_pattern import ANKLE_INDEX, HIP_INDEX, KNEE_INDEX, bump
-from hardware.sim.participant import ParticipantProfile
+from hardware.sim.participant import (
+    TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG,
+    TYPICAL_OUT_OF_PLANE_PHASE,
+    ParticipantProfile,
+)
 
 # Segment order used throughout the simulator (as estimator.channels.SEGMENTS).
 FOOT, SHANK, THIGH = 0, 1, 2
@@ -31,11 +35,6 @@ SHANK_SENSOR_FRACTION = 0.5
 FOOT_SENSOR_FORWARD_FRACTION = 0.35
 FOOT_SENSOR_HEIGHT_M = 0.03
 
-# Cyclic frontal (roll) and transverse (yaw) amplitudes (deg) and phases (cycle) per segment.
-ROLL_AMPLITUDE_DEG = np.array([4.0, 2.5, 3.0])
-ROLL_PHASE = np.array([0.45, 0.15, 0.10])
-YAW_AMPLITUDE_DEG = np.array([4.0, 5.0, 4.0])
-YAW_PHASE = np.array([0.55, 0.60, 0.60])
 
 
 @dataclass(frozen=True)
@@ -61,14 +60,25 @@ def segment_angles_deg(joint_angles_deg: np.ndarray) -> np.ndarray:
 
 
 def out_of_plane_deg(
-    phase: np.ndarray, offsets_deg: np.ndarray, circumduction_deg: float, heading_deg: float
+    phase: np.ndarray,
+    offsets_deg: np.ndarray,
+    circumduction_deg: float,
+    heading_deg: float,
+    amplitude_deg: np.ndarray | None = None,
+    cycle_phase: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(roll, yaw), each (3, n): cyclic frontal/transverse motion, personal offsets, swing circumduction."""
+    """(roll, yaw), each (3, n): cyclic frontal/transverse motion, personal offsets, swing circumduction.
+
+    ``amplitude_deg`` and ``cycle_phase`` are (3 segments, roll/yaw) per participant (signed amplitudes);
+    they default to ``hardware.sim.participant.TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG`` and ``..._PHASE``.
+    """
+    amplitude = TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG if amplitude_deg is None else amplitude_deg
+    centre = TYPICAL_OUT_OF_PLANE_PHASE if cycle_phase is None else cycle_phase
     cyc = 2.0 * np.pi * phase[None, :]
-    roll = offsets_deg[:, :1] + ROLL_AMPLITUDE_DEG[:, None] * np.cos(cyc - 2 * np.pi * ROLL_PHASE[:, None])
+    roll = offsets_deg[:, :1] + amplitude[:, :1] * np.cos(cyc - 2 * np.pi * centre[:, :1])
     roll[THIGH] += circumduction_deg * bump(phase, 0.78, 8.0)
     roll[SHANK] += 0.6 * circumduction_deg * bump(phase, 0.78, 8.0)
-    yaw = heading_deg + offsets_deg[:, 1:] + YAW_AMPLITUDE_DEG[:, None] * np.cos(cyc - 2 * np.pi * YAW_PHASE[:, None])
+    yaw = heading_deg + offsets_deg[:, 1:] + amplitude[:, 1:] * np.cos(cyc - 2 * np.pi * centre[:, 1:])
     return roll, yaw
 
 
@@ -88,8 +98,8 @@ def hip_position_m(phase: np.ndarray, speed_mps: np.ndarray, hip_height_m: float
     return np.column_stack([x, np.zeros_like(x), z])
 
 
-def sensor_positions_m(sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeometry) -> np.ndarray:
-    """(3 segments, n, 3) positions of the foot, shank and thigh IMUs along the sagittal chain."""
+def _chain(sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeometry) -> tuple[np.ndarray, ...]:
+    """Knee, ankle and the foot's forward and up directions, each (n, 3), plus the thigh and shank directions."""
     foot, shank, thigh = np.radians(sagittal_deg)
     thigh_dir = np.column_stack([np.sin(thigh), np.zeros_like(thigh), -np.cos(thigh)])
     shank_dir = np.column_stack([np.sin(shank), np.zeros_like(shank), -np.cos(shank)])
@@ -97,6 +107,12 @@ def sensor_positions_m(sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeom
     foot_up = np.column_stack([-np.sin(foot), np.zeros_like(foot), np.cos(foot)])
     knee = hip_m + leg.thigh_m * thigh_dir
     ankle = knee + leg.shank_m * shank_dir
+    return knee, ankle, foot_dir, foot_up, thigh_dir, shank_dir
+
+
+def sensor_positions_m(sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeometry) -> np.ndarray:
+    """(3 segments, n, 3) positions of the foot, shank and thigh IMUs along the sagittal chain."""
+    knee, ankle, foot_dir, foot_up, thigh_dir, shank_dir = _chain(sagittal_deg, hip_m, leg)
     return np.stack(
         [
             ankle + FOOT_SENSOR_FORWARD_FRACTION * leg.foot_m * foot_dir + FOOT_SENSOR_HEIGHT_M * foot_up,
@@ -104,6 +120,14 @@ def sensor_positions_m(sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeom
             hip_m + THIGH_SENSOR_FRACTION * leg.thigh_m * thigh_dir,
         ]
     )
+
+
+def ankle_and_foot_com_m(
+    sagittal_deg: np.ndarray, hip_m: np.ndarray, leg: LegGeometry, com_ahead_of_ankle_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ankle, foot COM), each (n, 3): the ankle joint centre and the foot's centre of mass along the foot."""
+    _, ankle, foot_dir, _, _, _ = _chain(sagittal_deg, hip_m, leg)
+    return ankle, ankle + com_ahead_of_ankle_m * foot_dir
 
 
 def body_angular_velocity_rad_s(before: Rotation, after: Rotation, interval_s: float) -> np.ndarray:

@@ -37,6 +37,16 @@ CURVE_QUANTITIES: tuple[str, ...] = (
 # Number of harmonics of a participant's personal (smooth, periodic) deviation from the mean curves.
 PERSONAL_HARMONICS = 3
 
+# Typical cyclic frontal (roll) and transverse (yaw) amplitudes (deg) and phases (cycle) of the
+# (foot, shank, thigh); each participant's pattern is drawn around them (``_out_of_plane_pattern``).
+TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG = np.array([[4.0, 4.0], [2.5, 5.0], [3.0, 4.0]])
+TYPICAL_OUT_OF_PLANE_PHASE = np.array([[0.45, 0.55], [0.15, 0.60], [0.10, 0.60]])
+OUT_OF_PLANE_AMPLITUDE_SCALE = (0.4, 1.6)
+OUT_OF_PLANE_PHASE_SD = 0.06
+# Probability that a segment's roll (yaw) wave runs in opposite phase to the typical pattern.
+ROLL_REVERSAL_PROBABILITY = 0.35
+YAW_REVERSAL_PROBABILITY = 0.15
+
 
 @dataclass(frozen=True)
 class Phenotype:
@@ -62,6 +72,17 @@ class Phenotype:
     curve_deviation_sd: np.ndarray = field(repr=False, compare=False)
     # Constant frontal (roll) and transverse (yaw) segment angles, (foot, shank, thigh) x (roll, yaw).
     out_of_plane_offset_deg: np.ndarray = field(repr=False, compare=False, default_factory=lambda: np.zeros((3, 2)))
+    # Signed amplitudes (deg) and phases (cycle) of the cyclic roll/yaw waves, (foot, shank, thigh) x (roll, yaw).
+    out_of_plane_amplitude_deg: np.ndarray = field(
+        repr=False, compare=False, default_factory=lambda: TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG.copy()
+    )
+    out_of_plane_phase: np.ndarray = field(
+        repr=False, compare=False, default_factory=lambda: TYPICAL_OUT_OF_PLANE_PHASE.copy()
+    )
+    # Response to exo torque: the fraction of the assist the participant's own moment gives up, and the
+    # ankle's late-stance quasi-stiffness that turns the rest into extra plantarflexion.
+    assist_takeover_fraction: float = 0.35
+    ankle_quasi_stiffness_nm_per_kg_deg: float = 0.07
 
 
 @dataclass(frozen=True)
@@ -114,7 +135,17 @@ def _out_of_plane_offsets(rng: np.random.Generator) -> np.ndarray:
     return mean + rng.normal(0.0, [[3.0, 4.0], [2.0, 3.0], [2.0, 3.0]])
 
 
+def _out_of_plane_pattern(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(signed amplitude_deg, phase) of each segment's roll and yaw wave: size, timing and sign differ between people."""
+    scale = rng.uniform(*OUT_OF_PLANE_AMPLITUDE_SCALE, (3, 2))
+    reversal = rng.uniform(size=(3, 2)) < np.array([ROLL_REVERSAL_PROBABILITY, YAW_REVERSAL_PROBABILITY])
+    amplitude = TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG * scale * np.where(reversal, -1.0, 1.0)
+    phase = TYPICAL_OUT_OF_PLANE_PHASE + rng.normal(0.0, OUT_OF_PLANE_PHASE_SD, (3, 2))
+    return amplitude, phase
+
+
 def _unimpaired_phenotype(rng: np.random.Generator, n_quantities: int) -> Phenotype:
+    amplitude, phase = _out_of_plane_pattern(rng)
     return Phenotype(
         pf_moment_scale=float(np.clip(rng.normal(1.0, 0.05), 0.88, 1.12)),
         pf_timing_shift_pct=float(rng.normal(0.0, 0.8)),
@@ -131,15 +162,22 @@ def _unimpaired_phenotype(rng: np.random.Generator, n_quantities: int) -> Phenot
         moment_shape_noise=float(rng.uniform(0.10, 0.16)),
         curve_deviation_sd=rng.normal(0.0, 0.18, (n_quantities, 2 * PERSONAL_HARMONICS + 1)),
         out_of_plane_offset_deg=_out_of_plane_offsets(rng),
+        out_of_plane_amplitude_deg=amplitude,
+        out_of_plane_phase=phase,
+        assist_takeover_fraction=float(rng.uniform(0.2, 0.5)),
+        ankle_quasi_stiffness_nm_per_kg_deg=float(rng.uniform(0.06, 0.10)),
     )
 
 
 def _post_stroke_phenotype(rng: np.random.Generator, n_quantities: int) -> Phenotype:
+    amplitude, phase = _out_of_plane_pattern(rng)
+    pf_moment_scale = float(rng.uniform(0.45, 0.75))
     return Phenotype(
-        pf_moment_scale=float(rng.uniform(0.45, 0.75)),
+        pf_moment_scale=pf_moment_scale,
         pf_timing_shift_pct=float(rng.uniform(-6.0, 2.0)),
         pf_plateau_fraction=float(rng.uniform(0.1, 0.5)),
-        push_off_deficit_deg=float(rng.uniform(4.0, 10.0)),
+        # Weaker plantarflexors go with less push-off plantarflexion: 4° at scale 0.75 to 10° at 0.45.
+        push_off_deficit_deg=float(np.clip(4.0 + 20.0 * (0.75 - pf_moment_scale) + rng.normal(0.0, 1.5), 3.0, 11.0)),
         drop_foot_deg=float(rng.uniform(2.0, 9.0)),
         swing_knee_flexion_scale=float(rng.uniform(0.45, 0.8)),
         hip_extension_deficit_deg=float(rng.uniform(2.0, 8.0)),
@@ -147,10 +185,14 @@ def _post_stroke_phenotype(rng: np.random.Generator, n_quantities: int) -> Pheno
         stance_fraction_offset=float(rng.uniform(-0.01, 0.04)),
         stride_length_scale=float(rng.uniform(0.95, 1.12)),
         stride_time_cv=float(rng.uniform(0.035, 0.07)),
-        stride_amplitude_cv=float(rng.uniform(0.09, 0.15)),
+        stride_amplitude_cv=float(rng.uniform(0.10, 0.16)),
         moment_shape_noise=float(rng.uniform(0.18, 0.28)),
         curve_deviation_sd=rng.normal(0.0, 0.3, (n_quantities, 2 * PERSONAL_HARMONICS + 1)),
         out_of_plane_offset_deg=_out_of_plane_offsets(rng),
+        out_of_plane_amplitude_deg=amplitude,
+        out_of_plane_phase=phase,
+        assist_takeover_fraction=float(rng.uniform(0.2, 0.5)),
+        ankle_quasi_stiffness_nm_per_kg_deg=float(rng.uniform(0.04, 0.08)),
     )
 
 

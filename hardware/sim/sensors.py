@@ -1,20 +1,23 @@
-"""The IMUs and the ankle encoder: mounting, misalignment, bias and noise.
+"""The IMUs and the ankle encoder: mounting, misalignment, drift, soft tissue, bias and noise.
 
-A sensor's orientation is ``R_segment · R_misalignment · R_mount``: the segment frame, a small random
-mounting error (a few degrees, different every time the sensor is strapped on), and the cohort's
-mounting convention (identity for the post-stroke/exo lab; ``UNIMPAIRED_TO_POSTSTROKE_AXES`` for the
-unimpaired gait lab, whose x axis points distally, y anterior and z right). The orientation filter
-adds a small constant global-frame error and white orientation noise; gyros and accelerometers add
-a constant (drift-free) bias and white noise. Magnitudes follow an Xsens MTi-class sensor worn on a
-walking leg (soft-tissue motion included in the noise).
+A sensor's orientation is ``R_segment · R_wobble(t) · R_misalignment · R_mount``: the segment frame,
+soft-tissue motion of the strap relative to the bone (a damped oscillation excited at each heel
+strike), a random mounting error (up to 15° about the segment's long axis, different every time the
+sensor is strapped on), and the cohort's mounting convention (identity for the post-stroke/exo lab;
+``UNIMPAIRED_TO_POSTSTROKE_AXES`` for the unimpaired gait lab, whose x axis points distally,
+y anterior and z right). The orientation filter's error is a constant offset plus a slow first-order
+Gauss-Markov drift (heading most, tilt a little), as a Kalman filter's error wanders; gyros add a
+constant plus slowly drifting bias, accelerometers a constant bias, and all add white noise.
+Magnitudes follow an Xsens MTi-class sensor worn on a walking leg; see ``docs/simulator.md``.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from estimator import channels
@@ -22,9 +25,15 @@ from estimator.normative import STANDARD_GRAVITY_MPS2
 
 GRAVITY_UP_MPS2 = np.array([0.0, 0.0, STANDARD_GRAVITY_MPS2])
 
-MISALIGNMENT_SD_DEG = 3.0
-ORIENTATION_ERROR_SD_DEG = (0.8, 0.8, 2.0)  # roll, pitch, heading
-ORIENTATION_NOISE_SD_DEG = 0.25
+# Mounting error (deg): uniform within ± these about the segment's x, y and z (long) axes.
+MISALIGNMENT_LIMIT_DEG = np.array([5.0, 5.0, 15.0])
+ORIENTATION_ERROR_SD_DEG = (0.8, 0.8, 2.0)  # roll, pitch, heading: the constant part
+# First-order Gauss-Markov drift of the orientation filter (roll, pitch, heading) and of the gyro bias.
+ORIENTATION_DRIFT_SD_DEG = np.array([0.6, 0.6, 4.0])
+ORIENTATION_DRIFT_TIME_CONSTANT_S = np.array([8.0, 8.0, 30.0])
+GYRO_BIAS_DRIFT_SD_DPS = 0.2
+GYRO_BIAS_DRIFT_TIME_CONSTANT_S = 60.0
+ORIENTATION_NOISE_SD_DEG = 0.1
 GYRO_BIAS_SD_DPS = 0.4
 GYRO_NOISE_SD_DPS = 0.8
 ACC_BIAS_SD_MPS2 = 0.08
@@ -35,6 +44,11 @@ ENCODER_NOISE_SD_DEG = 0.15
 IMPACT_PEAK_MPS2 = np.array([14.0, 8.0, 3.0])
 IMPACT_FREQUENCY_HZ = 22.0
 IMPACT_DECAY_S = 0.012
+# Soft-tissue motion of the (foot, shank, thigh) sensor after heel strike: peak rotation range (deg),
+# frequency and decay of a damped oscillation about a random axis, scaled with speed like the impact.
+WOBBLE_PEAK_RANGE_DEG = ((0.2, 0.6), (0.5, 1.5), (1.0, 3.0))
+WOBBLE_FREQUENCY_HZ = (22.0, 15.0, 11.0)
+WOBBLE_DECAY_S = 0.05
 
 
 def mount_rotation(cohort: str) -> Rotation:
@@ -46,28 +60,69 @@ def mount_rotation(cohort: str) -> Rotation:
     raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, got {cohort!r}")
 
 
-@dataclass(frozen=True)
+def _gauss_markov(state: np.ndarray, sd: np.ndarray, time_constant_s: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, k) samples of k first-order Gauss-Markov processes at 100 Hz continuing from ``state`` (k,)."""
+    decay = np.exp(-channels.SAMPLE_PERIOD_S / np.asarray(time_constant_s, dtype=np.float64))
+    decay = np.broadcast_to(decay, state.shape)
+    innovation = rng.standard_normal((n, state.size)) * (np.asarray(sd) * np.sqrt(1.0 - decay**2))
+    out = np.empty((n, state.size))
+    for k in range(state.size):
+        out[:, k], _ = lfilter([1.0], [1.0, -decay[k]], innovation[:, k], zi=[decay[k] * state[k]])
+    return out
+
+
+@dataclass
 class Imu:
-    """One IMU's fixed errors; :meth:`measure` turns true segment motion into its readings."""
+    """One IMU's errors; :meth:`measure` turns true segment motion into its readings (drift state carries over)."""
 
     segment_to_sensor: Rotation  # misalignment · mount
-    orientation_error: Rotation  # global-frame error of the orientation filter
+    orientation_error: Rotation  # constant global-frame error of the orientation filter
     gyro_bias_dps: np.ndarray
     acc_bias_mps2: np.ndarray
     noisy: bool
+    wobble_rotvec_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))  # peak soft-tissue rotation
+    wobble_frequency_hz: float = 15.0
+    # Gauss-Markov states: orientation drift (roll, pitch, heading; deg) and gyro bias drift (dps).
+    drift_state: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     @classmethod
-    def sample(cls, cohort: str, rng: np.random.Generator, noisy: bool = True) -> Imu:
+    def sample(cls, cohort: str, rng: np.random.Generator, noisy: bool = True, segment_index: int = 1) -> Imu:
         scale = 1.0 if noisy else 0.0
-        misalignment = Rotation.from_rotvec(np.radians(rng.normal(0.0, MISALIGNMENT_SD_DEG, 3)) * scale)
+        misalignment = Rotation.from_euler(
+            "xyz", rng.uniform(-MISALIGNMENT_LIMIT_DEG, MISALIGNMENT_LIMIT_DEG) * scale, degrees=True
+        )
         error = Rotation.from_euler("xyz", rng.normal(0.0, ORIENTATION_ERROR_SD_DEG) * scale, degrees=True)
+        axis = rng.standard_normal(3)
+        wobble = axis / np.linalg.norm(axis) * rng.uniform(*WOBBLE_PEAK_RANGE_DEG[segment_index]) * scale
+        drift_sd = np.concatenate([ORIENTATION_DRIFT_SD_DEG, np.full(3, GYRO_BIAS_DRIFT_SD_DPS)])
         return cls(
             segment_to_sensor=misalignment * mount_rotation(cohort),
             orientation_error=error,
             gyro_bias_dps=rng.normal(0.0, GYRO_BIAS_SD_DPS, 3) * scale,
             acc_bias_mps2=rng.normal(0.0, ACC_BIAS_SD_MPS2, 3) * scale,
             noisy=noisy,
+            wobble_rotvec_deg=wobble,
+            wobble_frequency_hz=WOBBLE_FREQUENCY_HZ[segment_index],
+            drift_state=rng.normal(0.0, drift_sd) * scale,
         )
+
+    def wobble(self, time_since_contact_s: np.ndarray, speed_mps: float) -> Rotation:
+        """Soft-tissue rotation of the sensor relative to its segment after initial contact."""
+        t = np.asarray(time_since_contact_s)
+        wave = np.exp(-t / WOBBLE_DECAY_S) * np.sin(2.0 * np.pi * self.wobble_frequency_hz * t)
+        wave = np.where(t >= 0.0, wave, 0.0) * (min(speed_mps, 1.6) / 1.2)
+        return Rotation.from_rotvec(np.radians(wave[:, None] * self.wobble_rotvec_deg[None, :]))
+
+    def drift(self, n: int, rng: np.random.Generator) -> tuple[Rotation, np.ndarray]:
+        """The next ``n`` samples of the orientation filter error and of the gyro bias (n, 3) dps."""
+        if not self.noisy:
+            return Rotation.identity(n) * self.orientation_error, np.zeros((n, 3)) + self.gyro_bias_dps
+        sd = np.concatenate([ORIENTATION_DRIFT_SD_DEG, np.full(3, GYRO_BIAS_DRIFT_SD_DPS)])
+        tau = np.concatenate([ORIENTATION_DRIFT_TIME_CONSTANT_S, np.full(3, GYRO_BIAS_DRIFT_TIME_CONSTANT_S)])
+        path = _gauss_markov(self.drift_state, sd, tau, n, rng)
+        self.drift_state = path[-1].copy()
+        orientation = Rotation.from_euler("xyz", path[:, :3], degrees=True) * self.orientation_error
+        return orientation, self.gyro_bias_dps + path[:, 3:]
 
     def measure(
         self,
@@ -85,10 +140,11 @@ class Imu:
         sensor = segment * self.segment_to_sensor
         gyro = self.segment_to_sensor.inv().apply(np.degrees(angular_velocity_rad_s))
         acc = sensor.inv().apply(acceleration_mps2 + GRAVITY_UP_MPS2)
-        measured = self.orientation_error * sensor
+        orientation_error, gyro_bias = self.drift(n, rng)
+        measured = orientation_error * sensor
         if self.noisy:
             measured = measured * Rotation.from_rotvec(np.radians(rng.normal(0.0, ORIENTATION_NOISE_SD_DEG, (n, 3))))
-            gyro = gyro + self.gyro_bias_dps + rng.normal(0.0, GYRO_NOISE_SD_DPS, (n, 3))
+            gyro = gyro + gyro_bias + rng.normal(0.0, GYRO_NOISE_SD_DPS, (n, 3))
             acc = acc + self.acc_bias_mps2 + rng.normal(0.0, ACC_NOISE_SD_MPS2, (n, 3))
         with warnings.catch_warnings():
             # Unimpaired mounting puts x_u along gravity: Euler pitch near ±90° is that lab's convention.

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+
+import numpy as np
 
 SpeedSchedule = Callable[[float], float]
 
@@ -42,5 +44,20 @@ def ramp_schedule(v0_mps: float, v1_mps: float, t_switch_s: float, ramp_s: float
         if ramp_s == 0.0 or t_s >= t_switch_s + ramp_s:
             return v1
         return v0 + (v1 - v0) * (t_s - t_switch_s) / ramp_s
+
+    return schedule
+
+
+def piecewise_schedule(times_s: Sequence[float], speeds_mps: Sequence[float]) -> SpeedSchedule:
+    """Linear between the knots ``(times_s[i], speeds_mps[i])``, held before the first and after the last."""
+    if len(times_s) != len(speeds_mps) or len(times_s) < 1:
+        raise ValueError(f"need as many knot times as speeds (at least one), got {len(times_s)} and {len(speeds_mps)}")
+    knots_s = [float(t) for t in times_s]
+    if not all(math.isfinite(t) for t in knots_s) or any(b < a for a, b in zip(knots_s, knots_s[1:])):
+        raise ValueError(f"knot times must be finite and non-decreasing, got {knots_s!r}")
+    speeds = [_check_speed(f"speeds_mps[{i}]", v) for i, v in enumerate(speeds_mps)]
+
+    def schedule(t_s: float) -> float:
+        return float(np.interp(t_s, knots_s, speeds))
 
     return schedule

@@ -1,11 +1,16 @@
 """A simulated participant walking on a treadmill, streamed as 100 Hz trial rows.
 
 The walker renders one stride at a time, vectorized (joint curves → segment rotations → IMU readings,
-GRF, moment), and hands out its rows one :meth:`SimulatedWalker.step` at a time, so it serves both
-the real-time loop (a sensor source) and the cohort writer (:meth:`SimulatedWalker.run`, which calls
-``step``). A stride's speed, duration and realization are fixed at its initial contact: speed
-changes take effect at stride boundaries. Joint angles blend smoothly into the next stride's
-realization over the cycle, so orientations and gyros stay continuous across strides.
+GRF, centre of pressure → ankle moment by inverse dynamics of the foot), and hands out its rows one
+:meth:`SimulatedWalker.step` at a time, so it serves both the real-time loop (a sensor source) and
+the cohort writer (:meth:`SimulatedWalker.run`, which calls ``step``). A stride's speed, duration and
+realization are fixed at its initial contact: speed changes take effect at stride boundaries. Joint
+angles blend smoothly into the next stride's realization during swing, so orientations and gyros
+stay continuous across strides while each stance shows its own stride's push-off.
+
+The exo's torque acts sample by sample in :meth:`SimulatedWalker.step`: the participant gives up a
+fraction of it (their biological moment drops), the rest adds to the net moment and plantarflexes
+the ankle through the ankle's quasi-stiffness, which the encoder and the foot IMU see.
 """
 
 from __future__ import annotations
@@ -19,10 +24,14 @@ import numpy as np
 import pandas as pd
 
 from estimator import channels
+from hardware.sim.foot_dynamics import FootSegment, ankle_moment_nm
 from hardware.sim.gait_pattern import ANKLE_INDEX, GaitPattern, StrideSpec, smoothstep
-from hardware.sim.ground_reaction import vertical_grf_n
+from hardware.sim.ground_reaction import fore_aft_grf_n, vertical_grf_n
 from hardware.sim.kinematics import (
+    FOOT,
+    SHANK,
     LegGeometry,
+    ankle_and_foot_com_m,
     body_angular_velocity_rad_s,
     hip_height_m,
     hip_position_m,
@@ -49,6 +58,19 @@ SWING_MOMENT_NOISE_SD_NM_PER_KG = 0.001
 GRF_LEAD_S = 0.5 * channels.SAMPLE_PERIOD_S
 GRF_NOISE_SD_N = 3.0
 HEADING_SD_DEG = 3.0
+# The COP lever arm follows the stride's motion (foot lengths per rad): forward tibial progression
+# (shank inclination) over the stance, and extra plantarflexion (heel rise, push-off) in late stance.
+COP_SHANK_COUPLING = 0.6
+COP_PUSH_OFF_COUPLING = 1.5
+# Per-stride COP path noise (m per unit coefficient) that the kinematics do not show.
+COP_NOISE_M = 0.012
+# GRF below this (fraction of body weight) leaves the COP lever to the foot's limits.
+MIN_LEVER_GRF_FRACTION = 0.05
+# The ankle's response to exo torque: first-order lag of the deflection.
+ANKLE_RESPONSE_TIME_CONSTANT_S = 0.04
+_FOOT_EULER, _FOOT_GYRO, _FOOT_ACC = (
+    [_COL[channels.imu_column("foot", kind, ax)] for ax in channels.AXES] for kind in ("angle", "gyro", "acc")
+)
 
 
 def _imu_slices() -> list[tuple[list[int], list[int], list[int]]]:
@@ -88,7 +110,11 @@ class SimulatedWalker:
         self._pattern = GaitPattern(profile)
         self._leg = LegGeometry.of(profile)
         self._hip_height_m = hip_height_m(self._leg)
-        self._imus = [Imu.sample(profile.cohort, self._rng, sensor_noise) for _ in channels.SEGMENTS]
+        self._imus = [Imu.sample(profile.cohort, self._rng, sensor_noise, i) for i in range(len(channels.SEGMENTS))]
+        self._foot = FootSegment.of(profile)
+        # The foot segment's y axis (plantarflexion) in the foot sensor's frame, and the exo-driven deflection.
+        self._foot_axis = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0])
+        self._deflection_deg = 0.0
         self._encoder = Encoder.sample(self._rng, sensor_noise)
         self._heading_deg = float(self._rng.normal(0.0, HEADING_SD_DEG)) if sensor_noise else 0.0
         first = self._pattern.draw_stride(None, 0.0, self._speed(0.0), self._rng)
@@ -120,7 +146,12 @@ class SimulatedWalker:
         return self._pattern.draw_stride(spec, spec.end_s, self._speed(spec.end_s), self._rng)
 
     def step(self, assist_torque_nm: float = 0.0) -> dict[str, float]:
-        """The next 100 Hz row; the exo's ``assist_torque_nm`` adds to the net ankle moment."""
+        """The next 100 Hz row with the exo delivering ``assist_torque_nm`` (plantarflexion, Nm) at it.
+
+        The net moment rises by ``(1 - takeover) · torque / mass`` (the participant's own moment drops
+        by ``takeover · torque / mass``) and the ankle plantarflexes by that extra moment over its
+        quasi-stiffness, with a first-order lag.
+        """
         if self._row >= len(self._rows):
             self._rows = self._render_stride()
             self._row = 0
@@ -131,10 +162,29 @@ class SimulatedWalker:
                 raise ValueError("assist_torque_nm must be 0 when the walker wears no active exo (exo_active=False)")
             if not math.isfinite(assist_torque_nm):
                 raise ValueError(f"assist_torque_nm must be finite, got {assist_torque_nm!r}")
-            row = row.copy()
-            row[_COL[channels.MOMENT]] += assist_torque_nm / self.profile.body_mass_kg
-            row[_COL[channels.ASSIST]] = assist_torque_nm
+        if self.exo_active:
+            ph = self.profile.phenotype
+            extra_nm_per_kg = (1.0 - ph.assist_takeover_fraction) * assist_torque_nm / self.profile.body_mass_kg
+            target_deg = extra_nm_per_kg / ph.ankle_quasi_stiffness_nm_per_kg_deg
+            dt = channels.SAMPLE_PERIOD_S
+            previous_deg = self._deflection_deg
+            self._deflection_deg += (target_deg - previous_deg) * dt / (ANKLE_RESPONSE_TIME_CONSTANT_S + dt)
+            if assist_torque_nm or abs(self._deflection_deg) > 1e-9:
+                row = row.copy()
+                row[_COL[channels.MOMENT]] += extra_nm_per_kg
+                row[_COL[channels.ASSIST]] = assist_torque_nm
+                self._plantarflex_foot(row, self._deflection_deg, (self._deflection_deg - previous_deg) / dt)
         return dict(zip(COLUMNS, row.tolist()))
+
+    def _plantarflex_foot(self, row: np.ndarray, deflection_deg: float, rate_dps: float) -> None:
+        """Rotate the foot's readings (and the encoder) by an extra plantarflexion about the ankle axis, in place."""
+        axis = self._foot_axis
+        extra = rotation_matrix(axis, math.radians(deflection_deg))
+        orientation = euler_xyz_to_matrix(row[_FOOT_EULER]) @ extra
+        row[_FOOT_EULER] = matrix_to_euler_xyz(orientation)
+        row[_FOOT_GYRO] = extra.T @ row[_FOOT_GYRO] + axis * rate_dps
+        row[_FOOT_ACC] = extra.T @ row[_FOOT_ACC]
+        row[_COL[channels.ENCODER]] -= deflection_deg
 
     def run(self, duration_s: float, assist: AssistController | None = None) -> pd.DataFrame:
         """``duration_s`` of rows from :meth:`step`, with torque from ``assist`` (given the previous row)."""
@@ -151,20 +201,37 @@ class SimulatedWalker:
     def _render_stride(self) -> np.ndarray:
         """All rows of the current stride (without assistance), then advance to the next stride."""
         spec, nxt = self._current, self._next
+        pattern = self._pattern
         end_index = int(round(spec.end_s * channels.SAMPLE_RATE_HZ))  # strides lie on the sample grid
         t = np.arange(self._sample_index, end_index) / channels.SAMPLE_RATE_HZ
         n = t.size
         h = DIFFERENCE_HALF_INTERVAL_S
         times = np.concatenate([t - h, t, t + h])
         phase = (times - spec.start_s) / spec.duration_s
-        blend = smoothstep(phase)
-        joints = (1.0 - blend) * self._pattern.angles_deg(spec, phase) + blend * self._pattern.angles_deg(nxt, phase)
+        # The next stride's realization takes over during swing.
+        blend = smoothstep((phase - spec.stance_fraction) / (1.0 - spec.stance_fraction))
+        joints = (1.0 - blend) * pattern.angles_deg(spec, phase) + blend * pattern.angles_deg(nxt, phase)
+        # The participant's mean stride, and the reference the COP path departs from (without their
+        # personal pelvis, hip and knee pattern).
+        mean_joints, reference_joints = (
+            (1.0 - blend) * pattern.angles_deg(pattern.nominal(spec), phase, reference=r)
+            + blend * pattern.angles_deg(pattern.nominal(nxt), phase, reference=r)
+            for r in (False, True)
+        )
         sagittal = segment_angles_deg(joints)
         ph = self.profile.phenotype
-        roll, yaw = out_of_plane_deg(phase, ph.out_of_plane_offset_deg, ph.circumduction_deg, self._heading_deg)
+        roll, yaw = out_of_plane_deg(
+            phase,
+            ph.out_of_plane_offset_deg,
+            ph.circumduction_deg,
+            self._heading_deg,
+            ph.out_of_plane_amplitude_deg,
+            ph.out_of_plane_phase,
+        )
         rotations = segment_rotations(sagittal, roll, yaw)
         speed = (1.0 - blend) * spec.speed_mps + blend * nxt.speed_mps
-        points = sensor_positions_m(sagittal, hip_position_m(phase, speed, self._hip_height_m), self._leg)
+        hip = hip_position_m(phase, speed, self._hip_height_m)
+        points = sensor_positions_m(sagittal, hip, self._leg)
         acceleration = (points[:, 2 * n :] - 2.0 * points[:, n : 2 * n] + points[:, :n]) / (h * h)
         acceleration[:, :, 2] += heel_strike_impact_mps2(t - spec.start_s, spec.speed_mps)
 
@@ -172,22 +239,22 @@ class SimulatedWalker:
         rows[:, _COL[channels.TIME]] = t
         rows[:, _COL[channels.SPEED]] = [self._speed(x) for x in t]
         for s, (angle_cols, gyro_cols, acc_cols) in enumerate(_IMU_COLUMNS):
+            imu = self._imus[s]
             rotation = rotations[s]
+            if self._noisy:
+                rotation = rotation * imu.wobble(times - spec.start_s, spec.speed_mps)
             omega = body_angular_velocity_rad_s(rotation[:n], rotation[2 * n :], 2.0 * h)
-            euler, gyro, acc = self._imus[s].measure(rotation[n : 2 * n], omega, acceleration[s], self._rng)
+            euler, gyro, acc = imu.measure(rotation[n : 2 * n], omega, acceleration[s], self._rng)
             rows[:, angle_cols] = euler
             rows[:, gyro_cols] = gyro
             rows[:, acc_cols] = acc
 
         mid = phase[n : 2 * n]
-        moment = self._pattern.moment_nm_per_kg(spec, mid)
         # The force plate sees contact half a sample before the stride's first sample, so the GRF
         # threshold marks initial contact on that sample (as force-plate events define 0 % of the cycle).
-        grf = vertical_grf_n(
-            (mid + GRF_LEAD_S / spec.duration_s) / spec.stance_fraction,
-            self.profile.body_weight_n,
-            spec.speed_mps,
-            push_off_scale=min(spec.pf_scale * ph.pf_moment_scale, 1.2),
+        stance_phase = (mid + GRF_LEAD_S / spec.duration_s) / spec.stance_fraction
+        moment, grf = self._stride_moment_nm_per_kg(
+            spec, mid, stance_phase, sagittal, segment_angles_deg(mean_joints), segment_angles_deg(reference_joints), hip
         )
         if self._noisy:
             # Inverse-dynamics error comes mostly from the force plate: large in stance, tiny in swing.
@@ -206,3 +273,109 @@ class SimulatedWalker:
         self._current = nxt
         self._next = self._draw_after(nxt)
         return rows
+
+    def _foot_motion(
+        self, sagittal_deg: np.ndarray, hip_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(COM − ankle (n, 2), COM acceleration (n, 2), foot angular acceleration (n,)) at the middle third of the samples."""
+        n = sagittal_deg.shape[1] // 3
+        h = DIFFERENCE_HALF_INTERVAL_S
+        ankle, com = ankle_and_foot_com_m(sagittal_deg, hip_m, self._leg, self._foot.com_ahead_of_ankle_m)
+        sagittal = [0, 2]
+        com_acc = (com[2 * n :] - 2.0 * com[n : 2 * n] + com[:n])[:, sagittal] / (h * h)
+        foot = np.radians(sagittal_deg[FOOT])
+        alpha = (foot[2 * n :] - 2.0 * foot[n : 2 * n] + foot[:n]) / (h * h)
+        return (com[n : 2 * n] - ankle[n : 2 * n])[:, sagittal], com_acc, alpha
+
+    def _stride_moment_nm_per_kg(
+        self,
+        spec: StrideSpec,
+        phase: np.ndarray,
+        stance_phase: np.ndarray,
+        sagittal: np.ndarray,
+        mean_sagittal: np.ndarray,
+        reference_sagittal: np.ndarray,
+        hip_m: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(net ankle moment Nm/kg, vertical GRF N) of one stride by inverse dynamics of the foot.
+
+        The reference COP path is the one that reproduces the participant's reference curve-model
+        moment (``GaitPattern.curves_at(..., reference=True)``) with their mean foot motion
+        (``mean_sagittal``) and GRF; this stride's COP departs from it with its own shank progression
+        and push-off relative to ``reference_sagittal``, and its GRF with its own push-off.
+        """
+        foot, pattern, ph = self._foot, self._pattern, self.profile.phenotype
+        mass, weight, speed = self.profile.body_mass_kg, self.profile.body_weight_n, spec.speed_mps
+        n = stance_phase.size
+        middle = slice(n, 2 * n)
+        push_nominal = min(ph.pf_moment_scale, 1.2)
+        push = min(spec.pf_scale * ph.pf_moment_scale, 1.2)
+        fz0 = vertical_grf_n(stance_phase, weight, speed, push_off_scale=push_nominal)
+        fx0 = fore_aft_grf_n(stance_phase, weight, speed, push_off_scale=push_nominal)
+        fz = vertical_grf_n(stance_phase, weight, speed, push_off_scale=push)
+        fx = fore_aft_grf_n(stance_phase, weight, speed, push_off_scale=push)
+        floor = np.column_stack([np.zeros(n), np.full(n, -foot.ankle_height_m)])
+
+        com0, com_acc0, alpha0 = self._foot_motion(mean_sagittal, hip_m)
+        none = np.zeros((n, 2))
+        inertial0 = ankle_moment_nm(none, none, com0, com_acc0, alpha0, foot.mass_kg, foot.inertia_kg_m2)
+        target = pattern.moment_nm_per_kg(pattern.nominal(spec), phase, reference=True) * mass
+        in_stance = fz0 > 0.0
+        lever0 = np.where(
+            in_stance,
+            foot.clip_lever_m(
+                (target - foot.ankle_height_m * fx0 - inertial0) / np.maximum(fz0, MIN_LEVER_GRF_FRACTION * weight)
+            ),
+            0.0,
+        )
+        residual = target - (lever0 * fz0 + foot.ankle_height_m * fx0 + inertial0)
+
+        s = np.clip(stance_phase, 0.0, 1.0)
+        reference = reference_sagittal
+        shank_progression = -np.radians(sagittal[SHANK, middle] - reference[SHANK, middle])
+        extra_plantarflexion = -np.radians(
+            (sagittal[FOOT, middle] - sagittal[SHANK, middle]) - (reference[FOOT, middle] - reference[SHANK, middle])
+        )
+        loading = smoothstep(s / 0.15)
+        late = smoothstep((s - 0.4) / 0.3)
+        cop_noise = sum(c * np.sin((k + 1) * np.pi * s) for k, c in enumerate(spec.moment_shape)) * COP_NOISE_M
+        lever = foot.clip_lever_m(
+            lever0
+            + loading * self.profile.foot_length_m * (
+                COP_SHANK_COUPLING * shank_progression + COP_PUSH_OFF_COUPLING * late * extra_plantarflexion
+            )
+            + cop_noise
+        )
+        cop = floor + np.column_stack([lever, np.zeros(n)])
+        com, com_acc, alpha = self._foot_motion(sagittal, hip_m)
+        grf = np.column_stack([fx, fz])
+        moment = ankle_moment_nm(cop, grf, com, com_acc, alpha, foot.mass_kg, foot.inertia_kg_m2) + residual
+        return moment / mass, fz
+
+
+def rotation_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rotation by ``angle_rad`` about the unit vector ``axis`` (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + math.sin(angle_rad) * k + (1.0 - math.cos(angle_rad)) * (k @ k)
+
+
+def euler_xyz_to_matrix(euler_deg: np.ndarray) -> np.ndarray:
+    """``Rz(z) Ry(y) Rx(x)``: scipy's extrinsic "xyz" Euler angles (deg), for one sample without scipy's overhead."""
+    a, b, c = np.radians(euler_deg)
+    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    return np.array(
+        [
+            [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
+            [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
+            [-sb, cb * sa, cb * ca],
+        ]
+    )
+
+
+def matrix_to_euler_xyz(matrix: np.ndarray) -> np.ndarray:
+    """The extrinsic "xyz" Euler angles (deg) of a rotation matrix (inverse of :func:`euler_xyz_to_matrix`)."""
+    pitch = math.asin(max(-1.0, min(1.0, -matrix[2, 0])))
+    roll = math.atan2(matrix[2, 1], matrix[2, 2])
+    yaw = math.atan2(matrix[1, 0], matrix[0, 0])
+    return np.degrees([roll, pitch, yaw])

@@ -9,8 +9,10 @@ MTData2 message (MID 0x36) is a list of items ``XDI (uint16 BE) | size (uint8) |
 big-endian. The XDI's low nibble holds the number format (bits 0-1: 0 = float32) and coordinate
 system (bits 2-3: 0 = ENU); the driver accepts float32 ENU only, since that is what it configures.
 
-The parser resynchronises on garbage (bytes before a preamble are skipped), on bad checksums and on
-truncated frames (a frame cut short makes its checksum fail; parsing resumes after that preamble),
+The parser resynchronises on garbage (bytes before a preamble are skipped), on bad checksums, on
+truncated frames (a frame cut short makes its checksum fail; parsing resumes after that preamble)
+and on implausible lengths (a header whose announced length has not arrived yet while a complete,
+valid frame already follows it is dropped at once, so one corrupt length loses that frame only),
 and counts each. Packet-counter gaps per device are counted too.
 """
 
@@ -141,6 +143,7 @@ class XbusStats:
     bad_payloads: int = 0
     counter_gaps: int = 0
     missing_packets: int = 0
+    implausible_lengths: int = 0
 
 
 class XbusParser:
@@ -163,19 +166,24 @@ class XbusParser:
             if start:
                 self.stats.skipped_bytes += start
                 del buf[:start]
-            if len(buf) < 4:
-                break
-            length, header = buf[3], 4
-            if length == EXTENDED_LENGTH:
-                if len(buf) < 6:
-                    break
-                length, header = struct.unpack_from(">H", buf, 4)[0], 6
-            if buf[1] != BUS_ID or length > MAX_DATA_LENGTH:
+            extent = _frame_extent(buf, 0)
+            if extent is None:
+                break  # wait for the rest of the header
+            if extent == _IMPLAUSIBLE:
                 self._resync(buf)
                 continue
-            end = header + length + 1
+            header, end = extent
             if len(buf) < end:
-                break  # wait for the rest of the frame
+                # Wait for the rest, unless a complete valid frame already follows: then this
+                # header's length is corrupt, and waiting for it would hold back every frame that
+                # arrives meanwhile (a corrupt 2 kB length is some 33 frames at 100 Hz).
+                later = _next_valid_frame(buf, 1)
+                if later is None:
+                    break
+                self.stats.implausible_lengths += 1
+                self.stats.skipped_bytes += later
+                del buf[:later]
+                continue
             if sum(buf[1:end]) & 0xFF:
                 self.stats.bad_checksums += 1
                 self._resync(buf)
@@ -189,6 +197,38 @@ class XbusParser:
         """Drop this preamble and look for the next one (a truncated frame ends up here too)."""
         self.stats.skipped_bytes += 1
         del buf[:1]
+
+
+_IMPLAUSIBLE = (-1, -1)
+
+
+def _frame_extent(buf: bytearray, start: int) -> tuple[int, int] | None:
+    """``(header length, end offset from start)`` of the frame whose preamble is at ``start``;
+    None while the header is incomplete, :data:`_IMPLAUSIBLE` for a wrong bus id or a length over
+    :data:`MAX_DATA_LENGTH`."""
+    if len(buf) - start < 4:
+        return None
+    length, header = buf[start + 3], 4
+    if length == EXTENDED_LENGTH:
+        if len(buf) - start < 6:
+            return None
+        length, header = struct.unpack_from(">H", buf, start + 4)[0], 6
+    if buf[start + 1] != BUS_ID or length > MAX_DATA_LENGTH:
+        return _IMPLAUSIBLE
+    return header, header + length + 1
+
+
+def _next_valid_frame(buf: bytearray, start: int) -> int | None:
+    """Offset of the first complete frame with a good checksum at or after ``start``, if any."""
+    position = buf.find(PREAMBLE, start)
+    while position >= 0:
+        extent = _frame_extent(buf, position)
+        if extent is not None and extent != _IMPLAUSIBLE:
+            end = position + extent[1]
+            if end <= len(buf) and not sum(buf[position + 1 : end]) & 0xFF:
+                return position
+        position = buf.find(PREAMBLE, position + 1)
+    return None
 
 
 class XsensImu:

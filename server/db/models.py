@@ -220,3 +220,5 @@ class GroundTruth(Base):
     # zlib float32 blocks of ground-truth moment and stance, one value per recorded sample.
     moment_nm_per_kg: Mapped[bytes] = mapped_column(LargeBinary)
     stance: Mapped[bytes] = mapped_column(LargeBinary)
+    # The lab file's gt_valid flags (1 valid, 0 not) the same way; NULL when its file had no such column.
+    gt_valid: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)

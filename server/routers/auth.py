@@ -1,47 +1,106 @@
-"""Sign-in, sign-out and who am I."""
+"""Sign-in (throttled), sign-out, who am I, and single-use WebSocket tickets."""
 
 from __future__ import annotations
 
+import logging
 from datetime import UTC, datetime
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel
 
-from server.auth import COOKIE_NAME, authenticate, issue_token, revoke_token
-from server.deps import CurrentUser, DbSession, SettingsDep, forget_sign_in, request_token
+from server.auth import COOKIE_NAME, SignIn, TicketBook, new_hash_limiter, revoke_token, sign_in
+from server.db.engine import Database
+from server.deps import CurrentUser, DatabaseDep, DbSession, SettingsDep, forget_sign_in, request_token
+from server.login_throttle import LoginThrottle, retry_after_header
+from server.recording import audit
 from server.schemas import LoginRequest, TokenResponse, UserOut
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
+log = logging.getLogger(__name__)
 
 
-@router.post("/login", response_model=TokenResponse)
-def login(body: LoginRequest, response: Response, db: DbSession, settings: SettingsDep) -> TokenResponse:
-    user = authenticate(db, body.username, body.password)
-    if user is None:
+class WsTicketOut(BaseModel):
+    ticket: str
+    expires_in_s: float
+
+
+def login_throttle(request: Request) -> LoginThrottle:
+    return request.app.state.login_throttle
+
+
+def ticket_book(request: Request) -> TicketBook:
+    return request.app.state.ws_tickets
+
+
+def _audit_lockout(database: Database, username: str, keys: list[str], client: str) -> None:
+    with database.session() as db:
+        audit(db, None, "login_lockout", None, None, ", ".join(keys), f"repeated failed logins for {username!r} from {client}")
+
+
+def _too_many(wait_s: float) -> HTTPException:
+    return HTTPException(
+        status.HTTP_429_TOO_MANY_REQUESTS,
+        f"too many failed logins; try again in {retry_after_header(wait_s)} s",
+        headers={"Retry-After": retry_after_header(wait_s)},
+    )
+
+
+@router.post("/login", response_model=TokenResponse, responses={429: {"description": "too many failed logins"}})
+async def login(
+    body: LoginRequest, request: Request, response: Response, database: DatabaseDep, settings: SettingsDep
+) -> TokenResponse:
+    """Password sign-in; repeated failures per address and per account lock out with a growing delay."""
+    throttle = login_throttle(request)
+    client = request.client.host if request.client else None
+    keys = throttle.keys(client, body.username)
+    if (wait_s := throttle.retry_after_s(keys)) > 0:
+        raise _too_many(wait_s)
+    state = request.app.state
+    if getattr(state, "hash_limiter", None) is None:
+        state.hash_limiter = new_hash_limiter()
+    async with state.hash_limiter:
+        # Others may have failed while this one waited for a hashing slot.
+        if (wait_s := throttle.retry_after_s(keys)) > 0:
+            raise _too_many(wait_s)
+        signed: SignIn | None = await sign_in(database, body.username, body.password, settings.token_lifetime_s)
+    if signed is None:
+        locked = throttle.failed(keys)
+        if locked:
+            log.warning("login lockout for %s", ", ".join(locked))
+            await run_in_threadpool(_audit_lockout, database, body.username, locked, client or "unknown")
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
-    token, expires_at = issue_token(db, user, settings.token_lifetime_s)
+    throttle.succeeded(keys)
     response.set_cookie(
         COOKIE_NAME,
-        token,
-        max_age=int((expires_at - datetime.now(UTC)).total_seconds()),
+        signed.token,
+        max_age=int((signed.expires_at - datetime.now(UTC)).total_seconds()),
         httponly=True,
         samesite="strict",
-        secure=settings.cookie_secure,
+        secure=settings.secure_cookies,
         path="/",
     )
-    return TokenResponse(access_token=token, expires_at=expires_at)
+    return TokenResponse(access_token=signed.token, expires_at=signed.expires_at)
 
 
 @router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
-def logout(request: Request, response: Response, user: CurrentUser, db: DbSession) -> Response:
+def logout(request: Request, response: Response, user: CurrentUser, db: DbSession, settings: SettingsDep) -> Response:
     token = request_token(request)
     if token:
         revoke_token(db, token)
         forget_sign_in(token)
     response.status_code = status.HTTP_204_NO_CONTENT
-    response.delete_cookie(COOKIE_NAME, path="/", httponly=True, samesite="strict")
+    response.delete_cookie(COOKIE_NAME, path="/", httponly=True, samesite="strict", secure=settings.secure_cookies)
     return response
 
 
 @router.get("/me", response_model=UserOut)
 def me(user: CurrentUser) -> UserOut:
     return UserOut(username=user.username, role=user.role)
+
+
+@router.post("/ws-ticket", response_model=WsTicketOut)
+async def ws_ticket(request: Request, user: CurrentUser) -> WsTicketOut:
+    """A single-use ticket for ``WS /api/sessions/{id}/live?ticket=…``, valid for a few seconds."""
+    book = ticket_book(request)
+    return WsTicketOut(ticket=book.issue(user.username, user.role), expires_in_s=book.lifetime_s)

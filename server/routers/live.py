@@ -5,36 +5,67 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+from typing import Any
 
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect
 
-from server.auth import COOKIE_NAME, user_for_token
+from server.auth import user_for_token
 from server.db.models import Session
-from server.live import LiveClient
+from server.deps import RowId, request_token
+from server.live import LiveClient, encode
 
 router = APIRouter(tags=["live"])
 
 CLOSE_UNAUTHORIZED = 4401
 CLOSE_NOT_FOUND = 4404
 CLOSE_BAD_MESSAGE = 4400
+# Dashboard messages are tiny ({"type":"heartbeat"}); anything longer is refused unparsed.
+MAX_MESSAGE_CHARS = 4096
+# A client that keeps sending what cannot be understood is closed rather than answered forever.
+MAX_BAD_MESSAGES = 20
 
 
-def _lookup(websocket: WebSocket, session_id: int, token: str | None) -> tuple[str, str] | None | int:
+def _lookup(websocket: WebSocket, session_id: int, token: str | None, ticket_user: tuple[str, str] | None) -> tuple[str, str] | int:
     with websocket.app.state.db.session() as db:
-        user = user_for_token(db, token) if token else None
-        if user is None:
+        found = ticket_user
+        if found is None and token:
+            user = user_for_token(db, token)
+            found = (user.username, user.role) if user is not None else None
+        if found is None:
             return CLOSE_UNAUTHORIZED
         if db.get(Session, session_id) is None:
             return CLOSE_NOT_FOUND
-        return user.username, user.role
+        return found
+
+
+def _problem(message: dict[str, Any]) -> str | None:
+    """Why a received frame cannot be used (binary, too long, not JSON, no 'type'); None if it can."""
+    text = message.get("text")
+    if text is None:
+        return "binary frames are not accepted; send JSON text"
+    if len(text) > MAX_MESSAGE_CHARS:
+        return f"message over {MAX_MESSAGE_CHARS} characters"
+    try:
+        parsed = json.loads(text)
+    except ValueError:
+        return "expected a JSON object with a 'type'"
+    if not isinstance(parsed, dict) or not isinstance(parsed.get("type"), str):
+        return "expected a JSON object with a 'type'"
+    if parsed["type"] != "heartbeat":
+        return f"unknown message type {parsed['type'][:40]!r}"
+    return None
 
 
 @router.websocket("/api/sessions/{session_id}/live")
-async def live(websocket: WebSocket, session_id: int) -> None:
-    """Authenticated by the session cookie or ``?token=``; see docs/api.md for the frames."""
-    token = websocket.query_params.get("token") or websocket.cookies.get(COOKIE_NAME)
-    found = await run_in_threadpool(_lookup, websocket, session_id, token)
+async def live(websocket: WebSocket, session_id: RowId) -> None:
+    """Signed in by ``?ticket=`` (``POST /api/auth/ws-ticket``), a bearer header or the session
+    cookie; a ``?token=`` in the URL is not accepted. See docs/api.md for the frames."""
+    ticket = websocket.query_params.get("ticket")
+    ticket_user = websocket.app.state.ws_tickets.redeem(ticket) if ticket else None
+    token = None if ticket else request_token(websocket)
+    found = await run_in_threadpool(_lookup, websocket, session_id, token, ticket_user)
     if isinstance(found, int):
         await websocket.close(code=found)
         return
@@ -45,23 +76,31 @@ async def live(websocket: WebSocket, session_id: int) -> None:
     client = LiveClient(websocket, username, role)
     hub.add(client)
     sender = asyncio.create_task(client.run_sender())
+    receiver = asyncio.create_task(_receive(websocket, client, supervisor, session_id, username))
     try:
-        while not client.closed:
-            text = await websocket.receive_text()
-            try:
-                message = json.loads(text)
-                kind = message["type"]
-            except (ValueError, TypeError, KeyError):
-                client.push_control(json.dumps({"type": "error", "message": "expected a JSON object with a 'type'"}))
-                continue
-            if kind == "heartbeat":
-                supervisor.dashboard_heartbeat(session_id, username)
-            else:
-                client.push_control(json.dumps({"type": "error", "message": f"unknown message type {kind!r}"}))
-    except (WebSocketDisconnect, RuntimeError):
-        pass
+        await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
     finally:
         hub.remove(client)
-        sender.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await sender
+        for task in (sender, receiver):
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+
+async def _receive(websocket: WebSocket, client: LiveClient, supervisor: Any, session_id: int, username: str) -> None:
+    """Read frames until the socket closes: heartbeats count, anything else gets an error frame."""
+    bad = 0
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+        while not client.closed:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            problem = _problem(message)
+            if problem is None:
+                supervisor.dashboard_heartbeat(session_id, username)
+                continue
+            bad += 1
+            if bad > MAX_BAD_MESSAGES:
+                await asyncio.wait_for(websocket.close(code=CLOSE_BAD_MESSAGE, reason="too many bad messages"), 1.0)
+                return
+            client.push_control(encode({"type": "error", "message": problem}))

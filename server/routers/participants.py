@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Path, status
+from fastapi import APIRouter, HTTPException, status
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from server.db.models import Participant, Session
-from server.deps import CurrentUser, DbSession, Operator, SettingsDep
+from server.deps import CurrentUser, DbSession, Operator, RowId, SettingsDep
 from server.recording import audit
 from server.review import participant_trends
 from server.schemas import ParticipantCreate, ParticipantOut, ParticipantUpdate, TrendsOut
 from server.settings import Settings
 
 router = APIRouter(prefix="/api/participants", tags=["participants"])
-
-ParticipantId = Path(ge=1, le=2**31 - 1)
 
 
 def check_limits(settings: Settings, gain_fraction: float | None, max_torque_nm: float | None) -> None:
@@ -62,13 +60,13 @@ def create_participant(body: ParticipantCreate, db: DbSession, user: Operator, s
 
 
 @router.get("/{participant_id}", response_model=ParticipantOut)
-def read_participant(db: DbSession, user: CurrentUser, participant_id: int = ParticipantId) -> Participant:
+def read_participant(db: DbSession, user: CurrentUser, participant_id: RowId) -> Participant:
     return get_participant(db, participant_id)
 
 
 @router.patch("/{participant_id}", response_model=ParticipantOut)
 def update_participant(
-    body: ParticipantUpdate, db: DbSession, user: Operator, settings: SettingsDep, participant_id: int = ParticipantId
+    body: ParticipantUpdate, db: DbSession, user: Operator, settings: SettingsDep, participant_id: RowId
 ) -> Participant:
     participant = get_participant(db, participant_id)
     changes = body.model_dump(exclude_unset=True)
@@ -88,7 +86,7 @@ def update_participant(
 
 
 @router.delete("/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_participant(db: DbSession, user: Operator, participant_id: int = ParticipantId) -> None:
+def delete_participant(db: DbSession, user: Operator, participant_id: RowId) -> None:
     participant = get_participant(db, participant_id)
     if db.scalar(select(Session.id).where(Session.participant_id == participant.id).limit(1)) is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"participant {participant.id} has recorded sessions; they must be kept")
@@ -97,6 +95,6 @@ def delete_participant(db: DbSession, user: Operator, participant_id: int = Part
 
 
 @router.get("/{participant_id}/trends", response_model=TrendsOut)
-def trends(db: DbSession, user: CurrentUser, participant_id: int = ParticipantId) -> TrendsOut:
+def trends(db: DbSession, user: CurrentUser, participant_id: RowId) -> TrendsOut:
     get_participant(db, participant_id)
     return TrendsOut(participant_id=participant_id, sessions=participant_trends(db, participant_id))

@@ -12,16 +12,22 @@ from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 
 from server.db.models import Event
-from server.deps import CurrentUser, DatabaseDep, DbSession, Operator
+from server.deps import CurrentUser, DatabaseDep, DbSession, Operator, SettingsDep
 from server.recording import audit
-from server.review import ReviewError, add_ground_truth, export_plan, iter_export_csv, session_report
+from server.review import (
+    ReviewError,
+    UploadTooLargeError,
+    add_ground_truth,
+    export_plan,
+    iter_export_csv,
+    session_report,
+)
 from server.routers.sessions import get_session
 from server.schemas import EventOut, GroundTruthOut
 
 router = APIRouter(prefix="/api/sessions", tags=["review"])
 
 SessionId = Path(ge=1, le=2**31 - 1)
-MAX_UPLOAD_BYTES = 64 * 1024 * 1024
 
 
 def _report(db: DbSession, session_id: int) -> dict[str, Any]:
@@ -79,23 +85,44 @@ def events(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> lis
     return list(db.scalars(select(Event).where(Event.session_id == session_id).order_by(Event.at, Event.id)))
 
 
+READ_STEP_BYTES = 1 << 20
+
+
+async def _read_capped(file: UploadFile, limit: int) -> bytes:
+    """The upload's bytes, read in 1 MiB steps (one big ``read(limit)`` would allocate the whole
+    limit up front); 413 past ``limit``."""
+    parts: list[bytes] = []
+    size = 0
+    while chunk := await file.read(READ_STEP_BYTES):
+        size += len(chunk)
+        if size > limit:
+            raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"file larger than the {limit}-byte upload limit")
+        parts.append(chunk)
+    return b"".join(parts)
+
+
 @router.post("/{session_id}/ground-truth", response_model=GroundTruthOut)
-async def upload_ground_truth(file: UploadFile, db: DbSession, user: Operator, session_id: int = SessionId) -> GroundTruthOut:
-    """Upload a lab trial file (SPEC §3 CSV or .csv.gz) for a past session; it is aligned and the report recomputed."""
+async def upload_ground_truth(
+    file: UploadFile, db: DbSession, user: Operator, settings: SettingsDep, session_id: int = SessionId
+) -> GroundTruthOut:
+    """Upload a lab trial file (trial CSV or .csv.gz, optionally with ``gt_valid``) for a past
+    session; it is aligned and the report recomputed. 413 past ``max_upload_bytes`` as sent or
+    ``max_upload_decompressed_bytes`` inflated; 422 for anything unreadable."""
     session = get_session(db, session_id)
     if session.status == "running":
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is still running; upload after it stops")
-    content = await file.read(MAX_UPLOAD_BYTES + 1)
-    if len(content) > MAX_UPLOAD_BYTES:
-        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"file larger than {MAX_UPLOAD_BYTES // 2**20} MiB")
+    content = await _read_capped(file, settings.max_upload_bytes)
     filename = file.filename or "upload.csv"
 
     def process() -> GroundTruthOut:
         try:
-            alignment = add_ground_truth(db, session, filename, content, user.username)
+            alignment = add_ground_truth(db, session, filename, content, user.username, settings.max_upload_decompressed_bytes)
             audit(db, session_id, "ground_truth_upload", user.username, None, filename,
                   f"lag {alignment.lag_s:.2f} s, correlation {alignment.correlation:.3f}")
             report = session_report(db, session)
+        except UploadTooLargeError as exc:
+            db.rollback()
+            raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, str(exc)) from exc
         except ReviewError as exc:
             db.rollback()
             raise HTTPException(422, str(exc)) from exc

@@ -2,26 +2,46 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Body, HTTPException, Query, status
-from fastapi import Path as PathParam
-from fastapi.concurrency import run_in_threadpool
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from sqlalchemy import or_, select, update
+from sqlalchemy.orm import Session as OrmSession
 
 from server.auth import Role
 from server.db.models import Participant, Session, User
-from server.deps import CurrentUser, DatabaseDep, DbSession, EStopUser, Operator, SettingsDep, SupervisorDep
+from server.deps import (
+    ROW_ID_MAX,
+    CurrentUser,
+    DbSession,
+    EStopUser,
+    Operator,
+    RowId,
+    SettingsDep,
+    SupervisorDep,
+)
 from server.model_registry import resolve_model
 from server.recording import audit
-from server.schemas import AckOut, EStopRequest, GainRequest, SessionCreate, SessionOut, SessionStatus
+from server.schemas import (
+    ENDED_STATUSES,
+    ESTOP_BODY_MAX_BYTES,
+    ESTOP_DEFAULT_REASON,
+    AckOut,
+    GainRequest,
+    SessionCreate,
+    SessionOut,
+    SessionStatus,
+    estop_reason,
+)
 from server.settings import Settings
-from server.supervisor import SessionError, Supervisor
+from server.supervisor import EndEvent, SessionError, Supervisor
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
-SessionId = PathParam(ge=1, le=2**31 - 1)
+ESTOP_BODY_WAIT_S = 1.0  # how long the e-stop waits for its (optional) body, after stopping
 
 
 def replay_path(settings: Settings, path: object) -> Path:
@@ -59,8 +79,10 @@ def get_session(db: DbSession, session_id: int) -> Session:
     return session
 
 
-def take_control(db: DbSession, session: Session, user: User, supervisor: Supervisor) -> None:
-    """Acquire the control lease if it is free or already ours; 409 if another operator holds it."""
+def take_control(db: OrmSession, session: Session, user: User, supervisor: Supervisor | None = None) -> None:
+    """Acquire the control lease if it is free or already ours; 409 if another operator holds it.
+
+    Without ``supervisor`` (on the lifecycle thread) the caller tells it afterwards, on the event loop."""
     result = db.execute(
         update(Session)
         .where(Session.id == session.id, or_(Session.controller_id.is_(None), Session.controller_id == user.id))
@@ -75,15 +97,16 @@ def take_control(db: DbSession, session: Session, user: User, supervisor: Superv
         audit(db, session.id, "control_acquire", user.username, None, user.username)
     db.commit()
     db.refresh(session)
-    supervisor.controller_changed(session.id, user.username)
+    if supervisor is not None:
+        supervisor.controller_changed(session.id, user.username)
 
 
-def _ack_out(command: str, ack: Any, user: User, session: Session, supervisor: Supervisor) -> AckOut:
+def _ack_out(command: str, ack: Any, user: User, session: SessionOut, supervisor: Supervisor) -> AckOut:
+    """The command's response, also broadcast to the session's viewers (on the event loop)."""
     supervisor.hub(session.id).publish_control(
         {"type": "ack", "command": command, "ok": ack.ok, "message": ack.message, "by": user.username}
     )
-    return AckOut(command=command, ok=ack.ok, message=ack.message, state=ack.state, by=user.username,
-                  session=session_out(session, supervisor))
+    return AckOut(command=command, ok=ack.ok, message=ack.message, state=ack.state, by=user.username, session=session)
 
 
 class _LocalAck:
@@ -131,7 +154,7 @@ def list_sessions(
     db: DbSession,
     user: CurrentUser,
     supervisor: SupervisorDep,
-    participant_id: int | None = Query(None, ge=1, le=2**31 - 1),
+    participant_id: int | None = Query(None, ge=1, le=ROW_ID_MAX),
     status_: SessionStatus | None = Query(None, alias="status"),
     limit: int = Query(200, ge=1, le=1000),
 ) -> list[SessionOut]:
@@ -144,19 +167,21 @@ def list_sessions(
 
 
 @router.get("/{session_id}", response_model=SessionOut)
-def read_session(db: DbSession, user: CurrentUser, supervisor: SupervisorDep, session_id: int = SessionId) -> SessionOut:
+def read_session(db: DbSession, user: CurrentUser, supervisor: SupervisorDep, session_id: RowId) -> SessionOut:
     return session_out(get_session(db, session_id), supervisor)
 
 
 @router.post("/{session_id}/control", response_model=SessionOut)
-def acquire_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: int = SessionId) -> SessionOut:
+def acquire_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: RowId) -> SessionOut:
     session = get_session(db, session_id)
     take_control(db, session, user, supervisor)
     return session_out(session, supervisor)
 
 
 @router.delete("/{session_id}/control", response_model=SessionOut)
-def release_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: int = SessionId) -> SessionOut:
+def release_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: RowId) -> SessionOut:
+    """Release the lease. An armed session stays watched: with no controller sending dashboard
+    heartbeats, the watchdog e-stops it after the timeout (docs/safety.md)."""
     session = get_session(db, session_id)
     if session.controller_id is None:
         return session_out(session, supervisor)
@@ -170,105 +195,170 @@ def release_control(db: DbSession, user: Operator, supervisor: SupervisorDep, se
     return session_out(session, supervisor)
 
 
+async def _take_control(supervisor: Supervisor, session_id: int, user: User) -> Session:
+    """The session with its control lease taken by ``user`` (lifecycle thread), told to the hub."""
+
+    def work(db: OrmSession) -> Session:
+        session = get_session(db, session_id)
+        take_control(db, session, user)
+        return session
+
+    session = await supervisor.run_db(work)
+    supervisor.controller_changed(session_id, user.username)
+    return session
+
+
+async def _session_out(supervisor: Supervisor, session_id: int, *events: tuple[Any, ...]) -> SessionOut:
+    """Write audit ``events`` (``audit`` arguments after the session id) and read the session back,
+    in one unit of work on the lifecycle thread."""
+
+    def work(db: OrmSession) -> SessionOut:
+        for event in events:
+            audit(db, session_id, *event)
+        db.flush()
+        return session_out(get_session(db, session_id), supervisor)
+
+    return await supervisor.run_db(work)
+
+
+def _not_running(session_id: int, status_: str) -> HTTPException:
+    return HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {status_}, not running")
+
+
 @router.post("/{session_id}/start", response_model=AckOut)
-async def start(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: int = SessionId) -> AckOut:
-    session = get_session(db, session_id)
-    take_control(db, session, user, supervisor)
+async def start(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+    session = await _take_control(supervisor, session_id, user)
     async with supervisor.lock(session_id):
         try:
             ack = await supervisor.start(session, user)
         except SessionError as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
-    db.refresh(session)
-    return _ack_out("Start", ack, user, session, supervisor)
+    return _ack_out("Start", ack, user, await _session_out(supervisor, session_id), supervisor)
 
 
 @router.post("/{session_id}/stop", response_model=AckOut)
-async def stop(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: int = SessionId) -> AckOut:
-    session = get_session(db, session_id)
-    take_control(db, session, user, supervisor)
+async def stop(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+    """Stop a live session, whatever its loop's state (armed, faulted, or a loop that died).
+
+    Idempotent and honest: a session that has already ended answers 200 with its real status
+    (``already completed``, ...) and is left as it is; one being ended by something else (a replay
+    running out) is waited for, and the answer says how it really ended."""
+
+    def lease(db: OrmSession) -> Session:
+        session = get_session(db, session_id)
+        if session.status not in ENDED_STATUSES:
+            take_control(db, session, user)
+        return session
+
+    session = await supervisor.run_db(lease)
     if session_id not in supervisor.live:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running")
+        if session.status in ENDED_STATUSES:
+            ack = _LocalAck(f"already {session.status}; nothing runs", session.state)
+            return _ack_out("Stop", ack, user, await _session_out(supervisor, session_id), supervisor)
+        raise _not_running(session_id, session.status)
+    supervisor.controller_changed(session_id, user.username)
     async with supervisor.lock(session_id):
-        await supervisor.stop(session_id, "operator")
-    audit(db, session_id, "stop", user.username, "running", "stopped")
-    db.commit()
-    db.refresh(session)
-    return _ack_out("Stop", _LocalAck("stopped", session.state), user, session, supervisor)
+        event = EndEvent("audit", "stop", "stopped by the operator", user.username)
+        ended = await supervisor.stop(session_id, "operator", "stopped", event)
+    out = await _session_out(supervisor, session_id)
+    message = "stopped" if ended == "stopped" else f"the session had already ended: {out.status}"
+    return _ack_out("Stop", _LocalAck(message, out.state), user, out, supervisor)
+
+
+async def _read_body(request: Request, max_bytes: int, timeout_s: float) -> tuple[bytes, bool]:
+    """Up to ``max_bytes`` of the request body, waiting at most ``timeout_s``; never raises.
+
+    Returns the bytes and whether more were sent (or the body was not complete in time)."""
+    chunks: list[bytes] = []
+    size = 0
+    deadline = time.monotonic() + timeout_s
+    stream = request.stream().__aiter__()
+    try:
+        while size <= max_bytes:
+            chunk = await asyncio.wait_for(stream.__anext__(), max(deadline - time.monotonic(), 0.0))
+            chunks.append(chunk)
+            size += len(chunk)
+    except StopAsyncIteration:
+        pass
+    except Exception:  # slow or vanished client, a body over the edge's cap: keep what came
+        return b"".join(chunks)[:max_bytes], True
+    data = b"".join(chunks)
+    return data[:max_bytes], size > max_bytes
 
 
 @router.post("/{session_id}/estop", response_model=AckOut)
-async def estop(
-    database: DatabaseDep,
-    user: EStopUser,
-    supervisor: SupervisorDep,
-    session_id: int = SessionId,
-    body: Annotated[EStopRequest | None, Body()] = None,
-) -> AckOut:
+async def estop(request: Request, user: EStopUser, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     """Software e-stop: any signed-in user; zero torque latched until an operator re-arms.
 
-    The command goes to the loop before anything touches the database, so the latency from this
-    call to the zero-torque frame is one pipe message (see docs/api.md)."""
+    The command goes to the loop before anything else: before the body is read (any body, any
+    content type, or none, is accepted; it only gives the reason recorded, see
+    :func:`server.schemas.estop_reason`), before any database access, audit or broadcast, so the
+    latency from this call to the zero-torque frame is one pipe message (see docs/api.md)."""
     from hardware.runtime import EStop
 
-    reason = (body or EStopRequest()).reason
     live = supervisor.live.get(session_id)
     if live is None:
-        with database.session() as db:
-            session = get_session(db, session_id)
-            raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running; no torque to stop")
+        session = await supervisor.run_db(lambda db: session_out(get_session(db, session_id), supervisor))
+        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running; no torque to stop")
     old_state = live.state
-    ack = await supervisor.estop(session_id, EStop(reason=f"{reason} ({user.username})"))
-
-    def record() -> AckOut:
-        with database.session() as db:
-            audit(db, session_id, "estop", user.username, old_state, ack.state, reason)
-            db.flush()
-            return _ack_out("EStop", ack, user, get_session(db, session_id), supervisor)
-
-    return await run_in_threadpool(record)
+    ack = await supervisor.estop(session_id, EStop(reason=f"{ESTOP_DEFAULT_REASON} ({user.username})"))
+    body, truncated = await _read_body(request, ESTOP_BODY_MAX_BYTES, ESTOP_BODY_WAIT_S)
+    reason = estop_reason(body, request.headers.get("content-type", ""), truncated)
+    out = await _session_out(supervisor, session_id, ("estop", user.username, old_state, ack.state, reason))
+    return _ack_out("EStop", ack, user, out, supervisor)
 
 
 @router.post("/{session_id}/rearm", response_model=AckOut)
-async def rearm(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: int = SessionId) -> AckOut:
+async def rearm(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     from hardware.runtime import Rearm
 
-    session = get_session(db, session_id)
-    take_control(db, session, user, supervisor)
-    if session_id not in supervisor.live:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running")
-    old_state = supervisor.live[session_id].state
-    ack = await supervisor.command(session_id, Rearm())
-    audit(db, session_id, "rearm", user.username, old_state, ack.state, ack.message)
-    return _ack_out("Rearm", ack, user, session, supervisor)
+    session = await _take_control(supervisor, session_id, user)
+    live = supervisor.live.get(session_id)
+    if live is None or live.stopping:
+        raise _not_running(session_id, session.status)
+    old_state = live.state
+    try:
+        ack = await supervisor.command(session_id, Rearm())
+    except SessionError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    out = await _session_out(supervisor, session_id, ("rearm", user.username, old_state, ack.state, ack.message))
+    return _ack_out("Rearm", ack, user, out, supervisor)
 
 
 @router.put("/{session_id}/gain", response_model=AckOut)
-async def set_gain(
-    body: GainRequest, db: DbSession, user: Operator, settings: SettingsDep, supervisor: SupervisorDep,
-    session_id: int = SessionId,
-) -> AckOut:
+async def set_gain(body: GainRequest, user: Operator, settings: SettingsDep, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     """Change the assistance gain; the loop ramps to it. Audited with old and new value."""
     from hardware.runtime import SetGain
 
-    session = get_session(db, session_id)
     limit = settings.limits.gain_fraction_max
     if body.gain_fraction > limit:
         raise HTTPException(422, f"gain_fraction {body.gain_fraction:g} exceeds the limit {limit:g}")
-    if session.status in ("stopped", "interrupted"):
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}")
-    take_control(db, session, user, supervisor)
+
+    def lease(db: OrmSession) -> Session:
+        session = get_session(db, session_id)
+        if session.status in ENDED_STATUSES:
+            raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}")
+        take_control(db, session, user)
+        return session
+
+    session = await supervisor.run_db(lease)
+    supervisor.controller_changed(session_id, user.username)
     old = session.gain_fraction
     if session_id in supervisor.live:
-        ack: Any = await supervisor.command(session_id, SetGain(gain_fraction=body.gain_fraction))
+        try:
+            ack: Any = await supervisor.command(session_id, SetGain(gain_fraction=body.gain_fraction))
+        except SessionError as exc:
+            raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         if not ack.ok:
-            audit(db, session_id, "gain_rejected", user.username, old, body.gain_fraction, ack.message)
-            db.commit()
+            await _session_out(supervisor, session_id, ("gain_rejected", user.username, old, body.gain_fraction, ack.message))
             raise HTTPException(status.HTTP_409_CONFLICT, f"loop rejected the gain: {ack.message}")
     else:
         ack = _LocalAck(f"gain set to {body.gain_fraction:g} for when the session starts", session.state)
-    session.gain_fraction = body.gain_fraction
-    audit(db, session_id, "gain", user.username, old, body.gain_fraction, ack.message)
-    db.commit()
-    db.refresh(session)
-    return _ack_out("SetGain", ack, user, session, supervisor)
+
+    def record(db: OrmSession) -> SessionOut:
+        db.execute(update(Session).where(Session.id == session_id).values(gain_fraction=body.gain_fraction))
+        audit(db, session_id, "gain", user.username, old, body.gain_fraction, ack.message)
+        db.flush()
+        return session_out(get_session(db, session_id), supervisor)
+
+    return _ack_out("SetGain", ack, user, await supervisor.run_db(record), supervisor)

@@ -242,3 +242,81 @@ def test_storage_with_trailing_tabs_and_whitespace(tmp_path: Path) -> None:
     wrong.write_text("ID\nnRows=5\nendheader\ntime\tx\n0\t1\n")
     with pytest.raises(ImportFormatError, match="nRows=5 but the table has 1 rows"):
         read_storage(wrong)
+
+
+def _write_ik(path: Path, t: np.ndarray, angle_deg: np.ndarray, in_degrees: str = "yes") -> Path:
+    """An IK .mot: OpenSim coordinates by name, the ankle's dorsiflexion positive."""
+    values = angle_deg if in_degrees == "yes" else np.deg2rad(angle_deg)
+    table = pd.DataFrame({"time": t, "hip_flexion_l": 20 * np.sin(t), "knee_angle_l": -30 * np.sin(t),
+                          "ankle_angle_l": values, "ankle_angle_r": 0 * t})
+    return _write_sto(path, table, "Coordinates", in_degrees=in_degrees)
+
+
+@pytest.mark.parametrize("in_degrees", ["yes", "no"])
+def test_opensim_ik_ankle_angle_becomes_the_encoder(tmp_path: Path, make_trial, in_degrees: str) -> None:
+    sto, imu_csv, mot, _ = _opensim_files(tmp_path, make_trial)
+    t = np.arange(0, 6.0, 1 / 150)
+    dorsiflexion_deg = 12.0 * np.sin(2 * np.pi * t / 1.1) + 3.0
+    ik = _write_ik(tmp_path / "walk1_ik.mot", t, dorsiflexion_deg, in_degrees)
+    result = import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=mot, ik_path=ik)
+    assert result.source_rates_hz[str(ik)] == 150.0
+    df = Dataset(tmp_path / "ds").read_trial("PS07", "walk1_ID")
+    expected = 12.0 * np.sin(2 * np.pi * df[channels.TIME] / 1.1) + 3.0
+    np.testing.assert_allclose(df[channels.ENCODER][2:-2], expected[2:-2], atol=0.05)
+    with pytest.raises(ImportFormatError, match=r"missing column\(s\) ankle_l \(ankle angle columns present: ankle_angle_l, ankle_angle_r\)"):
+        import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=mot, ik_path=ik, ankle_angle_column="ankle_l")
+    too_far = _write_ik(tmp_path / "far.mot", t, dorsiflexion_deg + 100.0)
+    with pytest.raises(TrialFormatError, match="encoder_angle_deg"):
+        import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=mot, ik_path=too_far)
+
+
+def test_opensim_ik_through_the_cli_and_gzipped_storage(tmp_path: Path, make_trial, capsys) -> None:
+    import gzip
+
+    sto, imu_csv, mot, _ = _opensim_files(tmp_path, make_trial)
+    gz = tmp_path / "walk7.sto.gz"
+    gz.write_bytes(gzip.compress(sto.read_bytes()))
+    t = np.arange(0, 6.0, 0.01)
+    ik = _write_ik(tmp_path / "walk7_ik.mot", t, 5.0 + 0 * t)
+    argv = ["import", "opensim", str(gz), "--imu", str(imu_csv), "--grf", str(mot), "--ik", str(ik),
+            "--out", str(tmp_path / "ds"), "--participant-id", "PS07", "--cohort", "post_stroke", "--mass-kg", "80",
+            "--height-m", "1.75", "--paretic-side", "left", "--speed-mps", "0.6"]
+    assert exostride(argv) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "PS07/walk7.csv" in out and "walk7_ik.mot 100 Hz" in out and "walk7.sto.gz 120 Hz" in out
+    df = Dataset(tmp_path / "ds").read_trial("PS07", "walk7")
+    assert np.allclose(df[channels.ENCODER], 5.0)
+
+
+@pytest.mark.parametrize(("rate_hz", "decimals"), [(600.0, 3), (600.0, 4), (750.0, 3), (148.0, 9)])
+def test_source_rate_of_rounded_time_stamps(tmp_path: Path, make_trial, capsys, rate_hz: float, decimals: int) -> None:
+    """Stamps rounded to few decimals alternate steps (600 Hz to 3 decimals: 0.002, 0.001, ...)."""
+    from estimator.importers.common import source_rate_hz
+
+    t = np.round(np.arange(int(rate_hz * 4)) / rate_hz, decimals)
+    assert source_rate_hz(t) == rate_hz
+    assert source_rate_hz(np.delete(t, [10, 11, 300])) == rate_hz  # lost samples are gaps, not steps
+    src = tmp_path / "fast.csv"
+    trial = make_trial(duration_s=3.0, rate_hz=rate_hz)
+    trial[channels.TIME] = trial[channels.TIME].round(decimals)
+    trial.to_csv(src, index=False)
+    argv = ["import", "csv", str(src), "--out", str(tmp_path / "ds"), "--participant-id", "U01",
+            "--cohort", "unimpaired", "--mass-kg", "70", "--height-m", "1.8", "--speed-mps", "1.2"]
+    assert exostride(argv) == 0, capsys.readouterr().err
+    assert f"fast.csv {rate_hz:.4g} Hz" in capsys.readouterr().out
+
+
+def test_csv_import_keeps_gt_valid_a_flag(tmp_path: Path, make_trial) -> None:
+    df = make_trial(duration_s=4.0, rate_hz=200.0)
+    off_plates = (df[channels.TIME] >= 1.0) & (df[channels.TIME] < 2.005)
+    df[channels.GT_VALID] = np.where(off_plates, 0.0, 1.0)
+    df.to_csv(tmp_path / "walk.csv", index=False)
+    import_trial_csv(tmp_path / "walk.csv", tmp_path / "ds", PS)
+    out = Dataset(tmp_path / "ds").read_trial("PS07", "walk")
+    t = out[channels.TIME].to_numpy()
+    # 100 Hz samples at 1.00 .. 2.00 s lie between invalid 200 Hz samples; 0.99 and 2.01 do not.
+    np.testing.assert_array_equal(out[channels.GT_VALID] == 0, (t > 0.999) & (t < 2.001))
+    df.loc[50, channels.GT_VALID] = 0.5
+    df.to_csv(tmp_path / "half.csv", index=False)
+    with pytest.raises(ImportFormatError, match=r"half\.csv: data row 51 \(line 52\), column gt_valid: 0.5 is not 0 or 1"):
+        import_trial_csv(tmp_path / "half.csv", tmp_path / "ds", PS)

@@ -49,3 +49,31 @@ def test_bad_inputs_are_rejected() -> None:
         metrics.rmse(np.zeros(0), np.zeros(0))
     with pytest.raises(ValueError, match="no folds"):
         metrics.summarize_folds([])
+
+
+def test_valid_mask_leaves_invalid_samples_out() -> None:
+    truth = np.array([0.0, 1.0, 2.0, 3.0, 9.0, 9.0])
+    estimate = np.array([0.0, 1.0, 2.0, 5.0, -9.0, 0.0])  # the last two are off the force plates
+    stance = np.array([1, 1, 0, 0, 1, 0])
+    p_stance = np.array([0.9, 0.2, 0.1, 0.4, 0.0, 1.0])
+    valid = np.array([True, True, True, True, False, False])
+    m = metrics.torque_metrics(truth, estimate, stance, p_stance=p_stance, valid=valid)
+    expected = metrics.torque_metrics(truth[:4], estimate[:4], stance[:4], p_stance=p_stance[:4])
+    assert m == pytest.approx(expected)
+    assert metrics.mae(truth, estimate, valid=np.array([1, 1, 1, 1, 0, 0])) == pytest.approx(0.5)
+    assert metrics.rmse(truth, estimate, valid=valid) == pytest.approx(1.0)
+    assert metrics.r2(truth, estimate, valid=valid) == pytest.approx(0.2)
+    assert metrics.stance_accuracy(stance, p_stance, valid=valid) == pytest.approx(0.75)
+    assert metrics.mae(truth, estimate) > 2.0  # without the mask the invalid samples count
+
+
+def test_bad_valid_masks_are_rejected() -> None:
+    y = np.zeros(4)
+    with pytest.raises(ValueError, match="all 4 are marked invalid"):
+        metrics.torque_metrics(y, y, np.ones(4), valid=np.zeros(4, bool))
+    with pytest.raises(ValueError, match="valid mask has 3 samples, truth has 4"):
+        metrics.rmse(y, y, valid=np.ones(3, bool))
+    with pytest.raises(ValueError, match="booleans or 0/1"):
+        metrics.mae(y, y, valid=np.array([0.5, 1, 1, 1]))
+    with pytest.raises(ValueError, match="p_stance has 3 samples"):
+        metrics.torque_metrics(y, y, np.ones(4), p_stance=np.ones(3))

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from estimator.artifact import load_artifact
-from estimator.reproduce import CONFIG_LABELS
+from estimator.reproduce import CONFIG_LABELS, ROW_LABELS
 from server.cli import main as cli
 
 TINY = ["--epochs", "1", "--hidden-channels", "8", "--chunk-len", "96", "--no-progress", "--threads", "1"]
@@ -28,7 +28,7 @@ def test_reproduce_table2_writes_well_formed_tables(cohort: Path, tmp_path: Path
     rc = cli(["reproduce", "table2", "--data", str(cohort), "--out", str(tmp_path), "--max-folds", "2", "--model-out", str(model), *TINY])
     assert rc == 0
     table = json.loads((tmp_path / "table2.json").read_text())
-    assert set(table["summary"]) == set(CONFIG_LABELS)
+    assert set(table["summary"]) == set(ROW_LABELS) == {*CONFIG_LABELS, "zero", "phase_template"}
     for name, folds in table["folds"].items():
         assert [f["test_participant"] for f in folds] == ["P01", "P02"]
         for metric in ("mae", "rmse", "r2", "rmse_stance", "rmse_swing"):
@@ -37,8 +37,15 @@ def test_reproduce_table2_writes_well_formed_tables(cohort: Path, tmp_path: Path
         assert ("stance_accuracy" in table["summary"][name]) == name.startswith("tcn2out")
     assert table["paper"]["tcn2out_finetuned"]["r2"] == {"mean": 0.74, "sd": 0.13}
     assert table["data"]["post_stroke"]["participants"] == 4 and table["settings"]["train"]["epochs"] == 1
+    # baselines on the same held-out samples: zero's R² is -mean²/variance <= 0; at this tiny scale (2 s
+    # trials) the template's R² says little, but it must differ from zero's
+    assert table["summary"]["zero"]["r2"]["mean"] <= 0.0
+    assert table["summary"]["phase_template"]["rmse"]["mean"] != table["summary"]["zero"]["rmse"]["mean"]
+    assert set(table["beats_phase_template"]) == set(CONFIG_LABELS)
+    assert table["best_config_by_r2"] in CONFIG_LABELS
     md = (tmp_path / "table2.md").read_text()
     assert md.count("\n| TCN") == 4 and "0.74 ± 0.13" in md
+    assert "| zero (baseline) |" in md and "| phase template (baseline) |" in md and "phase template (mean R²)" in md
     assert (tmp_path / "table2.png").stat().st_size > 1000
     assert "table2.json" in capsys.readouterr().out
 
@@ -47,10 +54,16 @@ def test_reproduce_table2_writes_well_formed_tables(cohort: Path, tmp_path: Path
     assert artifact.metrics["lopo_tcn2out_finetuned"]["r2"]["n"] == 2
     assert artifact.provenance["command"].startswith("exostride reproduce table2")
     assert sorted(artifact.provenance["participants"]) == ["P01", "P02", "P03", "P04", "U01", "U02", "U03", "U04", "U05", "U06"]
+    assert {e["participant_id"] for e in artifact.training_trials} == set(artifact.provenance["participants"])
+    assert "P01" in artifact.baselines["phase_template"]["source"] and "U01" not in artifact.baselines["phase_template"]["source"]
+    assert set(artifact.metrics["lopo_baselines"]) == {"zero", "phase_template"}
 
     assert cli(["evaluate", str(model), str(cohort), "--json"]) == 0
-    report = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
     assert set(report["participants"]) == {"P01", "P02", "P03", "P04"}
+    assert set(report["participants"]["P01"]) == {"model", "zero", "phase_template"}
+    assert report["overlap"]["status"] == "overlap" and "in the model's training data" in captured.err
 
 
 def test_reproduce_table1_reports_deltas(cohort: Path, tmp_path: Path) -> None:

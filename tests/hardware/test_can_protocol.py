@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import can
@@ -15,6 +16,7 @@ from hardware.can.codec import (
     CounterCheck,
     FrameError,
     RollingCounter,
+    SignalValueError,
     crc8_sae_j1850,
     frame_checksum,
 )
@@ -51,6 +53,33 @@ def test_round_trip_with_checksum(codec: CanCodec) -> None:
 def test_strict_encoding_rejects_values_beyond_the_dbc_range(codec: CanCodec) -> None:
     with pytest.raises(cantools.database.EncodeError, match="torque_cmd_nm"):
         codec.encode("TorqueCommand", {"torque_cmd_nm": 50.5, "torque_mode": 1, "torque_counter": 0})
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_encoding_refuses_non_finite_values_with_a_typed_error(codec: CanCodec, value: float) -> None:
+    with pytest.raises(SignalValueError, match=r"TorqueCommand\.torque_cmd_nm must be a finite number"):
+        codec.encode("TorqueCommand", {"torque_cmd_nm": value, "torque_mode": 1, "torque_counter": 0})
+    # an EncodeError, like the DBC's range errors, so senders handle both the same way
+    assert issubclass(SignalValueError, cantools.database.EncodeError)
+
+
+def test_extended_id_frames_are_never_taken_for_ours(codec: CanCodec) -> None:
+    """A 29-bit frame whose id number equals McuStatus's 11-bit id, with a valid checksum."""
+    good = codec.encode(
+        "McuStatus",
+        {name: 0 for name in (s.name for s in codec.db.get_message_by_name("McuStatus").signals)},
+    )
+    extended = can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=True)
+    with pytest.raises(FrameError, match="extended \\(29-bit\\) CAN id"):
+        codec.decode(extended)
+    assert codec.name_of(good.arbitration_id, is_extended_id=True) is None
+    assert not codec.checksum_ok(extended)
+    listener = LatestValueListener(codec)
+    listener.on_message_received(extended)
+    assert listener.latest("McuStatus") is None
+    assert (listener.foreign_frames, listener.bad_frames, listener.error_frames) == (1, 0, 0)
+    listener.on_message_received(good)
+    assert listener.latest("McuStatus") is not None
 
 
 def test_corrupted_or_misrouted_frames_fail_the_checksum(codec: CanCodec) -> None:

@@ -245,3 +245,23 @@ def test_overrun_thresholds_stay_below_the_mcu_command_timeout() -> None:
     supervisor = safety.SafetySupervisor(safety.SafetyLimits(max_compute_s=0.02))
     assert supervisor.check_timing(0.015, 0.0, 1.0)
     assert not supervisor.check_timing(0.025, 0.0, 1.01) and supervisor.latched
+
+
+@pytest.mark.parametrize("bad_nm", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_set_point_is_a_latched_fault_with_zero_torque(sim_rig: SimRig, bad_nm: float) -> None:
+    """A NaN or infinite set-point reaching the CAN encoder is refused with a typed error that the
+    loop turns into a latched fault and a 0 Nm frame, never an uncaught exception in the tick."""
+    sim_rig.start_armed(120)
+    assert sim_rig.recorder.torque()[-1].signals["torque_cmd_nm"] != 0.0
+    real_command = sim_rig.loop.commander.command_nm
+    sim_rig.loop.commander.command_nm = lambda *_args: bad_nm
+    t_inject = sim_rig.clock.now()
+    sim_rig.run(3)
+    sim_rig.loop.commander.command_nm = real_command
+    sim_rig.run(20)
+    record = next(r for r in sim_rig.loop.safety.history if r.code == safety.CAN_SEND_FAILED)
+    assert "finite" in record.message and record.time_s <= t_inject + 0.01 + 1e-9
+    assert sim_rig.loop.state == "faulted"
+    t_zero = sim_rig.recorder.first_zero_torque_after(t_inject)
+    assert t_zero is not None and t_zero - t_inject <= LIMIT_S + 1e-9
+    assert not sim_rig.recorder.nonzero_after(t_zero)

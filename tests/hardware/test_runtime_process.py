@@ -108,6 +108,7 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
         assert not loop.alive
         record = exit_record(tmp_path, 8)
         assert record is not None and record["reason"] == "command channel closed"
+        assert loop.exit_description() == "exited with code 0; it lost its server: command channel closed"
         assert record["faults"][-1]["code"] == "server_lost"
         assert record["zero_torque_frame_after_s"] is not None and record["zero_torque_frame_after_s"] <= 0.030
     finally:
@@ -131,11 +132,12 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
         time.sleep(victim.stall_s + 0.2)
         assert not victim.alive
         ack = victim.send(EStop("operator"))
-        assert not ack.ok and "hung" in ack.message
+        assert not ack.ok and "hung" in ack.message and victim.exit_description().startswith("hung (no tick for")
         os.kill(victim.pid, signal.SIGKILL)
         victim._process.join(5.0)
         ack = victim.send(EStop("operator"))
         assert not ack.ok and ack.state == "faulted" and "not running" in ack.message
+        assert victim.exit_description() == "killed by signal 9, SIGKILL"  # what the server records
     finally:
         victim.close()
 

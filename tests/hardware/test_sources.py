@@ -31,8 +31,12 @@ def test_simulated_source_streams_the_walker_with_assist_feedback() -> None:
     assist["nm"] = 15.0
     boosted, plain = source.read(), twin.read()
     mass = source.walker.profile.body_mass_kg
-    assert boosted.ground_truth_nm_per_kg - plain.ground_truth_nm_per_kg == pytest.approx(15.0 / mass)
-    np.testing.assert_array_equal(boosted.imu27, plain.imu27)
+    # the participant gives up part of the assist; the rest adds to the net moment
+    kept = 1.0 - source.walker.profile.phenotype.assist_takeover_fraction
+    assert boosted.ground_truth_nm_per_kg - plain.ground_truth_nm_per_kg == pytest.approx(kept * 15.0 / mass)
+    # and the assist starts to plantarflex the ankle: the foot IMU and encoder move, shank and thigh do not
+    np.testing.assert_array_equal(boosted.imu27[9:], plain.imu27[9:])
+    assert not np.allclose(boosted.imu27[:9], plain.imu27[:9]) and boosted.encoder_deg < plain.encoder_deg
 
 
 def test_simulated_source_rejects_bad_options() -> None:

@@ -87,6 +87,21 @@ def test_resync_on_garbage_bad_checksum_and_truncated_frames() -> None:
     assert parser.stats.skipped_bytes > 0
 
 
+@pytest.mark.parametrize("corrupt_length", [bytes([250]), bytes([0xFF, 0x07, 0xD0])])
+def test_a_corrupt_length_loses_only_its_own_frame(corrupt_length: bytes) -> None:
+    """One header announcing 250 (or, extended, 2000) bytes instead of its real length: each later
+    frame still comes out of the very feed that completes it, as a serial port delivers them."""
+    frames = [frames_of([packet_items(c)]) for c in range(34)]
+    assert frames[0][3] < 250
+    frames[0] = frames[0][:3] + corrupt_length + frames[0][4:]
+    parser = XbusParser()
+    delivered = []
+    for frame in frames:
+        delivered.append([parse_mtdata2(d).packet_counter for _, d in parser.feed(frame)])
+    assert delivered == [[]] + [[c] for c in range(1, 34)]
+    assert parser.stats.implausible_lengths == 1 and parser.stats.frames == 33
+
+
 def test_unsupported_number_format_is_rejected() -> None:
     double_euler = struct.pack(">HB", XDI_EULER_ANGLES | 0x3, 24) + bytes(24)
     port = serial.serial_for_url("loop://", timeout=0)

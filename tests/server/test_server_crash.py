@@ -106,11 +106,14 @@ def test_sigkill_mid_session(data_dir: Path) -> None:
         auth = {"Authorization": f"Bearer {token}"}
         p = httpx.post(f"{base}/api/participants", json={"code": "PS-CRASH", "body_mass_kg": 65.0}, headers=auth).json()
         sid = httpx.post(f"{base}/api/sessions", json={"participant_id": p["id"]}, headers=auth).json()["id"]
-        with connect(f"ws://127.0.0.1:{port}/api/sessions/{sid}/live?token={token}") as ws:
+        with connect(f"ws://127.0.0.1:{port}/api/sessions/{sid}/live", additional_headers=auth) as ws:
             assert httpx.post(f"{base}/api/sessions/{sid}/start", headers=auth, timeout=60).status_code == 200
             assert httpx.post(f"{base}/api/sessions/{sid}/rearm", headers=auth).json()["state"] == "armed"
-            last_seen_s = 0.0
+            last_seen_s, beat_at = 0.0, 0.0
             while last_seen_s < 4.0:
+                if time.monotonic() - beat_at > 0.5:  # the controller's dashboard: armed stays armed
+                    ws.send(json.dumps({"type": "heartbeat"}))
+                    beat_at = time.monotonic()
                 frame = json.loads(ws.recv(timeout=5))
                 if frame["type"] == "telemetry":
                     last_seen_s = frame["time_s"][-1]

@@ -9,6 +9,7 @@ the report, strides, export and ground-truth upload work on what was recorded.
 from __future__ import annotations
 
 import io
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,10 @@ class Walk:
     frames: list[dict[str, Any]] = field(default_factory=list)
     marks: dict[str, int] = field(default_factory=dict)  # name -> index into frames when it happened
     acks: list[dict[str, Any]] = field(default_factory=list)
+    # The controller's dashboard sends heartbeats while walking (the watchdog e-stops an armed
+    # session without them); the test turns them off to check the watchdog.
+    beating: bool = True
+    last_beat_s: float = 0.0
 
     def series(self, name: str, start: str | None = None, stop: str | None = None) -> np.ndarray:
         lo = self.marks[start] if start else 0
@@ -53,6 +58,9 @@ def _read_until(ws: WebSocketTestSession, walk: Walk, reached: Callable[[dict[st
     The reader may lag the faster-than-real-time loop, so marks are placed on the first frame that
     shows a change, never on where the reader happened to be when it made the request."""
     for _ in range(20000):
+        if walk.beating and time.monotonic() - walk.last_beat_s > DASHBOARD_TIMEOUT_S / 4:
+            ws.send_json({"type": "heartbeat"})
+            walk.last_beat_s = time.monotonic()
         message = ws.receive_json()
         if message["type"] == "ack":
             walk.acks.append(message)
@@ -91,7 +99,7 @@ def walk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Walk]:
         assert session.status_code == 201, session.text
         walk = Walk(api, session.json()["id"])
         sid = walk.session_id
-        with c.websocket_connect(f"/api/sessions/{sid}/live?token={api.tokens['op1']}") as ws:
+        with c.websocket_connect(f"/api/sessions/{sid}/live", headers=api.auth("op1")) as ws:
             assert ws.receive_json()["type"] == "presence"
             assert c.post(f"/api/sessions/{sid}/start", headers=op).status_code == 200
             _read_until(ws, walk, at_time(1.0))
@@ -102,9 +110,10 @@ def walk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Walk]:
             assert r.status_code == 200 and r.json()["ok"], r.text
             walk.marks["gain_change"] = _read_until(ws, walk, lambda f: f["gain"]["target"] == 0.3)
             walk.marks["dashboard_heartbeat"] = _read_until(ws, walk, at_time(walk.time_at("gain_change") + 3.0))
-            ws.send_json({"type": "heartbeat"})  # arms the watchdog; then the dashboard falls silent
+            walk.beating = False  # the dashboard falls silent
             walk.marks["dashboard_lost"] = _read_until(ws, walk, in_state("faulted"))
             _read_until(ws, walk, at_time(walk.time_at("dashboard_lost") + 0.5))
+            walk.beating = True
             assert c.post(f"/api/sessions/{sid}/rearm", headers=op).json()["state"] == "armed"
             walk.marks["rearmed"] = _read_until(ws, walk, in_state("armed"))
             # Re-arming warms the estimator up again, then ramps the gain from zero.

@@ -12,9 +12,9 @@ def test_presence_lists_every_viewer_and_the_controller(api: Api) -> None:
     c = api.client
     p = api.participant()
     sid = c.post("/api/sessions", json={"participant_id": p["id"]}, headers=api.auth("op1")).json()["id"]
-    with c.websocket_connect(f"/api/sessions/{sid}/live?token={api.tokens['viewer1']}") as a:
+    with c.websocket_connect(f"/api/sessions/{sid}/live", headers=api.auth("viewer1")) as a:
         assert a.receive_json()["viewers"] == [{"username": "viewer1", "role": "viewer"}]
-        with c.websocket_connect(f"/api/sessions/{sid}/live?token={api.tokens['op2']}") as b:
+        with c.websocket_connect(f"/api/sessions/{sid}/live", headers=api.auth("op2")) as b:
             both = [{"username": "op2", "role": "operator"}, {"username": "viewer1", "role": "viewer"}]
             assert a.receive_json()["viewers"] == both
             assert b.receive_json()["viewers"] == both
@@ -31,7 +31,7 @@ def test_presence_lists_every_viewer_and_the_controller(api: Api) -> None:
 
 def test_unknown_session_is_refused(api: Api) -> None:
     with pytest.raises(WebSocketDisconnect) as info:
-        with api.client.websocket_connect(f"/api/sessions/42/live?token={api.tokens['viewer1']}"):
+        with api.client.websocket_connect("/api/sessions/42/live", headers=api.auth("viewer1")):
             pass
     assert info.value.code == 4404
 
@@ -42,5 +42,6 @@ def test_cookie_authenticates_the_socket(api: Api) -> None:
     p = api.participant()
     sid = api.client.post("/api/sessions", json={"participant_id": p["id"]}, headers=api.auth("op1")).json()["id"]
     api.client.cookies.set(COOKIE_NAME, api.tokens["viewer1"])
-    with api.client.websocket_connect(f"/api/sessions/{sid}/live") as ws:
+    # a browser always sends its Origin on the upgrade; the cookie alone without one is refused
+    with api.client.websocket_connect(f"/api/sessions/{sid}/live", headers={"Origin": "http://testserver"}) as ws:
         assert ws.receive_json()["type"] == "presence"

@@ -143,9 +143,14 @@ class PageWatch:
         return left
 
 
-def new_tablet_page(browser: object, base_url: str) -> tuple[object, object, PageWatch]:
-    """A fresh context (own cookies and storage) at tablet size with touch, and its watch."""
-    context = browser.new_context(viewport=TABLET_VIEWPORT, has_touch=True, base_url=base_url, device_scale_factor=1)
+def new_tablet_page(
+    browser: object, base_url: str, viewport: dict[str, int] | None = None
+) -> tuple[object, object, PageWatch]:
+    """A fresh context (own cookies and storage) with touch, at tablet size unless ``viewport``
+    says otherwise, and its watch."""
+    context = browser.new_context(
+        viewport=viewport or TABLET_VIEWPORT, has_touch=True, base_url=base_url, device_scale_factor=1
+    )
     watch = PageWatch()
 
     def record(route: object) -> None:

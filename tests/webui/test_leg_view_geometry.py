@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from server.leg_view import (
-    ANKLE_HEIGHT_M, HIP_HEIGHT_M, SHANK_LENGTH_M, THIGH_LENGTH_M, TORQUE_ARC_RADIUS_M, LegView, leg_pose,
-    torque_arc_points,
+    ANKLE_HEIGHT_M, HIP_HEIGHT_M, SHANK_LENGTH_M, THIGH_LENGTH_M, THROTTLE_SCRIPT, TORQUE_ARC_RADIUS_M, LegView,
+    inject_throttle, leg_pose, torque_arc_points,
 )
 
 UPRIGHT = {"thigh": (0.0, 0.0, 0.0), "shank": (0.0, 0.0, 0.0), "foot": (0.0, 0.0, 0.0)}
@@ -86,3 +86,14 @@ def test_show_telemetry_takes_the_latest_sample_and_falls_back_to_p_stance() -> 
     batch.stance = np.array([1.0, 0.0], np.float32)
     view.show_telemetry(batch)
     assert view._pending[2] is False, "ground-truth stance wins when known"
+
+
+def test_the_frame_rate_cap_goes_first_into_the_viewer_page_head() -> None:
+    page = b'<!doctype html>\n<html lang="en">\n  <HEAD data-x="1">\n    <script>viser()</script></head></html>'
+    injected = inject_throttle(page)
+    head_end = injected.index(b'data-x="1">') + len(b'data-x="1">')
+    assert injected[head_end : head_end + len(THROTTLE_SCRIPT)] == THROTTLE_SCRIPT
+    assert injected.index(THROTTLE_SCRIPT) < injected.index(b"viser()")
+    assert injected.replace(THROTTLE_SCRIPT, b"") == page
+    with pytest.raises(ValueError, match="has no <head>"):
+        inject_throttle(b"<html><body>no head</body></html>")

@@ -30,6 +30,21 @@ const ROUTES = [
 ];
 
 let unmount = null;
+// A view may guard leaving it (the live view while armed): async () => true to leave.
+let beforeLeave = null;
+let currentHash = location.hash;
+let asking = false;
+
+/** Asks the current view whether it may be left; true when there is nothing to ask. */
+async function mayLeave() {
+  if (!beforeLeave || !currentUser()) return true;
+  asking = true;
+  try {
+    return await beforeLeave();
+  } finally {
+    asking = false;
+  }
+}
 
 function match(path) {
   for (const [pattern, view, nav] of ROUTES) {
@@ -44,6 +59,15 @@ function match(path) {
 }
 
 async function route() {
+  if (asking) return; // the leave dialog is open; its answer decides
+  if (beforeLeave && location.hash !== currentHash) {
+    const target = location.hash;
+    history.replaceState(null, "", currentHash || "#/"); // still here while the dialog asks
+    if (!(await mayLeave())) return;
+    history.replaceState(null, "", target);
+  }
+  beforeLeave = null;
+  currentHash = location.hash;
   const path = (location.hash || "#/").slice(1) || "/";
   const [bare, query] = path.split("?");
   if (!currentUser() && bare !== "/signin") {
@@ -64,7 +88,10 @@ async function route() {
   const container = document.getElementById("view");
   container.replaceChildren();
   const params = { ...found.params, query: new URLSearchParams(query || "") };
-  unmount = (await found.view.mount(container, params)) || null;
+  // mount returns nothing, a cleanup function, or {unmount, beforeLeave}
+  const mounted = (await found.view.mount(container, params)) || null;
+  unmount = typeof mounted === "function" ? mounted : mounted?.unmount ?? null;
+  beforeLeave = typeof mounted === "function" ? null : mounted?.beforeLeave ?? null;
 }
 
 const SIGNED_IN_HINT = "exostride.signedIn";
@@ -98,6 +125,8 @@ async function boot() {
     if (!location.hash.startsWith("#/signin")) location.hash = "#/signin";
   });
   document.getElementById("logout").addEventListener("click", async () => {
+    if (!(await mayLeave())) return;
+    beforeLeave = null;
     try { await post("/api/auth/logout"); } catch { /* signing out locally regardless */ }
     setCurrentUser(null);
     renderWho();

@@ -2,7 +2,7 @@
 import { h } from "./dom.js";
 
 /** Shows a modal confirmation; resolves true only when the user presses the confirm button. */
-export function confirmAction({ title, body, confirmLabel = "Confirm", danger = false }) {
+export function confirmAction({ title, body, confirmLabel = "Confirm", cancelLabel = "Cancel", danger = false }) {
   const dialog = document.getElementById("confirm");
   document.getElementById("confirm-title").textContent = title;
   const bodyEl = document.getElementById("confirm-body");
@@ -10,6 +10,7 @@ export function confirmAction({ title, body, confirmLabel = "Confirm", danger = 
   const ok = document.getElementById("confirm-ok");
   ok.textContent = confirmLabel;
   ok.className = danger ? "btn btn-danger" : "btn btn-primary";
+  document.getElementById("confirm-cancel").textContent = cancelLabel;
   dialog.returnValue = "";
   return new Promise((resolve) => {
     dialog.addEventListener("close", () => resolve(dialog.returnValue === "ok"), { once: true });

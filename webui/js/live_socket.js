@@ -23,7 +23,7 @@ export class LiveSocket {
   }
 
   start() {
-    this.timers.push(setInterval(() => this.#heartbeat(), HEARTBEAT_MS));
+    this.#startHeartbeat();
     this.timers.push(setInterval(() => this.#checkStale(), 200));
     this.onlineListener = () => { if (!this.ws && !this.stopped) this.#connect(); };
     window.addEventListener("online", this.onlineListener);
@@ -33,6 +33,7 @@ export class LiveSocket {
   stop() {
     this.stopped = true;
     this.timers.forEach(clearInterval);
+    if (this.heartbeatWorker) this.heartbeatWorker.terminate();
     clearTimeout(this.retryTimer);
     window.removeEventListener("online", this.onlineListener);
     if (this.ws) this.ws.close(1000, "view closed");
@@ -91,6 +92,24 @@ export class LiveSocket {
 
   #heartbeat() {
     this.send({ type: "heartbeat" });
+  }
+
+  /** Heartbeats on a worker's clock (webui/js/heartbeat_worker.js), or the page's own without one. */
+  #startHeartbeat() {
+    const fallback = (err) => {
+      console.warn("heartbeat worker unavailable, using the page's timer", err);
+      if (this.heartbeatWorker) this.heartbeatWorker.terminate();
+      this.heartbeatWorker = null;
+      if (!this.stopped) this.timers.push(setInterval(() => this.#heartbeat(), HEARTBEAT_MS));
+    };
+    try {
+      this.heartbeatWorker = new Worker("/js/heartbeat_worker.js");
+      this.heartbeatWorker.onmessage = () => this.#heartbeat();
+      this.heartbeatWorker.onerror = fallback;
+      this.heartbeatWorker.postMessage({ periodMs: HEARTBEAT_MS });
+    } catch (err) {
+      fallback(err);
+    }
   }
 
   #checkStale() {

@@ -4,10 +4,10 @@ import { get, post, put } from "../api.js";
 import { h, fmt } from "../dom.js";
 import { confirmAction } from "../dialog.js";
 import { setConnection } from "../connection.js";
-import { setLiveSession } from "../estop.js";
+import { estopSession, setLiveSession } from "../estop.js";
 import { LiveSocket } from "../live_socket.js";
 import { SampleRing, StripChart, stanceSpans } from "../strip_chart.js";
-import { rollingErrors, strideErrors } from "../stride_peaks.js";
+import { peakTableRows } from "../stride_peaks.js";
 import { explainFault, REARM_ADVICE } from "../faults.js";
 import { GAIN_PERCENT_MAX, GAIN_PERCENT_STEP, commandScale, toFraction, toPercent } from "../assistance.js";
 import { canControl, currentUser } from "../session_user.js";
@@ -33,6 +33,12 @@ const STATE_TEXT = {
   faulted: "FAULTED · zero torque, latched",
   stopped: "STOPPED",
 };
+/** The server e-stops the session when no operator dashboard's heartbeat has arrived for this long
+ * (server/settings.py Limits.dashboard_heartbeat_timeout_s); the server remains authoritative. */
+const SERVER_DASHBOARD_TIMEOUT_S = 3;
+/** Frame-rate caps of the 3D view: it shares this page's main thread (same origin), and software
+ * WebGL would otherwise take the frames the strip charts need. */
+const LEG_VIEW_MAX_FPS = { gpu: 20, software: 8 };
 
 async function pickSession(container) {
   const sessions = await get("/api/sessions");
@@ -92,6 +98,7 @@ export async function mount(container, params) {
   let observedScale = NaN;
   let dirty = true;
   let busy = false;
+  let socketDownAt = null; // performance.now() when the live socket went down, while it is down
 
   // ---- layout ----
   const stateBadge = h("div", { class: "state-badge", id: "loop-state", role: "status", "aria-live": "polite" });
@@ -210,9 +217,39 @@ export async function mount(container, params) {
   const isLive = () => connection === "live";
   const iControl = () => operator && controller === me.username;
 
+  /** The badge never presents the last state seen as the present one once the link is down. */
+  function renderBadge() {
+    const last = (loopState || "unknown").toUpperCase();
+    if (connection === "live" || session.status !== "running") {
+      stateBadge.dataset.state = loopState;
+      stateBadge.textContent = STATE_TEXT[loopState] || last;
+      return;
+    }
+    stateBadge.dataset.state = "link-lost";
+    if (socketDownAt === null) {
+      // Socket open (or opening) but no telemetry: the server still hears this page's heartbeat.
+      stateBadge.replaceChildren(`NO LIVE DATA · last seen ${last}`);
+      return;
+    }
+    const downS = (performance.now() - socketDownAt) / 1000;
+    // Operators last seen beside this page: the server's watchdog counts their heartbeats too.
+    const others = viewers.filter((v) => canControl(v) && v.username !== me.username).map((v) => v.username);
+    const timeout = `${SERVER_DASHBOARD_TIMEOUT_S} s`;
+    let note;
+    if (loopState !== "armed") note = "present state unknown until the link is back";
+    else if (!operator) {
+      note = others.length
+        ? `assistance goes on while ${others.join(", ")}'s dashboard is connected`
+        : `torque zeroed by the server after ${timeout} without an operator dashboard`;
+    } else if (downS < SERVER_DASHBOARD_TIMEOUT_S) {
+      note = `the server zeroes torque in ${fmt(SERVER_DASHBOARD_TIMEOUT_S - downS, 0)} s unless another operator dashboard is connected`;
+    } else if (others.length) note = `torque zeroed by the server unless ${others.join(", ")}'s dashboard is still connected`;
+    else note = `torque zeroed by the server (no operator dashboard heartbeat for ${timeout})`;
+    stateBadge.replaceChildren(`LINK LOST · last seen ${last}`, h("small", { id: "loop-state-note" }, ` · ${note}`));
+  }
+
   function renderState() {
-    stateBadge.dataset.state = loopState;
-    stateBadge.textContent = STATE_TEXT[loopState] || loopState.toUpperCase();
+    renderBadge();
     armButton.textContent = loopState === "faulted" ? "RE-ARM" : "ARM";
     const canAct = iControl() && isLive() && !busy;
     armButton.disabled = !canAct || !(loopState === "disarmed" || loopState === "faulted") || session.status !== "running";
@@ -288,14 +325,12 @@ export async function mount(container, params) {
 
   function renderPeaks() {
     const lastStride = strides[strides.length - 1];
-    const rolling = rollingErrors(strides.slice(-ROLLING_STRIDES));
-    const errors = lastStride ? strideErrors(lastStride) : null;
-    const row = (label, id, cell) => h("tr", { dataset: { row: id } }, h("th", {}, label), ...PEAK_COLUMNS.map(([, key, d]) => h("td", { class: "num" }, cell(key, d))));
+    // raw and delivered (7 Hz loop-filtered) estimate side by side; see stride_peaks.js
+    const rows = peakTableRows(strides.slice(-ROLLING_STRIDES));
+    const rolling = rows.find((r) => r.id === "rolling-estimate");
+    const cell = (v, d) => (v == null ? "—" : typeof v === "object" ? `${fmt(v.mean, d)} ± ${fmt(v.sd, d)}` : fmt(v, d));
     peaksBody.replaceChildren(
-      row("Estimate", "estimate", (key, d) => (lastStride ? fmt(lastStride.estimate?.[key], d) : "—")),
-      row("Ground truth", "gt", (key, d) => (lastStride?.gt ? fmt(lastStride.gt[key], d) : "—")),
-      row("|error|", "error", (key, d) => (errors ? fmt(errors[key], d) : "—")),
-      row(`|error| mean ± SD (${rolling.n})`, "rolling", (key, d) => (rolling[key] ? `${fmt(rolling[key].mean, d)} ± ${fmt(rolling[key].sd, d)}` : "—")),
+      ...rows.map((r) => h("tr", { dataset: { row: r.id } }, h("th", {}, r.label), ...PEAK_COLUMNS.map(([, key, d]) => h("td", { class: "num" }, cell(r.cells[key], d))))),
     );
     document.getElementById("rolling-n").textContent = strides.length
       ? `Last stride at t = ${fmt(lastStride.start_s, 1)} s, ${fmt(lastStride.duration_s, 2)} s long; rolling over ${rolling.n} strides with ground truth.`
@@ -405,6 +440,9 @@ export async function mount(container, params) {
       const states = window.exostrideStats.liveStates || (window.exostrideStats.liveStates = []);
       states.push(state);
       states.splice(0, Math.max(0, states.length - 50));
+      const socketDown = state === "reconnecting" || state === "closed";
+      if (!socketDown) socketDownAt = null;
+      else if (socketDownAt === null) socketDownAt = performance.now();
       connection = state;
       connectionInfo = info;
       renderConnection();
@@ -449,11 +487,18 @@ export async function mount(container, params) {
 
   armButton.addEventListener("click", async () => {
     const rearm = loopState === "faulted";
+    // The gain about to be used is the target: the applied gain is 0 while disarmed and ramps up.
+    const targetFraction = latest?.gain.target ?? session.gain_fraction ?? participant.gain_fraction;
     const ok = await confirmAction({
       title: rearm ? "Re-arm assistance?" : "Arm assistance?",
       body: [
         rearm ? "This clears the latched fault and lets the exo apply torque again." : "The exo will start applying assistance torque.",
-        `Gain ${fmt(toPercent(latest?.gain.applied ?? 0), 1)} % × ${fmt(massKg, 1)} kg, cap ${fmt(participant.max_torque_nm, 0)} Nm.`,
+        h(
+          "p",
+          { id: "confirm-gain" },
+          `Gain ${fmt(toPercent(targetFraction), 1)} % × ${fmt(massKg, 1)} kg = ${fmt(commandScale(targetFraction, massKg), 1)} Nm per Nm/kg, `
+            + `ramping in from 0 over a few seconds; cap ${fmt(participant.max_torque_nm, 0)} Nm.`,
+        ),
         "Make sure the participant is ready and walking.",
       ],
       confirmLabel: rearm ? "RE-ARM" : "ARM",
@@ -492,7 +537,41 @@ export async function mount(container, params) {
     if (ok) await act("Gain change", () => put(`/api/sessions/${sessionId}/gain`, { gain_fraction: toFraction(to) }));
   });
 
+  // ---- leaving while armed: ask, and disarm (a latched e-stop) before leaving ----
+  async function beforeLeave() {
+    if (!(iControl() && loopState === "armed" && session.status === "running")) return true;
+    const disarm = await confirmAction({
+      title: "Leave Live while armed?",
+      body: [
+        "The exo is assisting. Leaving this page gives up control of the session.",
+        "Disarm and leave latches an e-stop (torque zero); the next operator must RE-ARM.",
+      ],
+      confirmLabel: "Disarm and leave",
+      cancelLabel: "Stay",
+      danger: true,
+    });
+    if (!disarm) return false;
+    try {
+      await estopSession(sessionId, "operator left the live view");
+      return true;
+    } catch (err) {
+      showBanner(`Could not disarm (${err.message}): use the E-STOP or the hardware e-stop.`);
+      return false;
+    }
+  }
+
   // ---- 3D leg view: shown at once with a GPU; opt-in where WebGL runs in software ----
+  // The viser page reads window.exostrideLegView (webui/js/leg_view_throttle.js, injected by the
+  // server): a frame-rate cap, and a pause while the view is scrolled away or the page is hidden.
+  const legControl = { maxFps: LEG_VIEW_MAX_FPS.gpu, paused: false, onScreen: true };
+  window.exostrideLegView = legControl;
+  const updateLegPause = () => { legControl.paused = document.hidden || !legControl.onScreen; };
+  const legObserver = new IntersectionObserver((entries) => {
+    legControl.onScreen = entries.some((e) => e.isIntersecting);
+    updateLegPause();
+  });
+  legObserver.observe(leg);
+  document.addEventListener("visibilitychange", updateLegPause);
   const showLeg = (on) => {
     legToggle.textContent = on ? "Hide 3D view" : "Show 3D view";
     legToggle.setAttribute("aria-pressed", String(on));
@@ -505,6 +584,7 @@ export async function mount(container, params) {
     );
   };
   const softwareGl = webglIsSoftware();
+  legControl.maxFps = softwareGl ? LEG_VIEW_MAX_FPS.software : LEG_VIEW_MAX_FPS.gpu;
   legToggle.addEventListener("click", () => showLeg(!leg.querySelector("iframe")));
   (async () => {
     try {
@@ -526,8 +606,10 @@ export async function mount(container, params) {
   renderConnection();
   socket.start();
 
-  return () => {
+  const unmount = () => {
     cancelAnimationFrame(frameId);
+    legObserver.disconnect();
+    document.removeEventListener("visibilitychange", updateLegPause);
     socket.stop();
     torqueChart.destroy();
     commandChart.destroy();
@@ -536,4 +618,5 @@ export async function mount(container, params) {
       fetch(`/api/sessions/${sessionId}/control`, { method: "DELETE", credentials: "same-origin", keepalive: true }).catch(() => {});
     }
   };
+  return { unmount, beforeLeave };
 }

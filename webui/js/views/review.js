@@ -4,8 +4,8 @@ import { h, fmtTime, fmt } from "../dom.js";
 import { toPercent } from "../assistance.js";
 
 export async function mount(container, params) {
-  let participants = [];
-  let sessions = [];
+  let participants;
+  let sessions;
   try {
     [participants, sessions] = await Promise.all([get("/api/participants"), get("/api/sessions?limit=1000")]);
   } catch (err) {

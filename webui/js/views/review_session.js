@@ -1,5 +1,5 @@
-// One recorded session: the SPEC §8 peak-error report with gait-cycle curves over the normative
-// band, the per-stride table, the gain timeline, the events, and CSV/PDF exports.
+// One recorded session: the peak-error report (raw and delivered) with gait-cycle curves over the
+// normative band, the per-stride table, the gain timeline, the events, and CSV/PDF exports.
 /* global uPlot */
 import { get } from "../api.js";
 import { h, fmt, fmtTime } from "../dom.js";
@@ -112,34 +112,48 @@ function peakErrorFigure(peaks) {
   return root;
 }
 
-function peakTable(peaks) {
+/** The four peak errors; with ``delivered`` (the filtered estimate the exo turned into torque) beside the raw ones. */
+function peakTable(peaks, delivered) {
   const rows = [
-    ["DF magnitude (Nm/kg)", peaks.df_magnitude_error, 3],
-    ["PF magnitude (Nm/kg)", peaks.pf_magnitude_error, 3],
-    ["DF timing (% GC)", peaks.df_timing_error, 2],
-    ["PF timing (% GC)", peaks.pf_timing_error, 2],
+    ["DF magnitude (Nm/kg)", "df_magnitude_error", 3],
+    ["PF magnitude (Nm/kg)", "pf_magnitude_error", 3],
+    ["DF timing (% GC)", "df_timing_error", 2],
+    ["PF timing (% GC)", "pf_timing_error", 2],
   ];
+  const stats = (e, d) => [h("td", { class: "num" }, fmt(e?.mean, d)), h("td", { class: "num" }, fmt(e?.sd, d)), h("td", { class: "num" }, fmt(e?.bias, d))];
+  const heads = ["mean |error|", "SD", "bias (est − GT)"];
+  const head = delivered
+    ? [
+        h("tr", {}, h("th", {}), h("th", { colspan: 3, scope: "colgroup" }, "Raw estimate"), h("th", { colspan: 3, scope: "colgroup" }, "Delivered (assist filter)")),
+        h("tr", {}, h("th", {}, "Peak error"), ...[...heads, ...heads].map((t) => h("th", { class: "num" }, t))),
+      ]
+    : [h("tr", {}, h("th", {}, "Peak error"), ...heads.map((t) => h("th", { class: "num" }, t)))];
   return h(
     "table",
     { id: "peak-summary" },
-    h("thead", {}, h("tr", {}, h("th", {}, "Peak error"), h("th", { class: "num" }, "mean |error|"), h("th", { class: "num" }, "SD"), h("th", { class: "num" }, "bias (est − GT)"))),
-    h("tbody", {}, ...rows.map(([label, e, d]) => h("tr", {}, h("th", {}, label), h("td", { class: "num" }, fmt(e?.mean, d)), h("td", { class: "num" }, fmt(e?.sd, d)), h("td", { class: "num" }, fmt(e?.bias, d))))),
+    h("thead", {}, ...head),
+    h(
+      "tbody",
+      {},
+      ...rows.map(([label, key, d]) =>
+        h("tr", { dataset: { peak: key } }, h("th", {}, label), ...stats(peaks[key], d), ...(delivered ? stats(delivered.peaks[key], d) : [])),
+      ),
+    ),
   );
 }
 
 function strideTable(strides) {
   const cell = (v, d) => h("td", { class: "num" }, fmt(v, d));
+  const withDelivered = strides.some((s) => s.delivered);
+  const heads = ["#", "start (s)", "duration (s)", "GT DF", "Est DF", "GT DF %", "Est DF %", "GT PF", "Est PF", "GT PF %", "Est PF %"];
+  if (withDelivered) heads.push("Del. DF", "Del. DF %", "Del. PF", "Del. PF %");
   return h(
     "div",
     { class: "table-scroll" },
     h(
       "table",
       { id: "stride-table" },
-      h(
-        "thead",
-        {},
-        h("tr", {}, ...["#", "start (s)", "duration (s)", "GT DF", "Est DF", "GT DF %", "Est DF %", "GT PF", "Est PF", "GT PF %", "Est PF %"].map((t) => h("th", { class: "num" }, t))),
-      ),
+      h("thead", {}, h("tr", {}, ...heads.map((t) => h("th", { class: "num" }, t)))),
       h(
         "tbody",
         {},
@@ -150,11 +164,25 @@ function strideTable(strides) {
             cell(i + 1, 0), cell(s.start_s, 2), cell(s.duration_s, 2),
             cell(s.gt?.df_peak, 2), cell(s.estimate?.df_peak, 2), cell(s.gt?.df_timing, 1), cell(s.estimate?.df_timing, 1),
             cell(s.gt?.pf_peak, 2), cell(s.estimate?.pf_peak, 2), cell(s.gt?.pf_timing, 1), cell(s.estimate?.pf_timing, 1),
+            ...(withDelivered
+              ? [cell(s.delivered?.df_peak, 2), cell(s.delivered?.df_timing, 1), cell(s.delivered?.pf_peak, 2), cell(s.delivered?.pf_timing, 1)]
+              : []),
           ),
         ),
       ),
     ),
   );
+}
+
+/** "N strides analysed, …": every exclusion named, and the delivered metrics beside the raw ones. */
+function reportCounts(report) {
+  const m = report.metrics || {};
+  const parts = [`${report.n_strides} strides analysed, ${report.n_excluded} excluded (implausible duration)`];
+  if (report.n_invalid !== undefined) parts.push(`${report.n_invalid} excluded as invalid (ground truth not valid: gt_valid = 0 or none)`);
+  let text = `${parts.join(", ")}. MAE ${fmt(m.mae, 3)} · RMSE ${fmt(m.rmse, 3)} Nm/kg · R² ${fmt(m.r2, 3)}`;
+  const d = report.delivered?.metrics;
+  if (d) text += `; delivered: MAE ${fmt(d.mae, 3)} · RMSE ${fmt(d.rmse, 3)} Nm/kg · R² ${fmt(d.r2, 3)}`;
+  return `${text}.`;
 }
 
 /** Gain over the session, as a step line from the audit trail (creation, then every gain change). */
@@ -230,7 +258,7 @@ export async function mount(container, params) {
   const plots = [];
   let session;
   let participant;
-  let events = [];
+  let events;
   try {
     session = await get(`/api/sessions/${id}`);
     [participant, events] = await Promise.all([get(`/api/participants/${session.participant_id}`), get(`/api/sessions/${id}/events`)]);
@@ -260,7 +288,6 @@ export async function mount(container, params) {
   }
   if (report) {
     const band = report.normative || (await get(`/api/normative?speed_mps=0.65`).catch(() => null));
-    const m = report.metrics || {};
     const chartMount = h("div", { id: "gait-cycle-chart" });
     grid.append(
       h(
@@ -274,12 +301,15 @@ export async function mount(container, params) {
         "section",
         { class: "card wide", "aria-labelledby": "pe-title" },
         h("h2", { id: "pe-title" }, "Peak errors"),
-        h("p", { id: "report-counts" }, `${report.n_strides} strides analysed, ${report.n_excluded} excluded (implausible duration). MAE ${fmt(m.mae, 3)} · RMSE ${fmt(m.rmse, 3)} Nm/kg · R² ${fmt(m.r2, 3)}.`),
+        h("p", { id: "report-counts" }, reportCounts(report)),
+        report.delivered
+          ? h("p", { class: "hint" }, "Delivered = the estimate after the loop's causal 7 Hz assist filter, the shape of the torque command; the figure shows the raw estimate.")
+          : null,
         h(
           "div",
           { class: "review-grid" },
           h("div", {}, peakErrorFigure(report.peaks), h("p", { class: "hint" }, "Bars: mean absolute error; whiskers: +1 SD; diamond: signed bias (filled = estimate above GT).")),
-          peakTable(report.peaks),
+          peakTable(report.peaks, report.delivered),
         ),
       ),
       h("section", { class: "card wide", "aria-labelledby": "st-title" }, h("h2", { id: "st-title" }, `Strides (${report.strides.length})`), strideTable(report.strides)),

@@ -19,8 +19,8 @@ export async function mount(container, params) {
     container.append(h("section", { class: "card" }, h("h1", {}, "New session"), h("p", {}, "View only: your role cannot start sessions. Open Live or Review to watch.")));
     return;
   }
-  let participants = [];
-  let models = [];
+  let participants;
+  let models;
   const error = h("div", { class: "field-error", id: "setup-error", role: "alert" });
   try {
     [participants, models] = await Promise.all([get("/api/participants"), get("/api/models")]);

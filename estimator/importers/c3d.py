@@ -1,0 +1,778 @@
+"""Format ``c3d``: Vicon Plug-in Gait (PiG) gait-lab recordings, read with ``ezc3d``.
+
+One c3d file gives one trial per imported leg (``--side left|right|both``): virtual IMUs on the
+thigh, shank and foot from PiG's segment frames (:mod:`estimator.virtual_imu`), the PiG sagittal
+ankle moment as ground truth, the vertical GRF of the force plates that foot stands on alone,
+stance from the file's gait events, ``gt_valid`` (swing, or stance on one plate alone), the PiG
+ankle angle as the encoder, and the walking speed from the pelvis markers. A right leg is
+mirrored into a left-leg trial. Every choice is documented in docs/data-format.md ("c3d").
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import CubicSpline
+from scipy.signal import butter, sosfiltfilt
+from scipy.spatial.transform import Rotation
+
+from estimator import channels, virtual_imu
+from estimator.dataset import (
+    BODY_MASS_RANGE_KG,
+    PARTICIPANT_ID_PATTERN,
+    Participant,
+    upsert_participant,
+)
+from estimator.importers.common import ImportFormatError, ImportResult, gt_valid_on_grid
+from estimator.preprocess import align_streams, resample_block
+from estimator.trial import validate_trial, write_trial
+
+Side = Literal["left", "right"]
+SIDES: tuple[Side, ...] = ("left", "right")
+SIDE_PREFIX: dict[str, str] = {"left": "L", "right": "R"}
+EVENT_CONTEXT: dict[str, str] = {"left": "Left", "right": "Right"}
+
+# PiG segments (prefix + O/A/L/P) behind each virtual sensor. The shank sensor uses the tibia
+# frame with tibial torsion (``TI``), whose anterior axis follows the ankle's flexion axis, as an exo
+# cuff aligned with the ankle joint does.
+PIG_SEGMENTS: dict[str, str] = {"thigh": "FE", "shank": "TI", "foot": "FO"}
+AXIS_POINTS: tuple[str, ...] = ("O", "A", "L", "P")
+# Where the sensor sits: this fraction of the way from the segment origin to its P end point (the
+# P axis is drawn at segment length): mid-thigh and mid-shank; mid-foot on the dorsum between the
+# toe (the foot origin) and the ankle.
+SENSOR_FRACTION_ALONG_P: float = 0.5
+PELVIS_MARKERS: tuple[str, ...] = ("LASI", "RASI", "LPSI", "RPSI")
+FOOTPRINT_MARKERS: tuple[str, ...] = ("HEE", "TOE", "ANK")
+
+G_MPS2: float = virtual_imu.GRAVITY_MPS2
+# Gaps up to this long are filled by cubic-spline interpolation; longer ones are not.
+MAX_FILLED_GAP_S: float = 0.1
+# Ground truth is invalid this long either side of an unfilled gap of the moment.
+GAP_MARGIN_S: float = 0.05
+# A trial must keep at least this long a stretch with all its inputs present.
+MIN_TRIAL_S: float = 1.0
+# The trial is walking only if the pelvis moves at least this far.
+MIN_WALK_DISTANCE_MM: float = 500.0
+# A foot point within this distance outside a plate's edge still touches it: the markers sit on the
+# foot's outline (heel, malleolus) or up to about half a forefoot's width inside it (TOE).
+TOUCH_MARGIN_MM: float = 40.0
+# The toe tip lies about this far beyond the TOE marker (2nd metatarsal head) along heel → toe.
+TOE_TIP_MM: float = 50.0
+# Without events, a foot counts as possibly on the ground where its heel or toe moves slower than this
+# (horizontally); in swing the foot moves at 2-4 m/s.
+FOOT_ON_GROUND_MPS: float = 0.8
+# Walking speed: the pelvis' forward velocity, low-passed at this cutoff (below the stride rate).
+SPEED_CUTOFF_HZ: float = 0.5
+# Foot-flat (for levelling the foot): this fraction of stance samples with the lowest foot angular speed.
+FOOT_FLAT_FRACTION: float = 0.2
+MM_PER_M: float = 1000.0
+
+
+@dataclass(frozen=True)
+class ForcePlate:
+    """One plate, in the lab frame: corners (4, 3) mm and the vertical force (N) at the point rate."""
+
+    corners_mm: np.ndarray
+    vertical_force_n: np.ndarray
+
+
+@dataclass(frozen=True)
+class C3dRecording:
+    """What the importer needs from one PiG c3d file, at the point rate, in lab coordinates (mm)."""
+
+    path: Path
+    rate_hz: float
+    first_frame: int
+    points: dict[str, np.ndarray]  # label → (n, 3), NaN where the marker was not reconstructed
+    events: dict[str, list[tuple[int, str]]]  # side → [(sample index, "Foot Strike"|"Foot Off"), …]
+    plates: list[ForcePlate]
+    body_mass_kg: float | None
+    height_m: float | None
+
+    @property
+    def n_samples(self) -> int:
+        return next(iter(self.points.values())).shape[0]
+
+
+def _parameter(parameters: Mapping[str, Any], group: str, name: str) -> Any:
+    try:
+        return parameters[group][name]["value"]
+    except (KeyError, TypeError):
+        return None
+
+
+def _positive_scalar(value: object | None) -> float | None:
+    try:
+        number = float(np.asarray(value, dtype=np.float64).ravel()[0])
+    except (TypeError, ValueError, IndexError):
+        return None
+    return number if math.isfinite(number) and number > 0 else None
+
+
+def read_c3d(path: str | Path) -> C3dRecording:
+    """Read points, gait events, force plates and subject data of a c3d file with ezc3d."""
+    import ezc3d
+
+    path = Path(path)
+    try:
+        c3d = ezc3d.c3d(str(path), extract_forceplat_data=True)
+    except Exception as exc:  # ezc3d raises plain RuntimeError/IOError with its own text
+        raise ImportFormatError(f"{path}: not a readable c3d file: {exc}") from exc
+    parameters = c3d["parameters"]
+    rate_hz = _positive_scalar(_parameter(parameters, "POINT", "RATE"))
+    if rate_hz is None:
+        raise ImportFormatError(f"{path}: POINT:RATE is missing or not positive")
+    labels = list(_parameter(parameters, "POINT", "LABELS") or [])
+    for extra in ("LABELS2", "LABELS3"):
+        labels += list(_parameter(parameters, "POINT", extra) or [])
+    data = c3d["data"]["points"]
+    n = data.shape[2]
+    if n < 2:
+        raise ImportFormatError(f"{path}: holds {n} point frame(s); a trial needs at least 2")
+    residuals = c3d["data"]["meta_points"]["residuals"][0]
+    points: dict[str, np.ndarray] = {}
+    for i, label in enumerate(labels[: data.shape[1]]):
+        xyz = data[:3, i, :].T.astype(np.float64)
+        xyz[residuals[i] < 0] = np.nan
+        points[label.strip()] = xyz
+    first_frame = int(c3d["header"]["points"]["first_frame"])
+    events = _read_events(parameters, rate_hz, first_frame, path)
+    plates = _read_plates(c3d, parameters, rate_hz, n, path)
+    mass = _positive_scalar(_parameter(parameters, "PROCESSING", "Bodymass"))
+    height_mm = _positive_scalar(_parameter(parameters, "PROCESSING", "Height"))
+    height_m = None if height_mm is None else height_mm / MM_PER_M if height_mm > 10.0 else height_mm
+    return C3dRecording(path, rate_hz, first_frame, points, events, plates, mass, height_m)
+
+
+def _read_events(
+    parameters: Mapping[str, Any], rate_hz: float, first_frame: int, path: Path
+) -> dict[str, list[tuple[int, str]]]:
+    """EVENT:TIMES (row 1: seconds from the capture's frame 0) per context, as sample indices."""
+    labels = list(_parameter(parameters, "EVENT", "LABELS") or [])
+    contexts = list(_parameter(parameters, "EVENT", "CONTEXTS") or [])
+    times = _parameter(parameters, "EVENT", "TIMES")
+    out: dict[str, list[tuple[int, str]]] = {side: [] for side in SIDES}
+    if not labels or times is None:
+        return out
+    seconds = np.asarray(times, dtype=np.float64)
+    seconds = seconds[1] + 60.0 * seconds[0] if seconds.ndim == 2 else seconds.ravel()
+    if len(contexts) != len(labels) or seconds.size < len(labels):
+        raise ImportFormatError(f"{path}: EVENT:LABELS, CONTEXTS and TIMES have different lengths")
+    for label, context, t_s in zip(labels, contexts, seconds):
+        label, context = label.strip(), context.strip()
+        side = next((s for s, c in EVENT_CONTEXT.items() if c.lower() == context.lower()), None)
+        if side is None or label not in ("Foot Strike", "Foot Off"):
+            continue
+        out[side].append((round(t_s * rate_hz) - first_frame, label))
+    for side in SIDES:
+        out[side].sort()
+    return out
+
+
+def _read_plates(c3d: Mapping, parameters: Mapping[str, Any], rate_hz: float, n: int, path: Path) -> list[ForcePlate]:
+    """ezc3d's force-platform data (global frame), the vertical force anti-aliased to the point rate."""
+    used = _positive_scalar(_parameter(parameters, "FORCE_PLATFORM", "USED"))
+    platforms = c3d["data"].get("platform", [])
+    if not used or not platforms:
+        return []
+    analog_rate_hz = _positive_scalar(_parameter(parameters, "ANALOG", "RATE"))
+    if analog_rate_hz is None:
+        raise ImportFormatError(f"{path}: ANALOG:RATE is missing; the force plates cannot be timed")
+    grid = np.arange(n) / rate_hz
+    plates = []
+    for platform in platforms:
+        force = np.asarray(platform["force"], dtype=np.float64)
+        unit = str(platform.get("unit_force", "N")).strip()
+        if unit not in ("N", ""):
+            raise ImportFormatError(f"{path}: force plate unit {unit!r}; expected N")
+        fz = np.nan_to_num(force[2])
+        t = np.arange(fz.size) / analog_rate_hz
+        if fz.size < 2 or t[-1] < grid[-1] - 1.0 / analog_rate_hz:
+            raise ImportFormatError(f"{path}: force plate data is shorter than the marker data")
+        if math.isclose(analog_rate_hz, rate_hz):
+            vertical = fz[:n]
+        else:
+            vertical = resample_block(t, fz[:, None], grid, rate_hz)[:, 0]
+        corners = np.asarray(platform["corners"], dtype=np.float64).T
+        scale = 1000.0 if str(platform.get("unit_position", "mm")).strip() == "m" else 1.0
+        plates.append(ForcePlate(corners * scale, vertical))
+    return plates
+
+
+# --- gaps ------------------------------------------------------------------------------------------
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the runs of True in a boolean vector."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def fill_short_gaps(values: np.ndarray, max_gap: int) -> np.ndarray:
+    """Cubic-spline fill of interior NaN runs of at most ``max_gap`` samples in (n,) or (n, k) data."""
+    values = np.array(values, dtype=np.float64)
+    flat = values.reshape(values.shape[0], -1)
+    missing = ~np.isfinite(flat).all(axis=1)
+    present = np.flatnonzero(~missing)
+    if present.size < 4 or not missing.any():
+        return values
+    spline = CubicSpline(present, flat[present], axis=0)
+    for start, stop in _runs(missing):
+        if start > 0 and stop < len(missing) and stop - start <= max_gap:
+            flat[start:stop] = spline(np.arange(start, stop))
+    return flat.reshape(values.shape)
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+    runs = _runs(mask)
+    return max(runs, key=lambda r: r[1] - r[0]) if runs else (0, 0)
+
+
+# --- geometry --------------------------------------------------------------------------------------
+
+
+def walking_frame(pelvis_mm: np.ndarray, mirror: bool, source: str) -> np.ndarray:
+    """3×3 map from lab to trial coordinates: x = the pelvis' mean walking direction, y left, z up.
+
+    ``mirror`` also reflects the lateral axis (y → −y), which turns a right leg into a left one.
+    """
+    present = np.flatnonzero(np.isfinite(pelvis_mm).all(axis=1))
+    if present.size < 2:
+        raise ImportFormatError(f"{source}: the pelvis markers ({', '.join(PELVIS_MARKERS)}) are missing")
+    travel = pelvis_mm[present[-1], :2] - pelvis_mm[present[0], :2]
+    if np.hypot(*travel) < MIN_WALK_DISTANCE_MM:
+        raise ImportFormatError(
+            f"{source}: the pelvis moves {np.hypot(*travel):.0f} mm; an overground walking trial "
+            f"needs at least {MIN_WALK_DISTANCE_MM:.0f} mm"
+        )
+    heading = math.atan2(travel[1], travel[0])
+    lab_to_walk = Rotation.from_euler("z", -heading).as_matrix()
+    return np.diag([1.0, -1.0, 1.0]) @ lab_to_walk if mirror else lab_to_walk
+
+
+def _inside_plate(points_xy: np.ndarray, corners_xy: np.ndarray, margin_mm: float) -> np.ndarray:
+    """Which (n, 2) points lie within a (rectangular) plate grown by ``margin_mm``; NaN points do not."""
+    centre = corners_xy.mean(axis=0)
+    u = corners_xy[1] - corners_xy[0]
+    v = corners_xy[3] - corners_xy[0]
+    half_u, half_v = np.linalg.norm(u) / 2, np.linalg.norm(v) / 2
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    rel = points_xy - centre
+    with np.errstate(invalid="ignore"):
+        return (np.abs(rel @ u) <= half_u + margin_mm) & (np.abs(rel @ v) <= half_v + margin_mm)
+
+
+@dataclass(frozen=True)
+class FootContacts:
+    """Per sample: which plates a foot touches, and whether it stands entirely inside each."""
+
+    touches: np.ndarray  # (n_plates, n) bool
+    entirely_on: np.ndarray  # (n_plates, n) bool
+
+
+def foot_contacts(
+    markers_mm: Sequence[np.ndarray], toe_tip_mm: np.ndarray | None, plates: Sequence[ForcePlate], loaded: np.ndarray
+) -> FootContacts:
+    """Foot markers and the estimated toe tip (each (n, 3), trial frame) against the loaded plates.
+
+    A foot touches a plate when any of its points lies within ``TOUCH_MARGIN_MM`` of it, and stands
+    entirely on it when all its markers (heel, toe, ankle: not the estimated toe tip, which the lab's
+    own plate assignment also ignores) lie inside it.
+    """
+    touches = np.zeros(loaded.shape, dtype=bool)
+    entire = np.zeros(loaded.shape, dtype=bool)
+    for k, plate in enumerate(plates):
+        corners = plate.corners_mm[:, :2]
+        inside_any = np.zeros(loaded.shape[1], dtype=bool)
+        inside_all = np.ones(loaded.shape[1], dtype=bool)
+        for point in markers_mm:
+            inside_any |= _inside_plate(point[:, :2], corners, TOUCH_MARGIN_MM)
+            inside_all &= _inside_plate(point[:, :2], corners, 0.0)
+        if toe_tip_mm is not None:
+            inside_any |= _inside_plate(toe_tip_mm[:, :2], corners, TOUCH_MARGIN_MM)
+        touches[k] = loaded[k] & inside_any
+        entire[k] = loaded[k] & inside_all
+    return FootContacts(touches, entire)
+
+
+# --- stance ----------------------------------------------------------------------------------------
+
+
+def stance_from_events(events: Sequence[tuple[int, str]], n: int, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """Stance flag (1 from Foot Strike to Foot Off) and where it is known (between the first and last event).
+
+    Before the first event the leg is taken in the state that event ends, after the last in the
+    state it starts; those samples are marked unknown.
+    """
+    stance = np.zeros(n)
+    known = np.zeros(n, dtype=bool)
+    inside = [(i, label) for i, label in events if 0 <= i < n]
+    for (i, a), (j, b) in pairwise(events):
+        if a == b:
+            raise ImportFormatError(
+                f"{source}: two '{a}' events in a row (samples {i} and {j}); the events must alternate"
+            )
+    if not inside:
+        return stance, known
+    first, last = inside[0], inside[-1]
+    stance[: first[0]] = 1.0 if first[1] == "Foot Off" else 0.0
+    for (i, label), (j, _) in pairwise(inside):
+        stance[i:j] = 1.0 if label == "Foot Strike" else 0.0
+    stance[last[0] :] = 1.0 if last[1] == "Foot Strike" else 0.0
+    known[first[0] : last[0] + 1] = True
+    return stance, known
+
+
+def _dilate(mask: np.ndarray, samples: int) -> np.ndarray:
+    if samples <= 0 or not mask.any():
+        return mask
+    return np.convolve(mask.astype(np.float64), np.ones(2 * samples + 1), mode="same") > 0.5
+
+
+# --- one leg ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SubjectData:
+    """Who walked: body mass and height, and the mass PiG normalised its moments by (if known)."""
+
+    body_mass_kg: float
+    height_m: float
+    pig_mass_kg: float
+
+
+@dataclass
+class LegTrial:
+    """One imported leg before writing: the trial frame and what the import found."""
+
+    frame: pd.DataFrame
+    comfortable_speed_mps: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _points(rec: C3dRecording, labels: Sequence[str], source: str) -> list[np.ndarray]:
+    missing = [label for label in labels if label not in rec.points]
+    if missing:
+        raise ImportFormatError(
+            f"{source}: no Plug-in Gait output(s) {', '.join(missing)}; run the PiG model (with kinetics) in Nexus first"
+        )
+    return [rec.points[label] for label in labels]
+
+
+def required_labels(side: Side) -> list[str]:
+    """The PiG points a leg's trial cannot do without: segment frames and the ankle moment."""
+    p = SIDE_PREFIX[side]
+    return [f"{p}{seg}{a}" for seg in PIG_SEGMENTS.values() for a in AXIS_POINTS] + [f"{p}AnkleMoment"]
+
+
+def pelvis_centre_mm(rec: C3dRecording) -> np.ndarray:
+    """Mean of the pelvis markers present per sample (``PELO`` if there are none)."""
+    markers = [rec.points[m] for m in PELVIS_MARKERS if m in rec.points]
+    if not markers and "PELO" in rec.points:
+        markers = [rec.points["PELO"]]
+    if not markers:
+        raise ImportFormatError(f"{rec.path}: no pelvis markers ({', '.join(PELVIS_MARKERS)} or PELO) for the walking direction")
+    stacked = np.stack(markers)
+    counts = np.isfinite(stacked[..., 0]).sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        centre = np.nansum(np.nan_to_num(stacked, nan=0.0), axis=0) / counts[:, None]
+    centre[counts == 0] = np.nan
+    return centre
+
+
+def pig_normalising_mass_kg(rec: C3dRecording) -> float | None:
+    """The mass PiG divided by: ``PROCESSING:Bodymass``, else plate force ÷ PiG's normalised GRF (N/kg).
+
+    PiG's ``{L,R}GroundReactionForce`` is the assigned plate's force over the mass it normalises by,
+    so on the plate that carries it (loaded in most of its samples) the ratio is that mass.
+    """
+    if rec.body_mass_kg is not None:
+        return rec.body_mass_kg
+    masses = []
+    for side in SIDES:
+        grf = rec.points.get(f"{SIDE_PREFIX[side]}GroundReactionForce")
+        if grf is None:
+            continue
+        ok = np.isfinite(grf[:, 2]) & (grf[:, 2] > 1.0)
+        for plate in rec.plates:
+            loaded = plate.vertical_force_n[ok] > channels.STANCE_GRF_THRESHOLD_N
+            if ok.sum() >= 10 and loaded.mean() > 0.5:
+                masses.append(float(np.median(plate.vertical_force_n[ok][loaded] / grf[ok, 2][loaded])))
+    return float(np.median(masses)) if masses else None
+
+
+def plate_body_weight_kg(rec: C3dRecording) -> float | None:
+    """Body mass the plates imply: the largest mean vertical force over the middle of a plate contact
+    (single support, where the vertical GRF averages body weight), over g."""
+    means = []
+    for plate in rec.plates:
+        for start, stop in _runs(plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N):
+            if stop - start >= 20:
+                cut = (stop - start) // 5
+                means.append(float(plate.vertical_force_n[start + cut : stop - cut].mean()))
+    return max(means) / G_MPS2 if means else None
+
+
+def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str, *, encoder: bool = True) -> LegTrial:
+    """The trial frame of one leg (right legs mirrored into left-leg conventions).
+
+    ``encoder=False`` leaves ``encoder_angle_deg`` empty, so preprocessing uses the foot-pitch proxy
+    as for any trial recorded without an exo.
+    """
+    source = f"{rec.path} ({side} leg)"
+    if not rec.plates:
+        raise ImportFormatError(f"{rec.path}: no force plates (FORCE_PLATFORM:USED is 0); stance and gt_valid need them")
+    p = SIDE_PREFIX[side]
+    labels = required_labels(side)
+    *segment_points, moment_points = _points(rec, labels, source)
+    rate = rec.rate_hz
+    max_gap = round(MAX_FILLED_GAP_S * rate)
+    frames = [fill_short_gaps(x, max_gap) for x in segment_points]
+    moment = fill_short_gaps(moment_points[:, 0], max_gap)
+    notes: list[str] = []
+
+    # Trim to the longest stretch where every segment point is present after filling short gaps.
+    complete = np.all([np.isfinite(x).all(axis=1) for x in frames], axis=0)
+    start, stop = _longest_run(complete)
+    if (stop - start) < MIN_TRIAL_S * rec.rate_hz:
+        worst = max(labels[:-1], key=lambda lab: int((~np.isfinite(fill_short_gaps(rec.points[lab], max_gap)).all(axis=1)).sum()))
+        raise ImportFormatError(
+            f"{source}: gaps: the segment points are complete for only {(stop - start) / rec.rate_hz:.2f} s "
+            f"(at least {MIN_TRIAL_S:g} s needed; {worst} is missing longest, beyond the "
+            f"{MAX_FILLED_GAP_S:g} s gaps that are filled)"
+        )
+    if (start, stop) != (0, rec.n_samples):
+        notes.append(
+            f"{side}: kept samples {start}-{stop - 1} of {rec.n_samples}: the segment points have longer gaps outside"
+        )
+    n = stop - start
+    crop = slice(start, stop)
+
+    mirror = side == "right"
+    pelvis = pelvis_centre_mm(rec)
+    to_walk = walking_frame(pelvis[crop], mirror, source)
+    lateral_sign = -1.0 if mirror else 1.0
+
+    def walk(points_mm: np.ndarray) -> np.ndarray:
+        return points_mm[crop] @ to_walk.T
+
+    # Stance and ground-truth validity.
+    events = [(i - start, label) for i, label in rec.events[side]]
+    plates = [ForcePlate(plate.corners_mm @ to_walk.T, plate.vertical_force_n[crop]) for plate in rec.plates]
+    loaded = np.array([plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N for plate in plates])
+    other = SIDES[1 - SIDES.index(side)]
+
+    def contacts_of(s: Side) -> FootContacts:
+        q = SIDE_PREFIX[s]
+        markers = [walk(rec.points[f"{q}{m}"]) for m in FOOTPRINT_MARKERS if f"{q}{m}" in rec.points]
+        if not markers:  # no foot markers exported: the PiG toe and ankle centres
+            markers = [walk(rec.points[f"{q}{lab}"]) for lab in ("FOO", "TIO") if f"{q}{lab}" in rec.points]
+        if not markers:
+            return FootContacts(np.zeros_like(loaded), np.zeros_like(loaded))
+        toe_tip = None
+        if f"{q}HEE" in rec.points and f"{q}TOE" in rec.points:
+            heel, toe = walk(rec.points[f"{q}HEE"]), walk(rec.points[f"{q}TOE"])
+            direction = toe - heel
+            direction[:, 2] = 0.0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                toe_tip = toe + TOE_TIP_MM * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        return foot_contacts(markers, toe_tip, plates, loaded)
+
+    def on_ground(s: Side) -> np.ndarray:
+        """Where a foot may bear weight: stance by its events, else where its heel or toe is slow."""
+        side_events = [(i - start, label) for i, label in rec.events[s]]
+        if side_events:
+            return stance_from_events(side_events, n, source)[0] > 0
+        q = SIDE_PREFIX[s]
+        markers = [fill_gaps_everywhere(rec.points[f"{q}{m}"]) for m in ("HEE", "TOE") if f"{q}{m}" in rec.points]
+        if not markers:
+            return np.ones(n, dtype=bool)
+        speeds = [np.linalg.norm(np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2], axis=1) for m in markers]
+        return np.min(speeds, axis=0) / MM_PER_M < FOOT_ON_GROUND_MPS
+
+    contacts = contacts_of(side)
+    if events:
+        stance, known = stance_from_events(events, n, source)
+    else:
+        notes.append(f"{side}: no gait events; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only")
+        known = np.zeros(n, dtype=bool)
+    touches = contacts.touches & on_ground(side)
+    other_touches = contacts_of(other).touches & on_ground(other)
+    alone_on = touches & ~other_touches  # (plates, n): this foot and no other on the plate
+    grf = np.where(alone_on, np.array([plate.vertical_force_n for plate in plates]), 0.0).sum(axis=0)
+    if not events:
+        stance = (grf > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
+    on_one_plate = (touches.sum(axis=0) == 1) & (alone_on & contacts.entirely_on).any(axis=0)
+    pig_grf = rec.points.get(f"{p}GroundReactionForce")
+    pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
+    if pig_grf is None:
+        notes.append(f"{side}: PiG has no {p}GroundReactionForce: no plate was assigned to this foot, stance is not valid")
+    moment_cropped = moment[crop]
+    moment_gap = _dilate(~np.isfinite(moment_cropped), round(GAP_MARGIN_S * rate))
+    valid_stance = (stance > 0) & on_one_plate & pig_used_plate
+    gt_valid = ~moment_gap & ((known & (stance == 0)) | valid_stance)
+
+    # Virtual IMUs.
+    columns: dict[str, np.ndarray] = {channels.TIME: np.arange(n) / rate}
+    for segment, code in PIG_SEGMENTS.items():
+        origin, ant, lat, prox = (
+            virtual_imu.lowpass_markers(walk(frames[labels.index(f"{p}{code}{a}")]), rate) for a in AXIS_POINTS
+        )
+        a, l, pr = ant - origin, lateral_sign * (lat - origin), prox - origin
+        if segment == "foot":  # PiG foot: P toe → ankle (posterior), A up out of the dorsum
+            rotation = virtual_imu.frame_from_axes(-pr, l, a)
+            rotation, roll_deg, pitch_deg = _level_foot(rotation, stance, rate)
+            notes.append(f"{side}: foot levelled at foot-flat by {roll_deg:+.1f} deg roll, {pitch_deg:+.1f} deg pitch")
+        else:
+            rotation = virtual_imu.frame_from_axes(a, l, pr)
+        signals = virtual_imu.imu_signals(
+            virtual_imu.SegmentFrame(rotation, origin + SENSOR_FRACTION_ALONG_P * pr), rate
+        )
+        if cohort == "unimpaired":
+            signals = virtual_imu.to_unimpaired_mounting(signals)
+        columns.update(virtual_imu.imu_columns(segment, signals))
+
+    speed = _walking_speed_mps(walk(fill_gaps_everywhere(pelvis)), rate)
+    ankle_angles = rec.points.get(f"{p}AnkleAngles") if encoder else None
+    if not encoder:
+        encoder_deg = np.full(n, np.nan)
+    elif ankle_angles is None:
+        notes.append(f"{side}: no {p}AnkleAngles; encoder_angle_deg left empty")
+        encoder_deg = np.full(n, np.nan)
+    else:
+        encoder_deg = fill_short_gaps(ankle_angles[:, 0], max_gap)[crop]
+    if not np.isfinite(moment_cropped).any():
+        raise ImportFormatError(f"{source}: {p}AnkleMoment is empty throughout; the trial has no ground truth")
+    moment_nm_per_kg = fill_gaps_everywhere(moment_cropped) * subject.pig_mass_kg / subject.body_mass_kg / MM_PER_M
+    columns.update(
+        {
+            channels.SPEED: speed,
+            channels.ENCODER: encoder_deg,
+            channels.MOMENT: moment_nm_per_kg,
+            channels.GRF: grf,
+            channels.STANCE: stance.astype(np.float64),
+            channels.ASSIST: np.zeros(n),
+            channels.GT_VALID: gt_valid.astype(np.float64),
+        }
+    )
+    frame = pd.DataFrame({c: columns[c] for c in (*channels.TRIAL_COLUMNS, channels.GT_VALID)})
+    if not math.isclose(rate, channels.SAMPLE_RATE_HZ, rel_tol=1e-6):
+        frame = to_trial_rate(frame, rate)
+        notes.append(f"{side}: resampled from {rate:g} Hz to {channels.SAMPLE_RATE_HZ:g} Hz")
+    comfortable = float(np.clip(np.median(speed), 0.1, 3.0))
+    return LegTrial(frame, comfortable, notes)
+
+
+def to_trial_rate(frame: pd.DataFrame, rate_hz: float) -> pd.DataFrame:
+    """A leg's frame at the capture rate onto the 100 Hz grid: signals by ``preprocess.align_streams``
+    (polyphase or anti-aliased spline, angles unwrapped), ``stance`` from the nearest sample,
+    ``gt_valid`` as a flag (valid only between two valid capture samples)."""
+    flags = [channels.STANCE, channels.GT_VALID]
+    signals = align_streams([frame.drop(columns=flags)], channels.SAMPLE_RATE_HZ, stance_from="nearest")
+    grid = signals[channels.TIME].to_numpy()
+    nearest = np.clip(np.round(grid * rate_hz).astype(int), 0, len(frame) - 1)
+    signals[channels.STANCE] = frame[channels.STANCE].to_numpy()[nearest]
+    signals[channels.GT_VALID] = gt_valid_on_grid(grid, frame[channels.TIME].to_numpy(), frame[channels.GT_VALID].to_numpy())
+    signals[channels.TIME] = np.arange(len(signals)) * channels.SAMPLE_PERIOD_S
+    return signals[[*channels.TRIAL_COLUMNS, channels.GT_VALID]]
+
+
+def fill_gaps_everywhere(values: np.ndarray) -> np.ndarray:
+    """Linear interpolation over every NaN sample (edges held), column by column."""
+    out = np.array(values, dtype=np.float64)
+    flat = out.reshape(out.shape[0], -1)
+    idx = np.arange(flat.shape[0])
+    for k in range(flat.shape[1]):
+        ok = np.isfinite(flat[:, k])
+        if not ok.any():
+            raise ImportFormatError("a required trajectory has no samples at all")
+        flat[:, k] = np.interp(idx, idx[ok], flat[ok, k])
+    return out
+
+
+def _level_foot(rotation: Rotation, stance: np.ndarray, rate_hz: float) -> tuple[Rotation, float, float]:
+    """Re-mount the foot sensor so that it reads zero roll and pitch at foot-flat; returns the offsets (deg).
+
+    Foot-flat is the quietest part of stance: the ``FOOT_FLAT_FRACTION`` of stance samples with the
+    lowest foot angular speed. PiG's foot axis runs from the toe marker to the ankle centre and its
+    lateral axis comes from the tibia, not from the sole, so a flat foot would read a tilt. With the
+    mean foot-flat orientation ``Rz(ψ) Ry(θ) Rx(φ)``, the fixed mounting ``(Ry(θ) Rx(φ))⁻¹`` is
+    applied in the sensor frame, which keeps heading and makes the sole level at foot-flat.
+    """
+    in_stance = np.flatnonzero(stance > 0)
+    if in_stance.size < 10:
+        return rotation, 0.0, 0.0
+    speed_dps = np.linalg.norm(virtual_imu.body_angular_velocity_dps(rotation, rate_hz)[in_stance], axis=1)
+    quiet = in_stance[speed_dps <= np.quantile(speed_dps, FOOT_FLAT_FRACTION)]
+    roll_deg, pitch_deg, _ = rotation[quiet].mean().as_euler("xyz", degrees=True)
+    tilt = Rotation.from_euler("y", pitch_deg, degrees=True) * Rotation.from_euler("x", roll_deg, degrees=True)
+    return rotation * tilt.inv(), float(roll_deg), float(pitch_deg)
+
+
+def _walking_speed_mps(pelvis_walk_mm: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Forward speed of the pelvis centre, low-passed below the stride rate, clipped to 0-3 m/s."""
+    forward_m = virtual_imu.lowpass_markers(pelvis_walk_mm[:, 0], rate_hz) / MM_PER_M
+    velocity = np.gradient(forward_m, 1.0 / rate_hz)
+    sos = butter(2, SPEED_CUTOFF_HZ, fs=rate_hz, output="sos")
+    padlen = min(3 * (2 * len(sos) + 1), velocity.size - 1)
+    return np.clip(sosfiltfilt(sos, velocity, padlen=padlen), *channels.PHYSICAL_RANGES[channels.SPEED])
+
+
+# --- subjects and the command ---------------------------------------------------------------------
+
+
+def read_subjects_csv(path: Path) -> dict[str, dict[str, str]]:
+    """A subject table: ``file`` (c3d name, with or without .c3d) and any of ``participant_id``,
+    ``body_mass_kg``, ``height_m``."""
+    with open(path, encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or "file" not in rows[0]:
+        raise ImportFormatError(f"{path}: a subjects CSV needs a header with 'file' and body_mass_kg/height_m")
+    allowed = {"file", "participant_id", "body_mass_kg", "height_m"}
+    unknown = sorted(set(rows[0]) - allowed)
+    if unknown:
+        raise ImportFormatError(f"{path}: unknown column(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    table: dict[str, dict[str, str]] = {}
+    for i, row in enumerate(rows):
+        key = Path(row["file"].strip()).name
+        key = key[:-4] if key.lower().endswith(".c3d") else key
+        for column in ("body_mass_kg", "height_m"):
+            text = (row.get(column) or "").strip()
+            if text:
+                try:
+                    float(text)
+                except ValueError:
+                    raise ImportFormatError(f"{path}: data row {i + 1}, column {column}: {text!r} is not a number") from None
+        table[key] = {k: (v or "").strip() for k, v in row.items()}
+    return table
+
+
+def participant_id_from_stem(stem: str) -> str:
+    """A valid participant id from a file name: other characters become '-', at most 64 long."""
+    pid = re.sub(r"[^A-Za-z0-9_.-]", "-", stem).lstrip("_.-")[:64] or "c3d"
+    if not PARTICIPANT_ID_PATTERN.match(pid):
+        raise ImportFormatError(f"cannot make a participant id from {stem!r}; give --participant-id")
+    return pid
+
+
+def subject_data(
+    rec: C3dRecording, side: Side, body_mass_kg: float | None, height_m: float | None
+) -> tuple[SubjectData, list[str]]:
+    """Body mass and height (given, else the file's), and the mass PiG normalised by."""
+    notes: list[str] = []
+    mass = body_mass_kg if body_mass_kg is not None else rec.body_mass_kg
+    if mass is None:
+        pig_mass, plates_kg = pig_normalising_mass_kg(rec), plate_body_weight_kg(rec)
+        hint = (
+            f"; PiG's kinetics are normalised by {pig_mass:.1f} kg (plate force / its normalised GRF)"
+            if pig_mass
+            else f"; the force plates suggest about {plates_kg:.0f} kg"
+            if plates_kg
+            else ""
+        )
+        raise ImportFormatError(
+            f"{rec.path}: no body mass (PROCESSING:Bodymass is absent); give --body-mass-kg "
+            f"(or a body_mass_kg column in --subjects){hint}"
+        )
+    height = height_m if height_m is not None else rec.height_m
+    if height is None:
+        raise ImportFormatError(
+            f"{rec.path}: no height (PROCESSING:Height is absent); give --height-m (or a height_m column in --subjects)"
+        )
+    if not BODY_MASS_RANGE_KG[0] <= mass <= BODY_MASS_RANGE_KG[1]:
+        raise ImportFormatError(f"{rec.path}: body mass {mass:g} kg is outside {BODY_MASS_RANGE_KG[0]:g}-{BODY_MASS_RANGE_KG[1]:g} kg")
+    pig_mass = pig_normalising_mass_kg(rec)
+    if pig_mass is None:
+        pig_mass = mass
+        notes.append("the mass PiG normalised by is unknown; taken as the body mass")
+    elif not math.isclose(pig_mass, mass, rel_tol=0.01):
+        notes.append(f"PiG normalised by {pig_mass:.1f} kg; moments rescaled to the body mass {mass:g} kg")
+    return SubjectData(mass, height, pig_mass), notes
+
+
+def import_c3d(
+    path: Path,
+    out_dir: Path,
+    *,
+    sides: Sequence[Side] = ("left",),
+    cohort: str = "unimpaired",
+    participant_id: str | None = None,
+    body_mass_kg: float | None = None,
+    height_m: float | None = None,
+    encoder: bool = True,
+    compress: bool = False,
+) -> list[ImportResult]:
+    """Import one c3d file: one trial ``<stem>_<side>`` per leg, one participant (id from the stem)."""
+    if cohort not in channels.COHORTS:
+        raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, not {cohort!r}")
+    if cohort == "post_stroke" and len(sides) != 1:
+        raise ValueError("a post_stroke import needs --side left or right (the paretic leg), not both")
+    rec = read_c3d(path)
+    pid = participant_id or participant_id_from_stem(path.stem)
+    legs: list[tuple[Side, LegTrial, list[str]]] = []
+    subject: SubjectData | None = None
+    for side in sides:
+        subject, subject_notes = subject_data(rec, side, body_mass_kg, height_m)
+        legs.append((side, import_leg(rec, side, subject, cohort, encoder=encoder), subject_notes))
+    assert subject is not None
+    speed = float(np.median([leg.comfortable_speed_mps for _, leg, _ in legs]))
+    participant = Participant(
+        pid, cohort, subject.body_mass_kg, subject.height_m, sides[0] if cohort == "post_stroke" else "none", speed
+    )
+    results = []
+    for side, leg, subject_notes in legs:
+        trial_id = f"{participant_id_from_stem(path.stem)}_{side}"
+        target = Path(out_dir) / pid / f"{trial_id}.csv{'.gz' if compress else ''}"
+        validate_trial(leg.frame, source=f"trial imported from {path} ({side} leg)")
+        write_trial(leg.frame, target)
+        valid = leg.frame[channels.GT_VALID].to_numpy() == 1.0
+        notes = [*subject_notes, *leg.notes, f"{side}: ground truth valid in {int(valid.sum())} of {len(valid)} samples"]
+        results.append(ImportResult(target, participant, len(leg.frame), {str(path): rec.rate_hz}, tuple(notes)))
+    upsert_participant(out_dir, participant)
+    return results
+
+
+def import_c3d_source(
+    src: Path,
+    out_dir: Path,
+    *,
+    sides: Sequence[Side] = ("left",),
+    cohort: str = "unimpaired",
+    participant_id: str | None = None,
+    body_mass_kg: float | None = None,
+    height_m: float | None = None,
+    subjects_csv: Path | None = None,
+    encoder: bool = True,
+    compress: bool = False,
+) -> list[ImportResult]:
+    """A c3d file, or every ``*.c3d`` in a folder; ``subjects_csv`` rows override per file."""
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() == ".c3d") if src.is_dir() else [src]
+    if not files:
+        raise ImportFormatError(f"{src}: no .c3d files in the folder")
+    if participant_id and len(files) > 1:
+        raise ValueError("--participant-id names one participant; with a folder use a participant_id column in --subjects")
+    subjects = read_subjects_csv(subjects_csv) if subjects_csv else {}
+    results = []
+    for path in files:
+        row = subjects.get(path.stem, {})
+        results += import_c3d(
+            path,
+            out_dir,
+            sides=sides,
+            cohort=cohort,
+            participant_id=row.get("participant_id") or participant_id,
+            body_mass_kg=float(row["body_mass_kg"]) if row.get("body_mass_kg") else body_mass_kg,
+            height_m=float(row["height_m"]) if row.get("height_m") else height_m,
+            encoder=encoder,
+            compress=compress,
+        )
+    return results

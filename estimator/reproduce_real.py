@@ -1,0 +1,226 @@
+"""`exostride reproduce real`: does a model trained on the simulator estimate the moment of real walking?
+
+Leave one real participant out. For every training recipe (:data:`REAL_VARIANTS`):
+
+1. *sim*: one model trained on every simulated trial (Unimpaired and Post-stroke, random 90/10
+   chunk split), shared by all folds. It has never seen real data.
+2. *sim + real*: per fold, that model fine-tuned on the other real participant(s) (all weights,
+   the simulator's standardizer kept, ``finetune_epochs``), then tested on the held-out one.
+
+Each model is scored through the streaming engine with :func:`estimator.evaluation.evaluate_model`
+beside the ``zero`` and ``phase_template`` baselines on the same valid samples (gt_valid = 1, past
+the receptive field). The phase template is the mean gait-cycle curve of the fold's training data
+(simulated trials and held-in real participants; overground trials add only the strides whose
+ground truth is valid from heel strike to heel strike). Peak timing errors are those of the
+delivered estimate (the loop's 7 Hz filter), against the moment at the same instant.
+
+Choosing a recipe without looking at the test participant: for each fold the recipe whose *sim*
+model scores the best R² on the fold's held-in real participant(s) is the fold's ``selected``
+recipe; its held-out result is reported as such.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from estimator.augment import AUGMENTATIONS, AugmentConfig
+from estimator.reproduce import ReproduceSettings, _data_summary
+from estimator.training import FittedModel, LoadedTrial, fit, load_trials, participants_of, to_artifact
+
+# name → TrainConfig overrides. Each is one simulator training; the order is the table's.
+REAL_VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "augment": {"augment": AugmentConfig()},
+    "augment_mirror": {"augment": AugmentConfig(enabled=AUGMENTATIONS)},
+    "augment_sagittal": {"augment": AugmentConfig(), "inputs": "sagittal"},
+    "augment_sagittal_imu": {"augment": AugmentConfig(), "inputs": "sagittal_imu"},
+    "augment_lead30": {"augment": AugmentConfig(), "lead_ms": 30.0},
+    "augment_biological": {"augment": AugmentConfig(), "target": "biological"},
+}
+STAGES: tuple[str, ...] = ("sim", "sim_real")
+METHODS: tuple[str, ...] = ("model", "zero", "phase_template")
+
+
+def parse_variants(spec: str | None) -> list[str]:
+    """``None``/``all`` → every variant, else a comma list of :data:`REAL_VARIANTS` names."""
+    if spec is None or spec.strip() == "all":
+        return list(REAL_VARIANTS)
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    unknown = [n for n in names if n not in REAL_VARIANTS]
+    if unknown or not names:
+        raise ValueError(f"unknown variant(s) {', '.join(unknown) or '(none)'}; expected some of {', '.join(REAL_VARIANTS)}")
+    return names
+
+
+def _entry(report: dict[str, Any], participant_id: str) -> dict[str, Any]:
+    """The held-out participant's figures: per method R², RMSE, MAE and delivered peak timing errors."""
+    by_method = report["participants"][participant_id]
+    out: dict[str, Any] = {}
+    for method in METHODS:
+        e = by_method[method]
+        delivered = e["peaks"]["delivered"]
+        out[method] = {
+            **{k: e.get(k) for k in ("r2", "rmse", "mae", "rmse_stance", "rmse_swing", "stance_accuracy", "n_samples", "n_strides")},
+            "pf_timing_error_delivered": delivered["pf_timing_error"]["mean"],
+            "df_timing_error_delivered": delivered["df_timing_error"]["mean"],
+            "pf_magnitude_error_delivered": delivered["pf_magnitude_error"]["mean"],
+        }
+    return out
+
+
+def _score(fitted: FittedModel, real_dir: str | Path, template_trials: Sequence[LoadedTrial]) -> dict[str, Any]:
+    """Every real participant's figures for one model (streaming engine, both baselines)."""
+    from estimator.evaluation import evaluate_model
+
+    artifact = to_artifact(fitted, metrics={}, provenance={}, template_trials=template_trials)
+    report = evaluate_model(artifact, real_dir)
+    return {pid: _entry(report, pid) for pid in report["participants"]}
+
+
+def run_real(
+    sim_dir: str | Path,
+    real_dir: str | Path,
+    out_dir: str | Path,
+    settings: ReproduceSettings,
+    variants: Sequence[str] | None = None,
+    finetune_epochs: int = 20,
+    kind: str = "tcn2out",
+    model_out: str | Path | None = None,
+    model_variant: str | None = None,
+    command: str = "",
+) -> dict[str, Any]:
+    """Run the real-data evaluation; writes real.json and real.md into ``out_dir``.
+
+    With ``model_out`` also trains the deployable model with ``model_variant``'s recipe: the
+    simulator model fine-tuned on every real participant.
+    """
+    started = time.perf_counter()
+    names = list(variants or REAL_VARIANTS)
+    if model_out is not None and model_variant not in names:
+        raise ValueError(f"--model-variant must be one of the variants run ({', '.join(names)}), got {model_variant!r}")
+    if finetune_epochs < 1:
+        raise ValueError(f"fine-tuning epochs must be >= 1, got {finetune_epochs}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = load_trials(sim_dir, progress=settings.progress)
+    real = load_trials(real_dir, progress=settings.progress)
+    real_ids = participants_of(real)
+    if len(real_ids) < 2:
+        raise ValueError(f"{real_dir}: leave-one-participant-out needs at least 2 real participants, found {len(real_ids)}")
+    if set(real_ids) & set(participants_of(sim)):
+        raise ValueError(f"participant ids {sorted(set(real_ids) & set(participants_of(sim)))} appear in both the simulated and the real data")
+    results: dict[str, Any] = {}
+    timings: dict[str, float] = {}
+    for name in names:
+        cfg = replace(settings.train, progress=settings.progress, **REAL_VARIANTS[name])
+        tcn = settings.tcn(kind)
+        t0 = time.perf_counter()
+        sim_model = fit(tcn, sim, cfg, desc=f"{name}: simulator")
+        timings[f"{name}_sim_s"] = time.perf_counter() - t0
+        entry: dict[str, Any] = {"train": cfg.to_dict(), "sim_best_epoch": sim_model.result.best_epoch, "folds": {}}
+        for test_id in real_ids:
+            held_in = [t for t in real if t.participant_id != test_id]
+            fold: dict[str, Any] = {"held_in": participants_of(held_in)}
+            sim_scores = _score(sim_model, real_dir, [*sim, *held_in])
+            fold["sim"] = sim_scores[test_id]
+            # The simulator model on the held-in participant(s): the figure recipes are chosen by.
+            fold["sim_on_held_in"] = [sim_scores[h]["model"]["r2"] for h in fold["held_in"]]
+            t0 = time.perf_counter()
+            tuned = fit(tcn, held_in, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: fine-tune, {test_id} out")
+            timings[f"{name}_finetune_{test_id}_s"] = time.perf_counter() - t0
+            fold["sim_real"] = _score(tuned, real_dir, [*sim, *held_in])[test_id]
+            entry["folds"][test_id] = fold
+        results[name] = entry
+        _write_json(out / "real.partial.json", {"variants": results})
+        if model_out is not None and name == model_variant:
+            t0 = time.perf_counter()
+            final = fit(tcn, real, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: default model")
+            timings["default_model_s"] = time.perf_counter() - t0 + timings[f"{name}_sim_s"]
+            artifact = to_artifact(
+                final,
+                metrics={"real_lopo": {pid: f["sim_real"] for pid, f in entry["folds"].items()}},
+                provenance={
+                    "command": command,
+                    "recipe": name,
+                    "protocol": "train on every simulated trial (90/10), then fine-tune on every real participant (90/10)",
+                },
+                template_trials=[*sim, *real],
+            )
+            artifact.save(model_out)
+            results[name]["default_model"] = {"path": str(model_out), "model_id": artifact.model_id}
+    selected = {}
+    for test_id in real_ids:
+        best = max(names, key=lambda n: _mean(results[n]["folds"][test_id]["sim_on_held_in"]))
+        selected[test_id] = {"variant": best, **{s: results[best]["folds"][test_id][s] for s in STAGES}}
+    timings["total_s"] = time.perf_counter() - started
+    table = {
+        "table": "real",
+        "sim": {"dir": str(sim_dir), **_data_summary(sim)},
+        "real": {"dir": str(real_dir), "participants": real_ids, "trials": len(real), **_data_summary(real)},
+        "settings": {**settings.describe(), "finetune_epochs": finetune_epochs, "kind": kind},
+        "variants": results,
+        "selected": selected,
+        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        "command": command,
+    }
+    _write_json(out / "real.json", table)
+    (out / "real.partial.json").unlink(missing_ok=True)
+    (out / "real.md").write_text(real_markdown(table), encoding="utf-8")
+    return table
+
+
+def _mean(values: Sequence[float | None]) -> float:
+    finite = [v for v in values if v is not None]
+    return sum(finite) / len(finite) if finite else float("-inf")
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    from estimator.evaluation import json_ready
+
+    path.write_text(json.dumps(json_ready(obj), indent=2) + "\n", encoding="utf-8")
+
+
+def _num(value: float | None, digits: int = 2) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def real_markdown(table: dict[str, Any]) -> str:
+    """One row per recipe, stage and held-out participant: R² of the model and of each baseline."""
+    lines = [
+        "| recipe | trained on | held out | R² model | R² phase_template | R² zero | RMSE model | RMSE phase_template | "
+        "PF / DF timing, delivered (% GC): model | phase_template |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    stage_label = {"sim": "simulator", "sim_real": "simulator + other real"}
+    for name, entry in table["variants"].items():
+        for stage in STAGES:
+            for pid, fold in entry["folds"].items():
+                e = fold[stage]
+                m, pt = e["model"], e["phase_template"]
+                lines.append(
+                    f"| {name} | {stage_label[stage]} | {pid} | {_num(m['r2'])} | {_num(pt['r2'])} | "
+                    f"{_num(e['zero']['r2'])} | {_num(m['rmse'], 3)} | {_num(pt['rmse'], 3)} | "
+                    f"{_num(m['pf_timing_error_delivered'], 1)} / {_num(m['df_timing_error_delivered'], 1)} | "
+                    f"{_num(pt['pf_timing_error_delivered'], 1)} / {_num(pt['df_timing_error_delivered'], 1)} |"
+                )
+    lines += ["", "Recipe chosen per fold by the simulator model's R² on the held-in real participant(s):", ""]
+    for pid, sel in table["selected"].items():
+        lines.append(
+            f"- held out {pid}: **{sel['variant']}**; R² {_num(sel['sim_real']['model']['r2'])} (simulator + other real), "
+            f"{_num(sel['sim']['model']['r2'])} (simulator only); phase_template {_num(sel['sim_real']['phase_template']['r2'])}."
+        )
+    s = table["sim"]
+    lines += [
+        "",
+        f"Simulator: {s['unimpaired']['trials']} unimpaired trials ({s['unimpaired']['duration_min']} min), "
+        f"{s['post_stroke']['trials']} post-stroke trials ({s['post_stroke']['duration_min']} min). Real: "
+        f"{len(table['real']['participants'])} participants, {table['real']['trials']} trials. Epochs: "
+        f"{table['settings']['train']['epochs']} (simulator), {table['settings']['finetune_epochs']} (fine-tuning). "
+        f"Wall time: {table['wall_time_s']['total_s']:.0f} s.",
+    ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,28 @@
+"""ground_truths.gt_valid: the uploaded lab file's ground-truth validity flags
+
+Revision ID: 0002_ground_truth_valid
+Revises: 0001
+Create Date: 2026-12-15 20:40:00
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0002_ground_truth_valid"
+down_revision: str | None = "0001"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("ground_truths") as batch:
+        batch.add_column(sa.Column("gt_valid", sa.LargeBinary(), nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("ground_truths") as batch:
+        batch.drop_column("gt_valid")

@@ -1,0 +1,207 @@
+"""The HTTP edge: pure ASGI middlewares that turn abuse away before any body is read.
+
+In order from the outside (docs/api.md, "Limits and the edge"):
+
+* :class:`Hsts` adds ``Strict-Transport-Security`` when the server runs over TLS;
+* :class:`BodyLimit` answers 413 to a ``Content-Length`` over the cap without reading anything, and
+  stops a chunked body at the cap while it streams;
+* :class:`OriginCheck` refuses (403) state-changing requests and WebSocket upgrades from a foreign
+  ``Origin``/``Referer``, and cookie-authenticated ones that carry neither; the e-stop is exempt;
+* :class:`AuthGate` answers 401 to ``/api/`` requests without a known token before the route parses
+  the body (a recent sign-in in memory, else one indexed lookup in a worker thread).
+
+:func:`redact_secrets_in_logs` keeps tokens and tickets in query strings out of uvicorn's logs.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterable
+from urllib.parse import urlsplit
+
+from starlette.exceptions import HTTPException
+from starlette.requests import HTTPConnection
+from starlette.responses import JSONResponse
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from server.auth import COOKIE_NAME
+from server.db.engine import Database
+from server.deps import bearer_token, request_token, token_is_known
+
+STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+PUBLIC_API_PATHS = frozenset({"/api/health", "/api/auth/login"})
+UPLOAD_PATH = re.compile(r"/api/sessions/[^/]+/ground-truth")
+# An e-stop only takes torque away: it is never refused for its origin (docs/api.md).
+ESTOP_PATH = re.compile(r"/api/sessions/[^/]+/estop")
+HSTS_VALUE = b"max-age=31536000"
+
+
+async def _reject_http(scope: Scope, receive: Receive, send: Send, status_code: int, detail: str,
+                       headers: dict[str, str] | None = None) -> None:
+    await JSONResponse({"detail": detail}, status_code, headers=headers)(scope, receive, send)
+
+
+class BodyTooLarge(HTTPException):
+    """Raised from ``receive`` when a streamed body passes the cap; routes turn it into a 413."""
+
+    def __init__(self, limit_bytes: int) -> None:
+        super().__init__(413, f"request body over the limit of {limit_bytes} bytes")
+
+
+class BodyLimit:
+    """413 for bodies over ``max_bytes`` (``upload_max_bytes`` on the ground-truth upload)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int, upload_max_bytes: int) -> None:
+        self.app, self.max_bytes, self.upload_max_bytes = app, max_bytes, upload_max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        # The e-stop is never refused for its body: its route reads at most 4 KiB of it, after stopping.
+        if scope["type"] != "http" or ESTOP_PATH.fullmatch(scope["path"]):
+            await self.app(scope, receive, send)
+            return
+        limit = self.upload_max_bytes if UPLOAD_PATH.fullmatch(scope["path"]) else self.max_bytes
+        declared = HTTPConnection(scope).headers.get("content-length")
+        if declared is not None:
+            if not declared.isdigit():
+                await _reject_http(scope, receive, send, 400, f"invalid Content-Length {declared[:40]!r}")
+                return
+            if int(declared) > limit:
+                await _reject_http(scope, receive, send, 413, BodyTooLarge(limit).detail)
+                return
+        received = 0
+        started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLarge(limit)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except BodyTooLarge as exc:  # a consumer outside FastAPI's body parsing let it through
+            if started:
+                raise
+            await _reject_http(scope, receive, send, 413, exc.detail)
+
+
+def request_origin(connection: HTTPConnection) -> str | None:
+    """``scheme://host[:port]`` of the Origin header, else of the Referer; None when neither is sent."""
+    origin = connection.headers.get("origin")
+    if origin is not None:
+        return origin.strip().lower()
+    referer = connection.headers.get("referer")
+    if referer:
+        parts = urlsplit(referer)
+        return f"{parts.scheme}://{parts.netloc}".lower() if parts.scheme and parts.netloc else "null"
+    return None
+
+
+class OriginCheck:
+    """403 for cross-origin state changes and WebSocket upgrades (CSRF and cross-site WebSocket).
+
+    Same origin means the Origin's host[:port] equals the Host header; ``allowed_origins`` adds
+    others. Without Origin and Referer, a request signed by a bearer header (a script, not a
+    browser) passes, one signed by the session cookie alone does not."""
+
+    def __init__(self, app: ASGIApp, allowed_origins: Iterable[str] = ()) -> None:
+        self.app = app
+        self.allowed = frozenset(o.rstrip("/").lower() for o in allowed_origins)
+
+    def problem(self, scope: Scope) -> str | None:
+        connection = HTTPConnection(scope)
+        origin = request_origin(connection)
+        if origin is None:
+            if bearer_token(connection) is None and connection.cookies.get(COOKIE_NAME):
+                return "a request signed by the session cookie must carry an Origin or Referer header"
+            return None
+        if origin in self.allowed:
+            return None
+        host = connection.headers.get("host", "").lower()
+        if host and urlsplit(origin).netloc == host:
+            return None
+        return f"cross-origin request from {origin[:100]!r} refused"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        checked = scope["type"] == "websocket" or (
+            scope["type"] == "http" and scope["method"] in STATE_CHANGING and not ESTOP_PATH.fullmatch(scope["path"])
+        )
+        problem = self.problem(scope) if checked else None
+        if problem is None:
+            await self.app(scope, receive, send)
+        elif scope["type"] == "websocket":
+            await receive()  # websocket.connect
+            await send({"type": "websocket.close", "code": 1008, "reason": problem[:120]})  # HTTP 403
+        else:
+            await _reject_http(scope, receive, send, 403, problem)
+
+
+class AuthGate:
+    """401 for ``/api/`` requests (but login and health) without a known token, before the body."""
+
+    def __init__(self, app: ASGIApp, database: Database) -> None:
+        self.app, self.database = app, database
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"].startswith("/api/") and scope["path"] not in PUBLIC_API_PATHS:
+            token = request_token(HTTPConnection(scope))
+            if not token or not await token_is_known(self.database, token):
+                await _reject_http(scope, receive, send, 401, "not signed in or session expired",
+                                   headers={"WWW-Authenticate": "Bearer"})
+                return
+        await self.app(scope, receive, send)
+
+
+class Hsts:
+    """``Strict-Transport-Security`` on every response (only installed under TLS)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_hsts(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), (b"strict-transport-security", HSTS_VALUE)]}
+            await send(message)
+
+        await self.app(scope, receive, with_hsts)
+
+
+_SECRET_QUERY = re.compile(r"((?:^|[?&;])(?:access_token|token|ticket)=)[^&#\s\"]*", re.IGNORECASE)
+
+
+def redact(text: str) -> str:
+    """``…?token=abc&x=1`` → ``…?token=[redacted]&x=1`` (also ``ticket`` and ``access_token``)."""
+    return _SECRET_QUERY.sub(r"\1[redacted]", text)
+
+
+class RedactSecrets(logging.Filter):
+    """Rewrites string arguments and messages of log records through :func:`redact`."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+        if isinstance(record.msg, str):
+            record.msg = redact(record.msg)
+        return True
+
+
+def redact_secrets_in_logs(loggers: Iterable[str] = ("uvicorn.access", "uvicorn.error")) -> None:
+    """Install :class:`RedactSecrets` on uvicorn's loggers (idempotent)."""
+    for name in loggers:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactSecrets) for f in logger.filters):
+            logger.addFilter(RedactSecrets())

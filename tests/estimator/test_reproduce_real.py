@@ -1,0 +1,87 @@
+"""A tiny end-to-end `exostride reproduce real`: simulator models, leave one real participant out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estimator import channels
+from estimator.artifact import load_artifact
+from estimator.dataset import Participant, write_participants
+from estimator.reproduce_real import parse_variants
+from estimator.trial import write_trial
+from server.cli import main as cli
+
+from .conftest import synthetic_trial
+
+TINY = ["--epochs", "1", "--finetune-epochs", "1", "--hidden-channels", "8", "--chunk-len", "96", "--no-progress", "--threads", "1"]
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from hardware.sim.cohort import simulate_cohort
+
+    out = tmp_path_factory.mktemp("sim")
+    simulate_cohort(out, seed=4, duration_scale=0.02, progress=False)
+    return out
+
+
+def _real(folder: Path, ids: tuple[str, ...] = ("R01", "R02")) -> Path:
+    """Overground-like trials: ground truth valid only in stretches (force plates), no exo."""
+    people = []
+    for k, pid in enumerate(ids):
+        people.append(Participant(pid, "post_stroke", 60.0 + 5 * k, 1.7, "left", 1.1))
+        for side in ("left", "right"):
+            df = synthetic_trial(duration_s=6.0, stride_s=1.05 + 0.05 * k, seed=10 * k + len(side), exo=False)
+            valid = np.zeros(len(df))
+            valid[120:260] = 1.0
+            valid[400:520] = 1.0
+            df[channels.GT_VALID] = valid
+            write_trial(df, folder / pid / f"walk_{side}.csv")
+    write_participants(folder, people)
+    return folder
+
+
+@pytest.mark.slow
+def test_reproduce_real_reports_each_participant_beside_baselines(sim: Path, tmp_path: Path) -> None:
+    real = _real(tmp_path / "real")
+    out, model = tmp_path / "out", tmp_path / "default.npz"
+    args = ["reproduce", "real", "--sim", str(sim), "--real", str(real), "--out", str(out), "--variants", "paper,augment_lead30"]
+    assert cli([*args, "--model-out", str(model), "--model-variant", "augment_lead30", *TINY]) == 0
+    table = json.loads((out / "real.json").read_text())
+    assert list(table["variants"]) == ["paper", "augment_lead30"] and table["real"]["participants"] == ["R01", "R02"]
+    for name, entry in table["variants"].items():
+        assert set(entry["folds"]) == {"R01", "R02"}
+        for pid, fold in entry["folds"].items():
+            assert fold["held_in"] == [p for p in ("R01", "R02") if p != pid]
+            for stage in ("sim", "sim_real"):
+                by_method = fold[stage]
+                assert set(by_method) == {"model", "zero", "phase_template"}
+                n = {m: by_method[m]["n_samples"] for m in by_method}
+                assert len(set(n.values())) == 1 and 0 < n["model"] <= 2 * 260  # same valid samples for every method
+                assert by_method["zero"]["r2"] is not None and by_method["model"]["r2"] is not None
+    assert table["variants"]["augment_lead30"]["train"]["lead_ms"] == 30.0
+    assert set(table["selected"]) == {"R01", "R02"}
+    assert (out / "real.md").read_text().count("\n| paper |") == 4
+    artifact = load_artifact(model)
+    assert artifact.provenance["recipe"] == "augment_lead30" and artifact.provenance["lead_ms"] == 30.0
+    assert {"R01", "R02", "U01", "P01"} <= set(artifact.provenance["participants"])
+    assert artifact.provenance["command"].startswith("exostride reproduce real")
+    assert "phase_template" in artifact.baselines
+
+
+def test_reproduce_real_names_bad_input(sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert cli(["reproduce", "real", "--sim", str(sim), "--out", str(tmp_path / "o"), *TINY]) == 2
+    assert "--real" in capsys.readouterr().err
+    one = _real(tmp_path / "one", ids=("R01",))
+    assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(one), "--out", str(tmp_path / "o"), *TINY]) == 2
+    assert "at least 2 real participants" in capsys.readouterr().err
+    clash = _real(tmp_path / "clash", ids=("P01", "R02"))
+    assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(clash), "--out", str(tmp_path / "o"), *TINY]) == 2
+    assert "appear in both" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="unknown variant.*nope"):
+        parse_variants("paper,nope")
+    assert parse_variants("all")[0] == "paper"

@@ -1,0 +1,213 @@
+"""Review of a past hardware session through the real app: a lab ground truth with ``gt_valid``
+uploaded, the report with delivered peaks, the export, and uploads built to hurt the server.
+
+The session is recorded straight into the database (no loop process): a synthetic walk whose
+"lab file" is the same walk cut 1.5 s later, so the alignment and every figure are known.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import struct
+import tracemalloc
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimator import channels
+from estimator.delivery import delivered_estimate
+from estimator.report import peak_error_report, report_from_trial
+from estimator.trial import format_csv, read_trial
+from server.db.models import Bout, Session
+from server.recording import SIGNAL_COLUMNS, SessionRecorder
+from tests.estimator.conftest import synthetic_trial
+from tests.server.conftest import Api
+
+SHIFT_S = 1.5
+OFF_PLATES_S = (12.0, 16.0)  # lab time where the participant walked off the force plates
+
+
+@dataclass
+class Recorded:
+    api: Api
+    session_id: int
+    walk: pd.DataFrame  # the recorded walk, its ground truth known to the test only
+
+
+def _walk() -> pd.DataFrame:
+    strides = np.random.default_rng(1).uniform(0.95, 1.3, 60)  # irregular: one best alignment
+    df = synthetic_trial(duration_s=30.0, stride_s=strides, seed=2)
+    df[channels.ESTIMATE] = 0.9 * df[channels.MOMENT] + 0.02
+    return df
+
+
+def _record(api: Api, walk: pd.DataFrame) -> int:
+    """A stopped hardware session whose recording holds the walk's inputs but no ground truth."""
+    p = api.participant("PS-REVIEW")
+    database = api.client.app.state.db
+    with database.session() as db:
+        s = Session(participant_id=p["id"], model_id="test-model", model_path="/m.npz", source="hardware",
+                    source_options={"speed_mps": 1.0}, gain_fraction=0.2, max_torque_nm=20, body_mass_kg=70,
+                    status="stopped")
+        db.add(s)
+        db.flush()
+        bout = Bout(session_id=s.id)
+        db.add(bout)
+        db.flush()
+        sid, bout_id = s.id, bout.id
+    n = len(walk)
+    estimate = walk[channels.ESTIMATE].to_numpy()
+    loop = {
+        "estimate_nm_per_kg": estimate, "filtered_nm_per_kg": delivered_estimate(estimate),
+        "ground_truth_nm_per_kg": np.full(n, np.nan), "command_nm": np.zeros(n), "measured_nm": np.zeros(n),
+        "p_stance": walk[channels.STANCE].to_numpy(), "stance": np.full(n, np.nan),
+        "gain_applied": np.full(n, 0.2), "state_code": np.ones(n),
+    }
+    # Any other recorded column (a later layout's) stays unknown.
+    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan))
+                             for c in SIGNAL_COLUMNS])
+    recorder = SessionRecorder(database, sid, bout_id)
+    for first in range(0, n, 50):
+        recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
+    return sid
+
+
+@pytest.fixture
+def recorded(api: Api) -> Iterator[Recorded]:
+    walk = _walk()
+    yield Recorded(api, _record(api, walk), walk)
+
+
+def _lab_file(walk: pd.DataFrame, with_valid: bool) -> bytes:
+    lab = walk[list(channels.TRIAL_COLUMNS)].iloc[int(SHIFT_S * 100) :].reset_index(drop=True)
+    lab[channels.TIME] = np.round(np.arange(len(lab)) * 0.01, 2)
+    if with_valid:
+        t = lab[channels.TIME]
+        lab[channels.GT_VALID] = np.where((t >= OFF_PLATES_S[0]) & (t < OFF_PLATES_S[1]), 0.0, 1.0)
+    return format_csv(lab).encode()
+
+
+def _upload(r: Recorded, content: bytes, name: str = "lab.csv") -> object:
+    return r.api.client.post(f"/api/sessions/{r.session_id}/ground-truth", files={"file": (name, content, "text/csv")},
+                             headers=r.api.auth("op1"))
+
+
+def test_uploaded_gt_valid_reaches_report_and_export(recorded: Recorded, tmp_path: Path) -> None:
+    r = _upload(recorded, zlib_gzip(_lab_file(recorded.walk, with_valid=True)), "lab.csv.gz")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["lag_s"] == pytest.approx(-SHIFT_S, abs=0.011) and body["correlation"] > 0.9
+    report = body["report"]
+    assert report["ground_truth"] == "uploaded:lab.csv.gz"
+    # What the report must be: the walk from 1.5 s on, invalid over the off-plates lab span.
+    walk = recorded.walk.iloc[int(SHIFT_S * 100) :]
+    t_rec = walk[channels.TIME].to_numpy()
+    lab_t = t_rec - SHIFT_S
+    valid = ~((lab_t >= OFF_PLATES_S[0] - 1e-9) & (lab_t < OFF_PLATES_S[1] - 1e-9))
+    est = walk[channels.ESTIMATE].to_numpy(dtype=np.float32).astype(np.float64)
+    expected = peak_error_report(
+        t_rec.astype(np.float32).astype(np.float64), walk[channels.MOMENT].to_numpy(dtype=np.float32).astype(np.float64),
+        est, walk[channels.STANCE].to_numpy(), valid=valid,
+        delivered=delivered_estimate(recorded.walk[channels.ESTIMATE].to_numpy())[int(SHIFT_S * 100) :].astype(np.float32),
+    )
+    assert report["n_invalid"] == expected["n_invalid"] >= 3
+    assert report["n_strides"] == expected["n_strides"]
+    assert report["metrics"]["mae"] == pytest.approx(expected["metrics"]["mae"], rel=1e-4)
+    assert report["delivered"]["peaks"]["pf_timing_error"]["bias"] == pytest.approx(
+        expected["delivered"]["peaks"]["pf_timing_error"]["bias"], abs=1e-6
+    )
+    assert report["strides"][0]["delivered"]["pf_peak"] is not None
+    # The report endpoint says the same.
+    again = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/report", headers=recorded.api.auth("viewer1"))
+    assert again.json()["n_invalid"] == report["n_invalid"]
+    csv = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1"))
+    assert csv.status_code == 200
+    df = pd.read_csv(io.StringIO(csv.text))
+    assert list(df.columns)[-2:] == [channels.ESTIMATE, channels.GT_VALID]
+    assert set(df[channels.GT_VALID].unique()) == {0.0, 1.0}
+    assert (df[channels.GT_VALID] == 0).sum() == int((OFF_PLATES_S[1] - OFF_PLATES_S[0]) * 100)
+    # The export is a valid trial file, and its own report excludes the same strides.
+    path = tmp_path / "export.csv"
+    path.write_text(csv.text)
+    assert report_from_trial(read_trial(path), lowpass_ground_truth=False)["n_invalid"] == report["n_invalid"]
+
+
+def test_upload_without_gt_valid_is_valid_throughout(recorded: Recorded) -> None:
+    r = _upload(recorded, _lab_file(recorded.walk, with_valid=False))
+    assert r.status_code == 200, r.text
+    assert r.json()["report"]["n_invalid"] == 0
+    csv = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1"))
+    assert channels.GT_VALID not in csv.text.splitlines()[0].split(",")
+
+
+def zlib_gzip(data: bytes, level: int = 6) -> bytes:
+    packer = zlib.compressobj(level, zlib.DEFLATED, 16 + zlib.MAX_WBITS)
+    return packer.compress(data) + packer.flush()
+
+
+def _bomb(expanded_mb: int) -> bytes:
+    """A valid gzip file (one member, correct CRC and size) holding a trial header and rows of
+    zeros, ``expanded_mb`` MiB inflated. Each MiB is deflated once after a full flush, which resets
+    the compressor, so every further MiB is the same compressed bytes: fast to build."""
+    header = (",".join(channels.TRIAL_COLUMNS) + "\n").encode()
+    row = ",".join("0" for _ in channels.TRIAL_COLUMNS) + "\n"
+    block = (row * (2**20 // len(row))).encode()
+    packer = zlib.compressobj(9, zlib.DEFLATED, -zlib.MAX_WBITS)  # raw deflate; gzip framing below
+    head = packer.compress(header) + packer.compress(block) + packer.flush(zlib.Z_FULL_FLUSH)
+    repeat = packer.compress(block) + packer.flush(zlib.Z_FULL_FLUSH)
+    end = packer.flush(zlib.Z_FINISH)
+    crc = zlib.crc32(header)
+    for _ in range(expanded_mb):
+        crc = zlib.crc32(block, crc)
+    size = len(header) + expanded_mb * len(block)
+    gzip_header = b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x00\xff"
+    return gzip_header + head + repeat * (expanded_mb - 1) + end + struct.pack("<II", crc, size & 0xFFFFFFFF)
+
+
+def _traced_peak_bytes(upload: object) -> tuple[object, int]:
+    tracemalloc.start()
+    try:
+        response = upload()
+        return response, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_gzip_bomb_is_refused_without_inflating_it(recorded: Recorded) -> None:
+    bomb = _bomb(400)
+    assert len(bomb) < 2 * 2**20  # under 2 MB on the wire
+    with gzip.GzipFile(fileobj=io.BytesIO(_bomb(3))) as small_bomb:
+        assert len(small_bomb.read()) > 3 * 2**20  # the same construction is a valid gzip file
+    small = zlib_gzip(b"x" * len(bomb))  # the same request machinery, nothing to inflate
+    _, baseline_bytes = _traced_peak_bytes(lambda: _upload(recorded, small, "lab.csv.gz"))
+    r, peak_bytes = _traced_peak_bytes(lambda: _upload(recorded, bomb, "lab.csv.gz"))
+    assert r.status_code == 413, r.text
+    assert "decompresses to more than" in r.json()["detail"]
+    extra_mib = (peak_bytes - baseline_bytes) / 2**20
+    assert extra_mib < 16, f"refusing the bomb took {extra_mib:.0f} MiB more than a small upload"
+    # A bomb named .csv is still gzip by its content.
+    assert _upload(recorded, bomb, "lab.csv").status_code == 413
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (("time_s" + "x" * 140_000 + "\n0\n1\n").encode(), "field larger than field limit"),
+        ((",".join(channels.TRIAL_COLUMNS) + "\n0," + "1" * 200_000 + "\n").encode(), "lab.csv"),
+        (zlib_gzip(b"time_s,a\n0,1\n" * 5000)[:-40], "truncated"),
+        (b"\x1f\x8b\x08\x00" + b"garbage" * 100, "not a valid gzip file"),
+        (zlib_gzip(b"time_s\n") + b"trailing bytes", "not a valid gzip file"),
+    ],
+    ids=["header-field-140KiB", "data-field-200KB", "truncated-gzip", "corrupt-gzip", "gzip-trailing-junk"],
+)
+def test_hostile_files_are_4xx(recorded: Recorded, content: bytes, message: str) -> None:
+    r = _upload(recorded, content)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert message in detail and "lab.csv" in detail and "/tmp" not in detail

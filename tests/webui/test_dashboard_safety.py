@@ -1,0 +1,312 @@
+"""The dashboard's safety affordances on one armed simulated session: the E-STOP inside the viewport
+on every page at tablet, portrait and phone sizes (before and after scrolling, with the Offline pill
+shown), one tap stopping the session from a phone, the ARM dialog naming the target gain, the
+question on leaving Live while armed, the 3D view's limits, and the link-lost badge.
+
+The tests of this module run in order on one session (starting a loop process costs seconds).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import pytest
+
+from tests.webui.conftest import (
+    OPERATOR, VIEWER, TABLET_VIEWPORT, api_client, check_watch, new_tablet_page, sign_in_as, write_artifact,
+)
+
+pytestmark = pytest.mark.browser
+
+GAIN_FRACTION = 0.20
+VIEWPORTS = {
+    "tablet": TABLET_VIEWPORT,
+    "portrait": {"width": 820, "height": 1180},
+    "phone": {"width": 390, "height": 844},
+    "small-phone": {"width": 360, "height": 740},
+}
+MIN_TOUCH_PX = 44
+# Where the E-STOP sits and whether a tap at its centre reaches it (nothing drawn over it).
+ESTOP_BOX_JS = """() => {
+  const r = document.getElementById('estop').getBoundingClientRect();
+  const hit = document.elementFromPoint((r.left + r.right) / 2, (r.top + r.bottom) / 2);
+  return {left: r.left, top: r.top, right: r.right, bottom: r.bottom, width: r.width, height: r.height,
+          vw: window.innerWidth, vh: window.innerHeight, hit: Boolean(hit && hit.closest('#estop')),
+          scrollWidth: document.documentElement.scrollWidth, scrollY: window.scrollY,
+          scrollHeight: document.documentElement.scrollHeight};
+}"""
+SCROLL_TO_END_JS = "() => window.scrollTo(document.documentElement.scrollWidth, document.documentElement.scrollHeight)"
+
+
+@dataclass
+class LinkSwitch:
+    """Relays the operator page's live WebSocket to the server until ``down`` (the network drops)."""
+
+    down: bool = False
+    routes: list[object] = field(default_factory=list)
+
+    def relay(self, ws: object) -> None:
+        self.routes.append(ws)
+        if self.down:
+            ws.close(code=1001, reason="unreachable")
+        else:
+            ws.connect_to_server()
+
+
+@dataclass
+class SafetyFlow:
+    page: object
+    watch: object
+    link: LinkSwitch
+    session_id: int
+    participant_id: int
+
+
+def session_json(live_server: object, session_id: int) -> dict:
+    with api_client(live_server, VIEWER) as api:
+        response = api.get(f"/api/sessions/{session_id}")
+        response.raise_for_status()
+        return response.json()
+
+
+def events(live_server: object, session_id: int) -> list[dict]:
+    with api_client(live_server, VIEWER) as api:
+        response = api.get(f"/api/sessions/{session_id}/events")
+        response.raise_for_status()
+        return response.json()
+
+
+def arm(page: object, attempts: int = 3) -> str:
+    """Press ARM / RE-ARM, confirm, and wait for the badge to say ARMED; returns the dialog's text.
+    A starved machine can overrun right after arming, so the operator may press it again."""
+    body = ""
+    for _ in range(attempts):
+        page.wait_for_selector("#arm:not([disabled])", timeout=15_000)
+        page.tap("#arm")
+        page.wait_for_selector("#confirm[open]")
+        body = page.text_content("#confirm-body")
+        page.tap("#confirm-ok")
+        try:
+            page.wait_for_selector("#loop-state[data-state='armed']", timeout=5_000)
+            return body
+        except Exception:  # noqa: BLE001 - Playwright's TimeoutError; re-arm as a clinician would
+            continue
+    raise AssertionError(f"not armed after {attempts} tries: {page.text_content('#loop-state')!r}, "
+                         f"{page.text_content('#fault-banner')!r}")
+
+
+def ensure_armed(page: object) -> None:
+    if page.get_attribute("#loop-state", "data-state") != "armed":
+        arm(page)
+
+
+@pytest.fixture(scope="module")
+def flow(browser: object, live_server: object) -> Iterator[SafetyFlow]:
+    """A started (disarmed) session; the operator tablet on its live view, in control."""
+    with api_client(live_server, OPERATOR) as api:
+        participant = api.post("/api/participants", json={
+            "code": "PS-SAFE", "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "right",
+            "gain_fraction": GAIN_FRACTION, "max_torque_nm": 40.0,
+        })
+        participant.raise_for_status()
+        session = api.post("/api/sessions", json={"participant_id": participant.json()["id"], "source": "simulated"})
+        session.raise_for_status()
+        session_id = session.json()["id"]
+        api.post(f"/api/sessions/{session_id}/start").raise_for_status()
+    context, page, watch = new_tablet_page(browser, live_server.base_url)
+    link = LinkSwitch()
+    page.route_web_socket("**/api/sessions/*/live", link.relay)
+    sign_in_as(page, OPERATOR)
+    page.goto(f"/#/live/{session_id}")
+    page.wait_for_selector("#charts:not(.is-stale)", timeout=30_000)
+    page.wait_for_selector("#control-note:has-text('You have control')")
+    yield SafetyFlow(page, watch, link, session_id, participant.json()["id"])
+    with api_client(live_server, OPERATOR) as api:
+        api.post(f"/api/sessions/{session_id}/stop")
+    context.close()
+    assert not check_watch(watch), check_watch(watch)
+
+
+def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, screenshots) -> None:
+    page = flow.page
+    assert page.get_attribute("#loop-state", "data-state") in ("disarmed", "faulted")
+    page.wait_for_selector("#gain-applied:has-text('0.0 %')")  # nothing applied while disarmed
+    page.tap("#arm")
+    page.wait_for_selector("#confirm[open]")
+    gain_line = page.text_content("#confirm-gain")
+    assert gain_line.startswith("Gain 20.0 % × 70.0 kg = 14.0 Nm per Nm/kg"), gain_line
+    assert page.is_visible("#confirm-estop"), "a modal dialog makes the page inert: it carries an E-STOP"
+    screenshots(page, "live_arm_confirm")
+    page.tap("#confirm-cancel")
+    body = arm(page)
+    assert "Gain 20.0 %" in body, body
+
+
+@pytest.mark.parametrize("size", list(VIEWPORTS))
+def test_estop_stays_in_the_viewport_on_every_page(flow: SafetyFlow, browser, live_server, screenshots, size: str) -> None:
+    """Every page, before and after scrolling to the end, with the Offline pill at its widest."""
+    viewport = VIEWPORTS[size]
+    context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=viewport)
+    watch.expect_http_error(503, "/api/health")
+    page.route("**/api/health", lambda route: route.fulfill(status=503, body="down for the test"))
+    pages = [  # never the page sign-in lands on first (#/participants): each must be a hash change
+        "/participants/new", "/participants", f"/participants/{flow.participant_id}",
+        f"/participants/{flow.participant_id}/trends", "/sessions/new", f"/live/{flow.session_id}", "/review",
+        f"/review/{flow.session_id}",
+    ]
+    problems: list[str] = []
+    scrolled: list[str] = []
+
+    def check(where: str) -> None:
+        box = page.evaluate(ESTOP_BOX_JS)
+        inside = 0 <= box["left"] and box["right"] <= box["vw"] and 0 <= box["top"] and box["bottom"] <= box["vh"]
+        if not inside or not box["hit"] or min(box["width"], box["height"]) < MIN_TOUCH_PX:
+            problems.append(f"{where}: {box}")
+        if box["scrollWidth"] > box["vw"]:
+            problems.append(f"{where}: the page scrolls sideways ({box['scrollWidth']} > {box['vw']} px)")
+
+    page.goto("/#/signin")
+    page.wait_for_selector("#signin-submit")
+    page.wait_for_selector("#conn[data-state='offline']")
+    check("signin")
+    sign_in_as(page, VIEWER)
+    for path in pages:
+        page.evaluate("document.querySelector('#view').replaceChildren()")
+        page.goto(f"/#{path}")
+        page.wait_for_function("document.querySelector('#view').childElementCount > 0")
+        page.wait_for_timeout(400)  # data-driven content (tables, charts) lays out
+        assert "Offline" in page.text_content("#conn")
+        check(path)
+        page.evaluate(SCROLL_TO_END_JS)
+        page.wait_for_timeout(100)
+        if page.evaluate("window.scrollY") > 0:
+            scrolled.append(path)
+        check(f"{path} (scrolled to the end)")
+        if path == f"/review/{flow.session_id}":
+            screenshots(page, f"estop_{size}_review_scrolled")
+    context.close()
+    assert not problems, problems
+    if viewport["width"] < 500:
+        assert scrolled, "on a phone some pages are longer than the screen: the scroll check must bite"
+    assert not check_watch(watch), check_watch(watch)
+
+
+def test_leaving_live_while_armed_asks_and_disarms(flow: SafetyFlow, live_server, screenshots) -> None:
+    page = flow.page
+    ensure_armed(page)
+    live_url = page.url
+    page.tap("[data-nav='review']")
+    page.wait_for_selector("#confirm[open]:has-text('Leave Live while armed?')")
+    assert page.text_content("#confirm-ok") == "Disarm and leave"
+    assert page.text_content("#confirm-cancel") == "Stay"
+    screenshots(page, "live_leave_confirm")
+    page.tap("#confirm-cancel")
+    page.wait_for_function("!document.querySelector('#confirm').open")
+    assert page.url == live_url and page.get_attribute("[data-nav='live']", "aria-current") == "page"
+    assert session_json(live_server, flow.session_id)["state"] == "armed", "Stay changes nothing"
+
+    page.tap("[data-nav='review']")
+    page.wait_for_selector("#confirm[open]:has-text('Leave Live while armed?')")
+    page.tap("#confirm-ok")
+    page.wait_for_url("**/#/review")
+    assert session_json(live_server, flow.session_id)["state"] == "faulted"
+    stops = [e for e in events(live_server, flow.session_id) if e["action"] == "estop"]
+    assert [e for e in stops if e["kind"] == "audit" and "left the live view" in (e["message"] or "")], stops
+
+    page.goto(live_url)
+    page.wait_for_selector("#charts:not(.is-stale)")
+    page.wait_for_selector("#control-note:has-text('You have control')")
+    arm(page)
+
+
+def test_one_tap_on_a_phone_stops_the_armed_session(flow: SafetyFlow, browser, live_server) -> None:
+    """From the bottom of a long page on a phone, as a viewer, with no session on screen."""
+    ensure_armed(flow.page)
+    context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=VIEWPORTS["phone"])
+    sign_in_as(page, VIEWER)
+    page.goto(f"/#/review/{flow.session_id}")
+    page.wait_for_function("document.querySelector('#view').childElementCount > 0")
+    page.wait_for_timeout(500)
+    page.evaluate(SCROLL_TO_END_JS)
+    box = page.evaluate(ESTOP_BOX_JS)
+    assert box["hit"] and box["bottom"] <= box["vh"], box
+    t_tap = time.monotonic()
+    page.tap("#estop")
+    page.wait_for_selector("#toast:has-text('E-STOP sent')")
+    tapped_s = time.monotonic() - t_tap
+    assert session_json(live_server, flow.session_id)["state"] == "faulted"
+    flow.page.wait_for_selector("#loop-state[data-state='faulted']")
+    flow.page.wait_for_selector("#fault-banner:has-text('estop')")
+    context.close()
+    assert not check_watch(watch), check_watch(watch)
+    assert tapped_s < 5.0
+    arm(flow.page)
+
+
+def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, live_server, artifacts_dir) -> None:
+    page = flow.page
+    ensure_armed(page)
+    page.wait_for_selector("#leg-paused:has-text('without a GPU')")  # --disable-gpu: software WebGL
+    page.tap("#leg-toggle")
+    page.wait_for_selector("#leg-iframe")
+    page.frame_locator("#leg-iframe").locator("canvas").first.wait_for(state="attached", timeout=20_000)
+    page.wait_for_function("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames !== undefined")
+    page.wait_for_timeout(1500)
+    legs_before = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames")
+    renders_before = page.evaluate("window.exostrideStats.chartRenders")
+    t0 = time.monotonic()
+    fps_samples = []
+    for _ in range(6):
+        page.wait_for_timeout(1000)
+        fps_samples.append(page.evaluate("window.exostrideStats.fps"))
+    elapsed_s = time.monotonic() - t0
+    leg_fps = (page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - legs_before) / elapsed_s
+    chart_fps = (page.evaluate("window.exostrideStats.chartRenders") - renders_before) / elapsed_s
+    cap = page.evaluate("window.exostrideLegView.maxFps")
+    print("DEBUG", page.evaluate("[JSON.stringify(window.exostrideLegView), JSON.stringify(document.querySelector('#leg3d').getBoundingClientRect()), JSON.stringify(document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames), innerHeight]"))
+    # Moved out of sight (still laid out, as when scrolled away), the view stops drawing altogether.
+    page.evaluate("document.querySelector('#leg3d').style.transform = 'translateX(-5000px)'")
+    page.wait_for_function("window.exostrideLegView.paused === true")
+    paused_before = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames")
+    page.wait_for_timeout(1000)
+    paused_frames = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - paused_before
+    page.evaluate("document.querySelector('#leg3d').style.transform = ''")
+    page.tap("#leg-toggle")
+    page.wait_for_selector("#leg-paused")
+    lost = [e for e in events(live_server, flow.session_id) if "dashboard_lost" in str(e)]
+    write_artifact(artifacts_dir, "webui_fps_3d.json", {
+        "fps_samples": fps_samples, "median_fps": statistics.median(fps_samples), "chart_renders_per_s": chart_fps,
+        "leg_view_fps": leg_fps, "leg_view_cap_fps": cap, "leg_frames_while_paused": paused_frames,
+    })
+    assert not lost, f"the 3D view must never trip the dashboard watchdog: {lost}"
+    assert leg_fps <= cap + 1.0, f"3D view drew {leg_fps:.1f} fps over its cap of {cap}"
+    assert paused_frames <= 1, f"3D view drew {paused_frames} frames while out of sight"
+    # Headless chromium on shared build cores is far slower than a tablet: this floor catches a
+    # 3D view that takes the page's frames (it fell to 16 fps uncapped), not the 30 fps target.
+    assert statistics.median(fps_samples) >= 20, f"live view frame rate with the 3D view open: {fps_samples}"
+
+
+def test_link_lost_badge_never_claims_the_last_state_as_present(flow: SafetyFlow, screenshots) -> None:
+    """The operator's socket drops while armed: the badge says so at once, and after the server's
+    dashboard timeout it says that the server has zeroed the torque."""
+    page = flow.page
+    ensure_armed(page)
+    flow.link.down = True
+    dropped_at = time.monotonic()
+    flow.link.routes[-1].close(code=1001, reason="network dropped")
+    page.wait_for_selector("#loop-state[data-state='link-lost']", timeout=2_000)
+    texts = []
+    while time.monotonic() - dropped_at < 4.0:
+        texts.append(page.text_content("#loop-state"))
+        page.wait_for_timeout(250)
+    assert texts[0].startswith("LINK LOST · last seen ARMED"), texts[0]
+    assert not [t for t in texts if "assisting" in t], texts
+    assert "the server zeroes torque in" in texts[0], texts[0]
+    assert "torque zeroed by the server (no operator dashboard heartbeat for 3 s)" in texts[-1], texts[-1]
+    screenshots(page, "live_link_lost")
+    flow.link.down = False
+    page.wait_for_selector("#loop-state:not([data-state='link-lost'])", timeout=15_000)
+    assert page.get_attribute("#loop-state", "data-state") in ("armed", "faulted", "disarmed")
