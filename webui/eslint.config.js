@@ -15,7 +15,7 @@ export default [
     },
     rules: {
       "no-unused-vars": ["error", { args: "after-used", argsIgnorePattern: "^_", caughtErrors: "none" }],
-      eqeqeq: ["error", "always"],
+      eqeqeq: ["error", "always", { null: "ignore" }],
       "no-var": "error",
       "prefer-const": "error",
     },
@@ -25,7 +25,7 @@ export default [
     languageOptions: { sourceType: "script" },
   },
   {
-    files: ["js/heartbeat_worker.js"],
+    files: ["js/live_socket_worker.js"],
     languageOptions: { sourceType: "script", globals: { ...globals.worker } },
   },
   {

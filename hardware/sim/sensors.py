@@ -76,7 +76,7 @@ class Imu:
     """One IMU's errors; :meth:`measure` turns true segment motion into its readings (drift state carries over)."""
 
     segment_to_sensor: Rotation  # misalignment · mount
-    orientation_error: Rotation  # constant global-frame error of the orientation filter
+    orientation_error_deg: np.ndarray  # constant part of the orientation filter's error (Euler "xyz", global frame)
     gyro_bias_dps: np.ndarray
     acc_bias_mps2: np.ndarray
     noisy: bool
@@ -91,13 +91,13 @@ class Imu:
         misalignment = Rotation.from_euler(
             "xyz", rng.uniform(-MISALIGNMENT_LIMIT_DEG, MISALIGNMENT_LIMIT_DEG) * scale, degrees=True
         )
-        error = Rotation.from_euler("xyz", rng.normal(0.0, ORIENTATION_ERROR_SD_DEG) * scale, degrees=True)
+        error_deg = rng.normal(0.0, ORIENTATION_ERROR_SD_DEG) * scale
         axis = rng.standard_normal(3)
         wobble = axis / np.linalg.norm(axis) * rng.uniform(*WOBBLE_PEAK_RANGE_DEG[segment_index]) * scale
         drift_sd = np.concatenate([ORIENTATION_DRIFT_SD_DEG, np.full(3, GYRO_BIAS_DRIFT_SD_DPS)])
         return cls(
             segment_to_sensor=misalignment * mount_rotation(cohort),
-            orientation_error=error,
+            orientation_error_deg=error_deg,
             gyro_bias_dps=rng.normal(0.0, GYRO_BIAS_SD_DPS, 3) * scale,
             acc_bias_mps2=rng.normal(0.0, ACC_BIAS_SD_MPS2, 3) * scale,
             noisy=noisy,
@@ -106,22 +106,24 @@ class Imu:
             drift_state=rng.normal(0.0, drift_sd) * scale,
         )
 
-    def wobble(self, time_since_contact_s: np.ndarray, speed_mps: float) -> Rotation:
-        """Soft-tissue rotation of the sensor relative to its segment after initial contact."""
+    def wobble_deg(self, time_since_contact_s: np.ndarray, speed_mps: float) -> np.ndarray:
+        """(n, 3) soft-tissue rotation (small-angle, deg about the segment's x, y, z) of the sensor after initial contact."""
         t = np.asarray(time_since_contact_s)
         wave = np.exp(-t / WOBBLE_DECAY_S) * np.sin(2.0 * np.pi * self.wobble_frequency_hz * t)
         wave = np.where(t >= 0.0, wave, 0.0) * (min(speed_mps, 1.6) / 1.2)
-        return Rotation.from_rotvec(np.radians(wave[:, None] * self.wobble_rotvec_deg[None, :]))
+        return wave[:, None] * self.wobble_rotvec_deg[None, :]
 
     def drift(self, n: int, rng: np.random.Generator) -> tuple[Rotation, np.ndarray]:
-        """The next ``n`` samples of the orientation filter error and of the gyro bias (n, 3) dps."""
+        """The next ``n`` samples of the orientation filter's error (constant + drift) and of the gyro bias (n, 3) dps."""
         if not self.noisy:
-            return Rotation.identity(n) * self.orientation_error, np.zeros((n, 3)) + self.gyro_bias_dps
+            return Rotation.from_euler("xyz", np.tile(self.orientation_error_deg, (n, 1)), degrees=True), np.tile(
+                self.gyro_bias_dps, (n, 1)
+            )
         sd = np.concatenate([ORIENTATION_DRIFT_SD_DEG, np.full(3, GYRO_BIAS_DRIFT_SD_DPS)])
         tau = np.concatenate([ORIENTATION_DRIFT_TIME_CONSTANT_S, np.full(3, GYRO_BIAS_DRIFT_TIME_CONSTANT_S)])
         path = _gauss_markov(self.drift_state, sd, tau, n, rng)
         self.drift_state = path[-1].copy()
-        orientation = Rotation.from_euler("xyz", path[:, :3], degrees=True) * self.orientation_error
+        orientation = Rotation.from_euler("xyz", self.orientation_error_deg + path[:, :3], degrees=True)
         return orientation, self.gyro_bias_dps + path[:, 3:]
 
     def measure(

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -68,6 +68,8 @@ COP_NOISE_M = 0.012
 MIN_LEVER_GRF_FRACTION = 0.05
 # The ankle's response to exo torque: first-order lag of the deflection.
 ANKLE_RESPONSE_TIME_CONSTANT_S = 0.04
+# Below this the exo's deflection of the ankle is left out (far below encoder noise).
+MIN_DEFLECTION_DEG = 1e-4
 _FOOT_EULER, _FOOT_GYRO, _FOOT_ACC = (
     [_COL[channels.imu_column("foot", kind, ax)] for ax in channels.AXES] for kind in ("angle", "gyro", "acc")
 )
@@ -113,7 +115,7 @@ class SimulatedWalker:
         self._imus = [Imu.sample(profile.cohort, self._rng, sensor_noise, i) for i in range(len(channels.SEGMENTS))]
         self._foot = FootSegment.of(profile)
         # The foot segment's y axis (plantarflexion) in the foot sensor's frame, and the exo-driven deflection.
-        self._foot_axis = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0])
+        self._foot_axis: list[float] = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0]).tolist()
         self._deflection_deg = 0.0
         self._encoder = Encoder.sample(self._rng, sensor_noise)
         self._heading_deg = float(self._rng.normal(0.0, HEADING_SD_DEG)) if sensor_noise else 0.0
@@ -169,7 +171,7 @@ class SimulatedWalker:
             dt = channels.SAMPLE_PERIOD_S
             previous_deg = self._deflection_deg
             self._deflection_deg += (target_deg - previous_deg) * dt / (ANKLE_RESPONSE_TIME_CONSTANT_S + dt)
-            if assist_torque_nm or abs(self._deflection_deg) > 1e-9:
+            if assist_torque_nm or abs(self._deflection_deg) > MIN_DEFLECTION_DEG:
                 row = row.copy()
                 row[_COL[channels.MOMENT]] += extra_nm_per_kg
                 row[_COL[channels.ASSIST]] = assist_torque_nm
@@ -177,13 +179,18 @@ class SimulatedWalker:
         return dict(zip(COLUMNS, row.tolist()))
 
     def _plantarflex_foot(self, row: np.ndarray, deflection_deg: float, rate_dps: float) -> None:
-        """Rotate the foot's readings (and the encoder) by an extra plantarflexion about the ankle axis, in place."""
-        axis = self._foot_axis
-        extra = rotation_matrix(axis, math.radians(deflection_deg))
-        orientation = euler_xyz_to_matrix(row[_FOOT_EULER]) @ extra
+        """Rotate the foot's readings (and the encoder) by an extra plantarflexion about the ankle axis, in place.
+
+        The sensor turns by ``R_a(δ)`` in its own frame (``a`` the ankle axis there): orientation
+        ``R·R_a``, gyro ``R_aᵀ·ω + a·δ̇``, specific force ``R_aᵀ·f``. Plain floats: this runs every sample.
+        """
+        extra = rotation_matrix(self._foot_axis, math.radians(deflection_deg))
+        orientation = matmul3(euler_xyz_to_matrix(row[_FOOT_EULER].tolist()), extra)
         row[_FOOT_EULER] = matrix_to_euler_xyz(orientation)
-        row[_FOOT_GYRO] = extra.T @ row[_FOOT_GYRO] + axis * rate_dps
-        row[_FOOT_ACC] = extra.T @ row[_FOOT_ACC]
+        gyro, acc = row[_FOOT_GYRO].tolist(), row[_FOOT_ACC].tolist()
+        ax = self._foot_axis
+        row[_FOOT_GYRO] = [sum(extra[k][i] * gyro[k] for k in range(3)) + ax[i] * rate_dps for i in range(3)]
+        row[_FOOT_ACC] = [sum(extra[k][i] * acc[k] for k in range(3)) for i in range(3)]
         row[_COL[channels.ENCODER]] -= deflection_deg
 
     def run(self, duration_s: float, assist: AssistController | None = None) -> pd.DataFrame:
@@ -228,7 +235,12 @@ class SimulatedWalker:
             ph.out_of_plane_amplitude_deg,
             ph.out_of_plane_phase,
         )
-        rotations = segment_rotations(sagittal, roll, yaw)
+        if self._noisy:
+            # Soft-tissue motion turns the sensors (not the bones) after each heel strike.
+            wobble = np.stack([imu.wobble_deg(times - spec.start_s, spec.speed_mps) for imu in self._imus])
+            rotations = segment_rotations(sagittal - wobble[:, :, 1], roll + wobble[:, :, 0], yaw + wobble[:, :, 2])
+        else:
+            rotations = segment_rotations(sagittal, roll, yaw)
         speed = (1.0 - blend) * spec.speed_mps + blend * nxt.speed_mps
         hip = hip_position_m(phase, speed, self._hip_height_m)
         points = sensor_positions_m(sagittal, hip, self._leg)
@@ -239,12 +251,9 @@ class SimulatedWalker:
         rows[:, _COL[channels.TIME]] = t
         rows[:, _COL[channels.SPEED]] = [self._speed(x) for x in t]
         for s, (angle_cols, gyro_cols, acc_cols) in enumerate(_IMU_COLUMNS):
-            imu = self._imus[s]
             rotation = rotations[s]
-            if self._noisy:
-                rotation = rotation * imu.wobble(times - spec.start_s, spec.speed_mps)
             omega = body_angular_velocity_rad_s(rotation[:n], rotation[2 * n :], 2.0 * h)
-            euler, gyro, acc = imu.measure(rotation[n : 2 * n], omega, acceleration[s], self._rng)
+            euler, gyro, acc = self._imus[s].measure(rotation[n : 2 * n], omega, acceleration[s], self._rng)
             rows[:, angle_cols] = euler
             rows[:, gyro_cols] = gyro
             rows[:, acc_cols] = acc
@@ -353,29 +362,39 @@ class SimulatedWalker:
         return moment / mass, fz
 
 
-def rotation_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+Matrix3 = list[list[float]]
+
+
+def rotation_matrix(axis: Sequence[float], angle_rad: float) -> Matrix3:
     """Rotation by ``angle_rad`` about the unit vector ``axis`` (Rodrigues)."""
-    x, y, z = axis
-    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + math.sin(angle_rad) * k + (1.0 - math.cos(angle_rad)) * (k @ k)
+    x, y, z = (float(v) for v in axis)
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    t = 1.0 - c
+    return [
+        [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
+        [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
+        [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
+    ]
 
 
-def euler_xyz_to_matrix(euler_deg: np.ndarray) -> np.ndarray:
+def matmul3(a: Matrix3, b: Matrix3) -> Matrix3:
+    return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)] for i in range(3)]
+
+
+def euler_xyz_to_matrix(euler_deg: Sequence[float]) -> Matrix3:
     """``Rz(z) Ry(y) Rx(x)``: scipy's extrinsic "xyz" Euler angles (deg), for one sample without scipy's overhead."""
-    a, b, c = np.radians(euler_deg)
+    a, b, c = (math.radians(v) for v in euler_deg)
     ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    return np.array(
-        [
-            [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
-            [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
-            [-sb, cb * sa, cb * ca],
-        ]
-    )
+    return [
+        [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
+        [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
+        [-sb, cb * sa, cb * ca],
+    ]
 
 
-def matrix_to_euler_xyz(matrix: np.ndarray) -> np.ndarray:
+def matrix_to_euler_xyz(matrix: Matrix3) -> list[float]:
     """The extrinsic "xyz" Euler angles (deg) of a rotation matrix (inverse of :func:`euler_xyz_to_matrix`)."""
-    pitch = math.asin(max(-1.0, min(1.0, -matrix[2, 0])))
-    roll = math.atan2(matrix[2, 1], matrix[2, 2])
-    yaw = math.atan2(matrix[1, 0], matrix[0, 0])
-    return np.degrees([roll, pitch, yaw])
+    pitch = math.asin(max(-1.0, min(1.0, -matrix[2][0])))
+    roll = math.atan2(matrix[2][1], matrix[2][2])
+    yaw = math.atan2(matrix[1][0], matrix[0][0])
+    return [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)]

@@ -110,7 +110,9 @@ def test_estop_is_never_refused_for_its_body(api: Api, running: int, case: str) 
     headers = {**api.auth("viewer1"), **({"content-type": content_type} if content_type else {})}
     r = api.client.post(f"/api/sessions/{running}/estop", content=body, headers=headers)
     assert r.status_code == 200, r.text
-    assert r.json()["ok"] and r.json()["state"] == "faulted" and _session(api, running)["state"] == "faulted"
+    assert r.json()["ok"] and r.json()["state"] == "faulted"
+    # The session's state follows the telemetry stream, which may still hold frames from before.
+    _wait(lambda: _session(api, running)["state"] == "faulted", timeout_s=5.0)
     recorded = [e for e in _events(api, running) if e["action"] == "estop" and e["kind"] == "audit"][-1]
     assert recorded["username"] == "viewer1" and recorded["message"].startswith(reason)
     assert len(recorded["message"]) <= 200

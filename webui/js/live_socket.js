@@ -1,5 +1,7 @@
 // The live WebSocket of one session: heartbeats, reconnection with backoff, and staleness.
-// It reports its state at once so that the UI never presents old data as live.
+// It reports its state at once so that the UI never presents old data as live. The socket itself
+// lives in a dedicated worker (webui/js/live_socket_worker.js), which sends the heartbeat on its own
+// clock; without workers it is an ordinary WebSocket heartbeating from the page's timer.
 
 const HEARTBEAT_MS = 500;
 const STALE_AFTER_MS = 1000;
@@ -23,7 +25,7 @@ export class LiveSocket {
   }
 
   start() {
-    this.#startHeartbeat();
+    this.timers.push(setInterval(() => this.#heartbeat(), HEARTBEAT_MS));
     this.timers.push(setInterval(() => this.#checkStale(), 200));
     this.onlineListener = () => { if (!this.ws && !this.stopped) this.#connect(); };
     window.addEventListener("online", this.onlineListener);
@@ -33,7 +35,6 @@ export class LiveSocket {
   stop() {
     this.stopped = true;
     this.timers.forEach(clearInterval);
-    if (this.heartbeatWorker) this.heartbeatWorker.terminate();
     clearTimeout(this.retryTimer);
     window.removeEventListener("online", this.onlineListener);
     if (this.ws) this.ws.close(1000, "view closed");
@@ -58,7 +59,7 @@ export class LiveSocket {
       return;
     }
     this.#setState(this.attempt ? "reconnecting" : "connecting", { retryInMs: 0 });
-    const ws = new WebSocket(this.url);
+    const ws = openSocket(this.url);
     this.ws = ws;
     ws.onopen = () => {
       this.attempt = 0;
@@ -90,29 +91,72 @@ export class LiveSocket {
     };
   }
 
+  /** From the page's timer: the worker's socket hears that the page is alive (it heartbeats on its
+   * own clock); a plain WebSocket gets the heartbeat itself. */
   #heartbeat() {
-    this.send({ type: "heartbeat" });
+    if (this.ws instanceof WorkerSocket) this.ws.alive();
+    else this.send({ type: "heartbeat" });
   }
 
-  /** Heartbeats on a worker's clock (webui/js/heartbeat_worker.js), or the page's own without one. */
-  #startHeartbeat() {
-    const fallback = (err) => {
-      console.warn("heartbeat worker unavailable, using the page's timer", err);
-      if (this.heartbeatWorker) this.heartbeatWorker.terminate();
-      this.heartbeatWorker = null;
-      if (!this.stopped) this.timers.push(setInterval(() => this.#heartbeat(), HEARTBEAT_MS));
-    };
-    try {
-      this.heartbeatWorker = new Worker("/js/heartbeat_worker.js");
-      this.heartbeatWorker.onmessage = () => this.#heartbeat();
-      this.heartbeatWorker.onerror = fallback;
-      this.heartbeatWorker.postMessage({ periodMs: HEARTBEAT_MS });
-    } catch (err) {
-      fallback(err);
-    }
-  }
 
   #checkStale() {
     if (this.state === "live" && performance.now() - this.lastTelemetryAt > STALE_AFTER_MS) this.#setState("stale", {});
+  }
+}
+
+let workersFailed = typeof Worker !== "function";
+
+/** A socket for ``url``: in a worker where possible, else a plain WebSocket. */
+function openSocket(url) {
+  return workersFailed ? new WebSocket(url) : new WorkerSocket(url);
+}
+
+/** A WebSocket held by webui/js/live_socket_worker.js, with the members LiveSocket uses
+ * (readyState, onopen, onmessage, onclose, send, close). */
+class WorkerSocket {
+  constructor(url) {
+    this.readyState = WebSocket.CONNECTING;
+    this.onopen = this.onmessage = this.onclose = null;
+    this.worker = new Worker("/js/live_socket_worker.js");
+    this.worker.onmessage = ({ data: message }) => {
+      if (message.type === "open") {
+        this.readyState = WebSocket.OPEN;
+        if (this.onopen) this.onopen();
+      } else if (message.type === "message") {
+        if (this.onmessage) this.onmessage({ data: message.data });
+      } else if (message.type === "close") {
+        this.#closed(message.code, message.reason);
+      }
+    };
+    this.worker.onerror = (event) => {
+      event.preventDefault();
+      console.warn("live socket worker failed; using a plain WebSocket from now on", event.message);
+      workersFailed = true;
+      this.#closed(1006, "live socket worker failed");
+    };
+    this.worker.postMessage({ type: "open", url, heartbeatMs: HEARTBEAT_MS });
+  }
+
+  send(data) {
+    if (this.readyState === WebSocket.OPEN) this.worker.postMessage({ type: "send", data });
+  }
+
+  alive() {
+    this.worker.postMessage({ type: "alive" });
+  }
+
+  close(code, reason) {
+    if (this.readyState === WebSocket.CLOSED) return;
+    this.readyState = WebSocket.CLOSING;
+    this.worker.postMessage({ type: "close", code, reason });
+    // The worker reports the close; should it not (a socket that never opened), end it anyway.
+    setTimeout(() => this.#closed(code, reason), 2000);
+  }
+
+  #closed(code, reason) {
+    if (this.readyState === WebSocket.CLOSED) return;
+    this.readyState = WebSocket.CLOSED;
+    this.worker.terminate();
+    if (this.onclose) this.onclose({ code, reason });
   }
 }
