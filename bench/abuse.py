@@ -83,7 +83,8 @@ def gzip_bomb(decompressed_mb: float) -> bytes:
     row = b"0.000,0.000\n"
     block = row * (CHUNK_BYTES // len(row))
     out = io.BytesIO()
-    with gzip.GzipFile(fileobj=out, mode="wb", compresslevel=9) as gz:
+    # level 1 (as a fast compressor would): ~1.9 MB for 400 MB, like the bomb of the finding
+    with gzip.GzipFile(fileobj=out, mode="wb", compresslevel=1) as gz:
         gz.write(b"time_s,torque_nm\n")
         for _ in range(int(decompressed_mb * 1e6 / len(block))):
             gz.write(block)
@@ -100,7 +101,10 @@ async def _status_line(reader: asyncio.StreamReader) -> int:
 async def post_raw(port: int, path: str, size_bytes: int, chunked: bool, headers: str = "") -> int:
     """POST ``size_bytes`` of JSON-ish bytes without credentials, stopping as soon as the server
     answers; returns the status (0 when the connection ended without one)."""
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    try:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    except OSError:
+        return 0
     framing = "Transfer-Encoding: chunked" if chunked else f"Content-Length: {size_bytes}"
     writer.write(
         f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n"
@@ -155,6 +159,18 @@ def _silent_viewer(port: int, sid: int, token: str) -> socket.socket | None:
         return None
 
 
+def closed_by_server(sockets: Sequence[socket.socket]) -> int:
+    """How many of these loopback sockets the server has closed (TCP CLOSE_WAIT in /proc/net/tcp),
+    seen without reading what they hold."""
+    ports = {f"{s.getsockname()[1]:04X}" for s in sockets}
+    try:
+        with open("/proc/net/tcp") as f:
+            rows = [line.split() for line in f.readlines()[1:]]
+    except OSError:
+        return -1
+    return sum(1 for row in rows if row[1].split(":")[1] in ports and row[3] == "08")
+
+
 def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, Any], ready: Any, go: Any, out: Any) -> None:
     """Attacker process: prepares the gzip bomb, signals ``ready``, attacks from ``go`` on."""
     import httpx
@@ -165,7 +181,7 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
     result: dict[str, Any] = {
         "login_attempts": 0, "login_401s": 0, "login_429s": 0, "login_other": 0,
         "bodies_sent": 0, "body_rejections": 0, "body_statuses": [],
-        "ws_clients": 0, "gzip_status": None, "gzip_upload_s": None, "gzip_bomb_mb": round(len(bomb) / 1e6, 2),
+        "ws_clients": 0, "ws_clients_closed_by_server": 0, "gzip_status": None, "gzip_upload_s": None, "gzip_bomb_mb": round(len(bomb) / 1e6, 2),
     }
     start = time.monotonic()
     end = start + args["seconds"]
@@ -214,9 +230,10 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
                 *(login_worker(client) for _ in range(args["login_workers"])), bodies(), upload(client),
             )
             await asyncio.sleep(max(0.0, end - time.monotonic()))
-            for v in viewers:
-                if v is not None:
-                    v.close()
+            silent = [v for v in viewers if v is not None]
+            result["ws_clients_closed_by_server"] = closed_by_server(silent)
+            for v in silent:
+                v.close()
 
     asyncio.run(main())
     result["attack_s"] = round(time.monotonic() - start, 3)
@@ -232,6 +249,16 @@ def _rss_mb(pid: int) -> float:
     except OSError:
         pass
     return math.nan
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used so far (from /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
@@ -267,12 +294,15 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
 
             sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
+            cpu_before_s = _cpu_s(bench.pid)
             go.set()
             calls, rearm_failures = estop_cycles(http, sid, args.seconds, args.estop_every)
             attack = attack_q.get(timeout=args.seconds + 180.0)
+            server_cpu_s = _cpu_s(bench.pid) - cpu_before_s
             sampling.set()
             time.sleep(0.3)
             final = http.get(f"/api/sessions/{sid}").json()
+            events = http.get(f"/api/sessions/{sid}/events").json()
             done.set()
             watched = watched_q.get(timeout=30)
             http.post(f"/api/sessions/{sid}/stop")
@@ -302,6 +332,10 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
         **attack,
         "body_statuses": sorted(set(body_statuses)),
         "rss_mb_max": round(max(rss), 1) if rss else math.nan,
+        "server_cpu_s": round(server_cpu_s, 2),
+        # faults other than the e-stops asked for, as the session's events recorded them
+        "fault_events": [f"{e['action']}: {e['message']}" for e in events
+                         if e["kind"] in ("fault", "lifecycle") and e["action"] not in ("estop", "rearm", "start")][:8],
         "final_status": final.get("status"),
         "final_state": final.get("state"),
         "seconds": args.seconds,

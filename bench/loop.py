@@ -280,7 +280,8 @@ def estop_cycles(http: Any, sid: int, seconds: float, estop_every_s: float) -> t
         calls.append(time.monotonic())
         http.post(f"/api/sessions/{sid}/estop", json={"reason": "bench"})
         time.sleep(0.2)
-        rearm_failures += 0 if http.post(f"/api/sessions/{sid}/rearm").json()["ok"] else 1
+        rearm = http.post(f"/api/sessions/{sid}/rearm")
+        rearm_failures += 0 if rearm.status_code == 200 and rearm.json().get("ok") else 1
         time.sleep(max(0.0, estop_every_s / 2 - 0.2))
     return calls, rearm_failures
 

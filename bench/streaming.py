@@ -5,6 +5,11 @@ and runs the torch model forward on the window for every new sample, taking the 
 streaming engine does one :meth:`StreamingEstimator.step`. ``max_abs_diff`` is the largest
 difference of torque and stance probability between the two over every timed step, plus the
 warm-up against a causal torch forward from the sequence start.
+
+A third engine runs :meth:`StreamingEstimator.step_with_confidence` on the same inputs, interleaved
+with the other two: ``confidence_us_median`` and ``confidence_cost_ratio`` (its median over the plain
+step's median, target ≤ 2). A model without confidence statistics gets them fitted on the bench's
+own inputs for this run (``confidence_stats``: "synthetic"); the cost does not depend on their values.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ from collections.abc import Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from estimator.confidence import REPRESENTATIONS
+
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="exostride bench streaming", description=__doc__.splitlines()[0])
@@ -24,6 +31,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=3000, help="streaming steps to time")
     p.add_argument("--full-window-steps", type=int, default=400, help="full-window recomputes to time")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--representation", choices=REPRESENTATIONS, default=None, help="confidence representation (default: the model's, else hidden)")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     args = p.parse_args(list(argv))
     if args.steps < 100 or args.full_window_steps < 10:
@@ -37,6 +45,20 @@ def _inputs(artifact, n: int, rng: np.random.Generator) -> np.ndarray:
     phase = rng.uniform(0, 2 * np.pi, artifact.standardizer.mean.size)
     z = np.sin(2 * np.pi * 0.9 * t[:, None] + phase) + 0.3 * rng.standard_normal((n, phase.size))
     return artifact.standardizer.mean + artifact.standardizer.std * z
+
+
+def _with_confidence(artifact, x: np.ndarray, representation: str | None):
+    """The artifact with confidence statistics: its own, or fitted on ``x`` (bench-like inputs) for this run."""
+    import dataclasses
+
+    from estimator.confidence import ConfidenceStats, fit_confidence
+
+    if artifact.confidence:
+        own = ConfidenceStats.from_dict(artifact.confidence)
+        if representation in (None, own.representation):
+            return artifact, "model"
+    stats = fit_confidence(artifact, [x], representation or "hidden", "bench inputs")
+    return dataclasses.replace(artifact, confidence=stats.to_dict()), "synthetic"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -55,6 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rf = engine.receptive_field
     rng = np.random.default_rng(args.seed)
     x = _inputs(artifact, args.steps, rng)
+    confident, stats_from = _with_confidence(artifact, _inputs(artifact, 3000, np.random.default_rng(args.seed + 1)), args.representation)
+    conf_engine = StreamingEstimator(confident)
     mean = torch.from_numpy(artifact.standardizer.mean.astype(np.float32))[:, None]
     std = torch.from_numpy(artifact.standardizer.std.astype(np.float32))[:, None]
 
@@ -69,6 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ends = np.unique(np.linspace(rf - 1, args.steps - 1, args.full_window_steps).astype(int))
         stream_out = np.empty((args.steps, 2))
         stream_us = np.empty(args.steps)
+        conf_out = np.empty((args.steps, 3))
+        conf_us = np.empty(args.steps)
         full_out = np.empty((len(ends), 2))
         full_us = np.empty(len(ends))
         j = 0
@@ -76,6 +102,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             t0 = time.perf_counter()
             stream_out[t] = engine.step(x[t])
             stream_us[t] = (time.perf_counter() - t0) * 1e6
+            t0 = time.perf_counter()
+            conf_out[t] = conf_engine.step_with_confidence(x[t])
+            conf_us[t] = (time.perf_counter() - t0) * 1e6
             if j < len(ends) and t == ends[j]:
                 t0 = time.perf_counter()
                 full_out[j] = full_window(x[t - rf + 1 : t + 1])
@@ -96,6 +125,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "streaming_us_p99": round(float(np.percentile(stream_us, 99)), 2),
         "speedup": round(float(np.median(full_us) / np.median(stream_us)), 2),
         "max_abs_diff": float(np.nanmax(diffs)),
+        "confidence_us_median": round(float(np.median(conf_us)), 2),
+        "confidence_us_p99": round(float(np.percentile(conf_us, 99)), 2),
+        "confidence_cost_ratio": round(float(np.median(conf_us) / np.median(stream_us)), 3),
+        "confidence_representation": conf_engine.confidence_representation,
+        "confidence_stats": stats_from,
+        "confidence_mean": round(float(np.nanmean(conf_out[:, 2])), 3),
+        # The confidence engine's estimates equal the plain engine's: confidence is read-only.
+        "confidence_estimate_diff": float(np.nanmax(np.abs(conf_out[:, :2] - stream_out))),
         "model_id": artifact.model_id,
         "kind": artifact.kind,
         "steps": args.steps,
@@ -104,6 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     if not args.json:
         print(f"streaming {result['streaming_us_median']} µs vs full window {result['full_window_us_median']} µs per sample")
+        print(f"with confidence {result['confidence_us_median']} µs ({result['confidence_cost_ratio']}× the plain step)")
     print(json.dumps(result))
     return 0
 

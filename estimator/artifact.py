@@ -2,13 +2,15 @@
 
 Layout: every weight array under ``weight/<torch state_dict name>`` (float32) and ``metadata``, the
 UTF-8 bytes of a JSON object (model_id, kind, hyperparameters, channels, standardizer, fingerprint,
-training_trials, baselines, metrics, created_utc, provenance). ``numpy.load(..., allow_pickle=False)``
+training_trials, baselines, confidence, metrics, created_utc, provenance). ``numpy.load(..., allow_pickle=False)``
 reads it, so run-time inference needs numpy only.
 
 ``fingerprint`` is one hash over all training trials; ``training_trials`` lists each trial with
 the SHA-256 of its file, so ``exostride evaluate`` can tell which evaluation trials the model was
-trained on. ``baselines`` holds the phase template fitted on the training targets. Both are absent
-(empty) in models written before they existed.
+trained on. ``baselines`` holds the phase template fitted on the training targets. ``confidence``
+holds the training statistics of the run-time confidence (:class:`estimator.confidence.ConfidenceStats`).
+All three are absent (empty) in models written before they existed; a model without ``confidence``
+streams NaN confidence ("unknown").
 """
 
 from __future__ import annotations
@@ -86,6 +88,8 @@ class ModelArtifact:
     training_trials: list[dict[str, str]] = field(default_factory=list)
     # Baselines fitted on the training data, e.g. {"phase_template": PhaseTemplate.to_dict()}.
     baselines: dict[str, Any] = field(default_factory=dict)
+    # ConfidenceStats.to_dict() of the training data (estimator.confidence); empty: no confidence.
+    confidence: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -98,6 +102,13 @@ class ModelArtifact:
             missing = [k for k in TRAINING_TRIAL_KEYS if not isinstance(entry.get(k), str)]
             if missing:
                 raise ArtifactError(f"training_trials[{i}] lacks text field(s) {missing}")
+        if self.confidence:
+            from estimator.confidence import ConfidenceStats
+
+            try:
+                ConfidenceStats.from_dict(self.confidence)
+            except ValueError as exc:
+                raise ArtifactError(f"confidence: {exc}") from exc
         if not self.model_id:
             stamp = self.created_utc.replace("-", "").replace(":", "")[:15]
             self.model_id = f"{self.kind}-{self.fingerprint[:8]}-{stamp}"
@@ -113,6 +124,7 @@ class ModelArtifact:
             "fingerprint": self.fingerprint,
             "training_trials": self.training_trials,
             "baselines": self.baselines,
+            "confidence": self.confidence,
             "metrics": self.metrics,
             "created_utc": self.created_utc,
             "provenance": self.provenance,
@@ -177,4 +189,5 @@ def _from_metadata(meta: Mapping[str, Any], weights: dict[str, np.ndarray], sour
         provenance=dict(meta.get("provenance", {})),
         training_trials=list(meta.get("training_trials", [])),
         baselines=dict(meta.get("baselines", {})),
+        confidence=dict(meta.get("confidence", {})),
     )

@@ -146,7 +146,7 @@ def _resample(values: np.ndarray, s: np.ndarray) -> np.ndarray:
     hi = np.minimum(lo + 1, s.shape[1] - 1)
     frac = (s - lo).astype(values.dtype)
     if values.ndim == 3:
-        take = lambda i: np.take_along_axis(values, i[:, None, :].repeat(values.shape[1], 1), axis=2)  # noqa: E731
+        take = lambda i: np.take_along_axis(values, i[:, None, :].repeat(values.shape[1], 1), axis=2)
         return take(lo) * (1 - frac[:, None, :]) + take(hi) * frac[:, None, :]
     return np.take_along_axis(values, lo, 1) * (1 - frac) + np.take_along_axis(values, hi, 1) * frac
 
@@ -179,7 +179,7 @@ def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, 
         heading = np.repeat(rng.uniform(-config.heading_deg, config.heading_deg, size=n), length)
         for seg in segments:
             q = Rotation.from_rotvec(np.repeat(_random_rotvecs(n, config.rotation_deg, rng), length, axis=0))
-            rows = lambda cols: None if not cols else x[:, cols, :].transpose(0, 2, 1).reshape(-1, 3)  # noqa: E731
+            rows = lambda cols: None if not cols else x[:, cols, :].transpose(0, 2, 1).reshape(-1, 3)
             angles, gyro = rotate_segment(rows(seg.angle), rows(seg.gyro), q, heading)
             for cols, new in ((seg.angle, angles), (seg.gyro, gyro), (seg.acc, q.inv().apply(rows(seg.acc)) if seg.acc else None)):
                 if cols and new is not None:

@@ -1,4 +1,4 @@
-"""`exostride train`, `exostride evaluate` and `exostride reproduce table1|table2|real` (SPEC §2)."""
+"""`exostride train`, `exostride evaluate` and `exostride reproduce table1|table2|real`."""
 
 from __future__ import annotations
 
@@ -43,6 +43,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_evaluate, parser=p)
 
+    model = sub.add_parser("model", help="maintain model artifacts")
+    model_sub = model.add_subparsers(dest="model_command", required=True)
+    p = model_sub.add_parser(
+        "attach-confidence",
+        help="fit the run-time confidence statistics on the model's training data and store them in the artifact",
+        description="Fit the training statistics of the streaming confidence (estimator/confidence.py) and write "
+        "them into the artifact. A model that lists its training trials uses those found in --data; an older model "
+        "uses every trial of --cohort in --data, which must then be its training data.",
+    )
+    p.add_argument("model", type=Path, help="model artifact (.npz)")
+    p.add_argument("--data", required=True, type=Path, help="dataset folder, or a folder of datasets, holding the training data")
+    p.add_argument("--out", type=Path, default=None, help="model file to write (default: replace MODEL)")
+    p.add_argument("--cohort", choices=("post_stroke", "unimpaired", "all"), default="all")
+    p.add_argument("--representation", choices=("hidden", "inputs"), default="hidden", help="what is compared with the training data (default hidden)")
+    p.set_defaults(func=_attach_confidence, parser=p)
+
     p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II, or evaluate on real walking")
     p.add_argument(
         "table",
@@ -52,12 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sim", "--data", dest="data", required=True, type=Path, help="folder with the Unimpaired and Post-stroke datasets (simulated)")
     p.add_argument("--out", required=True, type=Path, help="output folder for tableN.json, tableN.md, tableN.png (real: real.json, real.md)")
     p.add_argument("--max-folds", type=int, default=None, help="run only the first N leave-one-out folds")
-    p.add_argument("--model-out", type=Path, default=None, help="table2 and real: also train and write the deployable TCN2OUT")
+    p.add_argument("--model-out", type=Path, default=None, help="table2 only: also train and write the deployable TCN2OUT")
     g = p.add_argument_group("real only (docs/reproduction.md, real walking)")
     g.add_argument("--real", type=Path, default=None, help="real dataset folder (e.g. from exostride import c3d), one participant per person")
     g.add_argument("--variants", default="all", help="comma list of recipes (estimator.reproduce_real.REAL_VARIANTS) or all")
     g.add_argument("--finetune-epochs", type=int, default=20, help="epochs of fine-tuning on the held-in real participant(s)")
-    g.add_argument("--model-variant", default=None, help="recipe of the --model-out model (one of --variants)")
     _add_training_options(p)
     p.set_defaults(func=_reproduce, parser=p)
 
@@ -194,6 +209,25 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _attach_confidence(args: argparse.Namespace) -> int:
+    try:
+        from estimator.artifact import load_artifact
+        from estimator.confidence import attach_confidence
+
+        artifact, note = attach_confidence(
+            load_artifact(args.model), args.data, None if args.cohort == "all" else [args.cohort], args.representation
+        )
+        out = artifact.save(args.out or args.model)
+    except ValueError as exc:
+        return _fail(str(exc))
+    q = artifact.confidence["quantiles"]
+    print(
+        f"wrote {out}: {args.representation} confidence from {note}; smoothed distance q50 {q['q50']:.3f}, "
+        f"q95 {q['q95']:.3f} (confidence 1 up to it, 0 at {artifact.confidence['zero_at']:.3f})"
+    )
+    return 0
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     try:
         if args.max_folds is not None and args.max_folds < 1:
@@ -206,6 +240,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
             if args.real is None:
                 return _fail("reproduce real needs --real DIR (the real dataset)")
+            if args.model_out is not None:
+                return _fail("--model-out applies to table2 only; reproduce real writes every recipe's models to OUT/models")
             table = reproduce_real.run_real(
                 args.data,
                 args.real,
@@ -213,8 +249,6 @@ def _reproduce(args: argparse.Namespace) -> int:
                 settings,
                 variants=reproduce_real.parse_variants(args.variants),
                 finetune_epochs=args.finetune_epochs,
-                model_out=args.model_out,
-                model_variant=args.model_variant,
                 command=_command_line(args),
             )
             print((args.out / "real.md").read_text(encoding="utf-8"))

@@ -216,9 +216,10 @@ def evaluate_model(artifact: ModelArtifact, data_dir: str | Path, cohorts: Seque
     rows: list[dict[str, Any]] = []
     per_participant: dict[str, dict[str, tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]]] = {}
     fallback_speeds_mps: list[float] = []
+    confidence_parts: list[tuple[np.ndarray, np.ndarray]] = []
     for t in trials:
         engine.reset()
-        torque, p_stance = engine.run(t.inputs(input_set))
+        torque, p_stance, confidence = engine.run_with_confidence(t.inputs(input_set))
         truth, stance, valid = targets_of(t.prepared, target, lead)
         truth_now, _, valid_now = targets_of(t.prepared, target, 0)
         scored = valid & (np.arange(len(truth)) >= first)
@@ -240,6 +241,7 @@ def evaluate_model(artifact: ModelArtifact, data_dir: str | Path, cohorts: Seque
             parts.append(part)
             reports.append(report)
         rows.append(row)
+        confidence_parts.append((confidence[scored], np.abs(torque - truth)[scored]))
     participants = {
         pid: {m: _score(*by_method[m], m == "model" and artifact.kind == "tcn2out") for m in METHODS}
         for pid, by_method in sorted(per_participant.items())
@@ -276,8 +278,20 @@ def evaluate_model(artifact: ModelArtifact, data_dir: str | Path, cohorts: Seque
             "verdict": verdict,
             "overlap": overlap,
             "warnings": warnings,
+            "confidence": _confidence_report(engine, confidence_parts),
         }
     )
+
+
+def _confidence_report(engine: Any, parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
+    """Separation of large and small model errors by the run-time confidence, pooled over scored samples."""
+    from estimator.confidence import confidence_separation
+
+    if not engine.has_confidence:
+        return {"available": False, "message": "the model carries no confidence statistics (exostride model attach-confidence)"}
+    conf = np.concatenate([c for c, _ in parts]) if parts else np.empty(0)
+    err = np.concatenate([e for _, e in parts]) if parts else np.empty(0)
+    return {"representation": engine.confidence_representation, **confidence_separation(conf, err)}
 
 
 def _verdict(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[str, Any]:
@@ -343,5 +357,16 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
             f"  {m:<16}R² {_cell(s.get('r2'))}  RMSE {_cell(s.get('rmse'))}  MAE {_cell(s.get('mae'))}  "
             f"PF timing raw {_cell(s.get('pf_timing_error_raw'), 1)} delivered {_cell(s.get('pf_timing_error_delivered'), 1)} %GC"
         )
+    c = report.get("confidence", {})
+    if c.get("available"):
+        lines += [
+            "",
+            f"confidence ({c['representation']}): mean {c['mean_confidence']:.2f}, flagged (< {c['low_confidence_below']}) "
+            f"{100 * c['flagged_fraction']:.1f} %; AUROC of 1 − confidence for |error| > p75 ({c['error_p75_nm_per_kg']:.3f} "
+            f"Nm/kg) {num(c['auroc_p75'])}, > 0.2 Nm/kg {num(c['auroc_0p2'])}; RMSE flagged {num(c['rmse_flagged'])} "
+            f"vs confident {num(c['rmse_confident'])} Nm/kg",
+        ]
+    elif c:
+        lines += ["", f"confidence: {c['message']}"]
     lines += ["", ("OK: " if report["verdict"]["beats_phase_template"] else "WARNING: ") + report["verdict"]["message"]]
     return "\n".join(lines)

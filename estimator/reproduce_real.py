@@ -28,19 +28,26 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from estimator.augment import AUGMENTATIONS, AugmentConfig
+from estimator.augment import AugmentConfig
 from estimator.reproduce import ReproduceSettings, _data_summary
-from estimator.training import FittedModel, LoadedTrial, fit, load_trials, participants_of, to_artifact
+from estimator.training import (
+    FittedModel,
+    LoadedTrial,
+    fit,
+    load_trials,
+    participants_of,
+    to_artifact,
+)
 
 # name → TrainConfig overrides. Each is one simulator training; the order is the table's.
 REAL_VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {},
     "augment": {"augment": AugmentConfig()},
-    "augment_mirror": {"augment": AugmentConfig(enabled=AUGMENTATIONS)},
+    "sagittal": {"inputs": "sagittal"},
     "augment_sagittal": {"augment": AugmentConfig(), "inputs": "sagittal"},
     "augment_sagittal_imu": {"augment": AugmentConfig(), "inputs": "sagittal_imu"},
-    "augment_lead30": {"augment": AugmentConfig(), "lead_ms": 30.0},
-    "augment_biological": {"augment": AugmentConfig(), "target": "biological"},
+    "augment_sagittal_lead30": {"augment": AugmentConfig(), "inputs": "sagittal", "lead_ms": 30.0},
+    "augment_sagittal_biological": {"augment": AugmentConfig(), "inputs": "sagittal", "target": "biological"},
 }
 STAGES: tuple[str, ...] = ("sim", "sim_real")
 METHODS: tuple[str, ...] = ("model", "zero", "phase_template")
@@ -90,19 +97,16 @@ def run_real(
     variants: Sequence[str] | None = None,
     finetune_epochs: int = 20,
     kind: str = "tcn2out",
-    model_out: str | Path | None = None,
-    model_variant: str | None = None,
     command: str = "",
 ) -> dict[str, Any]:
     """Run the real-data evaluation; writes real.json and real.md into ``out_dir``.
 
-    With ``model_out`` also trains the deployable model with ``model_variant``'s recipe: the
-    simulator model fine-tuned on every real participant.
+    Every recipe's models go to ``out_dir/models``: ``<recipe>.sim.npz`` (simulator only, held out
+    from every real participant) and ``<recipe>.sim_real.npz`` (then fine-tuned on every real
+    participant), each with its real-data figures as metrics.
     """
     started = time.perf_counter()
     names = list(variants or REAL_VARIANTS)
-    if model_out is not None and model_variant not in names:
-        raise ValueError(f"--model-variant must be one of the variants run ({', '.join(names)}), got {model_variant!r}")
     if finetune_epochs < 1:
         raise ValueError(f"fine-tuning epochs must be >= 1, got {finetune_epochs}")
     out = Path(out_dir)
@@ -135,24 +139,25 @@ def run_real(
             timings[f"{name}_finetune_{test_id}_s"] = time.perf_counter() - t0
             fold["sim_real"] = _score(tuned, real_dir, [*sim, *held_in])[test_id]
             entry["folds"][test_id] = fold
+        t0 = time.perf_counter()
+        all_real = fit(tcn, real, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: fine-tune, all real")
+        timings[f"{name}_finetune_all_s"] = time.perf_counter() - t0
+        entry["models"] = {}
+        for stage, fitted, protocol in (
+            ("sim", sim_model, "every simulated trial (Unimpaired and Post-stroke), random 90/10 chunk split"),
+            ("sim_real", all_real, "the sim model, fine-tuned on every real participant (random 90/10 chunk split)"),
+        ):
+            real_figures = {pid: f[stage] for pid, f in entry["folds"].items()} if stage == "sim" else {}
+            artifact = to_artifact(
+                fitted,
+                metrics={"real_held_out": real_figures} if real_figures else {"real_lopo": {p: f["sim_real"] for p, f in entry["folds"].items()}},
+                provenance={"command": command, "recipe": name, "stage": stage, "protocol": protocol},
+                template_trials=[*sim, *real] if stage == "sim_real" else sim,
+            )
+            path = artifact.save(out / "models" / f"{name}.{stage}.npz")
+            entry["models"][stage] = {"path": str(path), "model_id": artifact.model_id}
         results[name] = entry
         _write_json(out / "real.partial.json", {"variants": results})
-        if model_out is not None and name == model_variant:
-            t0 = time.perf_counter()
-            final = fit(tcn, real, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: default model")
-            timings["default_model_s"] = time.perf_counter() - t0 + timings[f"{name}_sim_s"]
-            artifact = to_artifact(
-                final,
-                metrics={"real_lopo": {pid: f["sim_real"] for pid, f in entry["folds"].items()}},
-                provenance={
-                    "command": command,
-                    "recipe": name,
-                    "protocol": "train on every simulated trial (90/10), then fine-tune on every real participant (90/10)",
-                },
-                template_trials=[*sim, *real],
-            )
-            artifact.save(model_out)
-            results[name]["default_model"] = {"path": str(model_out), "model_id": artifact.model_id}
     selected = {}
     for test_id in real_ids:
         best = max(names, key=lambda n: _mean(results[n]["folds"][test_id]["sim_on_held_in"]))
@@ -192,8 +197,10 @@ def _num(value: float | None, digits: int = 2) -> str:
 def real_markdown(table: dict[str, Any]) -> str:
     """One row per recipe, stage and held-out participant: R² of the model and of each baseline."""
     lines = [
-        "| recipe | trained on | held out | R² model | R² phase_template | R² zero | RMSE model | RMSE phase_template | "
-        "PF / DF timing, delivered (% GC): model | phase_template |",
+        (
+            "| recipe | trained on | held out | R² model | R² phase_template | R² zero | RMSE model | RMSE phase_template | "
+            "PF / DF timing, delivered (% GC): model | phase_template |"
+        ),
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     stage_label = {"sim": "simulator", "sim_real": "simulator + other real"}
@@ -215,12 +222,12 @@ def real_markdown(table: dict[str, Any]) -> str:
             f"{_num(sel['sim']['model']['r2'])} (simulator only); phase_template {_num(sel['sim_real']['phase_template']['r2'])}."
         )
     s = table["sim"]
-    lines += [
-        "",
+    note = (
         f"Simulator: {s['unimpaired']['trials']} unimpaired trials ({s['unimpaired']['duration_min']} min), "
         f"{s['post_stroke']['trials']} post-stroke trials ({s['post_stroke']['duration_min']} min). Real: "
         f"{len(table['real']['participants'])} participants, {table['real']['trials']} trials. Epochs: "
         f"{table['settings']['train']['epochs']} (simulator), {table['settings']['finetune_epochs']} (fine-tuning). "
-        f"Wall time: {table['wall_time_s']['total_s']:.0f} s.",
-    ]
+        f"Wall time: {table['wall_time_s']['total_s']:.0f} s."
+    )
+    lines += ["", note]
     return "\n".join(lines) + "\n"

@@ -8,6 +8,10 @@ bias rides in the same product. Block 0's 1×1 residual projection is stacked un
 convolution's weights. Buffers start at zero, which is exactly the per-layer causal zero padding
 the torch model applies from the start of a sequence, so the first 56 outputs (the warm-up) equal
 what the model computes at the start of a trial.
+
+:meth:`StreamingEstimator.step_with_confidence` adds the run-time confidence of
+:mod:`estimator.confidence` (distance of the last hidden layer, or of the recent inputs, to the
+training data) at the cost of one small extra matrix-vector product.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.artifact import ModelArtifact
+from estimator.confidence import ConfidenceMonitor, ConfidenceStats, representation_dim
 
 
 @dataclass
@@ -93,6 +98,8 @@ class StreamingEstimator:
 
     ``p_stance`` is NaN for TCN1OUT models. ``dtype`` float32 (default) keeps a step cheap and
     agrees with the float32 torch forward to ~1e-6; float64 is available for reference runs.
+    ``step_with_confidence`` also returns the confidence in [0, 1], NaN while unknown (warm-up, or
+    ``has_confidence`` False: the artifact has no confidence statistics).
     """
 
     def __init__(self, artifact: ModelArtifact, dtype: type = np.float32) -> None:
@@ -128,6 +135,21 @@ class StreamingEstimator:
         self._h = np.zeros(self.n_channels, self._dtype)
         self._diff = np.zeros(self.n_inputs)
         self._n_seen = 0
+        self._monitor: ConfidenceMonitor | None = None
+        if artifact.confidence:
+            stats = ConfidenceStats.from_dict(artifact.confidence)
+            dim = representation_dim(stats.representation, self.n_inputs, self.n_channels)
+            if stats.dim != dim:
+                raise ValueError(
+                    f"artifact {artifact.model_id}: confidence statistics have {stats.dim} values, "
+                    f"its {stats.representation!r} representation {dim}"
+                )
+            self._monitor = ConfidenceMonitor(stats, self._dtype)
+            # "inputs": the first convolution's ring buffer holds the last kernel_size standardized inputs.
+            self._window = self._blocks[0][0].buffer[:, : self.n_inputs]
+            self._features = np.zeros(dim, self._dtype)
+            n = self.n_inputs
+            self._feature_parts = (self._features[:n], self._features[n : 2 * n], self._features[2 * n :])
 
     def _conv_pair(self, w: dict[str, np.ndarray], i: int) -> tuple[_CausalConv, _CausalConv, bool]:
         d, p = 2**i, f"blocks.{i}."
@@ -149,6 +171,31 @@ class StreamingEstimator:
             conv1.reset()
             conv2.reset()
         self._n_seen = 0
+        if self._monitor is not None:
+            self._monitor.reset()
+
+    @property
+    def has_confidence(self) -> bool:
+        """Whether the artifact carries confidence statistics (else the confidence is always NaN)."""
+        return self._monitor is not None
+
+    @property
+    def confidence_representation(self) -> str | None:
+        return None if self._monitor is None else self._monitor.stats.representation
+
+    def step_with_confidence(self, features_raw: np.ndarray) -> tuple[float, float, float]:
+        """:meth:`step` plus the confidence of this estimate (module docstring of estimator.confidence)."""
+        torque, p_stance = self.step(features_raw)
+        monitor = self._monitor
+        if monitor is None or self._n_seen < self.receptive_field:
+            return torque, p_stance, math.nan
+        if monitor.stats.representation == "hidden":
+            return torque, p_stance, monitor.update(self._h)
+        current, mean, sd = self._feature_parts
+        current[:] = self._blocks[0][0].buffer[self._blocks[0][0].pos - 1, : self.n_inputs]
+        np.mean(self._window, axis=0, out=mean)
+        np.std(self._window, axis=0, out=sd)
+        return torque, p_stance, monitor.update(self._features)
 
     def step(self, features_raw: np.ndarray) -> tuple[float, float]:
         x = np.asarray(features_raw, dtype=np.float64)
@@ -182,6 +229,13 @@ class StreamingEstimator:
         for t, row in enumerate(features_raw):
             torque[t], p_stance[t] = self.step(row)
         return torque, p_stance
+
+    def run_with_confidence(self, features_raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Step through a (T, n_inputs) array; returns (torque, p_stance, confidence) arrays of length T."""
+        out = np.empty((len(features_raw), 3))
+        for t, row in enumerate(features_raw):
+            out[t] = self.step_with_confidence(row)
+        return out[:, 0], out[:, 1], out[:, 2]
 
 
 def _sigmoid(z: float) -> float:

@@ -91,7 +91,7 @@ class TrainConfig:
 
     @property
     def lead_samples(self) -> int:
-        return int(round(self.lead_ms / 1000.0 * channels.SAMPLE_RATE_HZ))
+        return round(self.lead_ms / 1000.0 * channels.SAMPLE_RATE_HZ)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -480,7 +480,7 @@ def fit(
     epoch_chunks = None
     if config.augment is not None:
         augment = config.augment
-        epoch_chunks = lambda rng: standardize_chunks(augment_chunks(train_raw, names, augment, rng), standardizer, ignored)  # noqa: E731
+        epoch_chunks = lambda rng: standardize_chunks(augment_chunks(train_raw, names, augment, rng), standardizer, ignored)
     seed_everything(config.seed)
     model = TCN(tcn_config)
     if init is not None:
@@ -575,14 +575,15 @@ def to_artifact(
 ) -> Any:
     """The torch-free artifact of a fitted model, with per-trial fingerprints of its
     training data and, given ``template_trials`` (the trials it was last trained on), the
-    phase-template baseline of their targets."""
+    phase-template baseline of their targets and the run-time confidence statistics of their inputs."""
     from estimator import channels
     from estimator.artifact import ModelArtifact, data_fingerprint, training_trial_entries
+    from estimator.confidence import fit_confidence
     from estimator.evaluation import fit_phase_template
 
     names = channel_names(fitted.input_set)
     hp = fitted.model.config.to_dict()
-    return ModelArtifact(
+    artifact = ModelArtifact(
         kind=fitted.model.config.kind,
         hyperparameters=hp,
         channels=tuple(names),
@@ -607,6 +608,10 @@ def to_artifact(
         if template_trials is None
         else {"phase_template": fit_phase_template(template_trials, fitted.target, fitted.lead_samples).to_dict()},
     )
+    if template_trials:
+        source = f"{len(template_trials)} training trials of {', '.join(participants_of(template_trials))}"
+        artifact.confidence = fit_confidence(artifact, [t.inputs(fitted.input_set) for t in template_trials], source=source).to_dict()
+    return artifact
 
 
 def evaluate_artifact(artifact: Any, data_dir: str | Path, cohorts: Sequence[str] | None = None) -> dict[str, Any]:

@@ -12,9 +12,24 @@ from fastapi.staticfiles import StaticFiles
 from server import errors, leg_view
 from server.auth import TicketBook
 from server.db.engine import Database
-from server.edge import AuthGate, BodyLimit, Hsts, OriginCheck, redact_secrets_in_logs
+from server.edge import (
+    AuthGate,
+    BodyLimit,
+    Hsts,
+    LoginGate,
+    OriginCheck,
+    redact_secrets_in_logs,
+)
 from server.login_throttle import LoginThrottle
-from server.routers import auth, live, models, participants, review, sessions
+from server.routers import (
+    auth,
+    documentation,
+    live,
+    models,
+    participants,
+    review,
+    sessions,
+)
 from server.settings import Settings
 from server.supervisor import Supervisor
 
@@ -55,8 +70,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.ws_tickets = TicketBook()
     errors.install(app)
     redact_secrets_in_logs()
-    # The edge, innermost first: auth gate, origin check, body limit, then HSTS outermost.
+    # The edge, innermost first: auth gate, login gate, origin check, body limit, then HSTS outermost.
     app.add_middleware(AuthGate, database=database)
+    app.add_middleware(LoginGate, throttle=app.state.login_throttle)
     app.add_middleware(OriginCheck, allowed_origins=settings.allowed_origins)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, upload_max_bytes=settings.max_upload_bytes)
     if settings.https:
@@ -67,7 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """Liveness without authentication: status and the number of live sessions."""
         return {"status": "ok", "live_sessions": len(supervisor.live)}
 
-    for module in (auth, participants, models, sessions, review, live, leg_view):
+    for module in (auth, participants, models, sessions, review, documentation, live, leg_view):
         app.include_router(module.router)
     supervisor.observers.append(lambda _sid, batch: leg_view.LEG_VIEW.show_telemetry(batch))
 

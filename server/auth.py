@@ -42,7 +42,7 @@ class Role(StrEnum):
     def rank(self) -> int:
         return ("viewer", "operator", "admin").index(self.value)
 
-    def at_least(self, other: "Role") -> bool:
+    def at_least(self, other: Role) -> bool:
         return self.rank >= other.rank
 
 
@@ -110,7 +110,7 @@ class SignIn:
     expires_at: datetime
 
 
-def _sign_in_sync(database: "Database", username: str, password: str, lifetime_s: float) -> SignIn | None:
+def _sign_in_sync(database: Database, username: str, password: str, lifetime_s: float) -> SignIn | None:
     with database.session() as db:
         user = authenticate(db, username, password)
         if user is None:
@@ -119,7 +119,7 @@ def _sign_in_sync(database: "Database", username: str, password: str, lifetime_s
         return SignIn(user.username, user.role, token, expires_at)
 
 
-async def sign_in(database: "Database", username: str, password: str, lifetime_s: float) -> SignIn | None:
+async def sign_in(database: Database, username: str, password: str, lifetime_s: float) -> SignIn | None:
     """Check the password and issue a token in a worker thread (scrypt never runs on the event loop).
 
     Callers hold a :func:`new_hash_limiter` slot around it to bound concurrent hashes."""

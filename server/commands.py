@@ -53,7 +53,7 @@ def listener_for(args: argparse.Namespace, settings: Settings) -> Listener:
     certfile, keyfile = getattr(args, "certfile", None), getattr(args, "keyfile", None)
     if (certfile is None) != (keyfile is None):
         raise ValueError("--certfile and --keyfile go together")
-    if certfile is not None:
+    if certfile is not None and keyfile is not None:
         cert = tls.load(Path(certfile), Path(keyfile))
     elif getattr(args, "tls", False):
         cert = tls.ensure_self_signed(settings.data_dir, settings.host)

@@ -105,7 +105,7 @@ async def current_user(request: Request, database: Annotated[Database, Depends(g
     if token:
         with database.session() as db:
             user = user_for_token(db, token)
-    if user is None:
+    if token is None or user is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             "not signed in or session expired",

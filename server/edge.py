@@ -7,6 +7,7 @@ In order from the outside (docs/api.md, "Limits and the edge"):
   stops a chunked body at the cap while it streams;
 * :class:`OriginCheck` refuses (403) state-changing requests and WebSocket upgrades from a foreign
   ``Origin``/``Referer``, and cookie-authenticated ones that carry neither; the e-stop is exempt;
+* :class:`LoginGate` answers 429 to a login from a locked-out address without parsing it;
 * :class:`AuthGate` answers 401 to ``/api/`` requests without a known token before the route parses
   the body (a recent sign-in in memory, else one indexed lookup in a worker thread).
 
@@ -28,9 +29,11 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from server.auth import COOKIE_NAME
 from server.db.engine import Database
 from server.deps import bearer_token, request_token, token_is_known
+from server.login_throttle import LoginThrottle, retry_after_header, too_many_detail
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-PUBLIC_API_PATHS = frozenset({"/api/health", "/api/auth/login"})
+LOGIN_PATH = "/api/auth/login"
+PUBLIC_API_PATHS = frozenset({"/api/health", LOGIN_PATH})
 UPLOAD_PATH = re.compile(r"/api/sessions/[^/]+/ground-truth")
 # An e-stop only takes torque away: it is never refused for its origin (docs/api.md).
 ESTOP_PATH = re.compile(r"/api/sessions/[^/]+/estop")
@@ -157,6 +160,24 @@ class AuthGate:
             if not token or not await token_is_known(self.database, token):
                 await _reject_http(scope, receive, send, 401, "not signed in or session expired",
                                    headers={"WWW-Authenticate": "Bearer"})
+                return
+        await self.app(scope, receive, send)
+
+
+class LoginGate:
+    """429 for a login from a locked-out client address, before FastAPI parses anything: a flood
+    of guesses costs one dictionary lookup each (the per-account check stays in the route)."""
+
+    def __init__(self, app: ASGIApp, throttle: LoginThrottle) -> None:
+        self.app, self.throttle = app, throttle
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"] == LOGIN_PATH and scope["method"] == "POST":
+            client = scope.get("client")
+            wait_s = self.throttle.retry_after_s([self.throttle.address_key(client[0] if client else None)])
+            if wait_s > 0:
+                await _reject_http(scope, receive, send, 429, too_many_detail(wait_s),
+                                   headers={"Retry-After": retry_after_header(wait_s)})
                 return
         await self.app(scope, receive, send)
 

@@ -44,8 +44,12 @@ class LoginThrottle:
         self._records: OrderedDict[str, _Record] = OrderedDict()
 
     @staticmethod
-    def keys(client_host: str | None, username: str) -> tuple[str, str]:
-        return f"ip:{client_host or 'unknown'}", f"user:{username.lower()}"
+    def address_key(client_host: str | None) -> str:
+        return f"ip:{client_host or 'unknown'}"
+
+    @classmethod
+    def keys(cls, client_host: str | None, username: str) -> tuple[str, str]:
+        return cls.address_key(client_host), f"user:{username.lower()}"
 
     def retry_after_s(self, keys: Iterable[str]) -> float:
         """Seconds until every key may try again (0 when none is locked)."""
@@ -79,6 +83,10 @@ class LoginThrottle:
     def succeeded(self, keys: Iterable[str]) -> None:
         for key in keys:
             self._records.pop(key, None)
+
+
+def too_many_detail(wait_s: float) -> str:
+    return f"too many failed logins; try again in {retry_after_header(wait_s)} s"
 
 
 def retry_after_header(wait_s: float) -> str:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
 import tempfile
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -16,7 +18,17 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session as OrmSession
 
 from estimator import channels
-from server.db.models import GroundTruth, Session, Stride
+from server.db.models import (
+    AdverseEvent,
+    Event,
+    GroundTruth,
+    Session,
+    SessionNote,
+    SessionRating,
+    SessionSignOff,
+    Stride,
+    User,
+)
 from server.recording import (
     SIGNAL_COLUMNS,
     Recording,
@@ -158,7 +170,34 @@ def session_report(db: OrmSession, session: Session) -> dict[str, Any]:
     report["ground_truth"] = gt_source
     report["recorded_samples"] = rec.n_samples
     report["normative"] = normative(session_speed_mps(session), session.participant.height_m)
+    report["gait_measures"] = recording_gait_measures(rec, session)
     return report
+
+
+# ----- gait measures ------------------------------------------------------------------------------
+
+STANCE_FINITE_SHARE = 0.9  # a recording with less finite recorded stance uses the loop's detected stance
+
+
+def recording_gait_measures(rec: Recording, session: Session) -> dict[str, Any]:
+    """The gait measures of a recording (see :mod:`estimator.gait_measures`), JSON-ready.
+
+    Stance is the recorded one (the simulated world's or the replayed file's) when the recording
+    has it, else the loop's own detection (``p_stance`` > 0.5), as on hardware; a missing speed is
+    the session's ``speed_mps`` when it set one."""
+    from estimator.gait_measures import gait_measures
+
+    stance, stance_source = rec["stance"], "recorded"
+    if rec.n_samples == 0 or np.isfinite(stance).mean() < STANCE_FINITE_SHARE:
+        stance, stance_source = (np.nan_to_num(rec["p_stance"]) > 0.5).astype(np.float64), "detected"
+    speed = rec[channels.SPEED].copy()
+    if "speed_mps" in session.source_options:
+        speed[~np.isfinite(speed)] = session_speed_mps(session)
+    out = gait_measures(rec[channels.TIME], stance, speed, rec["state_code"], rec["gain_applied"]).to_dict()
+    assisted = (rec["state_code"] == 1) & (rec["gain_applied"] > 0)
+    out["gain_applied_fraction_mean"] = float(rec["gain_applied"][assisted].mean()) if assisted.any() else None
+    out["stance_source"] = stance_source
+    return out
 
 
 # ----- export ---------------------------------------------------------------------------------
@@ -420,11 +459,199 @@ def add_ground_truth(
     return alignment
 
 
+# ----- documentation, audit sentences and the clinical PDF -------------------------------------------
+
+
+@dataclass(frozen=True)
+class Documentation:
+    """A session's documentation rows, oldest first."""
+
+    notes: list[SessionNote]
+    ratings: list[SessionRating]
+    adverse_events: list[AdverseEvent]
+    sign_off: SessionSignOff | None
+
+
+def documentation_rows(db: OrmSession, model: Any, session_id: int) -> list[Any]:
+    """Notes, ratings or adverse events (``model``) of a session, oldest first."""
+    return list(db.scalars(select(model).where(model.session_id == session_id).order_by(model.at, model.id)))
+
+
+def sign_off_of(db: OrmSession, session_id: int) -> SessionSignOff | None:
+    return db.scalar(select(SessionSignOff).where(SessionSignOff.session_id == session_id))
+
+
+def session_documentation(db: OrmSession, session_id: int) -> Documentation:
+    return Documentation(
+        documentation_rows(db, SessionNote, session_id), documentation_rows(db, SessionRating, session_id),
+        documentation_rows(db, AdverseEvent, session_id), sign_off_of(db, session_id),
+    )
+
+
+def _clock(at: datetime) -> str:
+    return f"{at:%H:%M:%S} UTC"
+
+
+def _percent(value: str | None) -> str:
+    """A stored gain fraction (JSON text) as "20 %"."""
+    try:
+        return f"{float(json.loads(value or 'null')) * 100:.0f} %"
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _json_field(value: str | None, key: str) -> Any:
+    try:
+        data = json.loads(value or "null")
+    except ValueError:
+        return None
+    return data.get(key) if isinstance(data, dict) else None
+
+
+def event_text(event: Event) -> str:
+    """An audit or fault event as a sentence, e.g. "op1 changed the gain from 15 % to 20 % of body mass at 12:04:31 UTC"."""
+    who = event.username or "The server"
+    at = _clock(event.at)
+    action, old, new, note = event.action, event.old_value, event.new_value, event.message
+    because = f": {note}" if note else ""
+    sentences: dict[str, str] = {
+        "gain": f"{who} changed the gain from {_percent(old)} to {_percent(new)} of body mass at {at}",
+        "gain_rejected": f"The loop refused {who}'s gain change from {_percent(old)} to {_percent(new)} of body mass at {at}{because}",
+        "create": f"{who} created the session (participant {_json_field(new, 'participant')}, model "
+                  f"{_json_field(new, 'model_id')}, source {_json_field(new, 'source')}) at {at}",
+        "start": f"{who} started the session at {at}",
+        "stop": f"{who} stopped the session at {at}",
+        "estop": f"{who} pressed the e-stop at {at}{because}" if event.username else f"The server e-stopped the session at {at}{because}",
+        "rearm": f"{who} re-armed the assistance at {at}",
+        "control_acquire": f"{who} took control of the session at {at}",
+        "control_release": f"{who} released control of the session at {at}",
+        "completed": f"The replayed trial ended at {at}",
+        "interrupted": f"The session was interrupted at {at}{because}",
+        "ground_truth_upload": f"{who} uploaded the lab ground truth {new} at {at}{' (' + note + ')' if note else ''}",
+        "note_add": f"{who} added a note at {at}",
+        "addendum_add": f"{who} added an addendum at {at}",
+        "rating_add": f"{who} recorded a comfort/exertion rating ({_json_field(new, 'point')}) at {at}",
+        "adverse_event_add": f"{who} reported a {_json_field(new, 'severity')} adverse event "
+                             f"({str(_json_field(new, 'category')).replace('_', '-')}) at {at}",
+        "sign_off": f"{who} signed the session off at {at}",
+    }
+    if action in sentences:
+        return sentences[action] + "."
+    if event.kind == "fault":
+        return f"Fault {action} at {at}{because}."
+    change = f" ({old} → {new})" if old is not None or new is not None else ""
+    return f"{who} {action.replace('_', ' ')}{change} at {at}{because}."
+
+
+def _stamp(at: datetime, session_time_s: float | None) -> str:
+    return f"{at:%H:%M}" + ("" if session_time_s is None else f" (t = {session_time_s:.0f} s)")
+
+
+def clinical_context(db: OrmSession, session: Session, report: dict[str, Any]) -> Any:
+    """The printed report's header, gait measures and documentation (an :class:`estimator.report_plots.ClinicalContext`)."""
+    from estimator.report_plots import ClinicalContext
+
+    creator = db.get(User, session.created_by_id) if session.created_by_id is not None else None
+    doc = session_documentation(db, session.id)
+    measures = report.get("gait_measures")
+    applied = (measures or {}).get("gain_applied_fraction_mean")
+    when = session.started_at or session.created_at
+    header = [
+        ("Participant", session.participant.code),
+        ("Date", f"{when:%Y-%m-%d %H:%M} UTC"),
+        ("Clinician", creator.username if creator is not None else "—"),
+        ("Body mass", f"{session.body_mass_kg:.1f} kg"),
+        ("Gain (% body mass)", f"target {session.gain_fraction * 100:.0f} %, applied "
+                               + ("—" if applied is None else f"{applied * 100:.0f} %")),
+        ("Model", session.model_id),
+        ("Source", session.source + (f" at {session_speed_mps(session):.2f} m/s" if "speed_mps" in session.source_options else "")),
+        ("Session", f"{session.id} ({session.status})"),
+    ]
+    faults = db.scalars(select(Event).where(Event.session_id == session.id, Event.kind == "fault").order_by(Event.at, Event.id))
+    sign_off = doc.sign_off
+    return ClinicalContext(
+        header=header,
+        measures=measures,
+        faults=[event_text(f) for f in faults],
+        ratings=[
+            f"{r.point} {_stamp(r.at, r.session_time_s)}: "
+            + ", ".join(x for x in (None if r.comfort_0_to_10 is None else f"comfort {r.comfort_0_to_10}/10",
+                                    None if r.borg_rpe_6_to_20 is None else f"Borg RPE {r.borg_rpe_6_to_20} (6-20)") if x)
+            + f" — {r.author}"
+            for r in doc.ratings
+        ],
+        adverse_events=[
+            f"{a.severity} {a.category.replace('_', '-')} {_stamp(a.at, a.session_time_s)}: {a.description} — {a.author}"
+            for a in doc.adverse_events
+        ],
+        notes=[f"{_stamp(n.at, n.session_time_s)} {n.author}{' (addendum)' if n.kind == 'addendum' else ''}: {n.text}"
+               for n in doc.notes],
+        sign_off=None if sign_off is None else
+        f"Signed off by {sign_off.signed_by} at {sign_off.signed_at:%Y-%m-%d %H:%M} UTC"
+        + (f": {sign_off.statement}" if sign_off.statement else ""),
+    )
+
+
 # ----- trends -------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class TrendMeasure:
+    """A measure plotted across sessions, with the smallest change that matters to a clinician.
+
+    ``mcid`` is a published minimal clinically important difference where one exists
+    (``source``), else a working threshold of this product (``source`` says so); the dashboard's
+    y-range is at least ±``mcid`` around the data, so noise below it does not look like change."""
+
+    label: str
+    unit: str
+    mcid: float
+    source: str
+    lower_bound: float | None = 0.0  # the axis never goes below this (None: unbounded)
+
+
+TREND_MEASURES: dict[str, TrendMeasure] = {
+    "speed_mps": TrendMeasure("Walking speed", "m/s", 0.10,
+                              "0.10 m/s: substantial meaningful change in gait speed (Perera et al. 2006; stroke: Bohannon & Glenney 2014)"),
+    "cadence_steps_per_min": TrendMeasure("Cadence", "steps/min", 6.0, "working threshold (no published MCID): ~5 % of a 120 steps/min cadence"),
+    "stride_time_s_mean": TrendMeasure("Stride time", "s", 0.10, "working threshold (no published MCID): ~8 % of a 1.3 s stride"),
+    "stride_time_cv_pct": TrendMeasure("Stride-time variability (CV)", "%", 1.0, "working threshold (no published MCID)"),
+    "stance_pct_mean": TrendMeasure("Stance", "% of stride", 3.0, "working threshold (no published MCID)"),
+    "walking_time_s": TrendMeasure("Walking time", "s", 60.0, "working threshold: one minute of walking"),
+    "pf_timing_error_mean": TrendMeasure("Plantarflexion peak timing error", "% gait cycle", 2.0,
+                                         "working threshold: the assistance timing resolution that matters (~2 % gait cycle)"),
+    "df_timing_error_mean": TrendMeasure("Dorsiflexion peak timing error", "% gait cycle", 2.0, "working threshold (as PF timing)"),
+    "pf_magnitude_error_mean": TrendMeasure("Plantarflexion peak magnitude error", "Nm/kg", 0.10,
+                                            "working threshold: ~7 % of a 1.4 Nm/kg healthy peak"),
+    "est_pf_peak_mean": TrendMeasure("Estimated plantarflexion peak", "Nm/kg", 0.10, "working threshold (as the magnitude error)"),
+}
+
+
+def trend_axes(points: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per measure: label, unit, MCID (and its source) and a suggested y-range of the data ± MCID."""
+    out: dict[str, dict[str, Any]] = {}
+    for key, m in TREND_MEASURES.items():
+        values = [p[key] for p in points if p.get(key) is not None]
+        lo = hi = None
+        if values:
+            lo, hi = min(values) - m.mcid, max(values) + m.mcid
+            if m.lower_bound is not None:
+                lo = max(lo, m.lower_bound)
+        out[key] = {"label": m.label, "unit": m.unit, "mcid": m.mcid, "mcid_source": m.source, "y_min": lo, "y_max": hi}
+    return out
+
+
+_TREND_WALK_FIELDS: tuple[str, ...] = (
+    "speed_mps", "cadence_steps_per_min", "n_steps", "walking_time_s", "stride_time_s_mean", "stride_time_cv_pct",
+    "stance_pct_mean",
+)
+_TREND_TIME_FIELDS: tuple[str, ...] = ("assisted_time_s", "paused_time_s", "faulted_time_s")
+
+
 def participant_trends(db: OrmSession, participant_id: int) -> list[dict[str, Any]]:
-    """Per-session stride summaries of one participant, oldest first (works on SQLite and PostgreSQL)."""
+    """Per-session summaries of one participant by date (the session's start, else its creation),
+    oldest first: stride peaks and their errors (SQL aggregates, SQLite and PostgreSQL) and the
+    gait measures of each recording."""
     stats = (
         select(
             Stride.session_id,
@@ -448,15 +675,20 @@ def participant_trends(db: OrmSession, participant_id: int) -> list[dict[str, An
         )
         .outerjoin(stats, stats.c.session_id == Session.id)
         .where(Session.participant_id == participant_id)
-        .order_by(Session.created_at, Session.id)
+        .order_by(func.coalesce(Session.started_at, Session.created_at), Session.id)
     )
+
     def mean(value: Any) -> float | None:
         return None if value is None else float(value)
 
     out = []
     for session, n, est_pf, est_df, gt_pf, dur, pf_err, pf_t_err, df_t_err in rows:
+        rec = load_recording(db, session.id)
+        measures = recording_gait_measures(rec, session) if rec.n_samples else None
+        walk = measures["walk"] if measures else {}
         out.append({
             "session_id": session.id,
+            "at": session.started_at or session.created_at,
             "started_at": session.started_at,
             "status": session.status,
             "gain_fraction": session.gain_fraction,
@@ -468,5 +700,7 @@ def participant_trends(db: OrmSession, participant_id: int) -> list[dict[str, An
             "pf_magnitude_error_mean": mean(pf_err),
             "pf_timing_error_mean": mean(pf_t_err),
             "df_timing_error_mean": mean(df_t_err),
+            **{k: walk.get(k) for k in _TREND_WALK_FIELDS},
+            **{k: (measures or {}).get(k) for k in _TREND_TIME_FIELDS},
         })
     return out

@@ -213,6 +213,7 @@ class EventOut(BaseModel):
     old_value: str | None
     new_value: str | None
     message: str
+    text: str = Field("", description="the event as a sentence: who did what, from what to what, when (UTC)")
 
 
 class NormativeOut(BaseModel):
@@ -231,21 +232,47 @@ class GroundTruthOut(BaseModel):
 
 
 class TrendPoint(BaseModel):
+    """One session of a participant's trends; x is ``at`` (ISO 8601 UTC date-time)."""
+
     session_id: int
+    at: datetime = Field(description="the session's start (else its creation), UTC: the trend's x")
     started_at: datetime | None
     status: SessionStatus
-    gain_fraction: float
-    n_strides: int
-    est_pf_peak_mean: float | None
-    est_df_peak_mean: float | None
-    gt_pf_peak_mean: float | None
-    stride_duration_s_mean: float | None
-    # Mean absolute estimate − ground-truth errors over strides with ground truth (SPEC §8).
-    pf_magnitude_error_mean: float | None  # Nm/kg
-    pf_timing_error_mean: float | None  # % gait cycle
-    df_timing_error_mean: float | None  # % gait cycle
+    gain_fraction: float = Field(description="gain at the session's end, fraction of body mass (0.2 = 20 %)")
+    n_strides: int = Field(description="live-segmented strides (count)")
+    est_pf_peak_mean: float | None = Field(description="mean estimated plantarflexion peak, Nm/kg")
+    est_df_peak_mean: float | None = Field(description="mean estimated dorsiflexion peak, Nm/kg")
+    gt_pf_peak_mean: float | None = Field(description="mean ground-truth plantarflexion peak, Nm/kg")
+    stride_duration_s_mean: float | None = Field(description="mean live-segmented stride duration, s")
+    # Mean absolute estimate − ground-truth errors over strides with ground truth.
+    pf_magnitude_error_mean: float | None = Field(description="mean absolute plantarflexion peak magnitude error, Nm/kg")
+    pf_timing_error_mean: float | None = Field(description="mean absolute plantarflexion peak timing error, % gait cycle")
+    df_timing_error_mean: float | None = Field(description="mean absolute dorsiflexion peak timing error, % gait cycle")
+    # Gait measures of the recording (estimator.gait_measures); null without a recording.
+    speed_mps: float | None = Field(description="mean walking/treadmill speed while walking, m/s")
+    cadence_steps_per_min: float | None = Field(description="cadence, steps/min (2 × strides of the instrumented leg)")
+    n_steps: int | None = Field(description="steps (2 × strides of the instrumented leg)")
+    walking_time_s: float | None = Field(description="time walking (sum of stride durations), s")
+    stride_time_s_mean: float | None = Field(description="mean stride time from the recording, s")
+    stride_time_cv_pct: float | None = Field(description="stride-time coefficient of variation, %")
+    stance_pct_mean: float | None = Field(description="mean stance share of the stride, %")
+    assisted_time_s: float | None = Field(description="time armed with an applied gain > 0, s")
+    paused_time_s: float | None = Field(description="time disarmed, stopped or at zero gain, s")
+    faulted_time_s: float | None = Field(description="time in the fault state, s")
+
+
+class TrendAxis(BaseModel):
+    """How to plot one trend measure without autoscaling noise into drama."""
+
+    label: str
+    unit: str
+    mcid: float = Field(description="minimal clinically important difference (or working threshold), in ``unit``")
+    mcid_source: str
+    y_min: float | None = Field(description="suggested axis minimum: the data's minimum − MCID (null without data)")
+    y_max: float | None = Field(description="suggested axis maximum: the data's maximum + MCID")
 
 
 class TrendsOut(BaseModel):
     participant_id: int
     sessions: list[TrendPoint]
+    axes: dict[str, TrendAxis] = Field(default_factory=dict, description="per measure key of ``sessions``")

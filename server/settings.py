@@ -59,7 +59,7 @@ class Settings(BaseSettings):
     limits: Limits = Field(default_factory=Limits)
 
     @model_validator(mode="after")
-    def _check_edge(self) -> "Settings":
+    def _check_edge(self) -> Settings:
         if self.login_backoff_max_s < self.login_backoff_base_s:
             raise ValueError("login_backoff_max_s must be >= login_backoff_base_s")
         for origin in self.allowed_origins:
@@ -69,7 +69,7 @@ class Settings(BaseSettings):
         return self
 
     @model_validator(mode="after")
-    def _default_db_url(self) -> "Settings":
+    def _default_db_url(self) -> Settings:
         if not self.db_url:
             self.db_url = f"sqlite:///{self.data_dir / 'exostride.db'}"
         return self

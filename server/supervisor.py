@@ -253,7 +253,12 @@ class Supervisor:
             audit(db, session.id, "start", user.username, "created", "running", ack.message)
             return bout.id
 
-        bout_id = await self.run_db(record_start)
+        try:
+            bout_id = await self.run_db(record_start)
+        except BaseException:  # never leave a loop running that no session owns
+            await loop.run_in_executor(None, process.close)
+            heartbeat.stop()
+            raise
         live = LiveSession(
             session_id=session.id,
             process=process,
@@ -318,16 +323,18 @@ class Supervisor:
         stopped = False
         # A loop that died before this stop (and before the pump noticed) still gets its cause recorded.
         died = None if live.process.alive or (event is not None and event.action == "loop_exited") else live.process.exit_description()
-        if live.process.alive:
-            try:
+        try:
+            if live.process.alive:
                 stopped = (await send_command(live.process, Stop(), COMMAND_TIMEOUT_S)).ok
-            except Exception as exc:  # the loop may already be gone; closing it is what matters
-                log.warning("session %s: stop command failed: %s", live.session_id, exc)
-        if live.task is not None:
-            await asyncio.gather(live.task, return_exceptions=True)
-        await self._drain(live)
-        await loop.run_in_executor(None, live.process.close)
-        live.heartbeat.stop()
+            if live.task is not None:
+                await asyncio.gather(live.task, return_exceptions=True)
+            await self._drain(live)
+        except Exception:  # the loop may already be gone; closing it and recording the end is what matters
+            log.exception("session %s: stopping the loop failed", live.session_id)
+        try:
+            await loop.run_in_executor(None, live.process.close)
+        finally:
+            live.heartbeat.stop()
         # The loop acknowledged Stop: torque zero, disarmed. Otherwise it died: report a fault.
         final_state = state or ("stopped" if stopped else "faulted")
 

@@ -106,7 +106,8 @@ def _names(cert: x509.Certificate) -> tuple[list[str], list[IpAddress]]:
         san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     except x509.ExtensionNotFound:
         return [], []
-    return list(san.get_values_for_type(x509.DNSName)), list(san.get_values_for_type(x509.IPAddress))
+    ips = [a for a in san.get_values_for_type(x509.IPAddress) if isinstance(a, ipaddress.IPv4Address | ipaddress.IPv6Address)]
+    return list(san.get_values_for_type(x509.DNSName)), ips
 
 
 def load(certfile: Path, keyfile: Path, generated: bool = False) -> Certificate:

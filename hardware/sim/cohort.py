@@ -26,7 +26,11 @@ from estimator.dataset import Participant, write_participants
 from estimator.trial import write_trial
 from hardware.sim.assistance import DEFAULT_GAIN_FRACTION, PhaseBasedAssist
 from hardware.sim.participant import ParticipantProfile, sample_profile
-from hardware.sim.speed_schedule import constant_speed, piecewise_schedule, ramp_schedule
+from hardware.sim.speed_schedule import (
+    constant_speed,
+    piecewise_schedule,
+    ramp_schedule,
+)
 from hardware.sim.walker import SimulatedWalker
 
 UNIMPAIRED_PARTICIPANTS = 6
@@ -143,12 +147,12 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
         local = index if profile.cohort == "unimpaired" else index - UNIMPAIRED_PARTICIPANTS
         for trial in range(TRIALS_PER_PARTICIPANT):
             trial_id = f"T{trial + 1:02d}"
-            common = dict(
-                profile=profile,
-                trial_id=trial_id,
-                seed=_trial_seed(seed, cohort_key, local, trial + 1),
-                path=out_dir / profile.participant_id / f"{trial_id}{TRIAL_SUFFIX}",
-            )
+            common = {
+                "profile": profile,
+                "trial_id": trial_id,
+                "seed": _trial_seed(seed, cohort_key, local, trial + 1),
+                "path": out_dir / profile.participant_id / f"{trial_id}{TRIAL_SUFFIX}",
+            }
             if profile.cohort == "unimpaired":
                 targets = unimpaired_targets(local, np.random.default_rng(_seed(seed, cohort_key, local, 0)))
                 plans.append(

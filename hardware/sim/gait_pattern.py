@@ -19,8 +19,16 @@ from functools import lru_cache
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from estimator.normative import STANDARD_GRAVITY_MPS2, load_normative, speed_category_weights
-from hardware.sim.participant import CURVE_QUANTITIES, PERSONAL_HARMONICS, ParticipantProfile
+from estimator.normative import (
+    STANDARD_GRAVITY_MPS2,
+    load_normative,
+    speed_category_weights,
+)
+from hardware.sim.participant import (
+    CURVE_QUANTITIES,
+    PERSONAL_HARMONICS,
+    ParticipantProfile,
+)
 
 ANGLE_QUANTITIES: tuple[str, ...] = CURVE_QUANTITIES[:4]
 MOMENT_INDEX = CURVE_QUANTITIES.index("ankle_plantarflexor_moment")
@@ -34,7 +42,7 @@ PHASE_GRID_POINTS = 2048
 TOE_OFF_MOMENT_NM_PER_KG = 0.03
 # A stride with a 100 % stronger push-off plantarflexes the ankle this much more (deg) around toe-off
 # and flexes the knee this much more in early swing (a faster shank swing).
-PUSH_OFF_COUPLING_DEG = 12.0
+PUSH_OFF_COUPLING_DEG = 18.0
 PUSH_OFF_KNEE_COUPLING_DEG = 15.0
 # Stride length at free speed (in leg lengths) and its speed exponent (Grieve-type λ ∝ v̂^β).
 FREE_STRIDE_LENGTH_LEGS = 1.42
@@ -43,6 +51,8 @@ STRIDE_LENGTH_EXPONENT = 0.59
 # The part of a participant's personal moment deviation that their kinematics do not show; the rest
 # follows from their personal joint-angle deviations through the centre of pressure.
 PERSONAL_MOMENT_HIDDEN_FRACTION = 0.5
+# Per-stride joint-angle deviation (normative SDs) per unit of the phenotype's stride amplitude CV.
+STRIDE_ANGLE_SD_PER_CV = 1.8
 # Lag-1 correlation of consecutive stride-time deviations (gait stride intervals are persistent).
 STRIDE_TIME_AUTOCORRELATION = 0.4
 
@@ -153,7 +163,7 @@ class GaitPattern:
         knee deviations and with only :data:`PERSONAL_MOMENT_HIDDEN_FRACTION` of their personal moment
         deviation (what the walker's centre-of-pressure path is calibrated to, so that the rest of a
         person's moment follows from how their shank moves over the foot)."""
-        key = (int(round(speed_mps * 200.0)), reference)
+        key = (round(speed_mps * 200.0), reference)
         cached = self._cache.get(key)
         if cached is None:
             cached = self._speed_curves(key[0] / 200.0, reference)
@@ -208,7 +218,7 @@ class GaitPattern:
         duration = self.nominal_stride_s(speed_mps) * (1.0 + ph.stride_time_cv * z)
         toe_off = self.curves_at(speed_mps).toe_off
         stance = toe_off + ph.stance_fraction_offset + 0.3 * ph.stride_time_cv * rng.standard_normal()
-        angle_sd = 2.5 * ph.stride_amplitude_cv
+        angle_sd = STRIDE_ANGLE_SD_PER_CV * ph.stride_amplitude_cv
         return StrideSpec(
             start_s=start_s,
             # On the 100 Hz grid, so that each stride's initial contact falls on a sample.
@@ -249,7 +259,7 @@ class GaitPattern:
         sd = periodic_lookup(curves.sd[angles], u)
         out = mean + sd * (spec.angle_deviation @ basis)
         push = spec.pf_scale - 1.0
-        out[ANKLE_INDEX] -= push * PUSH_OFF_COUPLING_DEG * bump(u, curves.toe_off - 0.03, 14.0)
+        out[ANKLE_INDEX] -= push * PUSH_OFF_COUPLING_DEG * bump(u, curves.toe_off - 0.12, 5.0)
         out[KNEE_INDEX] += push * PUSH_OFF_KNEE_COUPLING_DEG * bump(u, curves.toe_off + 0.06, 14.0)
         return out
 

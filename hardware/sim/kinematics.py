@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from hardware.sim import quaternions
 from hardware.sim.gait_pattern import ANKLE_INDEX, HIP_INDEX, KNEE_INDEX, bump
 from hardware.sim.participant import (
     TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG,
@@ -82,12 +82,10 @@ def out_of_plane_deg(
     return roll, yaw
 
 
-def segment_rotations(sagittal_deg: np.ndarray, roll_deg: np.ndarray, yaw_deg: np.ndarray) -> list[Rotation]:
-    """One Rotation (segment frame in global frame) per segment, over all samples."""
-    return [
-        Rotation.from_euler("xyz", np.column_stack([roll_deg[s], -sagittal_deg[s], yaw_deg[s]]), degrees=True)
-        for s in range(3)
-    ]
+def segment_quaternions(sagittal_deg: np.ndarray, roll_deg: np.ndarray, yaw_deg: np.ndarray) -> np.ndarray:
+    """(3 segments, n, 4) segment frames in the global frame (scalar-last unit quaternions), over all samples."""
+    euler = np.stack([roll_deg, -sagittal_deg, yaw_deg], axis=-1)
+    return quaternions.from_euler_xyz_deg(euler)
 
 
 def hip_position_m(phase: np.ndarray, speed_mps: np.ndarray, hip_height_m: float) -> np.ndarray:
@@ -130,9 +128,9 @@ def ankle_and_foot_com_m(
     return ankle, ankle + com_ahead_of_ankle_m * foot_dir
 
 
-def body_angular_velocity_rad_s(before: Rotation, after: Rotation, interval_s: float) -> np.ndarray:
-    """(n, 3) angular velocity in the rotating frame, from rotations ``interval_s`` apart (central difference)."""
-    return (before.inv() * after).as_rotvec() / interval_s
+def body_angular_velocity_rad_s(before: np.ndarray, after: np.ndarray, interval_s: float) -> np.ndarray:
+    """(n, 3) angular velocity in the rotating frame, from orientations (quaternions) ``interval_s`` apart (central difference)."""
+    return quaternions.to_rotvec(quaternions.multiply(quaternions.conjugate(before), after)) / interval_s
 
 
 def hip_height_m(leg: LegGeometry) -> float:

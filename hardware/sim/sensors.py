@@ -17,11 +17,11 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from estimator import channels
 from estimator.normative import STANDARD_GRAVITY_MPS2
+from hardware.sim import quaternions
 
 GRAVITY_UP_MPS2 = np.array([0.0, 0.0, STANDARD_GRAVITY_MPS2])
 
@@ -61,14 +61,15 @@ def mount_rotation(cohort: str) -> Rotation:
 
 
 def _gauss_markov(state: np.ndarray, sd: np.ndarray, time_constant_s: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, k) samples of k first-order Gauss-Markov processes at 100 Hz continuing from ``state`` (k,)."""
-    decay = np.exp(-channels.SAMPLE_PERIOD_S / np.asarray(time_constant_s, dtype=np.float64))
-    decay = np.broadcast_to(decay, state.shape)
+    """(n, k) samples of k first-order Gauss-Markov processes at 100 Hz continuing from ``state`` (k,).
+
+    ``x[i] = φ·x[i−1] + w[i]`` with ``φ = exp(−dt/τ)`` and ``w ~ N(0, sd²(1 − φ²))``, in closed form
+    ``x[i] = φ^i·(φ·x[−1] + Σ_{j≤i} φ^−j·w[j])`` (a stride is far shorter than τ, so φ^−j stays small).
+    """
+    decay = np.broadcast_to(np.exp(-channels.SAMPLE_PERIOD_S / np.asarray(time_constant_s, dtype=np.float64)), state.shape)
     innovation = rng.standard_normal((n, state.size)) * (np.asarray(sd) * np.sqrt(1.0 - decay**2))
-    out = np.empty((n, state.size))
-    for k in range(state.size):
-        out[:, k], _ = lfilter([1.0], [1.0, -decay[k]], innovation[:, k], zi=[decay[k] * state[k]])
-    return out
+    powers = decay[None, :] ** np.arange(n)[:, None]
+    return powers * (decay * state + np.cumsum(innovation / powers, axis=0))
 
 
 @dataclass
@@ -115,43 +116,48 @@ class Imu:
 
     def drift(self, n: int, rng: np.random.Generator) -> tuple[Rotation, np.ndarray]:
         """The next ``n`` samples of the orientation filter's error (constant + drift) and of the gyro bias (n, 3) dps."""
+        error, bias = self._drift_quat(n, rng)
+        return Rotation.from_quat(error), bias
+
+    def _drift_quat(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         if not self.noisy:
-            return Rotation.from_euler("xyz", np.tile(self.orientation_error_deg, (n, 1)), degrees=True), np.tile(
+            return quaternions.from_euler_xyz_deg(np.tile(self.orientation_error_deg, (n, 1))), np.tile(
                 self.gyro_bias_dps, (n, 1)
             )
         sd = np.concatenate([ORIENTATION_DRIFT_SD_DEG, np.full(3, GYRO_BIAS_DRIFT_SD_DPS)])
         tau = np.concatenate([ORIENTATION_DRIFT_TIME_CONSTANT_S, np.full(3, GYRO_BIAS_DRIFT_TIME_CONSTANT_S)])
         path = _gauss_markov(self.drift_state, sd, tau, n, rng)
         self.drift_state = path[-1].copy()
-        orientation = Rotation.from_euler("xyz", self.orientation_error_deg + path[:, :3], degrees=True)
-        return orientation, self.gyro_bias_dps + path[:, 3:]
+        return quaternions.from_euler_xyz_deg(self.orientation_error_deg + path[:, :3]), self.gyro_bias_dps + path[:, 3:]
 
     def measure(
         self,
-        segment: Rotation,
+        segment: np.ndarray,
         angular_velocity_rad_s: np.ndarray,
         acceleration_mps2: np.ndarray,
         rng: np.random.Generator,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(euler_deg, gyro_dps, acc_mps2), each (n, 3), in the sensor frame.
 
-        ``angular_velocity_rad_s`` is in the segment frame, ``acceleration_mps2`` the sensor point's
-        linear acceleration in the global frame; the accelerometer reads specific force (a − g).
+        ``segment`` is the segment's orientation (n, 4) quaternions, ``angular_velocity_rad_s`` is in the
+        segment frame, ``acceleration_mps2`` the sensor point's linear acceleration in the global
+        frame; the accelerometer reads specific force (a − g).
         """
         n = len(segment)
-        sensor = segment * self.segment_to_sensor
+        sensor = quaternions.multiply(segment, self.segment_to_sensor.as_quat())
         gyro = self.segment_to_sensor.inv().apply(np.degrees(angular_velocity_rad_s))
-        acc = sensor.inv().apply(acceleration_mps2 + GRAVITY_UP_MPS2)
-        orientation_error, gyro_bias = self.drift(n, rng)
-        measured = orientation_error * sensor
+        acc = Rotation.from_quat(sensor).inv().apply(acceleration_mps2 + GRAVITY_UP_MPS2)
+        orientation_error, gyro_bias = self._drift_quat(n, rng)
+        measured = quaternions.multiply(orientation_error, sensor)
         if self.noisy:
-            measured = measured * Rotation.from_rotvec(np.radians(rng.normal(0.0, ORIENTATION_NOISE_SD_DEG, (n, 3))))
+            noise = quaternions.from_rotvec(np.radians(rng.normal(0.0, ORIENTATION_NOISE_SD_DEG, (n, 3))))
+            measured = quaternions.multiply(measured, noise)
             gyro = gyro + gyro_bias + rng.normal(0.0, GYRO_NOISE_SD_DPS, (n, 3))
             acc = acc + self.acc_bias_mps2 + rng.normal(0.0, ACC_NOISE_SD_MPS2, (n, 3))
         with warnings.catch_warnings():
             # Unimpaired mounting puts x_u along gravity: Euler pitch near ±90° is that lab's convention.
             warnings.simplefilter("ignore", UserWarning)
-            euler = measured.as_euler("xyz", degrees=True)
+            euler = Rotation.from_quat(measured).as_euler("xyz", degrees=True)
         return euler, gyro, acc
 
 

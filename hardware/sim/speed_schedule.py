@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 
@@ -53,7 +54,7 @@ def piecewise_schedule(times_s: Sequence[float], speeds_mps: Sequence[float]) ->
     if len(times_s) != len(speeds_mps) or len(times_s) < 1:
         raise ValueError(f"need as many knot times as speeds (at least one), got {len(times_s)} and {len(speeds_mps)}")
     knots_s = [float(t) for t in times_s]
-    if not all(math.isfinite(t) for t in knots_s) or any(b < a for a, b in zip(knots_s, knots_s[1:])):
+    if not all(math.isfinite(t) for t in knots_s) or any(b < a for a, b in itertools.pairwise(knots_s)):
         raise ValueError(f"knot times must be finite and non-decreasing, got {knots_s!r}")
     speeds = [_check_speed(f"speeds_mps[{i}]", v) for i, v in enumerate(speeds_mps)]
 

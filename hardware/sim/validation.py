@@ -109,6 +109,53 @@ def validate_dataset(dataset_dir: str | Path) -> dict[str, object]:
     return {"trials": table, "by_speed": by_speed, "by_cohort": by_cohort}
 
 
+def phase_template_r2(dataset_dir: str | Path, cohort: str = "post_stroke") -> dict[str, float]:
+    """R² of the oracle phase template, leave one participant out, per participant of ``cohort``.
+
+    The template is the other participants' mean moment curve over the gait cycle; it is read at each
+    sample's true gait phase (from the GRF stance flag's heel strikes, over complete strides). A model
+    that only knows the phase can do no better, so a simulator whose moment follows the motion must
+    leave this clearly below what a motion-reading model reaches.
+    """
+    if cohort not in channels.COHORTS:
+        raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, got {cohort!r}")
+    dataset = Dataset(dataset_dir)
+    strides_by_participant: dict[str, list[tuple[np.ndarray, list]]] = {}
+    for p in dataset.participants:
+        if p.cohort != cohort:
+            continue
+        trials = []
+        for path in dataset.trial_paths(p.participant_id):
+            frame = dataset.read_trial(p.participant_id, trial_id_of(path))
+            strides, _ = segment_strides(frame[channels.TIME].to_numpy(), frame[channels.STANCE].to_numpy())
+            if strides:
+                trials.append((frame[channels.MOMENT].to_numpy(), strides))
+        strides_by_participant[p.participant_id] = trials
+    if len(strides_by_participant) < 2:
+        raise ValueError(f"need at least 2 {cohort} participants with complete strides, found {len(strides_by_participant)}")
+    points = 101
+    curves = {
+        pid: np.concatenate([normalize_strides(moment, strides, points=points) for moment, strides in trials])
+        for pid, trials in strides_by_participant.items()
+        if trials
+    }
+    r2: dict[str, float] = {}
+    for pid, trials in strides_by_participant.items():
+        others = [c for other, c in curves.items() if other != pid]
+        if not trials or not others:
+            continue
+        template = np.concatenate(others).mean(axis=0)
+        truth, predicted = [], []
+        for moment, strides in trials:
+            for stride in strides:
+                n = stride.end - stride.start
+                predicted.append(np.interp(np.arange(n) / n * (points - 1), np.arange(points), template))
+                truth.append(moment[stride.start : stride.end])
+        y, y_hat = np.concatenate(truth), np.concatenate(predicted)
+        r2[pid] = float(1.0 - np.sum((y - y_hat) ** 2) / np.sum((y - y.mean()) ** 2))
+    return r2
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m hardware.sim.validation DATASET``: print the realism figures of a simulated cohort."""
     import sys
@@ -122,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
         print(figures["by_speed"].to_string())
         print()
         print(figures["by_cohort"].T.to_string())
+    oracle = phase_template_r2(args[0])
+    print()
+    print("oracle phase template R² (post-stroke, leave one participant out):")
+    print(", ".join(f"{pid} {value:.3f}" for pid, value in oracle.items()) + f"; mean {np.mean(list(oracle.values())):.3f}")
     return 0
 
 

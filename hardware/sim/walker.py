@@ -37,14 +37,14 @@ from hardware.sim.kinematics import (
     hip_position_m,
     out_of_plane_deg,
     segment_angles_deg,
-    segment_rotations,
+    segment_quaternions,
     sensor_positions_m,
 )
 from hardware.sim.participant import ParticipantProfile
 from hardware.sim.sensors import Encoder, Imu, heel_strike_impact_mps2
 from hardware.sim.speed_schedule import SpeedSchedule, constant_speed, ramp_schedule
 
-__all__ = ["SimulatedWalker", "constant_speed", "ramp_schedule", "AssistController"]
+__all__ = ["AssistController", "SimulatedWalker", "constant_speed", "ramp_schedule"]
 
 # Called before each sample with the previous row (None at the start); returns the exo torque (Nm).
 AssistController = Callable[[Mapping[str, float] | None], float]
@@ -197,7 +197,7 @@ class SimulatedWalker:
         """``duration_s`` of rows from :meth:`step`, with torque from ``assist`` (given the previous row)."""
         if not math.isfinite(duration_s) or duration_s <= 0.0:
             raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
-        n = int(round(duration_s * channels.SAMPLE_RATE_HZ))
+        n = round(duration_s * channels.SAMPLE_RATE_HZ)
         values = np.empty((n, len(COLUMNS)))
         previous: dict[str, float] | None = None
         for i in range(n):
@@ -209,7 +209,7 @@ class SimulatedWalker:
         """All rows of the current stride (without assistance), then advance to the next stride."""
         spec, nxt = self._current, self._next
         pattern = self._pattern
-        end_index = int(round(spec.end_s * channels.SAMPLE_RATE_HZ))  # strides lie on the sample grid
+        end_index = round(spec.end_s * channels.SAMPLE_RATE_HZ)  # strides lie on the sample grid
         t = np.arange(self._sample_index, end_index) / channels.SAMPLE_RATE_HZ
         n = t.size
         h = DIFFERENCE_HALF_INTERVAL_S
@@ -238,9 +238,9 @@ class SimulatedWalker:
         if self._noisy:
             # Soft-tissue motion turns the sensors (not the bones) after each heel strike.
             wobble = np.stack([imu.wobble_deg(times - spec.start_s, spec.speed_mps) for imu in self._imus])
-            rotations = segment_rotations(sagittal - wobble[:, :, 1], roll + wobble[:, :, 0], yaw + wobble[:, :, 2])
+            rotations = segment_quaternions(sagittal - wobble[:, :, 1], roll + wobble[:, :, 0], yaw + wobble[:, :, 2])
         else:
-            rotations = segment_rotations(sagittal, roll, yaw)
+            rotations = segment_quaternions(sagittal, roll, yaw)
         speed = (1.0 - blend) * spec.speed_mps + blend * nxt.speed_mps
         hip = hip_position_m(phase, speed, self._hip_height_m)
         points = sensor_positions_m(sagittal, hip, self._leg)
@@ -346,7 +346,7 @@ class SimulatedWalker:
             (sagittal[FOOT, middle] - sagittal[SHANK, middle]) - (reference[FOOT, middle] - reference[SHANK, middle])
         )
         loading = smoothstep(s / 0.15)
-        late = smoothstep((s - 0.4) / 0.3)
+        late = smoothstep((s - 0.3) / 0.35)
         cop_noise = sum(c * np.sin((k + 1) * np.pi * s) for k, c in enumerate(spec.moment_shape)) * COP_NOISE_M
         lever = foot.clip_lever_m(
             lever0

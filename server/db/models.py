@@ -222,3 +222,62 @@ class GroundTruth(Base):
     stance: Mapped[bytes] = mapped_column(LargeBinary)
     # The lab file's gt_valid flags (1 valid, 0 not) the same way; NULL when its file had no such column.
     gt_valid: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+
+
+# ----- session documentation: notes, ratings, adverse events, sign-off ----------------------------
+
+
+class SessionNote(Base):
+    """A clinician's note on a session; after sign-off only addenda (kind ``addendum``) can be added."""
+
+    __tablename__ = "session_notes"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow)
+    session_time_s: Mapped[float | None] = mapped_column(Float)  # the recording's time the note refers to, if any
+    author: Mapped[str] = mapped_column(String(64))
+    kind: Mapped[str] = mapped_column(String(16), default="note")  # note | addendum
+    text: Mapped[str] = mapped_column(Text)
+
+
+class SessionRating(Base):
+    """Patient-reported comfort (0-10) and exertion (Borg RPE, 6-20) at a point of the session."""
+
+    __tablename__ = "session_ratings"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow)
+    session_time_s: Mapped[float | None] = mapped_column(Float)
+    author: Mapped[str] = mapped_column(String(64))
+    point: Mapped[str] = mapped_column(String(16))  # before | during | after
+    comfort_0_to_10: Mapped[int | None] = mapped_column(Integer)
+    borg_rpe_6_to_20: Mapped[int | None] = mapped_column(Integer)
+
+
+class AdverseEvent(Base):
+    """An adverse event during a session: what (fall, near-fall, pain, skin, device), how severe, and what happened."""
+
+    __tablename__ = "adverse_events"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow)
+    session_time_s: Mapped[float | None] = mapped_column(Float)
+    author: Mapped[str] = mapped_column(String(64))
+    category: Mapped[str] = mapped_column(String(16))
+    severity: Mapped[str] = mapped_column(String(16))  # mild | moderate | severe
+    description: Mapped[str] = mapped_column(Text)
+
+
+class SessionSignOff(Base):
+    """The clinician's sign-off of a session's documentation (one per session; read-only afterwards)."""
+
+    __tablename__ = "session_sign_offs"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), unique=True)
+    signed_by: Mapped[str] = mapped_column(String(64))
+    signed_at: Mapped[datetime] = mapped_column(default=utcnow)
+    statement: Mapped[str] = mapped_column(Text, default="")

@@ -9,10 +9,24 @@ from fastapi import APIRouter, HTTPException, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel
 
-from server.auth import COOKIE_NAME, SignIn, TicketBook, new_hash_limiter, revoke_token, sign_in
+from server.auth import (
+    COOKIE_NAME,
+    SignIn,
+    TicketBook,
+    new_hash_limiter,
+    revoke_token,
+    sign_in,
+)
 from server.db.engine import Database
-from server.deps import CurrentUser, DatabaseDep, DbSession, SettingsDep, forget_sign_in, request_token
-from server.login_throttle import LoginThrottle, retry_after_header
+from server.deps import (
+    CurrentUser,
+    DatabaseDep,
+    DbSession,
+    SettingsDep,
+    forget_sign_in,
+    request_token,
+)
+from server.login_throttle import LoginThrottle, retry_after_header, too_many_detail
 from server.recording import audit
 from server.schemas import LoginRequest, TokenResponse, UserOut
 
@@ -41,7 +55,7 @@ def _audit_lockout(database: Database, username: str, keys: list[str], client: s
 def _too_many(wait_s: float) -> HTTPException:
     return HTTPException(
         status.HTTP_429_TOO_MANY_REQUESTS,
-        f"too many failed logins; try again in {retry_after_header(wait_s)} s",
+        too_many_detail(wait_s),
         headers={"Retry-After": retry_after_header(wait_s)},
     )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+from collections.abc import Mapping
 from typing import Any
 
 from fastapi import APIRouter, WebSocket
@@ -40,7 +41,7 @@ def _lookup(websocket: WebSocket, session_id: int, token: str | None, ticket_use
         return found
 
 
-def _problem(message: dict[str, Any]) -> str | None:
+def _problem(message: Mapping[str, Any]) -> str | None:
     """Why a received frame cannot be used (binary, too long, not JSON, no 'type'); None if it can."""
     text = message.get("text")
     if text is None:

@@ -9,8 +9,13 @@ from sqlalchemy.exc import IntegrityError
 from server.db.models import Participant, Session
 from server.deps import CurrentUser, DbSession, Operator, RowId, SettingsDep
 from server.recording import audit
-from server.review import participant_trends
-from server.schemas import ParticipantCreate, ParticipantOut, ParticipantUpdate, TrendsOut
+from server.review import participant_trends, trend_axes
+from server.schemas import (
+    ParticipantCreate,
+    ParticipantOut,
+    ParticipantUpdate,
+    TrendsOut,
+)
 from server.settings import Settings
 
 router = APIRouter(prefix="/api/participants", tags=["participants"])
@@ -97,4 +102,5 @@ def delete_participant(db: DbSession, user: Operator, participant_id: RowId) -> 
 @router.get("/{participant_id}/trends", response_model=TrendsOut)
 def trends(db: DbSession, user: CurrentUser, participant_id: RowId) -> TrendsOut:
     get_participant(db, participant_id)
-    return TrendsOut(participant_id=participant_id, sessions=participant_trends(db, participant_id))
+    points = participant_trends(db, participant_id)
+    return TrendsOut(participant_id=participant_id, sessions=points, axes=trend_axes(points))

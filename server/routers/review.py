@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
@@ -18,6 +18,8 @@ from server.review import (
     ReviewError,
     UploadTooLargeError,
     add_ground_truth,
+    clinical_context,
+    event_text,
     export_plan,
     iter_export_csv,
     session_report,
@@ -45,14 +47,21 @@ def report(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> dic
 
 
 @router.get("/{session_id}/report.pdf", response_class=Response, responses={200: {"content": {"application/pdf": {}}}})
-def report_pdf(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> Response:
+def report_pdf(
+    db: DbSession, user: CurrentUser, session_id: int = SessionId,
+    paper: Literal["a4", "letter"] = Query("a4", description="paper size: A4 (default) or US Letter"),
+) -> Response:
+    """The printable clinical report: header, summary in words, gait cycle over the normative
+    band, peak errors, gait measures, faults, ratings, adverse events and notes (docs/api.md)."""
     from estimator.report_plots import write_report_pdf
 
     report = _report(db, session_id)
     band = report["normative"]
+    clinical = clinical_context(db, get_session(db, session_id), report)
     with tempfile.TemporaryDirectory() as tmp:
         path = FsPath(tmp) / "report.pdf"
-        write_report_pdf(report, path, title=f"ExoStride session {session_id}", normative_band=(band["pct"], band["mean"], band["sd"]))
+        write_report_pdf(report, path, title=f"ExoStride session {session_id} report",
+                         normative_band=(band["pct"], band["mean"], band["sd"]), clinical=clinical, paper=paper)
         pdf = path.read_bytes()
     return Response(pdf, media_type="application/pdf",
                     headers={"Content-Disposition": f'attachment; filename="session-{session_id}-report.pdf"'})
@@ -79,10 +88,11 @@ def export_csv(
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])
-def events(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> list[Event]:
-    """The audit trail (who, when, old, new) and the loop's faults, oldest first."""
+def events(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> list[EventOut]:
+    """The audit trail (who, when, old, new, and the event as a sentence) and the loop's faults, oldest first."""
     get_session(db, session_id)
-    return list(db.scalars(select(Event).where(Event.session_id == session_id).order_by(Event.at, Event.id)))
+    rows = db.scalars(select(Event).where(Event.session_id == session_id).order_by(Event.at, Event.id))
+    return [EventOut.model_validate(e).model_copy(update={"text": event_text(e)}) for e in rows]
 
 
 READ_STEP_BYTES = 1 << 20

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -157,10 +158,19 @@ def list_sessions(
     participant_id: int | None = Query(None, ge=1, le=ROW_ID_MAX),
     status_: SessionStatus | None = Query(None, alias="status"),
     limit: int = Query(200, ge=1, le=1000),
+    created_from: datetime | None = Query(None, description="only sessions created at or after this ISO 8601 date-time (UTC if no zone)"),
+    created_to: datetime | None = Query(None, description="only sessions created before this ISO 8601 date-time (UTC if no zone)"),
 ) -> list[SessionOut]:
     query = select(Session).order_by(Session.id.desc()).limit(limit)
     if participant_id is not None:
         query = query.where(Session.participant_id == participant_id)
+    start, end = (None if t is None else t if t.tzinfo else t.replace(tzinfo=UTC) for t in (created_from, created_to))
+    if start is not None and end is not None and start >= end:
+        raise HTTPException(422, f"created_from ({start.isoformat()}) must be before created_to ({end.isoformat()})")
+    if start is not None:
+        query = query.where(Session.created_at >= start)
+    if end is not None:
+        query = query.where(Session.created_at < end)
     if status_ is not None:
         query = query.where(Session.status == status_)
     return [session_out(s, supervisor) for s in db.scalars(query)]
@@ -257,11 +267,14 @@ async def stop(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> 
             return _ack_out("Stop", ack, user, await _session_out(supervisor, session_id), supervisor)
         raise _not_running(session_id, session.status)
     supervisor.controller_changed(session_id, user.username)
-    async with supervisor.lock(session_id):
-        event = EndEvent("audit", "stop", "stopped by the operator", user.username)
-        ended = await supervisor.stop(session_id, "operator", "stopped", event)
+    # No route lock: concurrent stops (and other ends) share the supervisor's one stop.
+    event = EndEvent("audit", "stop", "stopped by the operator", user.username)
+    ended = await supervisor.stop(session_id, "operator", "stopped", event)
     out = await _session_out(supervisor, session_id)
-    message = "stopped" if ended == "stopped" else f"the session had already ended: {out.status}"
+    if ended is None:
+        message = f"already {out.status}; nothing runs"
+    else:
+        message = "stopped" if ended == "stopped" else f"the session had already ended: {ended}"
     return _ack_out("Stop", _LocalAck(message, out.state), user, out, supervisor)
 
 

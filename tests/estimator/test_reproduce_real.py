@@ -48,12 +48,12 @@ def _real(folder: Path, ids: tuple[str, ...] = ("R01", "R02")) -> Path:
 @pytest.mark.slow
 def test_reproduce_real_reports_each_participant_beside_baselines(sim: Path, tmp_path: Path) -> None:
     real = _real(tmp_path / "real")
-    out, model = tmp_path / "out", tmp_path / "default.npz"
-    args = ["reproduce", "real", "--sim", str(sim), "--real", str(real), "--out", str(out), "--variants", "paper,augment_lead30"]
-    assert cli([*args, "--model-out", str(model), "--model-variant", "augment_lead30", *TINY]) == 0
+    out = tmp_path / "out"
+    args = ["reproduce", "real", "--sim", str(sim), "--real", str(real), "--out", str(out), "--variants", "paper,augment_sagittal_lead30"]
+    assert cli([*args, *TINY]) == 0
     table = json.loads((out / "real.json").read_text())
-    assert list(table["variants"]) == ["paper", "augment_lead30"] and table["real"]["participants"] == ["R01", "R02"]
-    for name, entry in table["variants"].items():
+    assert list(table["variants"]) == ["paper", "augment_sagittal_lead30"] and table["real"]["participants"] == ["R01", "R02"]
+    for entry in table["variants"].values():
         assert set(entry["folds"]) == {"R01", "R02"}
         for pid, fold in entry["folds"].items():
             assert fold["held_in"] == [p for p in ("R01", "R02") if p != pid]
@@ -63,19 +63,25 @@ def test_reproduce_real_reports_each_participant_beside_baselines(sim: Path, tmp
                 n = {m: by_method[m]["n_samples"] for m in by_method}
                 assert len(set(n.values())) == 1 and 0 < n["model"] <= 2 * 260  # same valid samples for every method
                 assert by_method["zero"]["r2"] is not None and by_method["model"]["r2"] is not None
-    assert table["variants"]["augment_lead30"]["train"]["lead_ms"] == 30.0
+    assert table["variants"]["augment_sagittal_lead30"]["train"]["lead_ms"] == 30.0
     assert set(table["selected"]) == {"R01", "R02"}
     assert (out / "real.md").read_text().count("\n| paper |") == 4
-    artifact = load_artifact(model)
-    assert artifact.provenance["recipe"] == "augment_lead30" and artifact.provenance["lead_ms"] == 30.0
-    assert {"R01", "R02", "U01", "P01"} <= set(artifact.provenance["participants"])
-    assert artifact.provenance["command"].startswith("exostride reproduce real")
-    assert "phase_template" in artifact.baselines
+    sim_only = load_artifact(out / "models" / "augment_sagittal_lead30.sim.npz")
+    assert sim_only.provenance["recipe"] == "augment_sagittal_lead30" and sim_only.provenance["lead_ms"] == 30.0
+    assert sim_only.provenance["ignored_channels"] and "R01" not in sim_only.provenance["participants"]
+    assert set(sim_only.metrics["real_held_out"]) == {"R01", "R02"}
+    assert sim_only.provenance["command"].startswith("exostride reproduce real")
+    tuned = load_artifact(out / "models" / "augment_sagittal_lead30.sim_real.npz")
+    assert {"R01", "R02", "U01", "P01"} <= set(tuned.provenance["participants"])
+    assert "phase_template" in sim_only.baselines and "phase_template" in tuned.baselines
 
 
 def test_reproduce_real_names_bad_input(sim: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert cli(["reproduce", "real", "--sim", str(sim), "--out", str(tmp_path / "o"), *TINY]) == 2
     assert "--real" in capsys.readouterr().err
+    two = _real(tmp_path / "two")
+    assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(two), "--out", str(tmp_path / "o"), "--model-out", "m.npz", *TINY]) == 2
+    assert "OUT/models" in capsys.readouterr().err
     one = _real(tmp_path / "one", ids=("R01",))
     assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(one), "--out", str(tmp_path / "o"), *TINY]) == 2
     assert "at least 2 real participants" in capsys.readouterr().err

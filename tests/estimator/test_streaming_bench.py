@@ -18,6 +18,14 @@ def test_bench_streaming_json(capsys: pytest.CaptureFixture) -> None:
         assert isinstance(result[key], float)
     assert result["max_abs_diff"] <= 1e-5
     assert result["streaming_us_median"] < result["full_window_us_median"]
+    # The step with confidence, timed in the same run (the ratio's target is checked by the bench, not here).
+    for key in ("confidence_us_median", "confidence_us_p99", "confidence_cost_ratio"):
+        assert isinstance(result[key], float) and result[key] > 0.0
+    assert result["confidence_cost_ratio"] == pytest.approx(result["confidence_us_median"] / result["streaming_us_median"], rel=0.02)
+    assert result["confidence_representation"] == "hidden"
+    assert result["confidence_stats"] == "synthetic"  # the shipped model has no statistics: fitted for the run
+    assert result["confidence_estimate_diff"] == 0.0
+    assert 0.0 <= result["confidence_mean"] <= 1.0
 
 
 def test_bench_streaming_rejects_tiny_runs() -> None:

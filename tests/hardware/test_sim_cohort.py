@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from estimator import channels
 from estimator.dataset import Dataset
-from hardware.sim.cohort import UNIMPAIRED_TARGET_SPEEDS_MPS, simulate_cohort
+from hardware.sim.cohort import (
+    ASSIST_GAIN_RANGE,
+    POST_STROKE_SPEED_RANGE_MPS,
+    UNIMPAIRED_TARGET_SPEEDS_MPS,
+    plan_cohort,
+    simulate_cohort,
+    simulate_trial,
+)
+from hardware.sim.speed_schedule import piecewise_schedule
+from hardware.sim.validation import phase_template_r2
 from server.cli import main
 
 SCALE = 0.04  # 9.6 s unimpaired and 4.8 s post-stroke trials
@@ -128,3 +139,49 @@ def test_bad_arguments_to_the_function_are_rejected(tmp_path) -> None:
         simulate_cohort(tmp_path / "a", duration_scale=0.0)
     with pytest.raises(ValueError, match="workers"):
         simulate_cohort(tmp_path / "b", workers=0)
+
+
+def test_post_stroke_trials_change_speed_within_the_trial_and_assist_at_a_gain_of_their_own(tmp_path) -> None:
+    _, plans = plan_cohort(tmp_path, seed=0, duration_scale=1.0)
+    stroke = [p for p in plans if p.profile.cohort == "post_stroke"]
+    assert len(stroke) == 24
+    lo, hi = POST_STROKE_SPEED_RANGE_MPS
+    for plan in stroke:
+        times, speeds = zip(*plan.speed_knots)
+        assert list(times) == sorted(times) and times[0] == 0.0
+        assert len(set(speeds)) >= 2  # at least one change of belt speed within the 2 min trial
+        assert all(lo <= v <= hi for v in speeds)
+        assert max(abs(v - plan.speed_start_mps) for v in speeds) <= 0.10 + 1e-9
+        assert ASSIST_GAIN_RANGE[0] <= plan.assist_gain_fraction <= ASSIST_GAIN_RANGE[1]
+    assert len({p.assist_gain_fraction for p in stroke}) == 24  # drawn per trial
+    # The recorded belt speed follows the knots.
+    plan = stroke[0]
+    changed_s = plan.speed_knots[2][0]
+    short = replace(plan, duration_s=changed_s + 2.0, path=tmp_path / "short.csv.gz")
+    simulate_trial(short)
+    frame = pd.read_csv(short.path)
+    assert frame[channels.SPEED].iloc[0] == pytest.approx(plan.speed_knots[0][1])
+    assert frame[channels.SPEED].iloc[-1] == pytest.approx(plan.speed_knots[2][1], abs=1e-6)
+
+
+def test_piecewise_speed_schedules_interpolate_and_reject_bad_knots() -> None:
+    schedule = piecewise_schedule([0.0, 10.0, 12.0], [0.6, 0.6, 0.7])
+    assert schedule(5.0) == 0.6 and schedule(11.0) == pytest.approx(0.65) and schedule(99.0) == 0.7
+    with pytest.raises(ValueError, match="as many knot times as speeds"):
+        piecewise_schedule([0.0, 1.0], [0.6])
+    with pytest.raises(ValueError, match="non-decreasing"):
+        piecewise_schedule([0.0, 5.0, 4.0], [0.6, 0.7, 0.6])
+    with pytest.raises(ValueError, match=r"speeds_mps\[1\] must be a walking speed"):
+        piecewise_schedule([0.0, 5.0], [0.6, 9.0])
+
+
+def test_a_phase_template_cannot_explain_the_simulated_post_stroke_moment(cohort_dir) -> None:
+    """The oracle phase template (others' mean curve at the true phase) must leave much unexplained."""
+    out, _ = cohort_dir
+    r2 = phase_template_r2(out)
+    assert sorted(r2) == ["P01", "P02", "P03", "P04"]
+    assert all(-1.0 < value < 0.95 for value in r2.values())
+    # Before the moment came from inverse dynamics of the motion this was 0.83-0.87.
+    assert np.mean(list(r2.values())) < 0.75
+    with pytest.raises(ValueError, match="cohort must be one of"):
+        phase_template_r2(out, cohort="athletes")

@@ -42,16 +42,19 @@ def test_encoder_is_nan_without_the_exo_and_tracks_the_ankle_with_it(able_profil
     assert 10.0 < np.ptp(encoder) < 60.0  # an ankle's sagittal range of motion
 
 
-def test_assist_torque_adds_to_the_moment_per_kg_and_is_echoed(stroke_profile) -> None:
+def test_assist_torque_partly_adds_to_the_moment_is_echoed_and_moves_only_the_foot(stroke_profile) -> None:
     plain = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=9, exo_active=True)
     assisted = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=9, exo_active=True)
+    kept = 1.0 - stroke_profile.phenotype.assist_takeover_fraction
+    untouched = [c for c in channels.TRIAL_COLUMNS if not c.startswith("foot_") and c not in (channels.ASSIST, channels.MOMENT, channels.ENCODER)]
     for torque in (0.0, 5.0, 12.5, 0.0, 30.0):
         a, b = plain.step(), assisted.step(torque)
         assert b[channels.ASSIST] == torque
-        assert b[channels.MOMENT] == pytest.approx(a[channels.MOMENT] + torque / stroke_profile.body_mass_kg, abs=1e-12)
-        assert {k: v for k, v in b.items() if k not in (channels.ASSIST, channels.MOMENT)} == pytest.approx(
-            {k: v for k, v in a.items() if k not in (channels.ASSIST, channels.MOMENT)}, nan_ok=True
-        )
+        expected = a[channels.MOMENT] + kept * torque / stroke_profile.body_mass_kg
+        assert b[channels.MOMENT] == pytest.approx(expected, abs=1e-12)
+        assert {k: b[k] for k in untouched} == pytest.approx({k: a[k] for k in untouched})
+    # After assistance the ankle is more plantarflexed (lower encoder dorsiflexion angle).
+    assert b[channels.ENCODER] < a[channels.ENCODER]
 
 
 def test_run_is_the_step_path_with_assistance_from_the_previous_row(stroke_profile) -> None:

@@ -108,14 +108,12 @@ def test_cross_origin_start_and_rearm_are_refused_with_the_cookie(api: Api) -> N
 
 
 def test_configured_origins_are_allowed(tmp_path: Path) -> None:
-    gen = open_api(make_settings(tmp_path, allowed_origins=["https://tablet.clinic.example:8443"]))
-    api = next(gen)
-    c = api.client
-    c.cookies.set(COOKIE_NAME, api.tokens["op1"])
-    body = {"code": "PS-ORIGIN", "body_mass_kg": 70.0}
-    assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example:8443"}).status_code == 201
-    assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example"}).status_code == 403
-    gen.close()
+    for api in open_api(make_settings(tmp_path, allowed_origins=["https://tablet.clinic.example:8443"])):
+        c = api.client
+        c.cookies.set(COOKIE_NAME, api.tokens["op1"])
+        body = {"code": "PS-ORIGIN", "body_mass_kg": 70.0}
+        assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example:8443"}).status_code == 201
+        assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example"}).status_code == 403
 
 
 def test_malformed_allowed_origin_is_a_clear_error(tmp_path: Path) -> None:
@@ -128,14 +126,12 @@ def test_cross_origin_websocket_upgrade_is_refused(api: Api) -> None:
     c = api.client
     for headers in ({"Origin": EVIL, **api.auth("viewer1")}, {"Origin": EVIL}):
         c.cookies.set(COOKIE_NAME, api.tokens["viewer1"])
-        with pytest.raises(WebSocketDisconnect) as info:
-            with c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers):
-                pass
+        with pytest.raises(WebSocketDisconnect) as info, c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers):
+            pass
         assert info.value.code == 1008
     # the cookie without any Origin is refused too; a browser always sends one
-    with pytest.raises(WebSocketDisconnect) as info:
-        with c.websocket_connect(f"/api/sessions/{sid}/live"):
-            pass
+    with pytest.raises(WebSocketDisconnect) as info, c.websocket_connect(f"/api/sessions/{sid}/live"):
+        pass
     assert info.value.code == 1008
     with c.websocket_connect(f"/api/sessions/{sid}/live", headers={"Origin": "http://testserver"}) as ws:
         assert ws.receive_json()["type"] == "presence"
@@ -157,9 +153,8 @@ def test_ids_beyond_the_column_range_are_422(api: Api, big: int) -> None:
             assert r.status_code == 422, (method, path, r.status_code, r.text)
             checked += 1
     assert checked >= 15
-    with pytest.raises(WebSocketDisconnect) as info:
-        with api.client.websocket_connect(f"/api/sessions/{big}/live", headers=api.auth("viewer1")):
-            pass
+    with pytest.raises(WebSocketDisconnect) as info, api.client.websocket_connect(f"/api/sessions/{big}/live", headers=api.auth("viewer1")):
+        pass
     assert info.value.code == 1008
 
 

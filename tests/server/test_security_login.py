@@ -68,11 +68,14 @@ def throttled_api(tmp_path: Path) -> Iterator[Api]:
 
 def test_a_burst_of_bad_logins_gets_429_then_a_correct_login_after_the_window_works(throttled_api: Api) -> None:
     c = throttled_api.client
-    codes = [c.post("/api/auth/login", json={"username": "op1", "password": "guess-%d" % i}).status_code for i in range(10)]
+    codes = [c.post("/api/auth/login", json={"username": "op1", "password": f"guess-{i}"}).status_code for i in range(10)]
     assert codes[:3] == [401, 401, 401] and codes[3] == 401 and set(codes[4:]) == {429}
     refused = c.post("/api/auth/login", json={"username": "op1", "password": PASSWORD})
     assert refused.status_code == 429  # even the right password waits out the lockout
     assert int(refused.headers["retry-after"]) >= 1 and "too many failed logins" in refused.json()["detail"]
+    # a locked-out address is answered at the edge, before its body is even parsed
+    garbage = c.post("/api/auth/login", content=b"{not json", headers={"Content-Type": "application/json"})
+    assert garbage.status_code == 429 and "retry-after" in garbage.headers
     time.sleep(0.6)
     ok = c.post("/api/auth/login", json={"username": "op1", "password": PASSWORD})
     assert ok.status_code == 200 and ok.json()["access_token"]

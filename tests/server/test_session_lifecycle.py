@@ -3,7 +3,9 @@ every end is honest (completed, stopped, interrupted), the server heartbeat does
 the event loop, and the controller watchdog runs whoever holds control.
 
 Loops run on their simulated clock (``realtime=False``): no VM-induced ``loop_overrun`` can get
-in the way of arming, and a replayed trial runs out in well under a second.
+in the way of arming, and a replayed trial runs out in well under a second. The server heartbeat
+timeout is 1 s (twice the default) so that a loaded 2-core machine does not starve the heartbeat
+thread into a ``server_lost`` of its own; the event loop is still blocked for twice that.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import os
 import signal
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +40,7 @@ REPLAY_S = 3.0
 def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     from estimator.trial import write_trial
 
-    settings = make_settings(tmp_path_factory.mktemp("lifecycle"), realtime=False, loop_heartbeat_timeout_s=0.5,
+    settings = make_settings(tmp_path_factory.mktemp("lifecycle"), realtime=False, loop_heartbeat_timeout_s=1.0,
                              limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S})
     (settings.data_dir / "replays").mkdir()
     write_trial(synthetic_trial(duration_s=REPLAY_S), settings.data_dir / "replays" / "short.csv")
@@ -149,8 +152,10 @@ def test_stop_stops_a_faulted_loop_and_a_second_stop_tells_the_truth(api: Api) -
     _arm(api, sid)
     assert api.client.post(f"/api/sessions/{sid}/estop", headers=api.auth("viewer1")).json()["state"] == "faulted"
     process = api.client.app.state.supervisor.live[sid].process
-    first = _stop(api, sid)
-    assert first["message"] == "stopped" and first["session"]["status"] == "stopped" and not process.alive
+    with ThreadPoolExecutor(2) as pool:  # two operators' taps at once: both wait for the one stop
+        answers = list(pool.map(lambda _: _stop(api, sid), range(2)))
+    assert [(a["message"], a["session"]["status"]) for a in answers] == [("stopped", "stopped")] * 2
+    assert not process.alive
     second = _stop(api, sid)
     assert second["message"] == "already stopped; nothing runs" and second["session"]["status"] == "stopped"
     assert [e["action"] for e in _events(api, sid)].count("stop") == 1
@@ -175,8 +180,8 @@ def test_the_heartbeat_does_not_depend_on_the_event_loop(api: Api) -> None:
     live = api.client.app.state.supervisor.live[sid]
     timeout_s = api.settings.loop_heartbeat_timeout_s
     # What a 10 MB body being parsed or a burst of scrypt logins does: the event loop runs nothing.
-    live.heartbeat.event_loop.call_soon_threadsafe(time.sleep, 3 * timeout_s)
-    time.sleep(4 * timeout_s)
+    live.heartbeat.event_loop.call_soon_threadsafe(time.sleep, 2 * timeout_s)
+    time.sleep(2.5 * timeout_s)
     assert live.process.alive and _session(api, sid)["status"] == "running"
     assert not any("server_lost" in e["action"] for e in _events(api, sid))
     _stop(api, sid)

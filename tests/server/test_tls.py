@@ -124,7 +124,6 @@ def test_pairing_url_shows_a_reachable_address() -> None:
         assert not ipaddress.ip_address(shown).is_unspecified
 
 
-@pytest.mark.slow
 def test_uvicorn_serves_https_with_secure_cookie_and_hsts(tmp_path: Path) -> None:
     settings = make_settings(tmp_path, https=True)
     cert = tls.ensure_self_signed(settings.data_dir, "127.0.0.1")

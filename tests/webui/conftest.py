@@ -10,9 +10,10 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -109,6 +110,92 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+class NetworkSwitch:
+    """A TCP relay in front of the server: pages opened at :attr:`base_url` lose the network on
+    :meth:`cut` (every connection closed, new ones refused) until :meth:`restore`. It works below
+    the browser, so it drops the live socket wherever the page holds it (a worker included)."""
+
+    def __init__(self, target_port: int) -> None:
+        self.target_port = target_port
+        self._listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self._listener.getsockname()[1]
+        self._lock = threading.Lock()
+        self._open: set[socket.socket] = set()
+        self.down = False
+        self.refused_live = 0  # live-socket connections refused while down (the page retrying)
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def cut(self) -> None:
+        self.down = True
+        with self._lock:
+            for conn in self._open:
+                _close(conn)
+            self._open.clear()
+
+    def restore(self) -> None:
+        self.down = False
+
+    def close(self) -> None:
+        self.cut()
+        _close(self._listener)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self._listener.accept()
+            except OSError:
+                return
+            if self.down:
+                threading.Thread(target=self._refuse, args=(client,), daemon=True).start()
+                continue
+            try:
+                upstream = socket.create_connection(("127.0.0.1", self.target_port), timeout=5)
+                upstream.settimeout(None)
+            except OSError:
+                _close(client)
+                continue
+            with self._lock:
+                self._open |= {client, upstream}
+            for src, dst in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(src, dst), daemon=True).start()
+
+    def _refuse(self, client: socket.socket) -> None:
+        client.settimeout(2)
+        with suppress(OSError):
+            if b"/live" in client.recv(512).split(b"\r\n", 1)[0]:
+                self.refused_live += 1
+        _close(client)
+
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+        with suppress(OSError):
+            while data := src.recv(65536):
+                dst.sendall(data)
+        for conn in (src, dst):
+            _close(conn)
+            with self._lock:
+                self._open.discard(conn)
+
+
+def _close(conn: socket.socket) -> None:
+    with suppress(OSError):
+        conn.shutdown(socket.SHUT_RDWR)
+    with suppress(OSError):
+        conn.close()
+
+
+@contextmanager
+def network_switch(live_server: LiveServer) -> Iterator[NetworkSwitch]:
+    switch = NetworkSwitch(int(urlsplit(live_server.base_url).port or 80))
+    try:
+        yield switch
+    finally:
+        switch.close()
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from tests.webui.conftest import OPERATOR, VIEWER, api_client, check_watch, new_tablet_page, sign_in_as, write_artifact
+from tests.webui.conftest import (
+    OPERATOR, VIEWER, api_client, check_watch, network_switch, new_tablet_page, sign_in_as, write_artifact,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -281,45 +283,38 @@ def test_viewer_sees_everything_but_cannot_control(flow: LiveFlow, open_page, li
 
 
 def test_dropped_socket_is_shown_at_once_and_reconnects(flow: LiveFlow, browser, live_server, screenshots) -> None:
-    """A viewer tablet whose live socket the network drops: STALE overlay and reconnection."""
-    context, page, watch = new_tablet_page(browser, live_server.base_url)
-    routes: list[object] = []
-    network_down = False
-
-    def relay(ws: object) -> None:
-        routes.append(ws)
-        if network_down:
-            ws.close(code=1001, reason="unreachable")
-        else:
-            ws.connect_to_server()
-
-    page.route_web_socket("**/api/sessions/*/live", relay)
-    sign_in_as(page, VIEWER)
-    page.goto(f"/#/live/{flow.session_id}")
-    page.wait_for_selector("#charts:not(.is-stale)")
-    network_down = True
-    dropped_at = time.monotonic()
-    routes[-1].close(code=1001, reason="network dropped")
-    page.wait_for_selector("#stale-overlay:has-text('CONNECTION LOST')", timeout=2_000)
-    assert time.monotonic() - dropped_at < 2.0, "the drop must be shown at once"
-    assert page.get_attribute("#conn", "data-state") == "reconnecting"
-    assert "reconnecting" in page.text_content("#conn")
-    assert page.is_visible("#stale-overlay") and page.locator("#charts.is-stale").count() == 1
-    page.wait_for_function("document.querySelector('#stale-overlay').textContent.includes('reconnecting in')")
-    screenshots(page, "live_reconnecting")
-    attempts = len(routes)
-    for _ in range(50):  # backoff: the next attempt comes within a few seconds
-        if len(routes) > attempts:
-            break
-        page.wait_for_timeout(100)
-    assert len(routes) > attempts, "the page must keep retrying"
-    assert page.locator("#charts.is-stale").count() == 1, "still no live data while the network is down"
-    network_down = False
-    page.wait_for_selector("#charts:not(.is-stale)", timeout=15_000)
-    assert page.is_hidden("#stale-overlay")
-    assert page.get_attribute("#conn", "data-state") == "online"
-    context.close()
-    assert not check_watch(watch), check_watch(watch)
+    """A viewer tablet whose network drops (the live socket sits in a worker, so the drop is made
+    below the browser): STALE overlay and reconnection."""
+    with network_switch(live_server) as network:
+        context, page, watch = new_tablet_page(browser, network.base_url)
+        sign_in_as(page, VIEWER)
+        page.goto(f"/#/live/{flow.session_id}")
+        page.wait_for_selector("#charts:not(.is-stale)")
+        dropped_at = time.monotonic()
+        network.cut()
+        page.wait_for_selector("#stale-overlay:has-text('CONNECTION LOST')", timeout=2_000)
+        assert time.monotonic() - dropped_at < 2.0, "the drop must be shown at once"
+        # the live pill says reconnecting; the server poll may already say offline (worst wins)
+        assert page.get_attribute("#conn", "data-state") in ("reconnecting", "offline")
+        assert page.is_visible("#stale-overlay") and page.locator("#charts.is-stale").count() == 1
+        page.wait_for_function("document.querySelector('#stale-overlay').textContent.includes('reconnecting in')")
+        screenshots(page, "live_reconnecting")
+        attempts = network.refused_live
+        for _ in range(80):  # backoff: the next attempt comes within a few seconds
+            if network.refused_live > attempts:
+                break
+            page.wait_for_timeout(100)
+        assert network.refused_live > attempts, "the page must keep retrying"
+        assert page.locator("#charts.is-stale").count() == 1, "still no live data while the network is down"
+        network.restore()
+        page.wait_for_selector("#charts:not(.is-stale)", timeout=15_000)
+        assert page.is_hidden("#stale-overlay")
+        page.wait_for_selector("#conn[data-state='online']", timeout=10_000)
+        context.close()
+    # Requests cut mid-flight by the drop fail in the console: those are the point of the test.
+    cut = ("ERR_", "status of", "WebSocket connection to")
+    assert not [e for e in watch.unexpected_errors() if not any(c in e for c in cut)], watch.errors
+    assert not (watch.hosts - {"127.0.0.1", "localhost", "::1"})
 
 
 def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server, screenshots) -> None:

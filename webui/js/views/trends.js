@@ -1,10 +1,24 @@
-// Trends across one participant's sessions: stride peaks, stride duration and gain.
+// Trends across one participant's sessions, by date: gait measures, peak errors and gain.
+// Each chart's y-range comes from the server's axis hints (the data ± the measure's minimal
+// clinically important difference), so day-to-day noise is not autoscaled into drama.
 /* global uPlot */
 import { get } from "../api.js";
 import { h, fmt, fmtTime } from "../dom.js";
 import { toPercent } from "../assistance.js";
 
-function trendChart(mount, title, yLabel, xs, series) {
+/** A y-range covering the data and every hint given (``[y_min, y_max]`` from GET …/trends ``axes``). */
+function hintedRange(hints) {
+  return (_u, dataMin, dataMax) => {
+    const lows = [dataMin, ...hints.map((a) => a?.y_min)].filter((v) => v !== null && v !== undefined && Number.isFinite(v));
+    const highs = [dataMax, ...hints.map((a) => a?.y_max)].filter((v) => v !== null && v !== undefined && Number.isFinite(v));
+    if (!lows.length || !highs.length) return [0, 1];
+    const lo = Math.min(...lows);
+    const hi = Math.max(...highs);
+    return lo === hi ? [lo - 1, hi + 1] : [lo, hi];
+  };
+}
+
+function trendChart(mount, title, yLabel, xs, series, hints = []) {
   return new uPlot(
     {
       title,
@@ -12,16 +26,23 @@ function trendChart(mount, title, yLabel, xs, series) {
       height: 220,
       cursor: { show: false },
       legend: { show: true, live: false },
-      scales: { x: { time: false } },
+      scales: { x: { time: true }, y: hints.length ? { range: hintedRange(hints) } : {} },
       axes: [
-        { label: "session", size: 40, font: "14px system-ui", labelFont: "700 14px system-ui", incrs: [1, 2, 5, 10] },
+        { label: "session date", size: 50, font: "14px system-ui", labelFont: "700 14px system-ui" },
         { label: yLabel, size: 60, font: "14px system-ui", labelFont: "700 14px system-ui" },
       ],
-      series: [{}, ...series.map((s) => ({ label: s.label, stroke: s.stroke, dash: s.dash, width: 2.5, points: { show: true, size: 10, fill: s.stroke } }))],
+      series: [
+        { value: (_u, v) => (v === null ? "—" : new Date(v * 1000).toLocaleDateString()) },
+        ...series.map((s) => ({ label: s.label, stroke: s.stroke, dash: s.dash, width: 2.5, points: { show: true, size: 10, fill: s.stroke } })),
+      ],
     },
     [xs, ...series.map((s) => s.values)],
     mount,
   );
+}
+
+function mcidNote(axis) {
+  return axis ? `${axis.label}: axis spans at least ±${axis.mcid} ${axis.unit} around the data (${axis.mcid_source}).` : "";
 }
 
 export async function mount(container, params) {
@@ -35,6 +56,7 @@ export async function mount(container, params) {
     return null;
   }
   const points = trends.sessions;
+  const axes = trends.axes || {};
   container.append(
     h("div", { class: "row" }, h("h1", { class: "grow" }, `Trends · ${participant.code}`), h("a", { class: "btn", href: `#/review?participant=${id}` }, "Sessions of this participant")),
   );
@@ -42,17 +64,17 @@ export async function mount(container, params) {
     container.append(h("p", {}, "No recorded sessions yet."));
     return null;
   }
-  const xs = points.map((p) => p.session_id);
-  const peaksMount = h("div", { id: "trend-peaks" });
-  const gainMount = h("div", { id: "trend-gain" });
-  const timingMount = h("div", { id: "trend-timing" });
-  const strideMount = h("div", { id: "trend-stride" });
+  // x: the session's date-time (its start, else its creation) in seconds, as uPlot's time scale wants.
+  const xs = points.map((p) => Date.parse(p.at) / 1000);
+  const mounts = Object.fromEntries(["speed", "cadence", "timing", "peaks", "stride", "gain"].map((k) => [k, h("div", { id: `trend-${k}` })]));
+  const column = (key) => points.map((p) => p[key]);
   container.append(
-    h("div", { class: "review-grid" }, h("section", { class: "card" }, peaksMount), h("section", { class: "card" }, timingMount), h("section", { class: "card" }, gainMount), h("section", { class: "card" }, strideMount)),
+    h("div", { class: "review-grid" }, ...Object.values(mounts).map((m) => h("section", { class: "card" }, m))),
+    h("p", { class: "hint", id: "trend-mcid" }, [axes.speed_mps, axes.stride_time_s_mean, axes.pf_timing_error_mean].map(mcidNote).join(" ")),
     h(
       "table",
       { id: "trend-table" },
-      h("thead", {}, h("tr", {}, ...["Session", "Started", "Status", "Gain", "Strides", "Est. PF peak", "GT PF peak", "Est. DF peak", "PF timing err. (% GC)", "DF timing err. (% GC)", "Stride (s)", ""].map((t) => h("th", {}, t)))),
+      h("thead", {}, h("tr", {}, ...["Session", "Date", "Status", "Gain", "Strides", "Speed (m/s)", "Cadence (steps/min)", "Stride time (s)", "Walking time (s)", "Faulted (s)", "Est. PF peak", "GT PF peak", "Est. DF peak", "PF timing err. (% GC)", "DF timing err. (% GC)", ""].map((t) => h("th", {}, t)))),
       h(
         "tbody",
         {},
@@ -60,12 +82,14 @@ export async function mount(container, params) {
           h(
             "tr",
             {},
-            h("td", {}, p.session_id), h("td", {}, fmtTime(p.started_at)), h("td", {}, p.status),
+            h("td", {}, p.session_id), h("td", {}, fmtTime(p.at)), h("td", {}, p.status),
             h("td", { class: "num" }, `${fmt(toPercent(p.gain_fraction), 0)} %`), h("td", { class: "num" }, p.n_strides),
+            h("td", { class: "num" }, fmt(p.speed_mps, 2)), h("td", { class: "num" }, fmt(p.cadence_steps_per_min, 1)),
+            h("td", { class: "num" }, fmt(p.stride_time_s_mean, 3)), h("td", { class: "num" }, fmt(p.walking_time_s, 0)),
+            h("td", { class: "num" }, fmt(p.faulted_time_s, 1)),
             h("td", { class: "num" }, fmt(p.est_pf_peak_mean, 2)), h("td", { class: "num" }, fmt(p.gt_pf_peak_mean, 2)),
             h("td", { class: "num" }, fmt(p.est_df_peak_mean, 2)),
             h("td", { class: "num" }, fmt(p.pf_timing_error_mean, 1)), h("td", { class: "num" }, fmt(p.df_timing_error_mean, 1)),
-            h("td", { class: "num" }, fmt(p.stride_duration_s_mean, 2)),
             h("td", {}, h("a", { class: "btn", href: `#/review/${p.session_id}` }, "Report")),
           ),
         ),
@@ -73,17 +97,19 @@ export async function mount(container, params) {
     ),
   );
   const plots = [
-    trendChart(peaksMount, "Peak moments per session (Nm/kg)", "Nm/kg", xs, [
-      { label: "Est. PF peak", stroke: "#0b4fa8", values: points.map((p) => p.est_pf_peak_mean) },
-      { label: "GT PF peak", stroke: "#111418", dash: [8, 5], values: points.map((p) => p.gt_pf_peak_mean) },
-      { label: "Est. DF peak", stroke: "#7fa7d9", values: points.map((p) => p.est_df_peak_mean) },
-    ]),
-    trendChart(timingMount, "Peak timing error per session (% gait cycle)", "% GC", xs, [
-      { label: "PF timing error", stroke: "#0b4fa8", values: points.map((p) => p.pf_timing_error_mean) },
-      { label: "DF timing error", stroke: "#7fa7d9", dash: [8, 5], values: points.map((p) => p.df_timing_error_mean) },
-    ]),
-    trendChart(gainMount, "Gain per session (% body mass)", "%", xs, [{ label: "Gain", stroke: "#b34700", values: points.map((p) => toPercent(p.gain_fraction)) }]),
-    trendChart(strideMount, "Mean stride duration (s)", "s", xs, [{ label: "Stride duration", stroke: "#0d6b2f", values: points.map((p) => p.stride_duration_s_mean) }]),
+    trendChart(mounts.speed, "Walking speed (m/s)", "m/s", xs, [{ label: "Speed", stroke: "#0b4fa8", values: column("speed_mps") }], [axes.speed_mps]),
+    trendChart(mounts.cadence, "Cadence (steps/min)", "steps/min", xs, [{ label: "Cadence", stroke: "#0b4fa8", values: column("cadence_steps_per_min") }], [axes.cadence_steps_per_min]),
+    trendChart(mounts.timing, "Peak timing error per session (% gait cycle)", "% GC", xs, [
+      { label: "PF timing error", stroke: "#0b4fa8", values: column("pf_timing_error_mean") },
+      { label: "DF timing error", stroke: "#7fa7d9", dash: [8, 5], values: column("df_timing_error_mean") },
+    ], [axes.pf_timing_error_mean, axes.df_timing_error_mean]),
+    trendChart(mounts.peaks, "Peak moments per session (Nm/kg)", "Nm/kg", xs, [
+      { label: "Est. PF peak", stroke: "#0b4fa8", values: column("est_pf_peak_mean") },
+      { label: "GT PF peak", stroke: "#111418", dash: [8, 5], values: column("gt_pf_peak_mean") },
+      { label: "Est. DF peak", stroke: "#7fa7d9", values: column("est_df_peak_mean") },
+    ], [axes.est_pf_peak_mean]),
+    trendChart(mounts.stride, "Mean stride time (s)", "s", xs, [{ label: "Stride time", stroke: "#0d6b2f", values: column("stride_time_s_mean") }], [axes.stride_time_s_mean]),
+    trendChart(mounts.gain, "Gain per session (% body mass)", "%", xs, [{ label: "Gain", stroke: "#b34700", values: points.map((p) => toPercent(p.gain_fraction)) }]),
   ];
   return () => plots.forEach((p) => p.destroy());
 }
