@@ -159,16 +159,21 @@ def _silent_viewer(port: int, sid: int, token: str) -> socket.socket | None:
         return None
 
 
-def closed_by_server(sockets: Sequence[socket.socket]) -> int:
-    """How many of these loopback sockets the server has closed (TCP CLOSE_WAIT in /proc/net/tcp),
-    seen without reading what they hold."""
-    ports = {f"{s.getsockname()[1]:04X}" for s in sockets}
+def closed_by_server(sockets: Sequence[socket.socket], server_port: int) -> int:
+    """How many of these loopback client sockets the server has closed, seen from /proc/net/tcp
+    without reading what they hold: the server's end left ESTABLISHED (its FIN waits behind the
+    unread frames, so the client's end still looks open)."""
+    mine = {f"{s.getsockname()[1]:04X}" for s in sockets}
     try:
         with open("/proc/net/tcp") as f:
             rows = [line.split() for line in f.readlines()[1:]]
     except OSError:
         return -1
-    return sum(1 for row in rows if row[1].split(":")[1] in ports and row[3] == "08")
+    established = {
+        row[2].split(":")[1] for row in rows
+        if row[1].split(":")[1] == f"{server_port:04X}" and row[2].split(":")[1] in mine and row[3] == "01"
+    }
+    return len(mine - established)
 
 
 def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, Any], ready: Any, go: Any, out: Any) -> None:
@@ -231,7 +236,7 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
             )
             await asyncio.sleep(max(0.0, end - time.monotonic()))
             silent = [v for v in viewers if v is not None]
-            result["ws_clients_closed_by_server"] = closed_by_server(silent)
+            result["ws_clients_closed_by_server"] = closed_by_server(silent, port)
             for v in silent:
                 v.close()
 

@@ -195,7 +195,7 @@ class ConfidenceMonitor:
         d2 = float(np.dot(np.multiply(z, z, out=self._zz), self._weights)) + float(np.dot(c, c)) * self._rest
         d = math.sqrt(d2 * self._inv_dim) if d2 > 0.0 else 0.0
         s = self.smoothed
-        s = d if s != s else s + self._alpha * (d - s)  # s != s: NaN, the first warmed-up sample
+        s = d if math.isnan(s) else s + self._alpha * (d - s)  # NaN: the first warmed-up sample
         self.smoothed = s
         if s <= self._full_at:
             return 1.0

@@ -361,10 +361,12 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
     if c.get("available"):
         lines += [
             "",
-            f"confidence ({c['representation']}): mean {c['mean_confidence']:.2f}, flagged (< {c['low_confidence_below']}) "
-            f"{100 * c['flagged_fraction']:.1f} %; AUROC of 1 − confidence for |error| > p75 ({c['error_p75_nm_per_kg']:.3f} "
-            f"Nm/kg) {num(c['auroc_p75'])}, > 0.2 Nm/kg {num(c['auroc_0p2'])}; RMSE flagged {num(c['rmse_flagged'])} "
-            f"vs confident {num(c['rmse_confident'])} Nm/kg",
+            (
+                f"confidence ({c['representation']}): mean {c['mean_confidence']:.2f}, flagged (< {c['low_confidence_below']}) "
+                f"{100 * c['flagged_fraction']:.1f} %; AUROC of 1 − confidence for |error| > p75 ({c['error_p75_nm_per_kg']:.3f} "
+                f"Nm/kg) {num(c['auroc_p75'])}, > 0.2 Nm/kg {num(c['auroc_0p2'])}; RMSE flagged {num(c['rmse_flagged'])} "
+                f"vs confident {num(c['rmse_confident'])} Nm/kg"
+            ),
         ]
     elif c:
         lines += ["", f"confidence: {c['message']}"]

@@ -47,7 +47,7 @@ class _CausalConv:
         residual: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> _CausalConv:
         """``residual`` (w (out, in), b (out,)): a 1×1 convolution of the current input, as extra rows."""
-        out_ch, in_ch, k = weight.shape
+        _, in_ch, k = weight.shape
         blocks = [(weight.astype(np.float64), bias.astype(np.float64))]
         if residual is not None:
             res_w = np.zeros((residual[0].shape[0], in_ch, k))
@@ -145,11 +145,12 @@ class StreamingEstimator:
                     f"its {stats.representation!r} representation {dim}"
                 )
             self._monitor = ConfidenceMonitor(stats, self._dtype)
-            # "inputs": the first convolution's ring buffer holds the last kernel_size standardized inputs.
-            self._window = self._blocks[0][0].buffer[:, : self.n_inputs]
-            self._features = np.zeros(dim, self._dtype)
-            n = self.n_inputs
-            self._feature_parts = (self._features[:n], self._features[n : 2 * n], self._features[2 * n :])
+            if stats.representation == "inputs":
+                # The first convolution's ring buffer holds the last kernel_size standardized inputs.
+                self._window = self._blocks[0][0].buffer[:, : self.n_inputs]
+                self._features = np.zeros(dim, self._dtype)
+                n = self.n_inputs
+                self._feature_parts = (self._features[:n], self._features[n : 2 * n], self._features[2 * n :])
 
     def _conv_pair(self, w: dict[str, np.ndarray], i: int) -> tuple[_CausalConv, _CausalConv, bool]:
         d, p = 2**i, f"blocks.{i}."

@@ -166,7 +166,7 @@ def test_model_without_statistics_streams_nan_and_says_so(plain_artifact: ModelA
     engine = StreamingEstimator(loaded)
     assert not engine.has_confidence and engine.confidence_representation is None
     x = walking(seed=17, duration_s=3.0)
-    torque, p_stance, conf = engine.run_with_confidence(x)
+    torque, _, conf = engine.run_with_confidence(x)
     assert np.isnan(conf).all()
     np.testing.assert_array_equal(torque, StreamingEstimator(loaded).run(x)[0])
 
@@ -179,7 +179,7 @@ def test_bad_statistics_are_rejected_with_a_clear_error(artifacts: dict[str, Mod
         "nan": ({**good, "mean": [math.nan] * len(good["mean"])}, "mean holds NaN"),
         "missing": ({k: v for k, v in good.items() if k != "components"}, "lack ['components']"),
     }
-    for name, (bad, message) in cases.items():
+    for bad, message in cases.values():
         with pytest.raises(ArtifactError, match=message.replace("[", r"\[").replace("]", r"\]")):
             dataclasses.replace(artifacts["hidden"], confidence=bad)
     other = artifacts["inputs"].confidence  # 48 values, but labelled as the 32-unit hidden layer

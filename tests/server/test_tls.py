@@ -145,3 +145,14 @@ def test_uvicorn_serves_https_with_secure_cookie_and_hsts(tmp_path: Path) -> Non
         # and a client that does not trust it is refused
         with httpx.Client(base_url=f"https://127.0.0.1:{port}") as untrusting, pytest.raises(httpx.ConnectError):
             untrusting.get("/api/health")
+
+
+def test_plain_http_has_neither_hsts_nor_a_secure_cookie(tmp_path: Path) -> None:
+    from fastapi.testclient import TestClient
+
+    settings = make_settings(tmp_path)
+    add_user(settings, "op1")
+    with TestClient(create_app(settings)) as client:
+        assert "strict-transport-security" not in client.get("/api/health").headers
+        login = client.post("/api/auth/login", json={"username": "op1", "password": PASSWORD})
+        assert login.status_code == 200 and "secure" not in login.headers["set-cookie"].lower().split("; ")

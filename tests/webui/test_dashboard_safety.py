@@ -43,10 +43,32 @@ SCROLL_TO_END_JS = "() => window.scrollTo(document.documentElement.scrollWidth, 
 
 
 @dataclass
+class SocketLog:
+    """When the operator page's live socket sent heartbeats and received frames (monotonic s)."""
+
+    heartbeats_s: list[float] = field(default_factory=list)
+    received_s: list[float] = field(default_factory=list)
+
+    def attach(self, page: object) -> None:
+        def on_socket(ws: object) -> None:
+            if "/live" in ws.url:  # seen wherever the page holds it, its worker included
+                ws.on("framesent", lambda f: "heartbeat" in str(f) and self.heartbeats_s.append(time.monotonic()))
+                ws.on("framereceived", lambda _f: self.received_s.append(time.monotonic()))
+
+        page.on("websocket", on_socket)
+
+    @staticmethod
+    def longest_gap_s(stamps: list[float], since_s: float) -> float:
+        window = [t for t in stamps if t >= since_s]
+        return max((b - a for a, b in zip(window, window[1:])), default=float("inf"))
+
+
+@dataclass
 class SafetyFlow:
     page: object
     watch: object
     network: NetworkSwitch  # the operator tablet's network
+    sockets: SocketLog
     session_id: int
     participant_id: int
 
@@ -112,11 +134,13 @@ def flow(browser: object, live_server: object) -> Iterator[SafetyFlow]:
         api.post(f"/api/sessions/{session_id}/start").raise_for_status()
     with network_switch(live_server) as network:
         context, page, watch = new_tablet_page(browser, network.base_url)
+        sockets = SocketLog()
+        sockets.attach(page)
         sign_in_as(page, OPERATOR)
         page.goto(f"/#/live/{session_id}")
         page.wait_for_selector("#charts:not(.is-stale)", timeout=30_000)
         page.wait_for_selector("#control-note:has-text('You have control')")
-        yield SafetyFlow(page, watch, network, session_id, participant.json()["id"])
+        yield SafetyFlow(page, watch, network, sockets, session_id, participant.json()["id"])
         with api_client(live_server, OPERATOR) as api:
             api.post(f"/api/sessions/{session_id}/stop")
         context.close()
@@ -267,6 +291,7 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
     page = flow.page
     ensure_armed(page)
     page.wait_for_selector("#leg-paused:has-text('without a GPU')")  # --disable-gpu: software WebGL
+    opened_at = time.monotonic()
     page.tap("#leg-toggle")
     page.wait_for_selector("#leg-iframe")
     page.frame_locator("#leg-iframe").locator("canvas").first.wait_for(state="attached", timeout=20_000)
@@ -295,12 +320,20 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
     page.evaluate("document.querySelector('#leg3d').style.transform = ''")
     page.tap("#leg-toggle")
     page.wait_for_selector("#leg-paused")
-    lost = [e for e in events(live_server, flow.session_id) if "dashboard_lost" in str(e)]
+    lost = [e["message"] for e in events(live_server, flow.session_id) if e["action"] == "dashboard_lost"]
+    heartbeat_gap_s = flow.sockets.longest_gap_s(flow.sockets.heartbeats_s, opened_at)
+    server_gap_s = flow.sockets.longest_gap_s(flow.sockets.received_s, opened_at)
     write_artifact(artifacts_dir, "webui_fps_3d.json", {
         "fps_samples": fps_samples, "median_fps": statistics.median(fps_samples), "chart_renders_per_s": chart_fps,
         "leg_view_fps": leg_fps, "leg_view_cap_fps": cap, "leg_frames_while_paused": paused_frames,
+        "longest_heartbeat_gap_s": heartbeat_gap_s, "longest_server_frame_gap_s": server_gap_s, "dashboard_lost": lost,
     })
-    assert not lost, f"the 3D view must never trip the dashboard watchdog: {lost}"
+    # The page's heartbeat (sent by the socket's worker) never pauses while the 3D view loads and draws.
+    assert heartbeat_gap_s < 1.5, f"heartbeats paused for {heartbeat_gap_s:.2f} s with the 3D view open"
+    # So the watchdog must not fire, unless the server itself stalled (its frames stopped too):
+    # its watchdog then e-stops on purpose, since it could not have read any heartbeat.
+    if server_gap_s < 2.0:
+        assert not lost, f"dashboard_lost with heartbeats every <= {heartbeat_gap_s:.2f} s: {lost}"
     assert leg_fps <= cap + 1.0, f"3D view drew {leg_fps:.1f} fps over its cap of {cap}"
     assert paused_frames <= 1, f"3D view drew {paused_frames} frames while out of sight"
     # Headless chromium on shared build cores is far slower than a tablet: this floor catches a
