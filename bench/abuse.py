@@ -55,6 +55,11 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--ws-clients", type=int, default=50, help="WebSocket viewers that never read (default 50)")
     p.add_argument("--gzip-mb", type=float, default=400.0, help="decompressed size of the gzip bomb in MB (0: none; default 400)")
     p.add_argument("--estop-every", type=float, default=2.0, help="seconds between e-stops (default 2)")
+    p.add_argument(
+        "--attacker-nice", type=int, default=0,
+        help="niceness of the attacker process (default 0); on a small machine the attacker's own CPU "
+        "competes with the server and loop, which a remote attacker's would not",
+    )
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     args = p.parse_args(list(argv))
     try:
@@ -75,6 +80,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         p.error("--gzip-mb must be between 0 and 1000")
     if args.estop_every < 1.0:
         p.error("--estop-every must be >= 1 s (each e-stop is followed by a re-arm)")
+    if not 0 <= args.attacker_nice <= 19:
+        p.error("--attacker-nice must be between 0 and 19")
     return args
 
 
@@ -178,8 +185,11 @@ def closed_by_server(sockets: Sequence[socket.socket], server_port: int) -> int:
 
 def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, Any], ready: Any, go: Any, out: Any) -> None:
     """Attacker process: prepares the gzip bomb, signals ``ready``, attacks from ``go`` on."""
+    import resource
+
     import httpx
 
+    os.nice(args["attacker_nice"])
     bomb = gzip_bomb(args["gzip_mb"]) if args["gzip_mb"] > 0 else b""
     ready.set()
     go.wait()
@@ -240,8 +250,13 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
             for v in silent:
                 v.close()
 
+    cpu_before = resource.getrusage(resource.RUSAGE_SELF)
     asyncio.run(main())
+    cpu_after = resource.getrusage(resource.RUSAGE_SELF)
     result["attack_s"] = round(time.monotonic() - start, 3)
+    result["attacker_cpu_s"] = round(
+        cpu_after.ru_utime + cpu_after.ru_stime - cpu_before.ru_utime - cpu_before.ru_stime, 2
+    )
     out.put(result)
 
 
@@ -280,7 +295,9 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
             http = bench.http
             sid = create_session(bench, "ABUSE-01")
             upload_sid = create_session(bench, "ABUSE-02")
-            attack_args = {k: getattr(args, k) for k in ("seconds", "login_seconds", "login_workers", "body_mb", "ws_clients", "gzip_mb")}
+            attack_args = {k: getattr(args, k) for k in (
+                "seconds", "login_seconds", "login_workers", "body_mb", "ws_clients", "gzip_mb", "attacker_nice",
+            )}
             attacker = ctx.Process(target=_attack, args=(bench.port, bench.token, sid, upload_sid, attack_args, ready, go, attack_q), daemon=True)
             attacker.start()
             watcher = ctx.Process(target=_watch_session, args=(bench.port, sid, bench.token, 1, done, watched_q), daemon=True)
@@ -346,6 +363,8 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
         "seconds": args.seconds,
         "login_seconds": args.login_seconds,
         "login_workers": args.login_workers,
+        "attacker_nice": args.attacker_nice,
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
 

@@ -80,12 +80,21 @@ def _entry(report: dict[str, Any], participant_id: str) -> dict[str, Any]:
     return out
 
 
+def _light_artifact(fitted: FittedModel, metrics: dict[str, Any], provenance: dict[str, Any], template_trials: Sequence[LoadedTrial]) -> Any:
+    """An artifact with the phase template of ``template_trials`` but no run-time confidence
+    statistics (their fit costs more than the whole evaluation; the shipped models carry them)."""
+    from estimator.evaluation import fit_phase_template
+
+    artifact = to_artifact(fitted, metrics=metrics, provenance=provenance)
+    artifact.baselines = {"phase_template": fit_phase_template(template_trials, fitted.target, fitted.lead_samples).to_dict()}
+    return artifact
+
+
 def _score(fitted: FittedModel, real_dir: str | Path, template_trials: Sequence[LoadedTrial]) -> dict[str, Any]:
     """Every real participant's figures for one model (streaming engine, both baselines)."""
     from estimator.evaluation import evaluate_model
 
-    artifact = to_artifact(fitted, metrics={}, provenance={}, template_trials=template_trials)
-    report = evaluate_model(artifact, real_dir)
+    report = evaluate_model(_light_artifact(fitted, {}, {}, template_trials), real_dir)
     return {pid: _entry(report, pid) for pid in report["participants"]}
 
 
@@ -103,7 +112,8 @@ def run_real(
 
     Every recipe's models go to ``out_dir/models``: ``<recipe>.sim.npz`` (simulator only, held out
     from every real participant) and ``<recipe>.sim_real.npz`` (then fine-tuned on every real
-    participant), each with its real-data figures as metrics.
+    participant), each with its real-data figures as metrics. The ``sim`` models carry the
+    run-time confidence statistics of their simulated training inputs, the ``sim_real`` ones do not.
     """
     started = time.perf_counter()
     names = list(variants or REAL_VARIANTS)
@@ -147,13 +157,13 @@ def run_real(
             ("sim", sim_model, "every simulated trial (Unimpaired and Post-stroke), random 90/10 chunk split"),
             ("sim_real", all_real, "the sim model, fine-tuned on every real participant (random 90/10 chunk split)"),
         ):
-            real_figures = {pid: f[stage] for pid, f in entry["folds"].items()} if stage == "sim" else {}
-            artifact = to_artifact(
-                fitted,
-                metrics={"real_held_out": real_figures} if real_figures else {"real_lopo": {p: f["sim_real"] for p, f in entry["folds"].items()}},
-                provenance={"command": command, "recipe": name, "stage": stage, "protocol": protocol},
-                template_trials=[*sim, *real] if stage == "sim_real" else sim,
-            )
+            provenance = {"command": command, "recipe": name, "stage": stage, "protocol": protocol}
+            if stage == "sim":  # the candidate default model: with confidence statistics
+                metrics = {"real_held_out": {pid: f["sim"] for pid, f in entry["folds"].items()}}
+                artifact = to_artifact(fitted, metrics, provenance, template_trials=sim)
+            else:
+                metrics = {"real_lopo": {pid: f["sim_real"] for pid, f in entry["folds"].items()}}
+                artifact = _light_artifact(fitted, metrics, provenance, [*sim, *real])
             path = artifact.save(out / "models" / f"{name}.{stage}.npz")
             entry["models"][stage] = {"path": str(path), "model_id": artifact.model_id}
         results[name] = entry

@@ -1,9 +1,11 @@
 """The 100 Hz assistance loop (SPEC §6), on a monotonic clock or a simulated one; same code.
 
-Each tick, in order: sample the sensors → build the 16 features → streaming estimate → causal
-Butterworth → ``gain × mass × filtered`` → clamps and gain ramp → CAN torque command. Safety checks
+Each tick, in order: sample the sensors → build the 16 features → streaming estimate (with its
+confidence when the model has statistics) → causal Butterworth → ``gain × mass × filtered`` →
+assistance profile, clamps and gain ramp → CAN torque command. Safety checks
 run inside the tick so that a fault detected in a tick zeroes the command sent in that same tick.
-Stride segmentation and per-stride peaks run beside it. Operator commands (:class:`Start`, ...) are
+Stride segmentation and per-stride peaks run beside it, and with them the optional confidence
+scale of the gain (:mod:`hardware.confidence_gain`). Operator commands (:class:`Start`, ...) are
 handled between ticks; an e-stop is sent on the bus at once, not at the next tick.
 """
 
@@ -26,6 +28,7 @@ from estimator.features import model_features
 from hardware import safety
 from hardware.can.codec import MCU_FAULT_SIGNALS, DecodedFrame, EStopReason, HostState, McuState
 from hardware.can.host_link import HostLink
+from hardware.confidence_gain import ConfidenceGain, ScaleChange
 from hardware.safety import FaultRecord, SafetySupervisor
 from hardware.sources.base import SensorSample, SensorSource, SourceExhausted
 from hardware.stride_monitor import StrideEvent, StrideMonitor
@@ -85,6 +88,9 @@ class Ack:
 
 # -- collaborators ------------------------------------------------------------------------------
 class Estimator(Protocol):
+    """The streaming estimator; one that also has ``has_confidence`` True is stepped with
+    ``step_with_confidence`` (:class:`estimator.streaming.StreamingEstimator`)."""
+
     warmed_up: bool
 
     def step(self, features_raw: np.ndarray) -> tuple[float, float]: ...
@@ -161,6 +167,7 @@ class TickRecord:
     speed_mps: float
     vertical_grf_n: float
     stride: StrideEvent | None = None
+    confidence: float = math.nan  # of the estimate, in [0, 1]; NaN: unknown (warm-up, no statistics)
 
 
 @dataclass
@@ -211,9 +218,12 @@ class ControlLoop:
         supervisor: SafetySupervisor | None = None,
         device: SimulatedDevice | None = None,
         on_estop_sent: Callable[[float], None] | None = None,
+        confidence_gain: ConfidenceGain | None = None,
     ) -> None:
         self.source = source
         self.estimator = estimator
+        self._with_confidence = bool(getattr(estimator, "has_confidence", False))
+        self.confidence_gain = confidence_gain
         self.commander = commander
         self.link = link
         self.clock = clock
@@ -300,6 +310,8 @@ class ControlLoop:
         self.filter.reset()
         self.strides.reset()
         self.commander.gain.zero()
+        if self.confidence_gain is not None:
+            self.confidence_gain.reset()
 
     # -- the tick -----------------------------------------------------------------------------------
     def tick(self, scheduled_s: float) -> TickRecord | None:
@@ -324,12 +336,12 @@ class ControlLoop:
             self.device.set_encoder_angle_deg(sample.encoder_deg)
         # 2.-4. features, estimate, filter
         features = np.full(len(channels.MODEL_CHANNELS), math.nan)
-        estimate = p_stance = filtered = math.nan
+        estimate = p_stance = filtered = confidence = math.nan
         if usable:
             values = sample.as_columns()
             values[channels.ENCODER] = encoder_deg
             features = model_features(values)
-            estimate, p_stance = self._estimate(features, t0)
+            estimate, p_stance, confidence = self._estimate(features, t0)
             usable = self.safety.check_estimate(estimate, t0)
             if usable:
                 filtered = self.filter.step(estimate)
@@ -339,7 +351,7 @@ class ControlLoop:
         if self.safety.latched and self.state != FAULTED:
             self._enter_fault(t0)
         enabled = self.state == ARMED and usable and self.estimator.warmed_up
-        command_nm = self.commander.command_nm(filtered, PERIOD_S, enabled)
+        command_nm = self.commander.command_nm(filtered, PERIOD_S, enabled, p_stance)
         self._send_command(command_nm, enabled, t0)
         if self._ticks % HEARTBEAT_EVERY_TICKS == 0:
             self._safe_send(lambda: self.link.send_heartbeat(self._host_state()), t0)
@@ -348,6 +360,10 @@ class ControlLoop:
         gt = sample.ground_truth_nm_per_kg if sample is not None else math.nan
         stance = sample.stance if sample is not None else math.nan
         stride = self.strides.update(t0, estimate, gt, stance, p_stance, filtered) if usable else None
+        if usable and self.confidence_gain is not None:
+            scale = self.confidence_gain.update(stride, confidence, t0)
+            if scale != self.commander.gain.scale:
+                self.commander.gain.set_scale(scale)
         measured = status.signals["measured_torque_nm"] if status is not None else math.nan
         self._advance_world()
         return TickRecord(
@@ -366,6 +382,7 @@ class ControlLoop:
             speed_mps=sample.speed_mps if sample is not None else math.nan,
             vertical_grf_n=sample.vertical_grf_n if sample is not None else math.nan,
             stride=stride,
+            confidence=confidence,
         )
 
     def _read_sample(self, now: float) -> SensorSample | None:
@@ -384,12 +401,16 @@ class ControlLoop:
             return math.nan
         return float(status.signals["encoder_angle_deg"])
 
-    def _estimate(self, features: np.ndarray, now: float) -> tuple[float, float]:
+    def _estimate(self, features: np.ndarray, now: float) -> tuple[float, float, float]:
+        """(torque, p_stance, confidence); the confidence is NaN for a model without statistics."""
         try:
-            return self.estimator.step(features)
+            if self._with_confidence:
+                return self.estimator.step_with_confidence(features)  # type: ignore[attr-defined]
+            torque, p_stance = self.estimator.step(features)
+            return torque, p_stance, math.nan
         except (ValueError, FloatingPointError) as exc:
             self.safety.fault(safety.ESTIMATE_NAN, f"estimator failed: {exc}", now)
-            return math.nan, math.nan
+            return math.nan, math.nan, math.nan
 
     def _check_link(self, status: DecodedFrame | None, now: float) -> None:
         bus_error = self.link.bus_error()
@@ -485,6 +506,15 @@ class ControlLoop:
 
     def new_faults(self) -> list[FaultRecord]:
         return self.safety.take_new()
+
+    def new_scale_changes(self) -> list[ScaleChange]:
+        """Confidence-scale changes since the last call (for the audit trail)."""
+        return [] if self.confidence_gain is None else self.confidence_gain.take_changes()
+
+    @property
+    def assist_scale(self) -> float:
+        """The confidence scale of the gain (1 unless "lower assistance when unsure" lowered it)."""
+        return self.commander.gain.scale
 
     def run_simulated(
         self,

@@ -83,6 +83,8 @@ from hardware.loop import (
     Stop,
     TickRecord,
 )
+from hardware.assistance_profile import STANCE_AWARE, StanceAwareProfile, validate_profile
+from hardware.confidence_gain import DEFAULT_STRIDES, ConfidenceGain, ScaleChange, validate_strides
 from hardware.mcu_sim import SimulatedMcu
 from hardware.safety import FaultRecord, SafetyLimits, SafetySupervisor
 from hardware.sources.base import SensorSource
@@ -128,6 +130,12 @@ class LoopConfig:
     # Overrun thresholds of the safety supervisor (see SafetyLimits; bounded below the MCU timeout).
     max_lateness_s: float = SafetyLimits.max_lateness_s
     max_compute_s: float = SafetyLimits.max_compute_s
+    # "Lower assistance when unsure" (hardware.confidence_gain): off by default.
+    lower_gain_when_unsure: bool = False
+    unsure_strides: int = DEFAULT_STRIDES
+    # The assistance profile (hardware.assistance_profile): proportional by default.
+    assistance_profile: str = "proportional"
+    swing_df_floor_nm: float | None = None
 
     def safety_limits(self) -> SafetyLimits:
         return SafetyLimits(max_lateness_s=self.max_lateness_s, max_compute_s=self.max_compute_s)
@@ -149,6 +157,8 @@ class LoopConfig:
         if not self.server_heartbeat_timeout_s > 0:
             raise ValueError("server_heartbeat_timeout_s must be positive")
         self.safety_limits()
+        validate_strides(self.unsure_strides)
+        validate_profile(self.assistance_profile, self.swing_df_floor_nm)
 
 
 @dataclass
@@ -185,11 +195,17 @@ class Telemetry:
     dropped_batches: int = 0
     # The source ran out (a replayed trial without looping): this batch holds the last samples.
     source_ended: bool = False
+    # Per tick: the estimate's confidence in [0, 1], NaN unknown (None: a sender without it).
+    confidence: np.ndarray | None = None
+    # The confidence scale of the gain at the batch's end, whether the setting is on, and its changes.
+    assist_scale: float = 1.0
+    lower_gain_when_unsure: bool = False
+    scale_changes: list[ScaleChange] = field(default_factory=list)
 
 
 _SERIES = (
     "time_s", "estimate_nm_per_kg", "filtered_nm_per_kg", "ground_truth_nm_per_kg", "command_nm",
-    "measured_nm", "p_stance", "stance", "encoder_deg", "speed_mps", "vertical_grf_n",
+    "measured_nm", "p_stance", "stance", "encoder_deg", "speed_mps", "vertical_grf_n", "confidence",
 )  # fmt: skip
 
 
@@ -212,6 +228,9 @@ def telemetry_batch(seq: int, records: list[TickRecord], loop: ControlLoop, heal
         orientation_deg=records[-1].orientation_deg if records else {},
         dropped_batches=dropped,
         source_ended=loop.exhausted,
+        assist_scale=loop.assist_scale,
+        lower_gain_when_unsure=loop.confidence_gain is not None,
+        scale_changes=loop.new_scale_changes(),
     )
 
 
@@ -238,6 +257,22 @@ class LoopRig:
 
 def _load_estimator(model_path: str) -> StreamingEstimator:
     return StreamingEstimator(load_artifact(model_path or default_model_path()))
+
+
+def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
+    """Refuse settings the model cannot serve: the stance-aware profile needs a stance head (TCN2OUT),
+    "lower assistance when unsure" needs confidence statistics (else the confidence is always unknown)."""
+    model = getattr(estimator, "model_id", "") or "the model"
+    if config.assistance_profile == STANCE_AWARE and getattr(estimator, "kind", None) != "tcn2out":
+        raise ValueError(
+            f"assistance_profile {STANCE_AWARE!r} needs a model with a stance head (tcn2out); "
+            f"{model} is {getattr(estimator, 'kind', 'of unknown kind')}: choose 'proportional' or a tcn2out model"
+        )
+    if config.lower_gain_when_unsure and not getattr(estimator, "has_confidence", False):
+        raise ValueError(
+            f"lower_gain_when_unsure needs a model with confidence statistics; {model} has none "
+            "(attach them with `exostride attach-confidence`, or turn the setting off)"
+        )
 
 
 def _build_source(config: LoopConfig, mcu: SimulatedMcu | None) -> SensorSource:
@@ -289,16 +324,22 @@ def build_rig(
         buses.append(tap_bus)
         if realtime:  # an independent observer of the wire
             notifiers.append(can.Notifier(tap_bus, [tap], timeout=0.1))
-    commander = TorqueCommander(config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp(config.gain_fraction))
+    estimator = estimator or _load_estimator(config.model_path)
+    check_model_supports(config, estimator)
+    profile = StanceAwareProfile(config.swing_df_floor_nm) if config.assistance_profile == STANCE_AWARE else None
+    commander = TorqueCommander(
+        config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp(config.gain_fraction), profile
+    )
     loop = ControlLoop(
         source=source or _build_source(config, mcu),
-        estimator=estimator or _load_estimator(config.model_path),
+        estimator=estimator,
         commander=commander,
         link=link,
         clock=clock,
         supervisor=SafetySupervisor(config.safety_limits()),
         device=mcu,
         on_estop_sent=tap.expect_zero if tap is not None else None,
+        confidence_gain=ConfidenceGain(config.unsure_strides) if config.lower_gain_when_unsure else None,
     )
     return LoopRig(loop, buses, notifiers, mcu, tap, tap_bus, channel)
 

@@ -1,8 +1,11 @@
 """From a filtered torque estimate to a safe torque set-point: Butterworth, gain ramp, mass, clamps.
 
-``command_nm = gain_applied × body_mass_kg × filtered_nm_per_kg``, clamped to the participant's
+``command_nm = gain_applied × body_mass_kg × filtered_nm_per_kg``, shaped by the assistance profile
+(:mod:`hardware.assistance_profile`; proportional by default), then clamped to the participant's
 maximum and the device limit. Gain changes are ramped at :data:`GAIN_RAMP_PER_S` so that neither an
-operator's change nor arming produces a torque step: arming starts the applied gain at zero.
+operator's change nor arming produces a torque step: arming starts the applied gain at zero. The
+ramp's goal is the operator's target times a confidence scale (:mod:`hardware.confidence_gain`, 1
+unless "lower assistance when unsure" lowered it), so that lowering is ramped the same way.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from dataclasses import dataclass
 
 from estimator import channels
 from estimator.delivery import ASSIST_FILTER_CUTOFF_HZ, ASSIST_FILTER_ORDER, assist_filter_sos
+from hardware.assistance_profile import StanceAwareProfile
 
 # Host-side device limit. Layers: this (40 Nm) < MCU firmware limit (45 Nm) < DBC range (50 Nm).
 DEVICE_LIMIT_NM: float = 40.0
@@ -50,21 +54,34 @@ class AssistFilter:
 
 
 class GainRamp:
-    """The applied gain fraction moves towards the target at ``rate_per_s``."""
+    """The applied gain fraction moves towards ``target × scale`` at ``rate_per_s``.
+
+    ``target`` is the operator's; ``scale`` (in [0, 1]) is the confidence scale."""
 
     def __init__(self, target: float = 0.0, rate_per_s: float = GAIN_RAMP_PER_S) -> None:
         self.rate_per_s = rate_per_s
         self.target = validate_gain_fraction(target)
+        self.scale = 1.0
         self.applied = 0.0
 
     def set_target(self, gain_fraction: float) -> None:
         self.target = validate_gain_fraction(gain_fraction)
 
+    def set_scale(self, scale: float) -> None:
+        if not (math.isfinite(scale) and 0.0 <= scale <= 1.0):
+            raise ValueError(f"gain scale must be within [0, 1], got {scale!r}")
+        self.scale = float(scale)
+
+    @property
+    def progress(self) -> float:
+        """Applied gain over the operator's target, in [0, 1] (0 when the target is 0)."""
+        return min(self.applied / self.target, 1.0) if self.target > 0.0 else 0.0
+
     def zero(self) -> None:
         self.applied = 0.0
 
     def step(self, dt_s: float) -> float:
-        delta = self.target - self.applied
+        delta = self.target * self.scale - self.applied
         max_delta = self.rate_per_s * dt_s
         self.applied += min(max(delta, -max_delta), max_delta)
         return self.applied
@@ -97,18 +114,27 @@ class TorqueLimits:
 
 
 class TorqueCommander:
-    """gain × mass × filtered estimate, ramped and clamped; zero whenever assistance is not enabled."""
+    """gain × mass × filtered estimate, ramped, shaped by the profile (None: proportional) and
+    clamped; zero whenever assistance is not enabled."""
 
-    def __init__(self, body_mass_kg: float, limits: TorqueLimits, gain: GainRamp) -> None:
+    def __init__(
+        self, body_mass_kg: float, limits: TorqueLimits, gain: GainRamp, profile: StanceAwareProfile | None = None
+    ) -> None:
         if not (math.isfinite(body_mass_kg) and 20.0 <= body_mass_kg <= 250.0):
             raise ValueError(f"body_mass_kg must be within [20, 250], got {body_mass_kg!r}")
         self.body_mass_kg = body_mass_kg
         self.limits = limits
         self.gain = gain
+        self.profile = profile
 
-    def command_nm(self, filtered_nm_per_kg: float, dt_s: float, enabled: bool) -> float:
+    def command_nm(self, filtered_nm_per_kg: float, dt_s: float, enabled: bool, p_stance: float = math.nan) -> float:
         if not enabled:
             self.gain.zero()
+            if self.profile is not None:
+                self.profile.reset()
             return 0.0
         gain = self.gain.step(dt_s)
-        return self.limits.clamp(gain * self.body_mass_kg * filtered_nm_per_kg)
+        torque_nm = gain * self.body_mass_kg * filtered_nm_per_kg
+        if self.profile is not None:
+            torque_nm = self.profile.shape(torque_nm, p_stance, self.gain.progress)
+        return self.limits.clamp(torque_nm)

@@ -7,9 +7,9 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
+import anyio
 from fastapi import Depends, HTTPException, Path, Request, status
 from sqlalchemy.orm import Session as OrmSession
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 
 from server.auth import COOKIE_NAME, Role, token_digest, user_for_token
@@ -86,13 +86,14 @@ def _lookup_token(database: Database, token: str) -> User | None:
         return user_for_token(db, token)
 
 
-async def token_is_known(database: Database, token: str) -> bool:
-    """Cheap pre-check at the edge: a recent sign-in, else one lookup in a worker thread.
+async def token_is_known(database: Database, token: str, limiter: anyio.CapacityLimiter | None = None) -> bool:
+    """Cheap pre-check at the edge: a recent sign-in, else one lookup in a worker thread (at most
+    ``limiter``'s count at once, so forged tokens cannot occupy the whole thread pool).
 
     The route's own dependency still checks the database (expiry, revocation) afterwards."""
     if recent_sign_in(token) is not None:
         return True
-    user = await run_in_threadpool(_lookup_token, database, token)
+    user = await anyio.to_thread.run_sync(_lookup_token, database, token, limiter=limiter)
     if user is not None:
         _remember_sign_in(token, user)
     return user is not None

@@ -21,6 +21,7 @@ import re
 from collections.abc import Iterable
 from urllib.parse import urlsplit
 
+import anyio
 from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
 from starlette.responses import JSONResponse
@@ -151,13 +152,18 @@ class OriginCheck:
 class AuthGate:
     """401 for ``/api/`` requests (but login and health) without a known token, before the body."""
 
+    LOOKUPS_AT_ONCE = 4
+
     def __init__(self, app: ASGIApp, database: Database) -> None:
         self.app, self.database = app, database
+        self._limiter: anyio.CapacityLimiter | None = None  # made in the event loop, at first use
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["path"].startswith("/api/") and scope["path"] not in PUBLIC_API_PATHS:
             token = request_token(HTTPConnection(scope))
-            if not token or not await token_is_known(self.database, token):
+            if token and self._limiter is None:
+                self._limiter = anyio.CapacityLimiter(self.LOOKUPS_AT_ONCE)
+            if not token or not await token_is_known(self.database, token, self._limiter):
                 await _reject_http(scope, receive, send, 401, "not signed in or session expired",
                                    headers={"WWW-Authenticate": "Bearer"})
                 return

@@ -38,8 +38,10 @@ LOOP_COLUMNS: tuple[str, ...] = (
     "measured_nm",
     "p_stance",
     "stance",
+    "confidence",  # of the estimate, [0, 1]; NaN unknown (warm-up, a model without statistics)
 )
-SIGNAL_COLUMNS: tuple[str, ...] = (*SENSOR_COLUMNS, *LOOP_COLUMNS, "gain_applied", "state_code")
+# ``assist_scale``: the confidence scale of the gain ("lower assistance when unsure"; 1 = not lowered).
+SIGNAL_COLUMNS: tuple[str, ...] = (*SENSOR_COLUMNS, *LOOP_COLUMNS, "assist_scale", "gain_applied", "state_code")
 _IMU_START = SENSOR_COLUMNS.index(channels.IMU_COLUMNS[0])
 # Telemetry arrays of one value per tick, by recorded column.
 _TELEMETRY_SERIES: dict[str, str] = {
@@ -47,7 +49,7 @@ _TELEMETRY_SERIES: dict[str, str] = {
     channels.SPEED: "speed_mps",
     channels.ENCODER: "encoder_deg",
     channels.GRF: "vertical_grf_n",
-    **{name: name for name in LOOP_COLUMNS},
+    **{name: name for name in LOOP_COLUMNS if name != "confidence"},
 }
 _COLUMN_INDEX: dict[str, int] = {name: j for j, name in enumerate(SIGNAL_COLUMNS)}
 
@@ -69,6 +71,9 @@ def telemetry_block(batch: Any) -> np.ndarray:
     block[:, _IMU_START : _IMU_START + len(channels.IMU_COLUMNS)] = np.asarray(batch.imu27, dtype=np.float32).reshape(n, -1)
     for column, name in _TELEMETRY_SERIES.items():
         block[:, _COLUMN_INDEX[column]] = getattr(batch, name)
+    confidence = getattr(batch, "confidence", None)
+    block[:, _COLUMN_INDEX["confidence"]] = np.nan if confidence is None else confidence
+    block[:, -3] = getattr(batch, "assist_scale", 1.0)
     block[:, -2] = batch.gain_applied
     block[:, -1] = STATE_CODES.get(batch.state, -1)
     return block
@@ -91,6 +96,14 @@ def stride_row(session_id: int, stride: Any) -> Stride:
     )
 
 
+def scale_change_event(db: OrmSession, session_id: int, change: Any) -> Event:
+    """The audit event of a confidence-scale change of the gain (who: the system)."""
+    return audit(
+        db, session_id, "assist_scale", "system", round(float(change.old_scale), 3), round(float(change.new_scale), 3),
+        f"{change.reason} (loop t={float(change.time_s):.2f} s)",
+    )
+
+
 def fault_event(session_id: int, fault: Any) -> Event:
     return Event(
         session_id=session_id,
@@ -110,6 +123,7 @@ class SessionRecorder:
         self._blocks: list[np.ndarray] = []
         self._strides: list[Any] = []
         self._faults: list[Any] = []
+        self._scale_changes: list[Any] = []
         self._first_seq: int | None = None
         self.samples_recorded = 0
         self.samples_buffered = 0
@@ -129,25 +143,29 @@ class SessionRecorder:
             self.samples_buffered += len(block)
         self._strides.extend(batch.strides)
         self._faults.extend(batch.faults)
+        self._scale_changes.extend(getattr(batch, "scale_changes", ()))
 
     def due(self) -> bool:
         """Half a second of ticks buffered (counted, not read off the time column, which is NaN on
         ticks without a sensor sample), or strides/faults waiting."""
         if not self._blocks:
-            return bool(self._strides or self._faults)
+            return bool(self._strides or self._faults or self._scale_changes)
         return self.samples_buffered >= FLUSH_SAMPLES
 
-    def take(self) -> tuple[np.ndarray | None, int, list[Any], list[Any]]:
+    def take(self) -> tuple[np.ndarray | None, int, list[Any], list[Any], list[Any]]:
         """Hand the buffer to a flush (event-loop side, so adding never races with writing)."""
         block = np.concatenate(self._blocks) if self._blocks else None
         first_seq = self._first_seq or 0
-        strides, faults = self._strides, self._faults
-        self._blocks, self._strides, self._faults, self._first_seq = [], [], [], None
+        strides, faults, changes = self._strides, self._faults, self._scale_changes
+        self._blocks, self._strides, self._faults, self._scale_changes, self._first_seq = [], [], [], [], None
         self.samples_buffered = 0
-        return block, first_seq, strides, faults
+        return block, first_seq, strides, faults, changes
 
-    def write(self, block: np.ndarray | None, first_seq: int, strides: Sequence[Any], faults: Sequence[Any]) -> None:
-        """Commit one chunk with its strides and faults in a single transaction."""
+    def write(
+        self, block: np.ndarray | None, first_seq: int, strides: Sequence[Any], faults: Sequence[Any],
+        scale_changes: Sequence[Any] = (),
+    ) -> None:
+        """Commit one chunk with its strides, faults and confidence-scale changes in a single transaction."""
         with self.database.session() as db:
             if block is not None and len(block):
                 t_start_s, t_end_s = self._time_bounds(block)
@@ -165,6 +183,8 @@ class SessionRecorder:
                 )
             db.add_all(stride_row(self.session_id, s) for s in strides)
             db.add_all(fault_event(self.session_id, f) for f in faults)
+            for change in scale_changes:
+                scale_change_event(db, self.session_id, change)
         if block is not None:
             self.samples_recorded += len(block)
 

@@ -10,12 +10,15 @@ from urllib.parse import parse_qs
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hardware.assistance_profile import SWING_DF_FLOOR_MAX_NM
+from hardware.confidence_gain import DEFAULT_STRIDES, MAX_STRIDES
 from server.auth import USERNAME_PATTERN, Role
 
 # A pseudonym: letters, digits, '-', '_'; no spaces, so real names are unlikely to slip in.
 PARTICIPANT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$"
 
 PareticSide = Literal["left", "right", "none"]
+AssistanceProfile = Literal["proportional", "stance_aware"]
 SourceName = Literal["simulated", "replay", "hardware"]
 # created → running → stopped (operator), completed (a replayed trial ran out) or interrupted (the
 # loop process died, or the server shut down or restarted while it ran).
@@ -52,6 +55,11 @@ class ParticipantFields(Strict):
     gain_fraction: float = Field(default=0.20, ge=0.0, le=1.0, allow_inf_nan=False)
     max_torque_nm: float = Field(default=30.0, gt=0.0, le=150.0, allow_inf_nan=False)
     notes: str = Field(default="", max_length=4000)
+    # Assistance settings (docs/safety.md): off / proportional by default.
+    lower_gain_when_unsure: bool = Field(default=False, strict=True)
+    unsure_strides: int = Field(default=DEFAULT_STRIDES, ge=1, le=MAX_STRIDES, strict=True)
+    assistance_profile: AssistanceProfile = "proportional"
+    swing_df_floor_nm: float | None = Field(default=None, gt=0.0, le=SWING_DF_FLOOR_MAX_NM, allow_inf_nan=False)
 
 
 class ParticipantCreate(ParticipantFields):
@@ -66,6 +74,10 @@ class ParticipantUpdate(Strict):
     gain_fraction: float | None = Field(default=None, ge=0.0, le=1.0, allow_inf_nan=False)
     max_torque_nm: float | None = Field(default=None, gt=0.0, le=150.0, allow_inf_nan=False)
     notes: str | None = Field(default=None, max_length=4000)
+    lower_gain_when_unsure: bool | None = Field(default=None, strict=True)
+    unsure_strides: int | None = Field(default=None, ge=1, le=MAX_STRIDES, strict=True)
+    assistance_profile: AssistanceProfile | None = None
+    swing_df_floor_nm: float | None = Field(default=None, gt=0.0, le=SWING_DF_FLOOR_MAX_NM, allow_inf_nan=False)
 
 
 class ParticipantOut(BaseModel):
@@ -81,6 +93,10 @@ class ParticipantOut(BaseModel):
     notes: str
     created_at: datetime
     updated_at: datetime
+    lower_gain_when_unsure: bool
+    unsure_strides: int
+    assistance_profile: AssistanceProfile
+    swing_df_floor_nm: float | None
 
 
 class ModelOut(BaseModel):

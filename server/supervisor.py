@@ -122,7 +122,10 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
         "measured_nm": json_floats(batch.measured_nm, 3),
         "p_stance": json_floats(batch.p_stance, 3),
         "stance": json_floats(batch.stance, 0),
+        "confidence": json_floats(batch.confidence, 3) if getattr(batch, "confidence", None) is not None
+        else [None] * len(batch.time_s),
         "gain": {"target": float(batch.gain_target), "applied": round(float(batch.gain_applied), 4)},
+        "assist": assist_status(batch),
         "state": batch.state,
         "health": {
             "period_jitter_us_p99": float(health.period_jitter_us_p99),
@@ -144,6 +147,20 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
         "orientation_deg": {
             seg: json_floats(rpy, 2) for seg, rpy in (batch.orientation_deg or {}).items()
         },
+    }
+
+
+def assist_status(batch: Any) -> dict[str, Any]:
+    """'Lower assistance when unsure' in a frame: whether it is on, the scale, and its changes."""
+    changes = getattr(batch, "scale_changes", [])
+    return {
+        "lower_gain_when_unsure": bool(getattr(batch, "lower_gain_when_unsure", False)),
+        "scale": round(float(getattr(batch, "assist_scale", 1.0)), 3),
+        "lowered": float(getattr(batch, "assist_scale", 1.0)) < 1.0,
+        "changes": [
+            {"time_s": float(c.time_s), "old_scale": float(c.old_scale), "new_scale": float(c.new_scale), "reason": c.reason}
+            for c in changes
+        ],
     }
 
 
@@ -216,6 +233,7 @@ class Supervisor:
             raise SessionError(f"session {session.id} is {session.status}; only a created session can start")
         options = dict(session.source_options)
         options["exit_record_dir"] = str(self.exit_record_dir)
+        participant = session.participant  # its assistance settings as they are at the start
         config = LoopConfig(
             session_id=session.id,
             body_mass_kg=session.body_mass_kg,
@@ -230,7 +248,15 @@ class Supervisor:
             server_heartbeat_timeout_s=self.settings.loop_heartbeat_timeout_s,
             max_lateness_s=self.settings.limits.loop_max_lateness_s,
             max_compute_s=self.settings.limits.loop_max_compute_s,
+            lower_gain_when_unsure=participant.lower_gain_when_unsure,
+            unsure_strides=participant.unsure_strides,
+            assistance_profile=participant.assistance_profile,
+            swing_df_floor_nm=participant.swing_df_floor_nm,
         )
+        assistance = {
+            "assistance_profile": config.assistance_profile, "swing_df_floor_nm": config.swing_df_floor_nm,
+            "lower_gain_when_unsure": config.lower_gain_when_unsure, "unsure_strides": config.unsure_strides,
+        }
         loop = asyncio.get_running_loop()
         try:
             process = await loop.run_in_executor(None, LoopProcess.spawn, config)
@@ -251,6 +277,8 @@ class Supervisor:
             db.flush()
             db.execute(update(Session).where(Session.id == session.id).values(status="running", state=ack.state, started_at=now))
             audit(db, session.id, "start", user.username, "created", "running", ack.message)
+            audit(db, session.id, "assistance_settings", user.username, None, assistance,
+                  "the participant's assistance settings this session runs with")
             return bout.id
 
         try:

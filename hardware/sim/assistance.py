@@ -5,7 +5,9 @@ It stands in for the robot's controller during data collection: a phase-based pl
 heel strikes (the GRF stance flag) and the mean of the last strides' durations, as simple phase
 controllers do. The actuator follows the command with a first-order lag and tracking noise, and can
 only pull (plantarflex). Because the phase estimate lags real stride-to-stride changes, the recorded
-assistance is related to, but not a copy of, the participant's own moment.
+assistance is related to, but not a copy of, the participant's own moment. What the delivered
+torque does to the participant (less biological moment, more net moment, a more plantarflexed
+ankle) is the walker's business (``SimulatedWalker.step``).
 """
 
 from __future__ import annotations

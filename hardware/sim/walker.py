@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 
 import numpy as np
 import pandas as pd
+from scipy.spatial.transform import Rotation
 
 from estimator import channels
+from hardware.sim import quaternions
 from hardware.sim.foot_dynamics import FootSegment, ankle_moment_nm
 from hardware.sim.gait_pattern import ANKLE_INDEX, GaitPattern, StrideSpec, smoothstep
 from hardware.sim.ground_reaction import fore_aft_grf_n, vertical_grf_n
@@ -62,6 +64,10 @@ HEADING_SD_DEG = 3.0
 # (shank inclination) over the stance, and extra plantarflexion (heel rise, push-off) in late stance.
 COP_SHANK_COUPLING = 0.6
 COP_PUSH_OFF_COUPLING = 1.5
+# The COP starts at the heel: the coupling ramps in over this fraction of stance; the push-off
+# coupling ramps in between these fractions of stance.
+COP_LOADING_STANCE_FRACTION = 0.15
+PUSH_OFF_STANCE_WINDOW = (0.30, 0.65)
 # Per-stride COP path noise (m per unit coefficient) that the kinematics do not show.
 COP_NOISE_M = 0.012
 # GRF below this (fraction of body weight) leaves the COP lever to the foot's limits.
@@ -115,7 +121,8 @@ class SimulatedWalker:
         self._imus = [Imu.sample(profile.cohort, self._rng, sensor_noise, i) for i in range(len(channels.SEGMENTS))]
         self._foot = FootSegment.of(profile)
         # The foot segment's y axis (plantarflexion) in the foot sensor's frame, and the exo-driven deflection.
-        self._foot_axis: list[float] = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0]).tolist()
+        self._foot_axis: np.ndarray = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0])
+        self._foot_orientations = np.empty((0, 3, 3))  # reported foot orientations of the rendered stride
         self._deflection_deg = 0.0
         self._encoder = Encoder.sample(self._rng, sensor_noise)
         self._heading_deg = float(self._rng.normal(0.0, HEADING_SD_DEG)) if sensor_noise else 0.0
@@ -182,15 +189,13 @@ class SimulatedWalker:
         """Rotate the foot's readings (and the encoder) by an extra plantarflexion about the ankle axis, in place.
 
         The sensor turns by ``R_a(δ)`` in its own frame (``a`` the ankle axis there): orientation
-        ``R·R_a``, gyro ``R_aᵀ·ω + a·δ̇``, specific force ``R_aᵀ·f``. Plain floats: this runs every sample.
+        ``R·R_a``, gyro ``R_aᵀ·ω + a·δ̇``, specific force ``R_aᵀ·f``. It runs every sample, so the
+        stride's foot orientation matrices are prepared when the stride is rendered.
         """
         extra = rotation_matrix(self._foot_axis, math.radians(deflection_deg))
-        orientation = matmul3(euler_xyz_to_matrix(row[_FOOT_EULER].tolist()), extra)
-        row[_FOOT_EULER] = matrix_to_euler_xyz(orientation)
-        gyro, acc = row[_FOOT_GYRO].tolist(), row[_FOOT_ACC].tolist()
-        ax = self._foot_axis
-        row[_FOOT_GYRO] = [sum(extra[k][i] * gyro[k] for k in range(3)) + ax[i] * rate_dps for i in range(3)]
-        row[_FOOT_ACC] = [sum(extra[k][i] * acc[k] for k in range(3)) for i in range(3)]
+        row[_FOOT_EULER] = matrix_to_euler_xyz(self._foot_orientations[self._row - 1] @ extra)
+        row[_FOOT_GYRO] = extra.T @ row[_FOOT_GYRO] + self._foot_axis * rate_dps
+        row[_FOOT_ACC] = extra.T @ row[_FOOT_ACC]
         row[_COL[channels.ENCODER]] -= deflection_deg
 
     def run(self, duration_s: float, assist: AssistController | None = None) -> pd.DataFrame:
@@ -257,6 +262,8 @@ class SimulatedWalker:
             rows[:, angle_cols] = euler
             rows[:, gyro_cols] = gyro
             rows[:, acc_cols] = acc
+            if s == FOOT and self.exo_active:
+                self._foot_orientations = Rotation.from_quat(quaternions.from_euler_xyz_deg(euler)).as_matrix()
 
         mid = phase[n : 2 * n]
         # The force plate sees contact half a sample before the stride's first sample, so the GRF
@@ -345,8 +352,9 @@ class SimulatedWalker:
         extra_plantarflexion = -np.radians(
             (sagittal[FOOT, middle] - sagittal[SHANK, middle]) - (reference[FOOT, middle] - reference[SHANK, middle])
         )
-        loading = smoothstep(s / 0.15)
-        late = smoothstep((s - 0.3) / 0.35)
+        loading = smoothstep(s / COP_LOADING_STANCE_FRACTION)
+        start, end = PUSH_OFF_STANCE_WINDOW
+        late = smoothstep((s - start) / (end - start))
         cop_noise = sum(c * np.sin((k + 1) * np.pi * s) for k, c in enumerate(spec.moment_shape)) * COP_NOISE_M
         lever = foot.clip_lever_m(
             lever0
@@ -362,39 +370,22 @@ class SimulatedWalker:
         return moment / mass, fz
 
 
-Matrix3 = list[list[float]]
-
-
-def rotation_matrix(axis: Sequence[float], angle_rad: float) -> Matrix3:
+def rotation_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rotation by ``angle_rad`` about the unit vector ``axis`` (Rodrigues)."""
-    x, y, z = (float(v) for v in axis)
+    x, y, z = axis.tolist()
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     t = 1.0 - c
-    return [
-        [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
-        [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
-        [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
-    ]
+    return np.array(
+        [
+            [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
+            [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
+            [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
+        ]
+    )
 
 
-def matmul3(a: Matrix3, b: Matrix3) -> Matrix3:
-    return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)] for i in range(3)]
-
-
-def euler_xyz_to_matrix(euler_deg: Sequence[float]) -> Matrix3:
-    """``Rz(z) Ry(y) Rx(x)``: scipy's extrinsic "xyz" Euler angles (deg), for one sample without scipy's overhead."""
-    a, b, c = (math.radians(v) for v in euler_deg)
-    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    return [
-        [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
-        [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
-        [-sb, cb * sa, cb * ca],
-    ]
-
-
-def matrix_to_euler_xyz(matrix: Matrix3) -> list[float]:
-    """The extrinsic "xyz" Euler angles (deg) of a rotation matrix (inverse of :func:`euler_xyz_to_matrix`)."""
-    pitch = math.asin(max(-1.0, min(1.0, -matrix[2][0])))
-    roll = math.atan2(matrix[2][1], matrix[2][2])
-    yaw = math.atan2(matrix[1][0], matrix[0][0])
-    return [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)]
+def matrix_to_euler_xyz(matrix: np.ndarray) -> list[float]:
+    """The extrinsic "xyz" Euler angles (deg) of one rotation matrix, as scipy's ``as_euler("xyz")`` away from gimbal lock."""
+    m = matrix.tolist()
+    pitch = math.asin(max(-1.0, min(1.0, -m[2][0])))
+    return [math.degrees(math.atan2(m[2][1], m[2][2])), math.degrees(pitch), math.degrees(math.atan2(m[1][0], m[0][0]))]

@@ -1,7 +1,8 @@
 """The simulated participant (SIM's walker) streaming as a sensor source, closed-loop with the exo.
 
-The exo torque the MCU measures is fed back into the walker as ``assist_torque_nm`` so that the
-simulated net ankle moment includes the assistance actually delivered.
+The exo torque the MCU measures is fed back into the walker as ``assist_torque_nm``: the simulated
+participant gives up part of their own moment, the net ankle moment rises by the rest, and the
+ankle plantarflexes (encoder, foot IMU), as ``hardware.sim.walker.SimulatedWalker.step`` describes.
 """
 
 from __future__ import annotations

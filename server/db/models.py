@@ -16,6 +16,8 @@ from sqlalchemy import (
     String,
     Text,
     TypeDecorator,
+    false,
+    text,
 )
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
@@ -96,6 +98,11 @@ class Participant(Base):
     notes: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    # Assistance settings, read at each session start (hardware.confidence_gain, hardware.assistance_profile).
+    lower_gain_when_unsure: Mapped[bool] = mapped_column(default=False, server_default=false())
+    unsure_strides: Mapped[int] = mapped_column(Integer, default=3, server_default=text("3"))
+    assistance_profile: Mapped[str] = mapped_column(String(16), default="proportional", server_default="proportional")
+    swing_df_floor_nm: Mapped[float | None] = mapped_column(Float)
 
 
 class ModelRecord(Base):

@@ -6,6 +6,7 @@ from fastapi import APIRouter, HTTPException, status
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
+from hardware.assistance_profile import STANCE_AWARE
 from server.db.models import Participant, Session
 from server.deps import CurrentUser, DbSession, Operator, RowId, SettingsDep
 from server.recording import audit
@@ -30,6 +31,14 @@ def check_limits(settings: Settings, gain_fraction: float | None, max_torque_nm:
         raise HTTPException(422, f"max_torque_nm {max_torque_nm:g} exceeds the device limit {limits.device_max_torque_nm:g} Nm")
 
 
+def check_assistance(profile: str, swing_df_floor_nm: float | None) -> None:
+    """A swing dorsiflexion floor only with the stance-aware profile (422 naming both)."""
+    if swing_df_floor_nm is not None and profile != STANCE_AWARE:
+        raise HTTPException(
+            422, f"swing_df_floor_nm needs assistance_profile {STANCE_AWARE!r} (the participant's is {profile!r})"
+        )
+
+
 def get_participant(db: DbSession, participant_id: int) -> Participant:
     participant = db.get(Participant, participant_id)
     if participant is None:
@@ -52,6 +61,7 @@ def list_participants(db: DbSession, user: CurrentUser) -> list[Participant]:
 @router.post("", response_model=ParticipantOut, status_code=status.HTTP_201_CREATED)
 def create_participant(body: ParticipantCreate, db: DbSession, user: Operator, settings: SettingsDep) -> Participant:
     check_limits(settings, body.gain_fraction, body.max_torque_nm)
+    check_assistance(body.assistance_profile, body.swing_df_floor_nm)
     if _code_taken(db, body.code):
         raise HTTPException(status.HTTP_409_CONFLICT, f"participant code {body.code!r} already exists")
     participant = Participant(**body.model_dump())
@@ -75,10 +85,15 @@ def update_participant(
 ) -> Participant:
     participant = get_participant(db, participant_id)
     changes = body.model_dump(exclude_unset=True)
-    for required in ("code", "body_mass_kg", "paretic_side", "gain_fraction", "max_torque_nm", "notes"):
+    for required in ("code", "body_mass_kg", "paretic_side", "gain_fraction", "max_torque_nm", "notes",
+                     "lower_gain_when_unsure", "unsure_strides", "assistance_profile"):  # fmt: skip
         if required in changes and changes[required] is None:
             raise HTTPException(422, f"{required} cannot be null")
     check_limits(settings, changes.get("gain_fraction"), changes.get("max_torque_nm"))
+    check_assistance(
+        changes.get("assistance_profile", participant.assistance_profile),
+        changes.get("swing_df_floor_nm", participant.swing_df_floor_nm),
+    )
     if "code" in changes and _code_taken(db, changes["code"], participant.id):
         raise HTTPException(status.HTTP_409_CONFLICT, f"participant code {changes['code']!r} already exists")
     old = {k: getattr(participant, k) for k in changes}

@@ -212,7 +212,6 @@ def test_auroc_and_separation_on_known_cases() -> None:
     assert confidence_separation(np.full(3, np.nan), np.ones(3))["available"] is False
 
 
-@pytest.mark.slow
 def test_training_attach_command_and_evaluate_report_the_confidence(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """`train` stores statistics; `model attach-confidence` adds them to an older model; `evaluate` reports the separation."""
     import json

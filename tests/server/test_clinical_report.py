@@ -58,7 +58,7 @@ def record_session(api: Api, participant_id: int, started_at: datetime, stride_s
         "p_stance": walk[channels.STANCE].to_numpy(), "stance": walk[channels.STANCE].to_numpy(),
         "gain_applied": np.full(n, 0.18), "state_code": state,
     }
-    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop[c] for c in SIGNAL_COLUMNS])
+    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS])
     recorder = SessionRecorder(database, sid, bout_id)
     for first in range(0, n, 50):
         recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])

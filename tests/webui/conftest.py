@@ -73,6 +73,8 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
         # processes for tens of ms, so allow the widest overrun thresholds the limits permit.
         "EXOSTRIDE_LIMITS__LOOP_MAX_LATENESS_S": "0.045",
         "EXOSTRIDE_LIMITS__LOOP_MAX_COMPUTE_S": "0.045",
+        # ... and the server's heartbeat to the loop may stall there too (the loop exits after it).
+        "EXOSTRIDE_LOOP_HEARTBEAT_TIMEOUT_S": "2.0",
     }
     env.pop("EXOSTRIDE_DB_URL", None)
     for name, role, password in (OPERATOR, VIEWER):
