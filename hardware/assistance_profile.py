@@ -68,7 +68,7 @@ class StanceAwareProfile:
         w = self.weight
         w = min(w + self.step_per_tick, target) if target > w else max(w - self.step_per_tick, target)
         self.weight = w
-        swing_nm = torque_nm if torque_nm < 0.0 else 0.0
+        swing_nm = min(0.0, torque_nm)
         if self.swing_df_floor_nm:
             swing_nm = min(swing_nm, -self.swing_df_floor_nm * min(max(floor_scale, 0.0), 1.0))
         return w * torque_nm + (1.0 - w) * swing_nm

@@ -78,7 +78,7 @@ class ConfidenceGain:
 
     def update(self, stride: StrideEvent | None, confidence: float, time_s: float) -> float:
         """One tick: accumulate ``confidence`` (NaN = unknown); at a stride, judge it. Returns the scale."""
-        if confidence == confidence:  # not NaN
+        if not math.isnan(confidence):
             self._sum += confidence
             self._known += 1
         if stride is None:

@@ -26,7 +26,13 @@ import numpy as np
 from estimator import channels
 from estimator.features import model_features
 from hardware import safety
-from hardware.can.codec import MCU_FAULT_SIGNALS, DecodedFrame, EStopReason, HostState, McuState
+from hardware.can.codec import (
+    MCU_FAULT_SIGNALS,
+    DecodedFrame,
+    EStopReason,
+    HostState,
+    McuState,
+)
 from hardware.can.host_link import HostLink
 from hardware.confidence_gain import ConfidenceGain, ScaleChange
 from hardware.safety import FaultRecord, SafetySupervisor

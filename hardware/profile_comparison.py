@@ -19,23 +19,34 @@ from typing import Any
 import numpy as np
 
 from hardware.assistance_profile import PROFILES, STANCE_AWARE
-from hardware.loop import Rearm, Start, TickRecord
+from hardware.loop import PERIOD_S, Rearm, Start, TickRecord
 from hardware.runtime import LoopConfig, build_rig
 from hardware.torque_command import GAIN_RAMP_PER_S
 
 SETTLE_S: float = 1.0  # after the ramp reaches its target
+LATE_SWING_S: float = 0.1
 
 
 def phase_peaks(records: list[TickRecord]) -> dict[str, float]:
-    """Largest plantarflexion (positive) and dorsiflexion (negative, as a magnitude) torque in stance and swing."""
+    """Plantarflexion (positive) and dorsiflexion (negative, as a magnitude) torque peaks in stance and
+    swing, the plantarflexion peak of late swing (from :data:`LATE_SWING_S` after toe-off, past the
+    fade and the filter's tail), and the plantarflexion impulse in swing per stride."""
     stance = np.array([r.stance for r in records]) >= 0.5
-    out: dict[str, float] = {}
+    since_toe_off = np.zeros(len(stance))
+    for i in range(1, len(stance)):
+        since_toe_off[i] = 0.0 if stance[i] else since_toe_off[i - 1] + PERIOD_S
+    late = ~stance & (since_toe_off >= LATE_SWING_S)
+    n_strides = max(int(np.count_nonzero(stance[1:] & ~stance[:-1])), 1)
+    out: dict[str, float] = {"strides": n_strides}
     for name, values in (("measured", [r.measured_nm for r in records]), ("command", [r.command_nm for r in records])):
         torque = np.nan_to_num(np.asarray(values, dtype=np.float64))
-        for phase, mask in (("stance", stance), ("swing", ~stance)):
+        for phase, mask in (("stance", stance), ("swing", ~stance), ("late_swing", late)):
             part = torque[mask] if mask.any() else np.zeros(1)
             out[f"{name}_pf_peak_{phase}_nm"] = round(float(max(part.max(), 0.0)), 3)
-            out[f"{name}_df_peak_{phase}_nm"] = round(float(max(-part.min(), 0.0)), 3)
+            if phase != "late_swing":
+                out[f"{name}_df_peak_{phase}_nm"] = round(float(max(-part.min(), 0.0)), 3)
+        impulse = float(np.clip(torque[~stance], 0.0, None).sum() * PERIOD_S) / n_strides
+        out[f"{name}_pf_impulse_swing_nm_s_per_stride"] = round(impulse, 4)
     return out
 
 

@@ -57,11 +57,22 @@ import numpy as np
 from estimator import channels
 from estimator.artifact import default_model_path, load_artifact
 from estimator.streaming import StreamingEstimator
+from hardware.assistance_profile import (
+    STANCE_AWARE,
+    StanceAwareProfile,
+    validate_profile,
+)
 from hardware.can.bus import open_bus
 from hardware.can.codec import CanCodec
 from hardware.can.host_link import HostLink
 from hardware.can.listener import LatestValueListener
 from hardware.can.tap import BusTap
+from hardware.confidence_gain import (
+    DEFAULT_STRIDES,
+    ConfidenceGain,
+    ScaleChange,
+    validate_strides,
+)
 from hardware.loop import (
     ARMED,
     DISARMED,
@@ -83,8 +94,6 @@ from hardware.loop import (
     Stop,
     TickRecord,
 )
-from hardware.assistance_profile import STANCE_AWARE, StanceAwareProfile, validate_profile
-from hardware.confidence_gain import DEFAULT_STRIDES, ConfidenceGain, ScaleChange, validate_strides
 from hardware.mcu_sim import SimulatedMcu
 from hardware.safety import FaultRecord, SafetyLimits, SafetySupervisor
 from hardware.sources.base import SensorSource
@@ -92,7 +101,12 @@ from hardware.sources.replay import ReplaySource
 from hardware.sources.simulated import SimulatedSource
 from hardware.sources.xsens import XsensSource
 from hardware.stride_monitor import StrideEvent
-from hardware.torque_command import GainRamp, TorqueCommander, TorqueLimits, validate_gain_fraction
+from hardware.torque_command import (
+    GainRamp,
+    TorqueCommander,
+    TorqueLimits,
+    validate_gain_fraction,
+)
 
 __all__ = [
     "ARMED", "DISARMED", "FAULTED", "STOPPED", "Ack", "EStop", "FaultRecord", "LoopConfig", "LoopHealth",
@@ -295,6 +309,8 @@ def build_rig(
 ) -> LoopRig:
     """Assemble the loop of ``config``. ``estimator``/``source``/``clock`` override for tests."""
     realtime = config.realtime if realtime is None else realtime
+    estimator = estimator or _load_estimator(config.model_path)
+    check_model_supports(config, estimator)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
     codec = CanCodec()
     simulated_world = config.source in ("simulated", "replay")
@@ -324,8 +340,6 @@ def build_rig(
         buses.append(tap_bus)
         if realtime:  # an independent observer of the wire
             notifiers.append(can.Notifier(tap_bus, [tap], timeout=0.1))
-    estimator = estimator or _load_estimator(config.model_path)
-    check_model_supports(config, estimator)
     profile = StanceAwareProfile(config.swing_df_floor_nm) if config.assistance_profile == STANCE_AWARE else None
     commander = TorqueCommander(
         config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp(config.gain_fraction), profile

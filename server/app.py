@@ -11,6 +11,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server import errors, leg_view
 from server.auth import TicketBook
+from server.calibration import CalibrationService
 from server.db.engine import Database
 from server.edge import (
     AuthGate,
@@ -23,6 +24,7 @@ from server.edge import (
 from server.login_throttle import LoginThrottle
 from server.routers import (
     auth,
+    calibration,
     documentation,
     live,
     models,
@@ -42,6 +44,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     database = Database(settings.db_url)
     supervisor = Supervisor(settings, database)
+    calibrations = CalibrationService(
+        settings, database,
+        armed=lambda: any(s.state == "armed" for s in list(supervisor.live.values())),
+        loop_pids=lambda: [p for s in list(supervisor.live.values()) if (p := s.process.pid) is not None],
+    )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -52,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await supervisor.shutdown()
+            calibrations.shutdown()
             leg_view.LEG_VIEW.stop()
             database.dispose()
 
@@ -64,6 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.db = database
     app.state.supervisor = supervisor
+    app.state.calibration = calibrations
     app.state.login_throttle = LoginThrottle(
         settings.login_free_failures, settings.login_backoff_base_s, settings.login_backoff_max_s
     )
@@ -83,7 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """Liveness without authentication: status and the number of live sessions."""
         return {"status": "ok", "live_sessions": len(supervisor.live)}
 
-    for module in (auth, participants, models, sessions, review, documentation, live, leg_view):
+    for module in (auth, participants, calibration, models, sessions, review, documentation, live, leg_view):
         app.include_router(module.router)
     supervisor.observers.append(lambda _sid, batch: leg_view.LEG_VIEW.show_telemetry(batch))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
 import anyio
 from fastapi import Depends, HTTPException, Path, Request, status
@@ -84,6 +84,20 @@ def recent_sign_in(token: str) -> User | None:
 def _lookup_token(database: Database, token: str) -> User | None:
     with database.session() as db:
         return user_for_token(db, token)
+
+
+# Token lookups made for the edge and the live socket: at most this many worker threads at once, so
+# a burst of sockets or forged tokens cannot fill the thread pool and crowd every other thread
+# (the loop's heartbeat among them) off the interpreter.
+LOOKUPS_AT_ONCE = 4
+
+
+def lookup_limiter(state: Any) -> anyio.CapacityLimiter:
+    """The app's limiter of concurrent token lookups (made in its event loop, at first use)."""
+    limiter = getattr(state, "lookup_limiter", None)
+    if limiter is None:
+        limiter = state.lookup_limiter = anyio.CapacityLimiter(LOOKUPS_AT_ONCE)
+    return limiter
 
 
 async def token_is_known(database: Database, token: str, limiter: anyio.CapacityLimiter | None = None) -> bool:

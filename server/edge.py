@@ -21,7 +21,6 @@ import re
 from collections.abc import Iterable
 from urllib.parse import urlsplit
 
-import anyio
 from starlette.exceptions import HTTPException
 from starlette.requests import HTTPConnection
 from starlette.responses import JSONResponse
@@ -29,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth import COOKIE_NAME
 from server.db.engine import Database
-from server.deps import bearer_token, request_token, token_is_known
+from server.deps import bearer_token, lookup_limiter, request_token, token_is_known
 from server.login_throttle import LoginThrottle, retry_after_header, too_many_detail
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
@@ -152,18 +151,13 @@ class OriginCheck:
 class AuthGate:
     """401 for ``/api/`` requests (but login and health) without a known token, before the body."""
 
-    LOOKUPS_AT_ONCE = 4
-
     def __init__(self, app: ASGIApp, database: Database) -> None:
         self.app, self.database = app, database
-        self._limiter: anyio.CapacityLimiter | None = None  # made in the event loop, at first use
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["path"].startswith("/api/") and scope["path"] not in PUBLIC_API_PATHS:
             token = request_token(HTTPConnection(scope))
-            if token and self._limiter is None:
-                self._limiter = anyio.CapacityLimiter(self.LOOKUPS_AT_ONCE)
-            if not token or not await token_is_known(self.database, token, self._limiter):
+            if not token or not await token_is_known(self.database, token, lookup_limiter(scope["app"].state)):
                 await _reject_http(scope, receive, send, 401, "not signed in or session expired",
                                    headers={"WWW-Authenticate": "Bearer"})
                 return

@@ -8,13 +8,13 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+import anyio
 from fastapi import APIRouter, WebSocket
-from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
 
 from server.auth import user_for_token
 from server.db.models import Session
-from server.deps import RowId, request_token
+from server.deps import RowId, lookup_limiter, recent_sign_in, request_token
 from server.live import LiveClient, encode
 
 router = APIRouter(tags=["live"])
@@ -66,13 +66,24 @@ async def live(websocket: WebSocket, session_id: RowId) -> None:
     ticket = websocket.query_params.get("ticket")
     ticket_user = websocket.app.state.ws_tickets.redeem(ticket) if ticket else None
     token = None if ticket else request_token(websocket)
-    found = await run_in_threadpool(_lookup, websocket, session_id, token, ticket_user)
+    supervisor = websocket.app.state.supervisor
+    recent = recent_sign_in(token) if token else None
+    found: tuple[str, str] | int
+    # A live session and a known viewer (the common case, also a burst of 50 at once): no
+    # database, no thread.
+    if session_id in supervisor.live and ticket_user is not None:
+        found = ticket_user
+    elif session_id in supervisor.live and recent is not None:
+        found = (recent.username, recent.role)
+    else:
+        found = await anyio.to_thread.run_sync(
+            _lookup, websocket, session_id, token, ticket_user, limiter=lookup_limiter(websocket.app.state)
+        )
     if isinstance(found, int):
         await websocket.close(code=found)
         return
     username, role = found
     await websocket.accept()
-    supervisor = websocket.app.state.supervisor
     hub = supervisor.hub(session_id)
     client = LiveClient(websocket, username, role)
     hub.add(client)

@@ -2,22 +2,36 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query, status
 
+from server.db.models import Participant
 from server.deps import CurrentUser, DbSession, SettingsDep
-from server.model_registry import sync_models
+from server.model_registry import models_for, personal_participant
 from server.review import normative
 from server.schemas import ModelOut, NormativeOut
 
 router = APIRouter(prefix="/api", tags=["models"])
 
 
-@router.get("/models", response_model=list[ModelOut])
-def list_models(db: DbSession, user: CurrentUser, settings: SettingsDep) -> list[ModelOut]:
+class ModelListOut(ModelOut):
+    """A model as listed: ``participant_id`` is the participant a personal model belongs to (else None)."""
+
+    participant_id: int | None = None
+
+
+@router.get("/models", response_model=list[ModelListOut])
+def list_models(
+    db: DbSession, user: CurrentUser, settings: SettingsDep,
+    participant_id: int | None = Query(None, ge=1, le=2**31 - 1, description="also list this participant's personal models, first"),
+) -> list[ModelListOut]:
+    """The shared models, default first; with ``participant_id``, that participant's personal models
+    (newest first) before them. Other participants' personal models are never listed."""
+    if participant_id is not None and db.get(Participant, participant_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"participant {participant_id} not found")
     return [
-        ModelOut(model_id=m.model_id, kind=m.kind, fingerprint=m.fingerprint, created_utc=m.created_utc,
-                 metrics=m.metrics, is_default=m.is_default)
-        for m in sync_models(db, settings.models_dir)
+        ModelListOut(model_id=m.model_id, kind=m.kind, fingerprint=m.fingerprint, created_utc=m.created_utc,
+                     metrics=m.metrics, is_default=m.is_default, participant_id=personal_participant(m, settings.models_dir))
+        for m in models_for(db, settings.models_dir, participant_id)
     ]
 
 

@@ -127,7 +127,7 @@ def create_session(body: SessionCreate, db: DbSession, user: Operator, settings:
     options = dict(body.source_options)
     if body.source == "replay":
         options["path"] = str(replay_path(settings, options.get("path")))
-    model = resolve_model(db, settings.models_dir, body.model_id)
+    model = resolve_model(db, settings.models_dir, body.model_id, participant.id)
     if model is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"model {body.model_id or '(default)'} not found; see GET /api/models")
     session = Session(

@@ -14,6 +14,7 @@ import * as live from "./views/live.js";
 import * as review from "./views/review.js";
 import * as reviewSession from "./views/review_session.js";
 import * as trends from "./views/trends.js";
+import * as calibration from "./views/calibration.js";
 
 // Routes: pattern → [view module, nav key]. `:name` captures one path segment.
 const ROUTES = [
@@ -22,6 +23,7 @@ const ROUTES = [
   ["/participants/new", participantForm, "participants"],
   ["/participants/:id", participantForm, "participants"],
   ["/participants/:id/trends", trends, "review"],
+  ["/participants/:id/calibration", calibration, "participants"],
   ["/sessions/new", sessionSetup, "setup"],
   ["/live", live, "live"],
   ["/live/:id", live, "live"],

@@ -11,6 +11,7 @@ import { peakTableRows } from "../stride_peaks.js";
 import { explainFault, REARM_ADVICE } from "../faults.js";
 import { GAIN_PERCENT_MAX, GAIN_PERCENT_STEP, commandScale, toFraction, toPercent } from "../assistance.js";
 import { canControl, currentUser } from "../session_user.js";
+import { createAssistIndicator } from "../assist_status.js";
 import { webglIsSoftware } from "../webgl_probe.js";
 
 const WINDOW_S = 8;
@@ -134,6 +135,7 @@ export async function mount(container, params) {
   const gainPlus = h("button", { type: "button", class: "btn btn-big", id: "gain-plus", "aria-label": "Increase proposed gain by 1 %" }, "+");
   const gainProposed = h("output", { id: "gain-proposed", class: "num", "aria-live": "polite", "aria-label": "Proposed gain" });
   const gainApply = h("button", { type: "button", class: "btn btn-primary", id: "gain-apply" }, "Apply…");
+  const assistIndicator = createAssistIndicator();
   const gainCard = h(
     "section",
     { class: "card", "aria-labelledby": "gain-title" },
@@ -147,6 +149,7 @@ export async function mount(container, params) {
       h("div", {}, "Observed cmd ÷ est.", h("b", { id: "scale-observed", class: "num" }, "—")),
     ),
     h("div", { class: "gain-stepper" }, gainMinus, gainProposed, gainPlus, gainApply),
+    assistIndicator.element,
   );
 
   const peaksBody = h("tbody");
@@ -406,6 +409,7 @@ export async function mount(container, params) {
     const prevState = loopState;
     loopState = msg.state;
     latest = { time_s: msg.time_s[n - 1], gain: msg.gain, health: msg.health };
+    assistIndicator.update(msg);
     if (msg.faults && msg.faults.length) faults = faults.concat(msg.faults);
     if (msg.strides && msg.strides.length) {
       strides.push(...msg.strides);

@@ -41,6 +41,30 @@ export async function mount(container, params) {
     { id: "f-model", name: "model_id" },
     ...models.map((m) => h("option", { value: modelId(m), selected: m.is_default }, `${modelId(m)}${m.kind ? ` · ${m.kind}` : ""}${m.is_default ? " (default)" : ""}`)),
   );
+  // Personal models: listed first for the chosen participant; "Use default" reverts in one tap.
+  const requestedModel = params.query.get("model");
+  const fillModels = (list, wanted) => {
+    modelSelect.replaceChildren(...list.map((m) => h("option", { value: modelId(m) }, `${modelId(m)}${m.kind ? ` · ${m.kind}` : ""}${m.is_default ? " (default)" : ""}${m.participant_id ? " (personal)" : ""}`)));
+    const keep = list.find((m) => modelId(m) === wanted) || list.find((m) => m.is_default) || list[0];
+    if (keep) modelSelect.value = modelId(keep);
+  };
+  const useDefault = h("button", { type: "button", class: "btn btn-secondary", id: "use-default-model", onclick: () => {
+    const d = models.find((m) => m.is_default);
+    if (d) modelSelect.value = modelId(d);
+  } }, "Use default model");
+  const calibrateLink = h("a", { class: "btn", id: "calibrate-link", hidden: true }, "Calibrate a personal model…");
+  const loadModels = async () => {
+    const pid = participantSelect.value;
+    try {
+      models = await get(pid ? `/api/models?participant_id=${pid}` : "/api/models");
+    } catch (err) {
+      error.textContent = `Could not load the models: ${err.message}`;
+      return;
+    }
+    fillModels(models, modelSelect.value || requestedModel);
+  };
+  participantSelect.addEventListener("change", () => loadModels());
+  if (preselect) loadModels().then(() => { if (requestedModel && models.some((m) => modelId(m) === requestedModel)) modelSelect.value = requestedModel; });
   const replayPath = h("input", { id: "f-replay-path", name: "replay_path", placeholder: "/path/to/trial.csv" });
   const replayField = h("div", { class: "field", hidden: true }, h("label", { for: "f-replay-path" }, "Trial file on the server"), replayPath);
   const sourceGroup = h(
@@ -60,9 +84,12 @@ export async function mount(container, params) {
     replayField.hidden = source() !== "replay";
     const p = participants.find((x) => String(x.id) === participantSelect.value);
     if (!p) {
+      calibrateLink.hidden = true;
       summary.textContent = "Choose a participant to see the assistance settings.";
       return;
     }
+    calibrateLink.hidden = false;
+    calibrateLink.setAttribute("href", `#/participants/${p.id}/calibration`);
     const peak = peakCommand(p.gain_fraction, p.body_mass_kg, p.max_torque_nm);
     summary.replaceChildren(
       h("div", {}, `Gain ${fmt(toPercent(p.gain_fraction), 1)} % × ${fmt(p.body_mass_kg, 1)} kg = `, h("strong", {}, `${fmt(commandScale(p.gain_fraction, p.body_mass_kg), 1)} Nm per Nm/kg`)),
@@ -80,7 +107,7 @@ export async function mount(container, params) {
       "div",
       { class: "form-grid" },
       h("div", { class: "field" }, h("label", { for: "f-participant" }, "Participant"), participantSelect),
-      h("div", { class: "field" }, h("label", { for: "f-model" }, "Estimator model"), modelSelect),
+      h("div", { class: "field" }, h("label", { for: "f-model" }, "Estimator model"), modelSelect, h("div", { class: "row" }, useDefault, calibrateLink)),
       h("div", { class: "field", style: "grid-column: 1 / -1" }, h("span", { class: "label", id: "l-source" }, "Source"), sourceGroup, sourceHint),
       replayField,
       h("div", { style: "grid-column: 1 / -1" }, summary),
