@@ -330,6 +330,11 @@ def calibrate(
                 "phase_template_base": headline(before["phase_template"]),
                 "phase_template_personal": headline(after["phase_template"]),
             },
+            "phase_template_base_source": base_template.source,
+            "phase_template_personal_source": personal_template.source,
+            "beats_personal_template": bool(
+                (after["model"].get("r2") or -math.inf) > (after["phase_template"].get("r2") or -math.inf)
+            ),
             "improved_r2": bool((after["model"].get("r2") or -math.inf) > (before["model"].get("r2") or -math.inf)),
             "wall_time_s": round(time.perf_counter() - started, 2),
         }
@@ -370,8 +375,10 @@ def format_calibration(report: Mapping[str, Any]) -> str:
         return "—" if value is None else f"{value:.{digits}f}"
 
     lines = [
-        f"{report['participant_id']}: {report['base_model_id']} → {report.get('model_id', '?')}, "
-        f"held-out bout {report['held_out']} ({len(report['held_in'])} bouts trained on), {report['wall_time_s']:.1f} s",
+        (
+            f"{report['participant_id']}: {report['base_model_id']} → {report.get('model_id', '?')}, "
+            f"held-out bout {report['held_out']} ({len(report['held_in'])} bouts trained on), {report['wall_time_s']:.1f} s"
+        ),
         f"{'method':<24}{'R²':>7}{'RMSE':>7}{'PF t raw/del':>15}{'DF t raw/del':>15}{'|PF| raw/del':>15}{'|DF| raw/del':>15}",
     ]
     for name, row in report["table"].items():

@@ -6,7 +6,7 @@ assistance profile, clamps and gain ramp → CAN torque command. Safety checks
 run inside the tick so that a fault detected in a tick zeroes the command sent in that same tick.
 Stride segmentation and per-stride peaks run beside it, and with them the optional confidence
 scale of the gain (:mod:`hardware.confidence_gain`). Operator commands (:class:`Start`, ...) are
-handled between ticks; an e-stop is sent on the bus at once, not at the next tick.
+handled between ticks; :class:`Pause` ramps the gain to zero and disarms without a fault; an e-stop is sent on the bus at once, not at the next tick.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from hardware.confidence_gain import ConfidenceGain, ScaleChange
 from hardware.safety import FaultRecord, SafetySupervisor
 from hardware.sources.base import SensorSample, SensorSource, SourceExhausted
 from hardware.stride_monitor import StrideEvent, StrideMonitor
-from hardware.torque_command import AssistFilter, TorqueCommander
+from hardware.torque_command import AssistFilter, TorqueCommander, validate_gain_fraction
 
 PERIOD_S: float = channels.SAMPLE_PERIOD_S
 HEARTBEAT_EVERY_TICKS: int = 5  # 20 Hz host heartbeat
@@ -46,6 +46,8 @@ ARM_CONFIRM_TIMEOUT_S: float = 0.1
 TIMING_WINDOW: int = 6000  # timing statistics over the last 60 s
 
 STOPPED, DISARMED, ARMED, FAULTED = "stopped", "disarmed", "armed", "faulted"
+# Paused by the operator: torque ramped to zero, MCU disarmed, no fault; Resume re-arms.
+PAUSED = "paused"
 # E-stop reasons the server sends that have their own fault code; any other reason is "estop".
 _ESTOP_FAULT_CODES: dict[str, str] = {"dashboard_lost": safety.DASHBOARD_LOST, "server_lost": safety.SERVER_LOST}
 
@@ -77,11 +79,23 @@ class Rearm:
 
 
 @dataclass(frozen=True)
+class Pause:
+    """Ramp the applied gain to zero with the usual ramp, then disarm the MCU: no fault (state
+    ``paused``). The operator's gain target is kept for :class:`Resume`."""
+
+
+@dataclass(frozen=True)
+class Resume:
+    """From ``paused``: arm again through the :class:`Rearm` path (acknowledged once the MCU confirms)
+    and ramp back to the operator's target; during the ramp down, cancel it."""
+
+
+@dataclass(frozen=True)
 class Shutdown:
     """Zero torque, disarm and end the loop process."""
 
 
-Command = Start | Stop | SetGain | EStop | Rearm | Shutdown
+Command = Start | Stop | SetGain | EStop | Rearm | Pause | Resume | Shutdown
 
 
 @dataclass(frozen=True)
@@ -244,6 +258,8 @@ class ControlLoop:
         self._started_s = 0.0
         self._arming_since_s: float | None = None
         self._pending_ack: Ack | None = None
+        self._arming_by = "Rearm"  # the command whose Ack the arm confirmation answers
+        self._pause_target: float | None = None  # the operator's gain target while pausing or paused
         self._ticks = 0
 
     # -- commands ---------------------------------------------------------------------------------
@@ -263,6 +279,7 @@ class ControlLoop:
             self._safe_send(self.link.send_disarm, now)
             return Ack(name, True, f"streaming, {self.state} (torque zero until Rearm)", self.state)
         if isinstance(command, Stop | Shutdown):
+            self._end_pause()
             if self.state != STOPPED:
                 self._zero_now(now)
                 self._safe_send(self.link.send_disarm, now)
@@ -271,6 +288,9 @@ class ControlLoop:
             return Ack(name, True, "stopped, torque zero", self.state)
         if isinstance(command, SetGain):
             try:
+                if self._pause_target is not None:  # kept for Resume; the ramp stays at zero
+                    self._pause_target = validate_gain_fraction(command.gain_fraction)
+                    return Ack(name, True, f"gain target {command.gain_fraction:.3f} (applies on resume)", self.state)
                 self.commander.gain.set_target(command.gain_fraction)
             except ValueError as exc:
                 return Ack(name, False, str(exc), self.state)
@@ -280,6 +300,10 @@ class ControlLoop:
             return Ack(name, True, f"e-stop latched ({command.reason})", self.state)
         if isinstance(command, Rearm):
             return self._rearm(now)
+        if isinstance(command, Pause):
+            return self._pause()
+        if isinstance(command, Resume):
+            return self._resume(now)
         return Ack(name, False, f"unknown command {command!r}", self.state)
 
     def estop(self, reason: str, requested_s: float) -> None:
@@ -296,17 +320,62 @@ class ControlLoop:
         ack, self._pending_ack = self._pending_ack, None
         return ack
 
-    def _rearm(self, now: float) -> Ack | None:
+    @property
+    def pausing(self) -> bool:
+        """Armed, with the applied gain ramping to zero towards ``paused``."""
+        return self.state == ARMED and self._pause_target is not None
+
+    @property
+    def gain_target(self) -> float:
+        """The operator's gain target (also while pausing or paused, when the ramp aims at zero)."""
+        return self.commander.gain.target if self._pause_target is None else self._pause_target
+
+    def _pause(self) -> Ack:
+        if self.state == PAUSED or self.pausing:
+            return Ack("Pause", True, "already paused" if self.state == PAUSED else "already pausing", self.state)
+        if self.state != ARMED:
+            return Ack("Pause", False, f"nothing to pause: assistance is {self.state}", self.state)
+        self._pause_target = self.commander.gain.target
+        self.commander.gain.set_target(0.0)
+        return Ack("Pause", True, "pausing: the gain ramps to zero, then the exo is disarmed", self.state)
+
+    def _resume(self, now: float) -> Ack | None:
+        if self.pausing:  # still ramping down: ramp back up, nothing to re-arm
+            self._end_pause()
+            return Ack("Resume", True, "resumed: the gain ramps back to the target", self.state)
+        if self.state != PAUSED:
+            return Ack("Resume", False, f"not paused: assistance is {self.state}", self.state)
+        # Streaming went on while paused (a bad sample there faults), so the signal chain is warm.
+        return self._rearm(now, by="Resume", reset_chain=False)
+
+    def _end_pause(self) -> None:
+        """Give the ramp its operator's target back (Resume, Rearm, Stop, a fault)."""
+        if self._pause_target is not None:
+            self.commander.gain.set_target(self._pause_target)
+            self._pause_target = None
+
+    def _enter_pause(self, now: float) -> None:
+        """The ramp reached zero: disarm the MCU, no fault."""
+        self.state = PAUSED
+        self._zero_now(now)
+        self._safe_send(self.link.send_disarm, now)
+
+    def _rearm(self, now: float, by: str = "Rearm", reset_chain: bool = True) -> Ack | None:
         if self.state == STOPPED:
-            return Ack("Rearm", False, "not started: send Start first", self.state)
+            return Ack(by, False, "not started: send Start first", self.state)
         if self.state == ARMED:
-            return Ack("Rearm", True, "already armed", self.state)
+            return Ack(by, True, "already armed", self.state)
         if self.exhausted:
-            return Ack("Rearm", False, "the source has ended (end of the replayed trial): nothing to arm", self.state)
+            return Ack(by, False, "the source has ended (end of the replayed trial): nothing to arm", self.state)
+        self._end_pause()
         self.safety.rearm()
         self.link.clear_errors()
-        self._reset_signal_chain()
+        if reset_chain:
+            self._reset_signal_chain()
+        else:
+            self.commander.gain.zero()
         self.state = DISARMED
+        self._arming_by = by
         self._arming_since_s = now
         self._safe_send(lambda: self.link.send_arm_sequence(random.getrandbits(16)), now)
         return None
@@ -359,6 +428,8 @@ class ControlLoop:
         enabled = self.state == ARMED and usable and self.estimator.warmed_up
         command_nm = self.commander.command_nm(filtered, PERIOD_S, enabled, p_stance)
         self._send_command(command_nm, enabled, t0)
+        if self.pausing and self.commander.gain.applied <= 0.0:
+            self._enter_pause(t0)
         if self._ticks % HEARTBEAT_EVERY_TICKS == 0:
             self._safe_send(lambda: self.link.send_heartbeat(self._host_state()), t0)
         self.timing.add(lateness_s, self.clock.now() - t0)
@@ -443,7 +514,7 @@ class ControlLoop:
             self._arming_since_s = None
             if not self.safety.latched:
                 self.state = ARMED
-                self._pending_ack = Ack("Rearm", True, "armed", self.state)
+                self._pending_ack = Ack(self._arming_by, True, "armed", self.state)
                 return
         elif now - self._arming_since_s > ARM_CONFIRM_TIMEOUT_S:
             self._arming_since_s = None
@@ -452,13 +523,14 @@ class ControlLoop:
             self.safety.check_mcu_status(age_s, [], now)
         if self.safety.latched:
             self._arming_since_s = None
-            self._pending_ack = Ack("Rearm", False, self._fault_summary(), FAULTED)
+            self._pending_ack = Ack(self._arming_by, False, self._fault_summary(), FAULTED)
 
     def _fault_summary(self) -> str:
         return "; ".join(f"{r.code}: {r.message}" for r in self.safety.active)
 
     def _enter_fault(self, now: float) -> None:
         """Zero torque at once and e-stop the MCU too (defence in depth)."""
+        self._end_pause()
         self.state = FAULTED
         self._zero_now(now)
         self._safe_send(lambda: self.link.send_estop(self._estop_reason()), now)
@@ -491,7 +563,8 @@ class ControlLoop:
                 pass  # the MCU's own command timeout zeroes the torque
 
     def _host_state(self) -> HostState:
-        return {STOPPED: HostState.STOPPED, DISARMED: HostState.DISARMED, ARMED: HostState.ARMED}.get(
+        states = {STOPPED: HostState.STOPPED, DISARMED: HostState.DISARMED, PAUSED: HostState.DISARMED, ARMED: HostState.ARMED}
+        return states.get(
             self.state, HostState.FAULTED
         )
 

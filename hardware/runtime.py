@@ -13,7 +13,7 @@ Where things live
 The channel
 -----------
 * Commands (:class:`Start`, :class:`Stop`, :class:`SetGain`, :class:`EStop`, :class:`Rearm`,
-  :class:`Shutdown`) go over a duplex Pipe and each gets an :class:`Ack`. The loop thread waits for
+  :class:`Pause`, :class:`Resume`, :class:`Shutdown`) go over a duplex Pipe and each gets an :class:`Ack`. The loop thread waits for
   commands *between* ticks (``Connection.poll`` instead of sleeping), so an e-stop reaches the bus
   within a fraction of a millisecond, not at the next tick.
 * Telemetry is batched (``telemetry_batch`` ticks per :class:`Telemetry`) into a bounded queue; when
@@ -77,6 +77,7 @@ from hardware.loop import (
     ARMED,
     DISARMED,
     FAULTED,
+    PAUSED,
     PERIOD_S,
     STOPPED,
     Ack,
@@ -86,7 +87,9 @@ from hardware.loop import (
     EStop,
     LoopHealth,
     MonotonicClock,
+    Pause,
     Rearm,
+    Resume,
     SetGain,
     Shutdown,
     SimulatedClock,
@@ -109,8 +112,8 @@ from hardware.torque_command import (
 )
 
 __all__ = [
-    "ARMED", "DISARMED", "FAULTED", "STOPPED", "Ack", "EStop", "FaultRecord", "LoopConfig", "LoopHealth",
-    "LoopProcess", "Rearm", "SetGain", "Shutdown", "Start", "Stop", "StrideEvent", "Telemetry", "exit_record",
+    "ARMED", "DISARMED", "FAULTED", "PAUSED", "STOPPED", "Ack", "EStop", "FaultRecord", "LoopConfig", "LoopHealth",
+    "LoopProcess", "Pause", "Rearm", "Resume", "SetGain", "Shutdown", "Start", "Stop", "StrideEvent", "Telemetry", "exit_record",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -215,6 +218,8 @@ class Telemetry:
     assist_scale: float = 1.0
     lower_gain_when_unsure: bool = False
     scale_changes: list[ScaleChange] = field(default_factory=list)
+    # Armed with the gain ramping to zero after a Pause (the state turns "paused" at zero).
+    pausing: bool = False
 
 
 _SERIES = (
@@ -233,7 +238,7 @@ def telemetry_batch(seq: int, records: list[TickRecord], loop: ControlLoop, heal
         **series,
         features=features.astype(np.float32),
         imu27=imu27.astype(np.float32),
-        gain_target=loop.commander.gain.target,
+        gain_target=loop.gain_target,
         gain_applied=loop.commander.gain.applied,
         state=loop.state,
         strides=[r.stride for r in records if r.stride is not None],
@@ -245,6 +250,7 @@ def telemetry_batch(seq: int, records: list[TickRecord], loop: ControlLoop, heal
         assist_scale=loop.assist_scale,
         lower_gain_when_unsure=loop.confidence_gain is not None,
         scale_changes=loop.new_scale_changes(),
+        pausing=loop.pausing,
     )
 
 

@@ -7,11 +7,13 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import errors, leg_view
 from server.auth import TicketBook
 from server.calibration import CalibrationService
+from server.dashboard_assets import INDEX_FILE, SERVED_DIRS, check_dashboard_assets
 from server.db.engine import Database
 from server.edge import (
     AuthGate,
@@ -36,11 +38,14 @@ from server.settings import Settings
 from server.supervisor import Supervisor
 
 WEBUI_DIR = Path(__file__).resolve().parent.parent / "webui"
-UPLOT_DIR = WEBUI_DIR / "node_modules" / "uplot" / "dist"
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """Build the app; the database must already be migrated (``server.migrate.upgrade``)."""
+    """Build the app; the database must already be migrated (``server.migrate.upgrade``).
+
+    Raises ``DashboardAssetsMissing`` (naming the file and the fix) when the dashboard could not load.
+    """
+    vendor_dirs = check_dashboard_assets(WEBUI_DIR)
     settings = settings or Settings()
     database = Database(settings.db_url)
     supervisor = Supervisor(settings, database)
@@ -96,8 +101,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     supervisor.observers.append(lambda _sid, batch: leg_view.LEG_VIEW.show_telemetry(batch))
 
-    if UPLOT_DIR.is_dir():
-        app.mount("/vendor/uplot", StaticFiles(directory=UPLOT_DIR), name="uplot")
-    if WEBUI_DIR.is_dir():
-        app.mount("/", StaticFiles(directory=WEBUI_DIR, html=True), name="webui")
+    # Only what the dashboard loads: index, its own folders, the npm libraries (never node_modules itself).
+    for name, folder in vendor_dirs.items():
+        app.mount(f"/vendor/{name}", StaticFiles(directory=folder), name=f"vendor-{name}")
+    for folder in SERVED_DIRS:
+        app.mount(f"/{folder}", StaticFiles(directory=WEBUI_DIR / folder), name=f"webui-{folder}")
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(WEBUI_DIR / INDEX_FILE)
+
     return app

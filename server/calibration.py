@@ -37,6 +37,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session as OrmSession
 
+from estimator.trial import TrialFormatError, read_trial
 from server.db.engine import Database
 from server.db.models import Participant, Session
 from server.model_registry import personal_dir, resolve_model, sync_models
@@ -143,7 +144,11 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
         torch.set_num_threads(len(spec.cpus) if spec.cpus else 1)
         from estimator import channels
         from estimator.artifact import file_sha256, load_artifact
-        from estimator.calibration import CalibrationCancelled, CalibrationConfig, calibrate
+        from estimator.calibration import (
+            CalibrationCancelled,
+            CalibrationConfig,
+            calibrate,
+        )
         from estimator.dataset import Participant as DatasetParticipant
         from estimator.preprocess import prepare_trial
         from estimator.training import LoadedTrial
@@ -181,7 +186,7 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
         progress.put(("done", result.report, str(path)))
     except CalibrationCancelled:
         progress.put(("cancelled", None, "cancelled"))
-    except Exception as exc:  # the job's own failure, reported to the API, never raised into the server
+    except Exception as exc:  # noqa: BLE001 - any failure of the job is reported to the API, never raised into the server
         progress.put(("failed", None, f"{type(exc).__name__}: {exc}"))
 
 
@@ -220,8 +225,11 @@ class CalibrationService:
                 raise CalibrationRequestError(422, f"session {sid} has no ground truth to calibrate on: {exc}") from exc
             path = folder / f"{bout_id_of(sid)}.csv"
             with open(path, "w", encoding="utf-8") as fh:
-                for text in iter_export_csv(db, session, plan):
-                    fh.write(text)
+                fh.writelines(iter_export_csv(db, session, plan))
+            try:
+                read_trial(path)  # the child reads it the same way: refuse now, with the reason
+            except TrialFormatError as exc:
+                raise CalibrationRequestError(422, f"session {sid} is not a usable trial: {exc}".replace(str(path), f"session {sid}")) from exc
             bouts.append(Bout(sid, bout_id_of(sid), path, session_speed_mps(session)))
         return bouts
 
@@ -259,8 +267,10 @@ class CalibrationService:
         base_model_id: str | None, username: str,
     ) -> CalibrationJob:
         """Validate the request, write the bouts and start the job's process."""
-        held_out = session_ids[-1] if held_out_session_id is None and session_ids else held_out_session_id
-        if held_out is not None and held_out not in session_ids:
+        if not session_ids:
+            raise CalibrationRequestError(422, "choose the sessions to calibrate on")
+        held_out = session_ids[-1] if held_out_session_id is None else held_out_session_id
+        if held_out not in session_ids:
             raise CalibrationRequestError(422, f"held-out session {held_out} is not one of the chosen sessions {list(session_ids)}")
         base = resolve_model(db, self.settings.models_dir, base_model_id, participant.id)
         if base is None:
@@ -281,18 +291,18 @@ class CalibrationService:
         spec = JobSpec(
             job_id=job_id, participant_code=participant.code, body_mass_kg=participant.body_mass_kg,
             height_m=participant.height_m or UNKNOWN_HEIGHT_M, paretic_side=participant.paretic_side,
-            base_model_path=base.path, bouts=tuple(bouts), held_out=bout_id_of(int(held_out)), out_dir=str(out_dir),
+            base_model_path=base.path, bouts=tuple(bouts), held_out=bout_id_of(held_out), out_dir=str(out_dir),
             cpus=cpus, config=dict(self.config),
             provenance={"participant_db_id": participant.id, "session_ids": list(session_ids), "calibrated_by": username},
         )
-        job = CalibrationJob(job_id, participant.id, username, base.model_id, list(session_ids), int(held_out), cpus=cpus)
+        job = CalibrationJob(job_id, participant.id, username, base.model_id, list(session_ids), held_out, cpus=cpus)
         job.queue, job.cancel_event, job.hold_event = self._ctx.Queue(), self._ctx.Event(), self._ctx.Event()
         job.process = self._ctx.Process(
             target=_child_main, args=(spec, job.queue, job.cancel_event, job.hold_event), name=f"calibration-{job_id}", daemon=True
         )
         audit(db, None, "calibration_start", username, None,
               {"job": job_id, "participant": participant.code, "base_model_id": base.model_id,
-               "sessions": list(session_ids), "held_out_session": int(held_out)})
+               "sessions": list(session_ids), "held_out_session": held_out})
         job.process.start()
         with self._lock:
             self.jobs[job_id] = job

@@ -97,12 +97,18 @@ def _serve(settings: Settings, listener: Listener) -> int:
     import uvicorn
 
     from server.app import create_app
+    from server.dashboard_assets import DashboardAssetsMissing
 
+    try:
+        app = create_app(settings)
+    except DashboardAssetsMissing as exc:
+        print(f"exostride: refusing to start: {exc}", file=sys.stderr)
+        return 2
     if listener.banner:
         print(listener.banner, end="")
         sys.stdout.flush()
     uvicorn.run(
-        create_app(settings), host=settings.host, port=settings.port, log_level="info", ws_ping_interval=5.0,
+        app, host=settings.host, port=settings.port, log_level="info", ws_ping_interval=5.0,
         ws_max_size=WS_MAX_MESSAGE_BYTES, ssl_certfile=listener.certfile, ssl_keyfile=listener.keyfile,
     )
     return 0

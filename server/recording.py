@@ -25,7 +25,7 @@ from server.db.models import Event, SignalChunk, Stride
 FLUSH_INTERVAL_S = 0.5
 FLUSH_SAMPLES = round(FLUSH_INTERVAL_S / channels.SAMPLE_PERIOD_S)
 
-STATE_CODES: dict[str, int] = {"disarmed": 0, "armed": 1, "faulted": 2, "stopped": 3}
+STATE_CODES: dict[str, int] = {"disarmed": 0, "armed": 1, "faulted": 2, "stopped": 3, "paused": 4}
 
 # Columns of a recorded sample, in storage order: the raw sensor row of each tick (SPEC §3 names),
 # then the loop's signals. Each chunk stores its own column list, so older layouts still load.

@@ -523,6 +523,8 @@ def event_text(event: Event) -> str:
         "stop": f"{who} stopped the session at {at}",
         "estop": f"{who} pressed the e-stop at {at}{because}" if event.username else f"The server e-stopped the session at {at}{because}",
         "rearm": f"{who} re-armed the assistance at {at}",
+        "pause": f"{who} paused the assistance at {at}",
+        "resume": f"{who} resumed the assistance at {at}",
         "control_acquire": f"{who} took control of the session at {at}",
         "control_release": f"{who} released control of the session at {at}",
         "completed": f"The replayed trial ended at {at}",

@@ -10,6 +10,7 @@ from urllib.parse import parse_qs
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from estimator.dataset import SPEED_RANGE_MPS
 from hardware.assistance_profile import SWING_DF_FLOOR_MAX_NM
 from hardware.confidence_gain import DEFAULT_STRIDES, MAX_STRIDES
 from server.auth import USERNAME_PATTERN, Role
@@ -60,6 +61,10 @@ class ParticipantFields(Strict):
     unsure_strides: int = Field(default=DEFAULT_STRIDES, ge=1, le=MAX_STRIDES, strict=True)
     assistance_profile: AssistanceProfile = "proportional"
     swing_df_floor_nm: float | None = Field(default=None, gt=0.0, le=SWING_DF_FLOOR_MAX_NM, allow_inf_nan=False)
+    # Overground comfortable walking speed (as in the data format's participants.csv); None: not measured.
+    comfortable_speed_mps: float | None = Field(
+        default=None, ge=SPEED_RANGE_MPS[0], le=SPEED_RANGE_MPS[1], allow_inf_nan=False
+    )
 
 
 class ParticipantCreate(ParticipantFields):
@@ -78,6 +83,9 @@ class ParticipantUpdate(Strict):
     unsure_strides: int | None = Field(default=None, ge=1, le=MAX_STRIDES, strict=True)
     assistance_profile: AssistanceProfile | None = None
     swing_df_floor_nm: float | None = Field(default=None, gt=0.0, le=SWING_DF_FLOOR_MAX_NM, allow_inf_nan=False)
+    comfortable_speed_mps: float | None = Field(
+        default=None, ge=SPEED_RANGE_MPS[0], le=SPEED_RANGE_MPS[1], allow_inf_nan=False
+    )
 
 
 class ParticipantOut(BaseModel):
@@ -97,6 +105,7 @@ class ParticipantOut(BaseModel):
     unsure_strides: int
     assistance_profile: AssistanceProfile
     swing_df_floor_nm: float | None
+    comfortable_speed_mps: float | None
 
 
 class ModelOut(BaseModel):

@@ -127,6 +127,7 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
         "gain": {"target": float(batch.gain_target), "applied": round(float(batch.gain_applied), 4)},
         "assist": assist_status(batch),
         "state": batch.state,
+        "pausing": bool(getattr(batch, "pausing", False)),
         "health": {
             "period_jitter_us_p99": float(health.period_jitter_us_p99),
             "compute_us_p99": float(health.compute_us_p99),
@@ -306,12 +307,12 @@ class Supervisor:
 
     async def command(self, session_id: int, cmd: Any) -> Ack:
         """Send a command to a live session's loop and return its acknowledgement."""
-        from hardware.runtime import Rearm
+        from hardware.runtime import Rearm, Resume
 
         live = self.live.get(session_id)
         if live is None or live.stopping:
             raise SessionError(f"session {session_id} is not running")
-        if isinstance(cmd, Rearm):  # only a Rearm arms: the watchdog's clock starts with it
+        if isinstance(cmd, Rearm | Resume):  # only these arm: the watchdog's clock starts with them
             live.armed_at, live.watchdog_fired = time.monotonic(), False
         ack = await send_command(live.process, cmd, COMMAND_TIMEOUT_S)
         live.state = ack.state
@@ -423,7 +424,10 @@ class Supervisor:
 
         Runs off the event loop, so a stalled event loop cannot starve it; such a stall also means
         no dashboard heartbeats are being read, so it e-stops then too (the safe side). Only submits
-        the e-stop here; the Ack and the audit are handled on the lifecycle thread."""
+        the e-stop here; the Ack and the audit are handled on the lifecycle thread.
+
+        It watches the ramp down of a Pause (still armed, torque still applied) but not ``paused``:
+        there the torque is zero and the MCU disarmed, as when disarmed; Resume restarts its clock."""
         from hardware.runtime import EStop
 
         if live.stopping or live.state != ARMED or live.watchdog_fired:

@@ -103,6 +103,7 @@ class Participant(Base):
     unsure_strides: Mapped[int] = mapped_column(Integer, default=3, server_default=text("3"))
     assistance_profile: Mapped[str] = mapped_column(String(16), default="proportional", server_default="proportional")
     swing_df_floor_nm: Mapped[float | None] = mapped_column(Float)
+    comfortable_speed_mps: Mapped[float | None] = mapped_column(Float)  # overground, m/s; None: not measured
 
 
 class ModelRecord(Base):

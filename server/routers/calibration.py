@@ -8,7 +8,11 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Path, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.calibration import CalibrationJob, CalibrationRequestError, CalibrationService
+from server.calibration import (
+    CalibrationJob,
+    CalibrationRequestError,
+    CalibrationService,
+)
 from server.deps import CurrentUser, DbSession, Operator, RowId
 from server.routers.participants import get_participant
 

@@ -1,4 +1,5 @@
-"""Sessions: creation, the control lease and the actuation commands (start, stop, e-stop, re-arm, gain)."""
+"""Sessions: creation, the control lease and the actuation commands (start, stop, e-stop, re-arm,
+pause and resume, gain)."""
 
 from __future__ import annotations
 
@@ -336,6 +337,43 @@ async def rearm(user: Operator, supervisor: SupervisorDep, session_id: RowId) ->
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     out = await _session_out(supervisor, session_id, ("rearm", user.username, old_state, ack.state, ack.message))
     return _ack_out("Rearm", ack, user, out, supervisor)
+
+
+async def _loop_command(user: User, supervisor: Supervisor, session_id: int, cmd: Any, action: str) -> AckOut:
+    """Take control, send ``cmd`` to the live loop, audit ``action`` with the state change; 409 when
+    the session is not running or the loop refuses (the answer says why)."""
+    session = await _take_control(supervisor, session_id, user)
+    live = supervisor.live.get(session_id)
+    if live is None or live.stopping:
+        raise _not_running(session_id, session.status)
+    old_state = live.state
+    try:
+        ack = await supervisor.command(session_id, cmd)
+    except SessionError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    out = await _session_out(supervisor, session_id, (action, user.username, old_state, ack.state, ack.message))
+    name = type(cmd).__name__
+    if not ack.ok:
+        supervisor.hub(session_id).publish_control({"type": "ack", "command": name, "ok": False, "message": ack.message, "by": user.username})
+        raise HTTPException(status.HTTP_409_CONFLICT, f"{name.lower()} refused: {ack.message}")
+    return _ack_out(name, ack, user, out, supervisor)
+
+
+@router.post("/{session_id}/pause", response_model=AckOut)
+async def pause(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+    """Pause assistance: the applied gain ramps to zero at the usual rate, then the exo is disarmed
+    (state ``paused``, no fault). The gain target is kept for resume."""
+    from hardware.runtime import Pause
+
+    return await _loop_command(user, supervisor, session_id, Pause(), "pause")
+
+
+@router.post("/{session_id}/resume", response_model=AckOut)
+async def resume(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+    """Resume a paused session: re-arm through the arm sequence and ramp back to the gain target."""
+    from hardware.runtime import Resume
+
+    return await _loop_command(user, supervisor, session_id, Resume(), "resume")
 
 
 @router.put("/{session_id}/gain", response_model=AckOut)

@@ -6,6 +6,7 @@ target participant's held-in bouts and scores base and personal model on the hel
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,7 @@ def calibrated(cohort: tuple[ModelArtifact, list[LoadedTrial]]) -> tuple[Calibra
 @pytest.mark.slow
 def test_calibration_improves_the_held_out_fit(calibrated, cohort, capsys) -> None:
     result, _ = calibrated
-    base, mine = cohort
+    _, mine = cohort
     r = result.report
     assert r["held_out"] == mine[-1].trial_id and r["held_in"] == [t.trial_id for t in mine[:-1]]
     before, after = r["table"]["base_model"], r["table"]["personal_model"]
@@ -105,7 +106,7 @@ def test_progress_rises_to_one(calibrated) -> None:
     _, calls = calibrated
     fractions = [f for f, _ in calls]
     assert fractions[0] == 0.0 and fractions[-1] == 1.0
-    assert all(b >= a for a, b in zip(fractions, fractions[1:]))
+    assert all(b >= a for a, b in itertools.pairwise(fractions))
     assert any(m.startswith("epoch 1/") for _, m in calls)
 
 
@@ -123,6 +124,7 @@ def test_cancel_stops_between_batches(cohort) -> None:
     assert len(batches) == 4  # stopped at the fourth check, long before 6 epochs of batches
 
 
+@pytest.mark.slow
 def test_bad_requests_name_what_is_wrong(cohort) -> None:
     _, mine = cohort
     with pytest.raises(ValueError, match="held-out bout 'T99' is not one of the bouts"):

@@ -154,6 +154,11 @@ def test_loop_lowers_the_gain_when_the_sensors_are_rotated(model_with_confidence
         assert np.diff(applied).min() >= -GAIN_RAMP_PER_S * 0.01 - 1e-12  # ... never a step
         [change] = loop.new_scale_changes()
         assert (change.old_scale, change.new_scale) == (1.0, 0.0) and "estimate uncertain" in change.reason
+        source.rotate = False  # the sensor put back: restored after three good strides, ramped
+        loop.run_simulated(700)
+        [change] = loop.new_scale_changes()
+        assert (change.old_scale, change.new_scale) == (0.0, 1.0) and loop.assist_scale == 1.0
+        assert 0.0 < loop.commander.gain.applied < 0.3
         assert not loop.safety.history
     finally:
         rig.close()

@@ -207,3 +207,13 @@ def test_calibration_cpus_keep_one_for_the_loop() -> None:
     assert calibration_cpus([0, 1, 2, 3], [[3]]) == (0, 1, 2)
     assert calibration_cpus([0, 1, 2, 3], [[0]]) == (1, 2, 3)  # off the loop's pinned CPU
     assert calibration_cpus([0, 1], [[0], [1]]) == (0,)  # loops everywhere: still one CPU kept free
+
+
+def test_a_one_cpu_machine_refuses_while_a_session_is_armed(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
+    service = api.client.app.state.calibration
+    monkeypatch.setattr(service, "_cpus", lambda: None)  # one CPU: nothing to pin the job away from the loop
+    monkeypatch.setattr(service, "armed", lambda: True)
+    a = api.participant("PS-F")["id"]
+    r = api.client.post(f"/api/participants/{a}/calibrations", json={"session_ids": [1, 2]}, headers=api.auth("op1"))
+    assert r.status_code == 409 and "armed on this one-CPU machine" in r.json()["detail"]
+    assert service.jobs == {}

@@ -25,6 +25,8 @@ OPERATOR_ROUTES = {
     ("POST", "/api/sessions/{session_id}/start"),
     ("POST", "/api/sessions/{session_id}/stop"),
     ("POST", "/api/sessions/{session_id}/rearm"),
+    ("POST", "/api/sessions/{session_id}/pause"),
+    ("POST", "/api/sessions/{session_id}/resume"),
     ("PUT", "/api/sessions/{session_id}/gain"),
     ("POST", "/api/sessions/{session_id}/ground-truth"),
 }

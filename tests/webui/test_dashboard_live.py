@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import pytest
+from playwright.sync_api import expect
 
 from tests.webui.conftest import (
     OPERATOR, VIEWER, api_client, check_watch, network_switch, new_tablet_page, sign_in_as, write_artifact,
@@ -327,13 +328,13 @@ def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server, screen
     page.goto("/#/review")
     page.wait_for_selector(f"tr[data-session='{flow.session_id}']")
     page.select_option("#filter-participant", str(flow.participant_id))
-    assert page.locator("#sessions-table tbody tr").count() == 1
+    expect(page.locator("#sessions-table tbody tr")).to_have_count(1)
     page.fill("#filter-from", "2000-01-01")
     page.dispatch_event("#filter-from", "change")
-    assert page.locator("#sessions-table tbody tr").count() == 1
+    expect(page.locator("#sessions-table tbody tr")).to_have_count(1)
     page.fill("#filter-to", "2000-01-02")
     page.dispatch_event("#filter-to", "change")
-    assert page.locator("#sessions-table tbody tr").count() == 0
+    expect(page.locator("#sessions-table tbody tr")).to_have_count(0)
     page.tap("text=Clear filters")
     screenshots(page, "review_list")
 

@@ -51,6 +51,14 @@
     return id;
   };
 
+  // Embedded in the live view, viser's own toasts (tiny, over the scene) say nothing a clinician
+  // needs: the dashboard reports the view's state itself.
+  if (window.parent !== window) {
+    const quiet = document.createElement("style");
+    quiet.textContent = ".mantine-Notifications-root { display: none !important; }";
+    document.head.append(quiet);
+  }
+
   window.cancelAnimationFrame = (id) => {
     const entry = pending.get(id);
     pending.delete(id);

@@ -74,7 +74,7 @@ function stanceBandPlugin(getSpans) {
           ctx.beginPath();
           ctx.rect(left, top, width, height);
           ctx.clip();
-          ctx.font = `700 ${Math.round(12 * devicePixelRatio)}px system-ui, sans-serif`;
+          ctx.font = `700 ${Math.round(16 * devicePixelRatio)}px system-ui, sans-serif`;
           ctx.textBaseline = "top";
           for (const [a, b] of getSpans()) {
             const x0 = u.valToPos(a, "x", true);
@@ -117,8 +117,8 @@ export class StripChart {
         legend: { show: false },
         scales: { x: { time: false }, y: { range: atLeast(range[0], range[1]) } },
         axes: [
-          { label: "time (s)", stroke: "#111418", grid: { stroke: "#d5dbe1" }, size: 40, font: "14px system-ui", labelFont: "700 14px system-ui" },
-          { label: yLabel, stroke: "#111418", grid: { stroke: "#d5dbe1" }, size: 56, font: "14px system-ui", labelFont: "700 14px system-ui" },
+          { label: "session time (s)", stroke: "#111418", grid: { stroke: "#d5dbe1" }, size: 44, font: "16px system-ui", labelFont: "700 16px system-ui" },
+          { label: yLabel, stroke: "#111418", grid: { stroke: "#d5dbe1" }, size: 60, font: "16px system-ui", labelFont: "700 16px system-ui" },
         ],
         series: [
           {},

@@ -116,6 +116,8 @@ export async function mount(container, params) {
       h("p", { class: better ? "calib-verdict calib-better" : "calib-verdict calib-worse", id: "calib-verdict" },
         better ? `The personal model fits better: R² ${fmt(before, 3)} → ${fmt(after, 3)}.`
           : `The personal model does not fit better (R² ${fmt(before, 3)} → ${fmt(after, 3)}); keep the default.`),
+      report.beats_personal_template ? null : h("p", { class: "calib-text", id: "calib-template-note" },
+        `It does not beat this patient's own phase template (R² ${fmt(report.table.phase_template_personal.r2, 3)}), which knows only the gait phase.`),
       resultTable(report),
       h("p", { class: "calib-text muted" }, `Peak errors are mean |errors| over the held-out strides; "delivered" is after the loop's 7 Hz assist filter. Trained on ${report.held_in.length} session(s), ${report.epochs_run} epoch(s), ${fmt(report.wall_time_s, 0)} s. Model ${job.model_id}.`),
       h("div", { class: "form-actions" },

@@ -1,5 +1,7 @@
-// Live view of one session: strip charts, stride peaks, gain, arming, health, faults, presence
-// and the 3D leg. Telemetry is buffered as it arrives and drawn once per animation frame.
+// Live view of one session, for a tablet at arm's length: key numbers, the health strip in clinical
+// words, one session clock and the data's age, strip charts, stride peaks, gain, arming, Pause
+// assistance / Resume, faults, presence and the optional 3D leg panel. Telemetry is buffered as it
+// arrives and drawn once per animation frame. Render pieces live in webui/js/live/.
 import { get, post, put } from "../api.js";
 import { h, fmt } from "../dom.js";
 import { confirmAction } from "../dialog.js";
@@ -9,10 +11,16 @@ import { LiveSocket } from "../live_socket.js";
 import { SampleRing, StripChart, stanceSpans } from "../strip_chart.js";
 import { peakTableRows } from "../stride_peaks.js";
 import { explainFault, REARM_ADVICE } from "../faults.js";
-import { GAIN_PERCENT_MAX, GAIN_PERCENT_STEP, commandScale, toFraction, toPercent } from "../assistance.js";
+import {
+  GAIN_PERCENT_MAX, GAIN_PERCENT_STEP, commandScale, confirmGainPercent, gainTargetApplied, toFraction, toPercent,
+} from "../assistance.js";
 import { canControl, currentUser } from "../session_user.js";
 import { createAssistIndicator } from "../assist_status.js";
 import { webglIsSoftware } from "../webgl_probe.js";
+import { SessionClock, dataAge, formatDuration } from "../live/session_clock.js";
+import { WalkTally, createKeyNumbers } from "../live/key_numbers.js";
+import { createHealthStrip, healthStatus } from "../live/health_strip.js";
+import { documentationPanel } from "../documentation_panel.js";
 
 const WINDOW_S = 8;
 const RING_SAMPLES = 1200; // 12 s at 100 Hz
@@ -31,9 +39,14 @@ const COLUMNS = [
 const STATE_TEXT = {
   disarmed: "DISARMED · zero torque",
   armed: "ARMED · assisting",
+  pausing: "ARMED · pausing, ramping to zero",
+  paused: "PAUSED · zero torque",
   faulted: "FAULTED · zero torque, latched",
   stopped: "STOPPED",
 };
+const ENDED_STATUSES = ["stopped", "completed", "interrupted"];
+/** Deadline misses within this many seconds make the strip say the controller was briefly late. */
+const LATE_RECENT_S = 10;
 /** The server e-stops the session when no operator dashboard's heartbeat has arrived for this long
  * (server/settings.py Limits.dashboard_heartbeat_timeout_s); the server remains authoritative. */
 const SERVER_DASHBOARD_TIMEOUT_S = 3;
@@ -90,6 +103,7 @@ export async function mount(container, params) {
   const strides = [];
   let latest = null; // last telemetry frame (without its arrays)
   let loopState = session.state || "disarmed";
+  let pausing = false; // armed, ramping to zero after Pause
   let controller = session.controller ?? null;
   let viewers = [];
   let connection = "connecting";
@@ -100,15 +114,25 @@ export async function mount(container, params) {
   let dirty = true;
   let busy = false;
   let socketDownAt = null; // performance.now() when the live socket went down, while it is down
+  let lastDataAt = null; // performance.now() when the last telemetry frame arrived
+  let lateUntil = -Infinity; // performance.now() until which the controller counts as "briefly late"
+  let lastMisses = null;
+  const clock = new SessionClock(session.started_at);
+  const tally = new WalkTally(sessionId);
+  const ended = () => ENDED_STATUSES.includes(session.status);
 
   // ---- layout ----
   const stateBadge = h("div", { class: "state-badge", id: "loop-state", role: "status", "aria-live": "polite" });
   const armButton = h("button", { type: "button", class: "btn btn-arm", id: "arm" }, "ARM");
+  const pauseButton = h("button", { type: "button", class: "btn btn-pause", id: "pause", "aria-label": "Pause assistance: ramp the torque to zero" }, "Pause assistance");
   const stopButton = h("button", { type: "button", class: "btn btn-danger", id: "stop-session" }, "Stop session");
   const controlButton = h("button", { type: "button", class: "btn", id: "take-control", hidden: true }, "Take control");
+  const sessionClock = h("span", { class: "session-clock num", id: "session-clock", role: "timer", "aria-label": "Time since session start" }, "—");
+  const dataAgeLabel = h("span", { class: "data-age", id: "data-age", "aria-live": "off" }, "no data yet");
   const controlNote = h("span", { class: "muted", id: "control-note" });
   const presence = h("span", { class: "presence", id: "presence", "aria-live": "polite" });
   const faultBanner = h("section", { class: "fault-banner", id: "fault-banner", role: "alert", hidden: true });
+  const endedBanner = h("section", { class: "ended-banner", id: "session-ended", role: "status", hidden: true });
   const staleOverlay = h("div", { class: "stale-overlay", id: "stale-overlay", role: "status" }, "Connecting…");
   const phaseLabel = h("span", { class: "phase-label", id: "phase-label" }, "—");
   const torqueMount = h("div", { id: "chart-torque" });
@@ -135,6 +159,10 @@ export async function mount(container, params) {
   const gainPlus = h("button", { type: "button", class: "btn btn-big", id: "gain-plus", "aria-label": "Increase proposed gain by 1 %" }, "+");
   const gainProposed = h("output", { id: "gain-proposed", class: "num", "aria-live": "polite", "aria-label": "Proposed gain" });
   const gainApply = h("button", { type: "button", class: "btn btn-primary", id: "gain-apply" }, "Apply…");
+  const gainEntry = h("input", {
+    id: "gain-entry", class: "gain-entry", type: "number", inputmode: "decimal", min: 0, max: GAIN_PERCENT_MAX, step: "any",
+    "aria-label": "Type a proposed gain in % of body mass",
+  });
   const assistIndicator = createAssistIndicator();
   const gainCard = h(
     "section",
@@ -149,6 +177,7 @@ export async function mount(container, params) {
       h("div", {}, "Observed cmd ÷ est.", h("b", { id: "scale-observed", class: "num" }, "—")),
     ),
     h("div", { class: "gain-stepper" }, gainMinus, gainProposed, gainPlus, gainApply),
+    h("label", { class: "gain-entry-row", for: "gain-entry" }, "Or type: ", gainEntry, " % of body mass"),
     assistIndicator.element,
   );
 
@@ -166,11 +195,12 @@ export async function mount(container, params) {
     h("div", { class: "hint", id: "rolling-n" }, "No completed strides yet."),
   );
 
+  const keyNumbers = createKeyNumbers();
+  const healthStrip = createHealthStrip();
   const leg = h("div", { class: "leg3d", id: "leg3d" }, h("div", { class: "unavailable" }, "Loading 3D view…"));
   const legToggle = h("button", { type: "button", class: "btn", id: "leg-toggle", hidden: true, "aria-pressed": "false" }, "Show 3D view");
-  const health = h("div", { class: "health live-values", id: "health", role: "group", "aria-label": "Loop health" });
 
-  const controls = [armButton, stopButton, gainMinus, gainPlus, gainApply];
+  const controls = [armButton, pauseButton, stopButton, gainMinus, gainPlus, gainApply, gainEntry];
   container.append(
     h(
       "div",
@@ -180,15 +210,26 @@ export async function mount(container, params) {
         { class: "live-head" },
         h("h1", { style: "margin:0" }, `Session ${sessionId} · ${participant.code}`),
         stateBadge,
-        armButton,
-        stopButton,
+        h("span", { class: "clock-box" }, h("span", { class: "clock-label" }, "Session time"), sessionClock, dataAgeLabel),
         h("span", { class: "grow" }),
         controlButton,
-        h("div", { class: "presence-line" }, h("span", {}, controlNote, " · ", h("b", {}, "Watching: "), presence), health),
+        armButton,
+        stopButton,
+        pauseButton,
+        healthStrip.element,
+        h("div", { class: "presence-line" }, h("span", {}, controlNote, " · ", h("b", {}, "Watching: "), presence)),
       ),
       faultBanner,
+      endedBanner,
+      keyNumbers.element,
       h("div", { class: "main-col" }, charts, peaksCard),
-      h("div", { class: "side" }, gainCard, h("section", { class: "card", "aria-labelledby": "leg-title" }, h("div", { class: "row" }, h("h2", { id: "leg-title", class: "grow", style: "margin:0" }, "3D leg"), legToggle), leg)),
+      h("div", { class: "side" }, gainCard),
+      h(
+        "section",
+        { class: "card leg-panel", id: "leg-panel", "aria-labelledby": "leg-title" },
+        h("div", { class: "row" }, h("h2", { id: "leg-title", class: "grow", style: "margin:0" }, "3D leg (optional)"), legToggle),
+        leg,
+      ),
     ),
   );
 
@@ -223,9 +264,15 @@ export async function mount(container, params) {
   /** The badge never presents the last state seen as the present one once the link is down. */
   function renderBadge() {
     const last = (loopState || "unknown").toUpperCase();
+    if (ended()) {
+      stateBadge.dataset.state = "ended";
+      stateBadge.textContent = `SESSION ENDED · ${session.status}`;
+      return;
+    }
     if (connection === "live" || session.status !== "running") {
-      stateBadge.dataset.state = loopState;
-      stateBadge.textContent = STATE_TEXT[loopState] || last;
+      const key = loopState === "armed" && pausing ? "pausing" : loopState;
+      stateBadge.dataset.state = key;
+      stateBadge.textContent = STATE_TEXT[key] || last;
       return;
     }
     stateBadge.dataset.state = "link-lost";
@@ -255,16 +302,28 @@ export async function mount(container, params) {
     renderBadge();
     armButton.textContent = loopState === "faulted" ? "RE-ARM" : "ARM";
     const canAct = iControl() && isLive() && !busy;
-    armButton.disabled = !canAct || !(loopState === "disarmed" || loopState === "faulted") || session.status !== "running";
-    stopButton.disabled = !canAct || session.status !== "running";
-    gainMinus.disabled = gainPlus.disabled = !canAct;
+    const running = session.status === "running";
+    armButton.disabled = !canAct || !(loopState === "disarmed" || loopState === "faulted") || !running;
+    stopButton.disabled = !canAct || !running;
+    // Pause while armed (also during its ramp down: pressing again does nothing new); Resume while paused.
+    const resume = loopState === "paused" || (loopState === "armed" && pausing);
+    pauseButton.textContent = resume ? "Resume assistance" : "Pause assistance";
+    pauseButton.setAttribute("aria-label", resume ? "Resume assistance: arm again and ramp back to the target" : "Pause assistance: ramp the torque to zero");
+    pauseButton.dataset.action = resume ? "resume" : "pause";
+    pauseButton.disabled = !canAct || !running || !(loopState === "armed" || loopState === "paused");
+    [armButton, stopButton, pauseButton].forEach((b) => { b.hidden = ended(); });
+    gainMinus.disabled = gainPlus.disabled = gainEntry.disabled = !canAct;
     gainApply.disabled = !canAct || latest === null || Math.abs(proposedPercent - toPercent(latest.gain.target)) < 0.05;
-    gainProposed.value = `${fmt(proposedPercent, 0)} %`;
+    const decimals = Number.isInteger(proposedPercent) ? 0 : 1;
+    gainProposed.value = `${fmt(proposedPercent, decimals)} %`;
     gainProposed.textContent = gainProposed.value;
-    gainApply.textContent = `Apply ${fmt(proposedPercent, 0)} %…`;
+    gainApply.textContent = `Apply ${fmt(proposedPercent, decimals)} %…`;
     if (!operator) {
       controlNote.textContent = "View only: your role (viewer) cannot control. E-STOP stays available.";
       controls.forEach((c) => { c.disabled = true; c.setAttribute("aria-disabled", "true"); });
+      controlButton.hidden = true;
+    } else if (ended()) {
+      controlNote.textContent = `Session ${session.status}: nothing to control.`;
       controlButton.hidden = true;
     } else if (controller === me.username) {
       controlNote.textContent = "You have control.";
@@ -303,18 +362,24 @@ export async function mount(container, params) {
   }
 
   function renderHealth() {
-    const hl = latest ? latest.health || {} : {};
-    const metric = (label, value, bad, id) =>
-      h("span", { class: "metric", dataset: { level: bad ? "bad" : "ok" }, id }, `${label} `, h("b", { class: "num" }, value), bad ? " ⚠" : "");
-    health.replaceChildren(
-      metric("Jitter p99", latest ? `${fmt(hl.period_jitter_us_p99, 0)} µs` : "—", hl.period_jitter_us_p99 > 1000, "h-jitter"),
-      metric("Compute p99", latest ? `${fmt(hl.compute_us_p99, 0)} µs` : "—", hl.compute_us_p99 > 5000, "h-compute"),
-      metric("Misses", latest ? fmt(hl.deadline_misses, 0) : "—", hl.deadline_misses > 0, "h-misses"),
-      metric("CAN err", latest ? fmt(hl.can_errors, 0) : "—", hl.can_errors > 0, "h-can"),
-      metric("Overruns", latest ? fmt(hl.overruns, 0) : "—", hl.overruns > 0, "h-overruns"),
-      metric("Faults", String(faults.length), faults.length > 0, "h-faults"),
-      h("span", { class: "metric", id: "h-fps" }, "Display ", h("b", { class: "num" }, `${fmt(window.exostrideStats?.fps, 0)} fps`)),
-    );
+    const hl = latest ? latest.health || {} : null;
+    if (hl && lastMisses !== null && hl.deadline_misses > lastMisses) lateUntil = performance.now() + LATE_RECENT_S * 1000;
+    if (hl) lastMisses = hl.deadline_misses;
+    const status = healthStatus({
+      state: loopState, pausing, live: isLive(), ended: ended(),
+      latched: faults.slice(faultsCleared), lateRecently: performance.now() < lateUntil,
+    });
+    healthStrip.update({ status, health: hl, faults, fps: window.exostrideStats?.fps });
+  }
+
+  /** The session timer and the data's age ("updated 0.2 s ago"; amber, then red, when stale). */
+  function renderClock() {
+    sessionClock.textContent = formatDuration(ended() ? clock.elapsedS(session.stopped_at) : clock.elapsedS());
+    dataAgeLabel.hidden = ended();
+    if (ended()) return;
+    const age = dataAge(lastDataAt === null ? NaN : (performance.now() - lastDataAt) / 1000);
+    if (dataAgeLabel.textContent !== age.text) dataAgeLabel.textContent = age.text;
+    dataAgeLabel.dataset.level = age.level;
   }
 
   function renderGain() {
@@ -324,6 +389,7 @@ export async function mount(container, params) {
     document.getElementById("gain-applied").textContent = `${fmt(toPercent(applied), 1)} %`;
     document.getElementById("scale-applied").textContent = fmt(commandScale(applied, massKg), 1);
     document.getElementById("scale-observed").textContent = Number.isFinite(observedScale) ? fmt(observedScale, 1) : "—";
+    keyNumbers.update({ strides, gain: latest.gain, tally });
   }
 
   function renderPeaks() {
@@ -336,7 +402,7 @@ export async function mount(container, params) {
       ...rows.map((r) => h("tr", { dataset: { row: r.id } }, h("th", {}, r.label), ...PEAK_COLUMNS.map(([, key, d]) => h("td", { class: "num" }, cell(r.cells[key], d))))),
     );
     document.getElementById("rolling-n").textContent = strides.length
-      ? `Last stride at t = ${fmt(lastStride.start_s, 1)} s, ${fmt(lastStride.duration_s, 2)} s long; rolling over ${rolling.n} strides with ground truth.`
+      ? `Last stride at ${formatDuration(clock.ofLoop(lastStride.start_s))} session time (t = ${fmt(clock.ofLoop(lastStride.start_s), 1)} s), ${fmt(lastStride.duration_s, 2)} s long; rolling over ${rolling.n} strides with ground truth.`
       : "No completed strides yet.";
   }
 
@@ -358,20 +424,39 @@ export async function mount(container, params) {
   }
 
   function renderConnection() {
-    const stale = connection !== "live";
+    const stale = connection !== "live" || ended();
     charts.classList.toggle("is-stale", stale);
     container.querySelectorAll(".live-values").forEach((el) => el.classList.toggle("is-stale", stale));
     staleOverlay.hidden = !stale;
-    const lastTime = latest ? ` Last data: t = ${fmt(latest.time_s, 1)} s.` : "";
+    const lastTime = latest && !ended() ? ` Last data at ${formatDuration(latest.time_s)} session time.` : "";
     let text;
-    if (connection === "connecting") text = "Connecting to the live stream…";
+    if (ended()) text = `Session ended (${session.status}).`;
+    else if (connection === "connecting") text = "Connecting to the live stream…";
     else if (connection === "reconnecting") text = connectionInfo.offline ? "OFFLINE: waiting for the network." : `CONNECTION LOST: reconnecting${connectionInfo.retryInMs ? ` in ${(connectionInfo.retryInMs / 1000).toFixed(1)} s` : ""}.`;
     else if (connection === "stale") text = session.status === "running" ? (connectionInfo.waiting ? "Connected, waiting for data…" : "STALE: no data for over 1 s.") : `Session ${session.status}.`;
     else if (connection === "closed") text = `Live stream closed: ${connectionInfo.reason}.`;
     else text = "";
     staleOverlay.textContent = `${text}${stale ? lastTime : ""}`;
+    renderEnded();
+    if (ended()) {
+      setConnection("live", null); // nothing live to report: the pill goes back to the server's state
+      return;
+    }
     const pill = { live: ["online", "Live"], connecting: ["reconnecting", "Live: connecting"], stale: ["stale", "Live: STALE"], reconnecting: ["reconnecting", "Live LOST: reconnecting"], closed: ["offline", "Live: closed"] }[connection];
     setConnection("live", pill[0], pill[1]);
+  }
+
+  /** After Stop (or any end): a clear "Session ended" state with the way to its review. */
+  function renderEnded() {
+    endedBanner.hidden = !ended();
+    if (!ended() || endedBanner.dataset.status === session.status) return;
+    endedBanner.dataset.status = session.status;
+    const duration = formatDuration(clock.elapsedS(session.stopped_at));
+    endedBanner.replaceChildren(
+      h("h2", {}, "Session ended"),
+      h("p", {}, `Session ${sessionId} ${session.status} after ${duration}. Torque is zero; nothing here controls the exo any more.`),
+      h("a", { class: "btn btn-primary", href: `#/review/${sessionId}`, id: "open-review" }, "Open the review"),
+    );
   }
 
   let frameId = 0;
@@ -391,6 +476,7 @@ export async function mount(container, params) {
       renderGain();
       renderCurrentStride();
       renderHealth();
+      renderClock();
     }
   };
   frameId = requestAnimationFrame(frame);
@@ -398,6 +484,9 @@ export async function mount(container, params) {
   // ---- the stream ----
   function onTelemetry(msg) {
     const n = msg.time_s.length;
+    lastDataAt = performance.now();
+    clock.observe(msg.time_s, msg.strides);
+    msg.time_s = msg.time_s.map((t) => clock.ofSample(t)); // one clock: the charts' axis is session time
     ring.push(msg, n);
     // Observed scale: command ÷ filtered estimate where the estimate is large and the cap does not clamp.
     for (let i = 0; i < n; i += 1) {
@@ -408,15 +497,18 @@ export async function mount(container, params) {
     if (msg.state !== "armed") observedScale = NaN;
     const prevState = loopState;
     loopState = msg.state;
+    const wasPausing = pausing;
+    pausing = Boolean(msg.pausing);
     latest = { time_s: msg.time_s[n - 1], gain: msg.gain, health: msg.health };
     assistIndicator.update(msg);
     if (msg.faults && msg.faults.length) faults = faults.concat(msg.faults);
     if (msg.strides && msg.strides.length) {
       strides.push(...msg.strides);
       strides.splice(0, Math.max(0, strides.length - 200));
+      tally.add(msg.strides);
       renderPeaks();
     }
-    if (prevState !== loopState || (msg.faults && msg.faults.length)) {
+    if (prevState !== loopState || wasPausing !== pausing || (msg.faults && msg.faults.length)) {
       renderState();
       renderFaults();
     }
@@ -436,6 +528,9 @@ export async function mount(container, params) {
         session = { ...session, status: msg.status };
         renderConnection();
         renderState();
+        if (ended()) {
+          get(`/api/sessions/${sessionId}`).then((s) => { session = s; renderConnection(); renderState(); renderClock(); }).catch(() => {});
+        }
       } else if (msg.type === "ack" && !msg.ok) {
         showBanner(`${msg.command} refused: ${msg.message}`);
       }
@@ -473,6 +568,7 @@ export async function mount(container, params) {
     } finally {
       busy = false;
       renderState();
+      renderConnection();
     }
   }
 
@@ -500,8 +596,8 @@ export async function mount(container, params) {
         h(
           "p",
           { id: "confirm-gain" },
-          `Gain ${fmt(toPercent(targetFraction), 1)} % × ${fmt(massKg, 1)} kg = ${fmt(commandScale(targetFraction, massKg), 1)} Nm per Nm/kg, `
-            + `ramping in from 0 over a few seconds; cap ${fmt(participant.max_torque_nm, 0)} Nm.`,
+          `Gain target ${fmt(toPercent(targetFraction), 1)} % of body mass × ${fmt(massKg, 1)} kg = ${fmt(commandScale(targetFraction, massKg), 1)} Nm per Nm/kg; `
+            + `applied now 0 %, ramping in to the target over a few seconds; cap ${fmt(participant.max_torque_nm, 0)} Nm.`,
         ),
         "Make sure the participant is ready and walking.",
       ],
@@ -521,10 +617,43 @@ export async function mount(container, params) {
     }
   });
 
+  pauseButton.addEventListener("click", async () => {
+    if (pauseButton.dataset.action === "resume") {
+      const target = latest?.gain.target ?? session.gain_fraction;
+      const ok = await confirmAction({
+        title: "Resume assistance?",
+        body: [
+          h("p", { id: "confirm-gain" }, `The exo is armed again and the gain ramps from 0 back to its target of ${fmt(toPercent(target), 0)} % of body mass over a few seconds.`),
+          "Make sure the participant is ready and walking.",
+        ],
+        confirmLabel: "Resume",
+      });
+      if (ok) await act("Resume", () => post(`/api/sessions/${sessionId}/resume`));
+      return;
+    }
+    // Pausing only lowers the torque, like the e-stop: no confirmation in the way.
+    await act("Pause", () => post(`/api/sessions/${sessionId}/pause`));
+  });
+
   const stepGain = (delta) => {
     proposedPercent = Math.min(GAIN_PERCENT_MAX, Math.max(0, Math.round(proposedPercent + delta)));
     renderState();
   };
+  // A typed gain is in % of body mass; one that looks like a fraction (0.2) asks first.
+  gainEntry.addEventListener("change", async () => {
+    const typed = Number.parseFloat(gainEntry.value);
+    if (!Number.isFinite(typed)) return;
+    const percent = await confirmGainPercent(typed, massKg);
+    if (percent === null) return;
+    if (percent < 0 || percent > GAIN_PERCENT_MAX) {
+      showBanner(`Gain must be between 0 and ${GAIN_PERCENT_MAX} % of body mass (you typed ${typed}).`);
+      return;
+    }
+    showBanner("");
+    proposedPercent = Math.round(percent * 10) / 10;
+    gainEntry.value = "";
+    renderState();
+  });
   gainMinus.addEventListener("click", () => stepGain(-GAIN_PERCENT_STEP));
   gainPlus.addEventListener("click", () => stepGain(GAIN_PERCENT_STEP));
   gainApply.addEventListener("click", async () => {
@@ -533,10 +662,11 @@ export async function mount(container, params) {
     const ok = await confirmAction({
       title: `Change gain from ${fmt(from, 0)} % to ${fmt(to, 0)} %?`,
       body: [
+        `Gain target, in % of body mass (now ${gainTargetApplied(latest.gain.target, latest.gain.applied)}).`,
         `Command scale ${fmt(commandScale(toFraction(from), massKg), 1)} → ${fmt(commandScale(toFraction(to), massKg), 1)} Nm per Nm/kg (cap ${fmt(participant.max_torque_nm, 0)} Nm).`,
         `Steps of ${GAIN_PERCENT_STEP} % between 0 and ${GAIN_PERCENT_MAX} %. The change ramps in over a few seconds.`,
       ],
-      confirmLabel: `Set ${fmt(to, 0)} %`,
+      confirmLabel: `Set ${fmt(to, Number.isInteger(to) ? 0 : 1)} %`,
     });
     if (ok) await act("Gain change", () => put(`/api/sessions/${sessionId}/gain`, { gain_fraction: toFraction(to) }));
   });
@@ -608,7 +738,8 @@ export async function mount(container, params) {
   renderHealth();
   renderPeaks();
   renderConnection();
-  socket.start();
+  renderClock();
+  if (!ended()) socket.start();
 
   const unmount = () => {
     cancelAnimationFrame(frameId);

@@ -9,6 +9,9 @@ import {
 import { canControl } from "../session_user.js";
 
 const DEVICE_MAX_TORQUE_NM = 60;
+// Assistance settings (hardware/confidence_gain.py, hardware/assistance_profile.py); the server checks them too.
+const UNSURE_STRIDES_MAX = 20;
+const SWING_DF_FLOOR_MAX_NM = 5;
 
 /** Client-side checks; the server repeats them and has the last word. */
 const RULES = {
@@ -17,6 +20,8 @@ const RULES = {
   height_m: (v) => (Number.isFinite(v) && v >= 0.5 && v <= 2.5 ? "" : "Height must be between 0.5 and 2.5 m."),
   gain_percent: (v) => (Number.isFinite(v) && v >= 0 && v <= GAIN_PERCENT_MAX ? "" : `Gain must be between 0 and ${GAIN_PERCENT_MAX} % of body mass.`),
   max_torque_nm: (v) => (Number.isFinite(v) && v > 0 && v <= DEVICE_MAX_TORQUE_NM ? "" : `Torque cap must be above 0 and at most ${DEVICE_MAX_TORQUE_NM} Nm (device limit).`),
+  unsure_strides: (v) => (Number.isInteger(v) && v >= 1 && v <= UNSURE_STRIDES_MAX ? "" : `Strides must be a whole number from 1 to ${UNSURE_STRIDES_MAX}.`),
+  swing_df_floor_nm: (v) => (v === null || (Number.isFinite(v) && v > 0 && v <= SWING_DF_FLOOR_MAX_NM) ? "" : `Swing dorsiflexion floor: empty (off) or above 0 and at most ${SWING_DF_FLOOR_MAX_NM} Nm.`),
 };
 
 // Server field names → the form field that shows their error.
@@ -70,6 +75,20 @@ export async function mount(container, params) {
     h("div", { class: "field-error", id: "e-paretic_side", role: "alert" }),
   );
 
+  const assistanceFields = h(
+    "fieldset",
+    { class: "field", id: "assistance-settings", dataset: { field: "assistance" } },
+    h("legend", {}, "Assistance"),
+    h("label", {}, h("input", { type: "checkbox", name: "lower_gain_when_unsure", id: "f-lower_gain_when_unsure" }),
+      " Lower assistance when the estimate is uncertain"),
+    numberField("unsure_strides", "…after low-confidence strides", { unit: "strides", step: 1, min: 1, max: UNSURE_STRIDES_MAX, hint: "Also restored after this many good strides; default 3. Needs a model with confidence statistics." }),
+    h("label", { for: "f-assistance_profile" }, "Profile"),
+    h("select", { id: "f-assistance_profile", name: "assistance_profile" },
+      h("option", { value: "proportional" }, "Proportional (gain × estimate)"),
+      h("option", { value: "stance_aware" }, "Stance-aware (plantarflexion only in stance; needs a stance model)")),
+    numberField("swing_df_floor_nm", "Swing dorsiflexion floor", { unit: "Nm", min: 0.1, max: SWING_DF_FLOOR_MAX_NM, hint: "Stance-aware only; empty = off" }),
+  );
+
   const form = h(
     "form",
     { class: "card", id: "participant-form", novalidate: true, "aria-labelledby": "pf-title" },
@@ -103,6 +122,7 @@ export async function mount(container, params) {
         h("div", { class: "field-error", id: "e-gain_percent", role: "alert" }),
       ),
       numberField("max_torque_nm", "Torque cap", { unit: "Nm", min: 1, max: DEVICE_MAX_TORQUE_NM, hint: `Device limit ${DEVICE_MAX_TORQUE_NM} Nm` }),
+      assistanceFields,
       h(
         "div",
         { class: "field", dataset: { field: "notes" } },
@@ -129,8 +149,12 @@ export async function mount(container, params) {
   gainInput.value = String(toPercent(defaults.gain_fraction));
   el("max_torque_nm").value = defaults.max_torque_nm;
   el("notes").value = defaults.notes || "";
+  el("lower_gain_when_unsure").checked = Boolean(defaults.lower_gain_when_unsure);
+  el("unsure_strides").value = defaults.unsure_strides ?? 3;
+  el("assistance_profile").value = defaults.assistance_profile || "proportional";
+  el("swing_df_floor_nm").value = defaults.swing_df_floor_nm ?? "";
   form.querySelector(`#f-side-${defaults.paretic_side || "left"}`).checked = true;
-  if (readOnly) form.querySelectorAll("input, textarea, .stepper button").forEach((i) => { i.disabled = true; });
+  if (readOnly) form.querySelectorAll("input, textarea, select, .stepper button").forEach((i) => { i.disabled = true; });
 
   const values = () => ({
     code: el("code").value.trim(),
@@ -140,6 +164,8 @@ export async function mount(container, params) {
     max_torque_nm: Number.parseFloat(el("max_torque_nm").value),
     paretic_side: form.querySelector('[name="paretic_side"]:checked')?.value,
     notes: el("notes").value,
+    unsure_strides: Number(el("unsure_strides").value),
+    swing_df_floor_nm: el("swing_df_floor_nm").value.trim() === "" ? null : Number.parseFloat(el("swing_df_floor_nm").value),
   });
   const touched = new Set();
 
@@ -202,6 +228,8 @@ export async function mount(container, params) {
     const body = {
       code: v.code, body_mass_kg: v.body_mass_kg, height_m: v.height_m, paretic_side: v.paretic_side,
       gain_fraction: toFraction(v.gain_percent), max_torque_nm: v.max_torque_nm, notes: v.notes,
+      lower_gain_when_unsure: el("lower_gain_when_unsure").checked, unsure_strides: v.unsure_strides,
+      assistance_profile: el("assistance_profile").value, swing_df_floor_nm: v.swing_df_floor_nm,
     };
     try {
       if (editing) await patch(`/api/participants/${params.id}`, body);

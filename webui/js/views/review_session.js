@@ -1,9 +1,12 @@
-// One recorded session: the peak-error report (raw and delivered) with gait-cycle curves over the
-// normative band, the per-stride table, the gain timeline, the events, and CSV/PDF exports.
+// One recorded session: its gait measures, the peak-error report (raw and delivered) with
+// gait-cycle curves over the normative band, the per-stride table, the gain timeline, the audit
+// trail in sentences, the clinical documentation and sign-off, and CSV / clinical PDF exports.
 /* global uPlot */
 import { get } from "../api.js";
 import { h, fmt, fmtTime } from "../dom.js";
 import { toPercent } from "../assistance.js";
+import { currentUser, canControl } from "../session_user.js";
+import { documentationPanel } from "../documentation_panel.js";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 
@@ -117,8 +120,8 @@ function peakTable(peaks, delivered) {
   const rows = [
     ["DF magnitude (Nm/kg)", "df_magnitude_error", 3],
     ["PF magnitude (Nm/kg)", "pf_magnitude_error", 3],
-    ["DF timing (% GC)", "df_timing_error", 2],
-    ["PF timing (% GC)", "pf_timing_error", 2],
+    ["DF timing (% gait cycle)", "df_timing_error", 2],
+    ["PF timing (% gait cycle)", "pf_timing_error", 2],
   ];
   const stats = (e, d) => [h("td", { class: "num" }, fmt(e?.mean, d)), h("td", { class: "num" }, fmt(e?.sd, d)), h("td", { class: "num" }, fmt(e?.bias, d))];
   const heads = ["mean |error|", "SD", "bias (est − GT)"];
@@ -145,8 +148,13 @@ function peakTable(peaks, delivered) {
 function strideTable(strides) {
   const cell = (v, d) => h("td", { class: "num" }, fmt(v, d));
   const withDelivered = strides.some((s) => s.delivered);
-  const heads = ["#", "start (s)", "duration (s)", "GT DF", "Est DF", "GT DF %", "Est DF %", "GT PF", "Est PF", "GT PF %", "Est PF %"];
-  if (withDelivered) heads.push("Del. DF", "Del. DF %", "Del. PF", "Del. PF %");
+  // Every header names its unit: peaks in Nm/kg, timings in % of the gait cycle.
+  const heads = [
+    "Stride #", "Start (s)", "Duration (s)",
+    "DF peak, GT (Nm/kg)", "DF peak, est. (Nm/kg)", "DF timing, GT (% gait cycle)", "DF timing, est. (% gait cycle)",
+    "PF peak, GT (Nm/kg)", "PF peak, est. (Nm/kg)", "PF timing, GT (% gait cycle)", "PF timing, est. (% gait cycle)",
+  ];
+  if (withDelivered) heads.push("DF peak, delivered (Nm/kg)", "DF timing, delivered (% gait cycle)", "PF peak, delivered (Nm/kg)", "PF timing, delivered (% gait cycle)");
   return h(
     "div",
     { class: "table-scroll" },
@@ -225,6 +233,9 @@ function gainTimeline(mount, events) {
   );
 }
 
+const EVENT_KINDS = { audit: "Change", fault: "Fault", lifecycle: "Session" };
+
+/** The audit trail as the server tells it (``text``: one sentence per event, times UTC). */
 function eventsTable(events) {
   return h(
     "div",
@@ -232,25 +243,60 @@ function eventsTable(events) {
     h(
       "table",
       { id: "events-table" },
-      h("thead", {}, h("tr", {}, ...["When", "Kind", "Action", "Who", "Old → new", "Message"].map((t) => h("th", {}, t)))),
+      h("thead", {}, h("tr", {}, ...["When (local time)", "Kind", "What happened"].map((t) => h("th", {}, t)))),
       h(
         "tbody",
         {},
         ...events.map((e) =>
           h(
             "tr",
-            { dataset: { action: e.action } },
+            { dataset: { action: e.action, kind: e.kind } },
             h("td", {}, fmtTime(e.at)),
-            h("td", {}, e.kind),
-            h("td", {}, h("b", {}, e.action)),
-            h("td", {}, e.username || "system"),
-            h("td", {}, e.old_value !== null || e.new_value !== null ? `${e.old_value ?? "—"} → ${e.new_value ?? "—"}` : ""),
-            h("td", {}, e.message),
+            h("td", {}, EVENT_KINDS[e.kind] || e.kind),
+            h("td", { class: "event-text" }, e.text || e.message || e.action),
           ),
         ),
       ),
     ),
   );
+}
+
+const minutes = (s) => (s === null || s === undefined ? "—" : `${fmt(s / 60, 1)} min`);
+
+/** The session's gait measures (report ``gait_measures``): the whole walk, then one row per bout. */
+function gaitMeasures(gm) {
+  const walk = gm.walk || {};
+  const tiles = [
+    ["Walking speed", `${fmt(walk.speed_mps, 2)} m/s`, "gm-speed"],
+    ["Cadence", `${fmt(walk.cadence_steps_per_min, 0)} steps/min`, "gm-cadence"],
+    ["Steps", `${fmt(walk.n_steps, 0)} (${fmt(walk.n_strides, 0)} strides)`, "gm-steps"],
+    ["Walking time", minutes(walk.walking_time_s), "gm-walking-time"],
+    ["Stride time", `${fmt(walk.stride_time_s_mean, 2)} s (CV ${fmt(walk.stride_time_cv_pct, 1)} %)`, "gm-stride-time"],
+    ["Stance", `${fmt(walk.stance_pct_mean, 1)} % gait cycle`, "gm-stance"],
+    ["Time assisted", minutes(gm.assisted_time_s), "gm-assisted"],
+    ["Time paused or unassisted", minutes(gm.paused_time_s), "gm-paused"],
+    ["Time faulted", minutes(gm.faulted_time_s), "gm-faulted"],
+  ];
+  const cell = (v) => h("td", { class: "num" }, v);
+  const bouts = gm.bouts || [];
+  return [
+    h("div", { class: "gain-readout gait-tiles" }, ...tiles.map(([label, value, id]) => h("div", {}, label, h("b", { id, class: "num" }, value)))),
+    h("p", { class: "muted", id: "gm-summary" },
+      `${fmt(gm.recorded_time_s, 0)} s recorded in ${bouts.length} bout${bouts.length === 1 ? "" : "s"} of walking; `
+      + `${gm.n_strides_excluded ?? 0} heel-strike intervals too short or too long to be a stride; stance ${gm.stance_source === "detected" ? "detected by the estimator" : "as recorded"}.`),
+    bouts.length
+      ? h(
+          "div",
+          { class: "table-scroll" },
+          h(
+            "table",
+            { id: "bouts-table" },
+            h("thead", {}, h("tr", {}, ...["Bout #", "Start (s)", "Walking time (s)", "Strides", "Cadence (steps/min)", "Speed (m/s)", "Stride time (s)", "Stride-time CV (%)", "Stance (% gait cycle)"].map((t) => h("th", { class: "num" }, t)))),
+            h("tbody", {}, ...bouts.map((b, i) => h("tr", {}, cell(i + 1), cell(fmt(b.start_s, 1)), cell(fmt(b.walking_time_s, 1)), cell(fmt(b.n_strides, 0)), cell(fmt(b.cadence_steps_per_min, 0)), cell(fmt(b.speed_mps, 2)), cell(fmt(b.stride_time_s_mean, 2)), cell(fmt(b.stride_time_cv_pct, 1)), cell(fmt(b.stance_pct_mean, 1))))),
+          ),
+        )
+      : null,
+  ];
 }
 
 export async function mount(container, params) {
@@ -272,7 +318,8 @@ export async function mount(container, params) {
       { class: "row" },
       h("h1", { class: "grow" }, `Session ${id} · ${participant.code}`),
       h("a", { class: "btn", id: "export-csv", href: `/api/sessions/${id}/export.csv`, download: `session-${id}.csv` }, "Export CSV"),
-      h("a", { class: "btn", id: "export-pdf", href: `/api/sessions/${id}/report.pdf`, download: `session-${id}-report.pdf` }, "Export PDF"),
+      h("a", { class: "btn", id: "export-pdf", href: `/api/sessions/${id}/report.pdf?paper=a4`, download: `session-${id}-report-a4.pdf` }, "Clinical report (PDF, A4)"),
+      h("a", { class: "btn", id: "export-pdf-letter", href: `/api/sessions/${id}/report.pdf?paper=letter`, download: `session-${id}-report-letter.pdf` }, "PDF, Letter"),
       h("a", { class: "btn btn-secondary", href: `#/participants/${participant.id}/trends` }, "Participant trends"),
     ),
     h("p", { class: "muted" }, `${session.status} · source ${session.source} · model ${session.model_id} · started ${fmtTime(session.started_at)} · stopped ${fmtTime(session.stopped_at)}`),
@@ -285,6 +332,9 @@ export async function mount(container, params) {
     report = await get(`/api/sessions/${id}/report`);
   } catch (err) {
     grid.append(h("p", { class: "banner-error wide", id: "report-error" }, `No report: ${err.message}`));
+  }
+  if (report?.gait_measures) {
+    grid.append(h("section", { class: "card wide", id: "gait-measures", "aria-labelledby": "gm-title" }, h("h2", { id: "gm-title" }, "Gait measures"), ...gaitMeasures(report.gait_measures)));
   }
   if (report) {
     const band = report.normative || (await get(`/api/normative?speed_mps=0.65`).catch(() => null));
@@ -321,6 +371,11 @@ export async function mount(container, params) {
     h("section", { class: "card wide", "aria-labelledby": "gt-title" }, h("h2", { id: "gt-title" }, "Gain timeline"), gainMount),
     h("section", { class: "card wide", "aria-labelledby": "ev-title" }, h("h2", { id: "ev-title" }, `Events and audit trail (${events.length})`), eventsTable(events)),
   );
+  const documentation = documentationPanel({
+    sessionId: id, canWrite: canControl(currentUser()), full: true, sessionEnded: () => session.status !== "running" && session.status !== "created",
+  });
+  documentation.element.classList.add("wide");
+  grid.append(documentation.element);
   const timeline = gainTimeline(gainMount, events);
   if (timeline) plots.push(timeline);
   return () => plots.forEach((p) => p.destroy());

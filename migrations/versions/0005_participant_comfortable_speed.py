@@ -1,0 +1,28 @@
+"""participants: comfortable walking speed (m/s), as in the data format's participants.csv
+
+Revision ID: 0005_participant_comfortable_speed
+Revises: 0004_participant_assistance
+Create Date: 2026-12-15 21:20:00
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0005_participant_comfortable_speed"
+down_revision: str | None = "0004_participant_assistance"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("participants") as batch:
+        batch.add_column(sa.Column("comfortable_speed_mps", sa.Float(), nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("participants") as batch:
+        batch.drop_column("comfortable_speed_mps")

@@ -1,0 +1,81 @@
+// The live view's health strip: one sentence in clinical words ("Assistance running normally",
+// "Sensor signal lost — torque stopped"), with the engineering figures (timing percentiles,
+// deadline misses, CAN errors, the faults' own messages) behind a "Technical details" disclosure.
+import { h, fmt } from "../dom.js";
+
+// Latched fault codes (hardware/safety.py) → what stopped the torque, in the clinic's words.
+const FAULT_WORDS = [
+  [/^sensor_/, "Sensor signal lost"],
+  [/^source_ended$/, "Recorded trial ended"],
+  [/^estimate_/, "Torque estimate unreliable"],
+  [/^estop$/, "E-stop pressed"],
+  [/^dashboard_lost$/, "Tablet connection lost"],
+  [/^server_lost$/, "Controller lost the server"],
+  [/^loop_overrun$/, "Controller ran late"],
+  [/^(can_|mcu_)/, "Exo communication problem"],
+];
+
+/** What stopped the torque, for a latched fault code. */
+export function faultWords(code) {
+  const hit = FAULT_WORDS.find(([pattern]) => pattern.test(code || ""));
+  return hit ? hit[1] : "Safety stop";
+}
+
+/**
+ * The strip's sentence and level ("ok" | "warn" | "bad") for the live view's state: `state` the
+ * loop's, `pausing` (ramping down after Pause), `live` (data arriving), `ended` (the session's over),
+ * `latched` the faults latched now (newest last), `lateRecently` (deadline misses in the last seconds).
+ */
+export function healthStatus({ state, pausing = false, live, ended, latched = [], lateRecently = false }) {
+  if (ended) return { text: "Session ended — no assistance", level: "ok" };
+  if (!live) return { text: "No live data — the exo's present state is unknown here", level: "bad" };
+  if (state === "faulted") {
+    const newest = latched[latched.length - 1];
+    return { text: `${faultWords(newest?.code)} — torque stopped`, level: "bad" };
+  }
+  if (state === "armed" && pausing) return { text: "Pausing — assistance ramping down to zero", level: "warn" };
+  if (state === "armed") {
+    return lateRecently
+      ? { text: "Assistance running; the controller was briefly late", level: "warn" }
+      : { text: "Assistance running normally", level: "ok" };
+  }
+  if (state === "paused") return { text: "Assistance paused — zero torque", level: "warn" };
+  if (state === "disarmed") return { text: "Assistance off — zero torque until armed", level: "ok" };
+  return { text: "Not streaming", level: "warn" };
+}
+
+/** The strip element and its update({status, health, faults, fps}). */
+export function createHealthStrip() {
+  const status = h("div", { class: "health-status", id: "health-status", role: "status", "aria-live": "polite" });
+  const metrics = h("div", { class: "health", id: "health", role: "group", "aria-label": "Loop health figures" });
+  const faultLines = h("ul", { class: "health-faults", id: "health-faults" });
+  const details = h("details", { class: "health-details", id: "health-details" }, h("summary", {}, "Technical details"), metrics, faultLines);
+  const element = h("div", { class: "health-strip", id: "health-strip" }, status, details);
+  let shownFaults = -1;
+
+  function update({ status: s, health, faults, fps }) {
+    if (status.textContent !== s.text) status.textContent = s.text;
+    status.dataset.level = s.level;
+    if (!details.open) return; // the figures are drawn only while someone looks at them
+    const hl = health || {};
+    const known = health !== null && health !== undefined;
+    const metric = (label, text, bad, id) =>
+      h("span", { class: "metric", dataset: { level: bad ? "bad" : "ok" }, id }, `${label} `, h("b", { class: "num" }, text), bad ? " ⚠" : "");
+    metrics.replaceChildren(
+      metric("Period jitter p99", known ? `${fmt(hl.period_jitter_us_p99, 0)} µs` : "—", hl.period_jitter_us_p99 > 1000, "h-jitter"),
+      metric("Compute p99", known ? `${fmt(hl.compute_us_p99, 0)} µs` : "—", hl.compute_us_p99 > 5000, "h-compute"),
+      metric("Deadline misses", known ? fmt(hl.deadline_misses, 0) : "—", hl.deadline_misses > 0, "h-misses"),
+      metric("CAN errors", known ? fmt(hl.can_errors, 0) : "—", hl.can_errors > 0, "h-can"),
+      metric("Overruns", known ? fmt(hl.overruns, 0) : "—", hl.overruns > 0, "h-overruns"),
+      metric("E-stop latency p99", known && hl.estop_latency_ms_p99 != null ? `${fmt(hl.estop_latency_ms_p99, 1)} ms` : "—", false, "h-estop"),
+      metric("Faults", String(faults.length), faults.length > 0, "h-faults"),
+      metric("Display", `${fmt(fps, 0)} fps`, false, "h-fps"),
+    );
+    if (shownFaults !== faults.length) {
+      shownFaults = faults.length;
+      faultLines.replaceChildren(...faults.slice(-5).map((f) => h("li", {}, `${f.code}: ${f.message || ""}`)));
+    }
+  }
+  details.addEventListener("toggle", () => { shownFaults = -1; });
+  return { element, update, details };
+}
