@@ -48,6 +48,7 @@ REAL_VARIANTS: dict[str, dict[str, Any]] = {
     "augment_sagittal_imu": {"augment": AugmentConfig(), "inputs": "sagittal_imu"},
     "augment_sagittal_lead30": {"augment": AugmentConfig(), "inputs": "sagittal", "lead_ms": 30.0},
     "augment_sagittal_biological": {"augment": AugmentConfig(), "inputs": "sagittal", "target": "biological"},
+    "augment_sagittal_biological_lead30": {"augment": AugmentConfig(), "inputs": "sagittal", "target": "biological", "lead_ms": 30.0},
 }
 STAGES: tuple[str, ...] = ("sim", "sim_real")
 METHODS: tuple[str, ...] = ("model", "zero", "phase_template")

@@ -38,7 +38,11 @@ from hardware.confidence_gain import ConfidenceGain, ScaleChange
 from hardware.safety import FaultRecord, SafetySupervisor
 from hardware.sources.base import SensorSample, SensorSource, SourceExhausted
 from hardware.stride_monitor import StrideEvent, StrideMonitor
-from hardware.torque_command import AssistFilter, TorqueCommander, validate_gain_fraction
+from hardware.torque_command import (
+    AssistFilter,
+    TorqueCommander,
+    validate_gain_fraction,
+)
 
 PERIOD_S: float = channels.SAMPLE_PERIOD_S
 HEARTBEAT_EVERY_TICKS: int = 5  # 20 Hz host heartbeat

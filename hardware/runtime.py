@@ -428,6 +428,7 @@ class _LoopChild:
         self.seq = 0
         self.dropped = 0
         self.batch: list[TickRecord] = []
+        self.batch_phase: tuple[str, bool] = (STOPPED, False)  # (state, pausing) of the batch's ticks
         self.ticks_since_publish = 0
         self.skipped_ticks = 0
         self.health: LoopHealth | None = None
@@ -503,16 +504,30 @@ class _LoopChild:
             self.server_lost_reason = "command channel closed"
 
     def _publish(self, record: TickRecord | None) -> None:
-        """Batch ticks; while stopped, publish an empty batch every STOPPED_TELEMETRY_TICKS."""
+        """Batch ticks; while stopped, publish an empty batch every STOPPED_TELEMETRY_TICKS. A change
+        of state (or the start or end of a pause's ramp down) ends the batch before the tick that
+        saw it, so that a batch's ``state`` holds for every one of its ticks (zero torque in every
+        tick of a ``paused`` or ``faulted`` batch)."""
         self.ticks_since_publish += 1
+        phase = (self.loop.state, self.loop.pausing)
+        if record is not None and self.batch and phase != self.batch_phase:
+            self._send_batch(self.batch_phase)
         if record is not None:
+            if not self.batch:
+                self.batch_phase = phase
             self.batch.append(record)
         full = len(self.batch) >= self.config.telemetry_batch
         idle = record is None and self.ticks_since_publish >= STOPPED_TELEMETRY_TICKS
         if not (full or idle or (record is None and self.batch)):
             return
+        self._send_batch()
+
+    def _send_batch(self, phase: tuple[str, bool] | None = None) -> None:
+        """Queue the batch (``phase``: the state its ticks had, when the loop's has moved on)."""
         self.ticks_since_publish = 0
         batch = telemetry_batch(self.seq, self.batch, self.loop, self._health(), self.dropped)
+        if phase is not None:
+            batch.state, batch.pausing = phase
         self.seq += 1
         self.batch = []
         try:

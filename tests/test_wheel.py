@@ -22,7 +22,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server import app as app_module
-from server.dashboard_assets import VENDOR_LIBRARIES, DashboardAssetsMissing, check_dashboard_assets
+from server.dashboard_assets import (
+    VENDOR_LIBRARIES,
+    DashboardAssetsMissing,
+    check_dashboard_assets,
+)
 from tests.server.conftest import make_settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -160,7 +164,7 @@ def test_built_wheel_serves_the_dashboard_and_refuses_to_start_without_its_asset
         log.close()
 
     shutil.rmtree(site / "webui" / "vendor")
-    refused = subprocess.run(serve, cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
+    refused = subprocess.run(serve, check=False, cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
     assert refused.returncode == 2, refused.stdout + refused.stderr
     assert "refusing to start" in refused.stderr and "uPlot.iife.min.js" in refused.stderr
     assert "npm ci" in refused.stderr

@@ -23,7 +23,10 @@ def test_bench_streaming_json(capsys: pytest.CaptureFixture) -> None:
         assert isinstance(result[key], float) and result[key] > 0.0
     assert result["confidence_cost_ratio"] == pytest.approx(result["confidence_us_median"] / result["streaming_us_median"], rel=0.02)
     assert result["confidence_representation"] == "hidden"
-    assert result["confidence_stats"] == "synthetic"  # the shipped model has no statistics: fitted for the run
+    from estimator.artifact import default_model_path, load_artifact
+
+    # "model" when the shipped model carries confidence statistics, else "synthetic" (fitted for the run).
+    assert result["confidence_stats"] == ("model" if load_artifact(default_model_path()).confidence else "synthetic")
     assert result["confidence_estimate_diff"] == 0.0
     assert 0.0 <= result["confidence_mean"] <= 1.0
 

@@ -179,8 +179,11 @@ def test_records_carry_nan_confidence_for_a_model_without_statistics(sim_rig) ->
     assert frame["confidence"] == [None] * 4 and frame["assist"]["lower_gain_when_unsure"] is False
 
 
-def test_enabling_without_confidence_statistics_is_refused() -> None:
+def test_enabling_without_confidence_statistics_is_refused(tmp_path) -> None:
+    bare = load_artifact(default_model_path())
+    bare.confidence = {}  # a model written without confidence statistics
+    path = bare.save(tmp_path / "bare.npz")
     with pytest.raises(ValueError, match="lower_gain_when_unsure needs a model with confidence statistics"):
-        build_rig(make_config(lower_gain_when_unsure=True), realtime=False)
+        build_rig(make_config(lower_gain_when_unsure=True, model_path=str(path)), realtime=False)
     with pytest.raises(ValueError, match="unsure_strides"):
         make_config(unsure_strides=0).validate()

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from hardware.loop import ARMED, FAULTED, PAUSED, EStop, Pause, Rearm, Resume, SetGain
 from hardware.can.codec import McuState
+from hardware.loop import ARMED, FAULTED, PAUSED, EStop, Pause, Rearm, Resume, SetGain
 from hardware.torque_command import GAIN_RAMP_PER_S
 
 from .conftest import SimRig

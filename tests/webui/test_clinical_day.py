@@ -10,8 +10,15 @@ import re
 import time
 
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-from tests.webui.conftest import OPERATOR, api_client, check_watch, new_tablet_page, sign_in_as
+from tests.webui.conftest import (
+    OPERATOR,
+    api_client,
+    check_watch,
+    new_tablet_page,
+    sign_in_as,
+)
 from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -19,6 +26,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 VIEWPORTS = {"landscape": {"width": 1180, "height": 820}, "portrait": {"width": 820, "height": 1180}}
 MIN_TARGET_PX = 44
 MIN_TEXT_PX = 16
+WALK_S = 14.0  # from arming to stop: about ten strides at the simulated speed
 
 # Visible interactive elements smaller than 44 × 44 px (a hidden radio counts as its label).
 SMALL_TARGETS_JS = """(minPx) => {
@@ -67,7 +75,7 @@ def confirm_if_asked(page: object, timeout_ms: int = 1500) -> None:
     """Taps the dialog's confirm button when the action asks for confirmation."""
     try:
         page.wait_for_selector("#confirm[open]", timeout=timeout_ms)
-    except Exception:  # noqa: BLE001 - Playwright's TimeoutError: this action did not ask
+    except PlaywrightTimeout:  # this action did not ask
         return
     page.tap("#confirm-ok")
 
@@ -87,6 +95,8 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport)
     tap = TelemetryTap()
     tap.attach(page)
+    sent: list[str] = []  # API requests as sent (a response may never come)
+    page.on("request", lambda r: "/api/" in r.url and "health" not in r.url and sent.append(f"{r.method} {r.url.split('/api/', 1)[1]}"))
     sizes: dict[str, list[str]] = {}
     problems: list[str] = []
     try:
@@ -117,6 +127,7 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         tap.wait_for(lambda f: True, 30, "any data")
         page.wait_for_selector("#charts:not(.is-stale)")
         arm_from_ui(page, tap)
+        armed_at = time.monotonic()
         sizes["live view (armed)"] = small_targets(page)
         live_text = small_text(page)
         screenshots(page, f"day_{orientation}_live_armed")
@@ -147,13 +158,17 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         sizes["live view (documented)"] = small_targets(page)
         screenshots(page, "documentation_live" if orientation == "landscape" else f"day_{orientation}_documentation")
 
-        # Stop: the session ends, and nothing offers control of a finished session.
+        # Walk long enough for strides and bouts to report, then stop: the session ends, and nothing
+        # offers control of a finished session.
+        page.wait_for_timeout(max(0.0, armed_at + WALK_S - time.monotonic()) * 1000)
         page.tap("#stop-session")
         page.wait_for_selector("#confirm[open]")
         page.tap("#confirm-ok")
+        page.wait_for_selector("#confirm", state="hidden")
         with api_client(live_server, OPERATOR) as api:
-            status = wait_for_status(api, session_id, {"stopped"})["status"]
-        assert status == "stopped", f"{status}; page: {page.text_content('#live-error')!r}; {[r for r in tap.responses if 'health' not in r][-8:]}"
+            stop_asked = time.monotonic()
+            status = wait_for_status(api, session_id, {"stopped"}, timeout_s=60.0)["status"]
+        assert status == "stopped", f"{status} {time.monotonic() - stop_asked:.0f} s after Stop; page: {page.text_content('#live-error')!r}; sent {sent[-6:]}; answered {[r for r in tap.responses if 'health' not in r][-6:]}"
         page.wait_for_timeout(1500)
         if not page.is_hidden("#take-control"):
             problems.append("live view: 'Take control' offered on a finished session")
@@ -174,7 +189,9 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         assert all(re.search(r"\((s|Nm/kg|% gait cycle)\)$", t) for t in headers[1:]), headers
         assert page.locator("#stride-table tbody tr").count() >= 1
         sentences = page.locator("#events-table td.event-text").all_text_contents()
-        assert sentences and all(s.strip().endswith(".") and "{" not in s for s in sentences), sentences
+        assert len(sentences) >= 5, sentences
+        if raw := [t for t in sentences if "{" in t or not t.strip().endswith(".")]:
+            problems.append(f"review: audit events not told as sentences: {raw}")
         entries = page.locator("#doc-entries li").all_text_contents()
         assert any("no pain reported" in e for e in entries) and any("comfort 8/10" in e and "Borg RPE 13" in e for e in entries), entries
 
@@ -195,8 +212,9 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.wait_for_selector("#doc-entries li:has-text('Addendum: The participant called')")
         sizes["review session"] = small_targets(page)
         if orientation == "landscape":
+            page.evaluate("window.scrollTo(0, 0)")  # the sticky top bar at the top of the full page
             screenshots(page, "review_session", docs=True, full_page=True)
-            page.locator("#documentation").scroll_into_view_if_needed()
+            page.evaluate("document.querySelector('#documentation').scrollIntoView(); window.scrollBy(0, -90)")
             screenshots(page, "documentation", docs=True)
 
         # The clinical report, A4 and Letter.
@@ -210,6 +228,7 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.wait_for_selector("#trend-table tbody tr")
         sizes["trends"] = small_targets(page)
         if orientation == "landscape":
+            page.evaluate("window.scrollTo(0, 0)")
             screenshots(page, "trends", docs=True, full_page=True)
     finally:
         context.close()

@@ -65,7 +65,7 @@ def test_participant_form_validates_previews_and_creates(open_page, screenshots,
     page.fill("#f-height_m", "1.6")
     page.tap("#save-participant")
     page.wait_for_selector("#e-code:not(:empty)")
-    assert page.text_content("#form-error") == "The server rejected some fields (see above)."
+    assert page.text_content("#form-error") == "A participant with code PS-FORM already exists."
 
     with api_client(live_server, OPERATOR) as api:
         listed = api.get("/api/participants")

@@ -156,12 +156,12 @@ def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, 
     page.tap("#arm")
     page.wait_for_selector("#confirm[open]")
     gain_line = page.text_content("#confirm-gain")
-    assert gain_line.startswith("Gain 20.0 % × 70.0 kg = 14.0 Nm per Nm/kg"), gain_line
+    assert gain_line.startswith("Gain target 20.0 % of body mass × 70.0 kg = 14.0 Nm per Nm/kg; applied now 0 %"), gain_line
     assert page.is_visible("#confirm-estop"), "a modal dialog makes the page inert: it carries an E-STOP"
     screenshots(page, "live_arm_confirm")
     page.tap("#confirm-cancel")
     body = arm(page)
-    assert "Gain 20.0 %" in body, body
+    assert "Gain target 20.0 %" in body, body
 
 
 @pytest.mark.parametrize("size", list(VIEWPORTS))

@@ -133,8 +133,8 @@ export function documentationPanel({ sessionId, canWrite, full = false, sessionE
     button.disabled = true;
     try {
       await post(`/api/sessions/${sessionId}/${path}`, body);
-      done();
       await refresh();
+      done();
     } catch (err) {
       fail(err);
     } finally {

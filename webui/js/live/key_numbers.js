@@ -60,8 +60,8 @@ export function createKeyNumbers() {
   const element = h(
     "section",
     { class: "card key-numbers live-values", id: "key-numbers", "aria-label": "Key numbers" },
-    tile("key-pf", "PF peak, last stride (Nm/kg)", value("key-pf-est", "estimate"), value("key-pf-delivered", "delivered"), value("key-pf-gt", "ground truth")),
-    tile("key-df", "DF peak, last stride (Nm/kg)", value("key-df-est", "estimate"), value("key-df-delivered", "delivered"), value("key-df-gt", "ground truth")),
+    tile("key-pf", "PF peak, last stride · Nm/kg", value("key-pf-est", "estimate"), value("key-pf-delivered", "delivered"), value("key-pf-gt", "ground truth")),
+    tile("key-df", "DF peak, last stride · Nm/kg", value("key-df-est", "estimate"), value("key-df-delivered", "delivered"), value("key-df-gt", "ground truth")),
     tile("key-gain", "Gain (% of body mass)", value("key-gain-target", "target"), value("key-gain-applied", "applied")),
     tile("key-walk", "Walking", value("key-cadence", "steps/min"), value("key-walking-time", "walking time")),
   );

@@ -210,13 +210,17 @@ export async function mount(container, params) {
         { class: "live-head" },
         h("h1", { style: "margin:0" }, `Session ${sessionId} · ${participant.code}`),
         stateBadge,
-        h("span", { class: "clock-box" }, h("span", { class: "clock-label" }, "Session time"), sessionClock, dataAgeLabel),
         h("span", { class: "grow" }),
         controlButton,
         armButton,
         stopButton,
         pauseButton,
-        healthStrip.element,
+        h(
+          "div",
+          { class: "status-row" },
+          h("span", { class: "clock-box" }, h("span", { class: "clock-label" }, "Session time"), sessionClock, dataAgeLabel),
+          healthStrip.element,
+        ),
         h("div", { class: "presence-line" }, h("span", {}, controlNote, " · ", h("b", {}, "Watching: "), presence)),
       ),
       faultBanner,
@@ -232,6 +236,8 @@ export async function mount(container, params) {
       ),
     ),
   );
+
+  gainCard.after(documentationPanel({ sessionId, canWrite: operator }).element); // a note and a rating while walking
 
   const phaseColumn = () => (Number.isFinite(ring.last("stance")) ? "stance" : "p_stance");
   const spans = () => stanceSpans(ring.series("time_s"), ring.series(phaseColumn()));
@@ -709,6 +715,7 @@ export async function mount(container, params) {
   const showLeg = (on) => {
     legToggle.textContent = on ? "Hide 3D view" : "Show 3D view";
     legToggle.setAttribute("aria-pressed", String(on));
+    leg.classList.toggle("is-open", on); // closed, the panel collapses to its one line
     leg.replaceChildren(
       on
         ? h("iframe", { src: "/viser/", title: "3D leg view (view only)", id: "leg-iframe" })

@@ -4,11 +4,14 @@ import { get, post, patch } from "../api.js";
 import { h, fmt } from "../dom.js";
 import {
   GAIN_PERCENT_MAX, GAIN_PERCENT_STEP, TYPICAL_PF_PEAK_NM_PER_KG,
-  commandScale, peakCommand, toFraction, toPercent,
+  commandScale, confirmGainPercent, peakCommand, toFraction, toPercent,
 } from "../assistance.js";
 import { canControl } from "../session_user.js";
 
 const DEVICE_MAX_TORQUE_NM = 60;
+// Comfortable walking speed bounds, as the data format's participants.csv (estimator/dataset.py).
+const SPEED_MIN_MPS = 0.1;
+const SPEED_MAX_MPS = 3.0;
 // Assistance settings (hardware/confidence_gain.py, hardware/assistance_profile.py); the server checks them too.
 const UNSURE_STRIDES_MAX = 20;
 const SWING_DF_FLOOR_MAX_NM = 5;
@@ -18,6 +21,7 @@ const RULES = {
   code: (v) => (/^[A-Za-z0-9_-]{1,32}$/.test(v) ? "" : "Code: 1–32 letters, digits, - or _ (a pseudonym, not a name)."),
   body_mass_kg: (v) => (Number.isFinite(v) && v >= 20 && v <= 250 ? "" : "Body mass must be between 20 and 250 kg."),
   height_m: (v) => (Number.isFinite(v) && v >= 0.5 && v <= 2.5 ? "" : "Height must be between 0.5 and 2.5 m."),
+  comfortable_speed_mps: (v) => (v === null || (Number.isFinite(v) && v >= SPEED_MIN_MPS && v <= SPEED_MAX_MPS) ? "" : `Comfortable speed: empty (not measured) or between ${SPEED_MIN_MPS} and ${SPEED_MAX_MPS} m/s.`),
   gain_percent: (v) => (Number.isFinite(v) && v >= 0 && v <= GAIN_PERCENT_MAX ? "" : `Gain must be between 0 and ${GAIN_PERCENT_MAX} % of body mass.`),
   max_torque_nm: (v) => (Number.isFinite(v) && v > 0 && v <= DEVICE_MAX_TORQUE_NM ? "" : `Torque cap must be above 0 and at most ${DEVICE_MAX_TORQUE_NM} Nm (device limit).`),
   unsure_strides: (v) => (Number.isInteger(v) && v >= 1 && v <= UNSURE_STRIDES_MAX ? "" : `Strides must be a whole number from 1 to ${UNSURE_STRIDES_MAX}.`),
@@ -107,6 +111,7 @@ export async function mount(container, params) {
       side,
       numberField("body_mass_kg", "Body mass", { unit: "kg", min: 20, max: 250, hint: "20 to 250 kg" }),
       numberField("height_m", "Height", { unit: "m", min: 0.5, max: 2.5, hint: "0.5 to 2.5 m" }),
+      numberField("comfortable_speed_mps", "Comfortable walking speed", { unit: "m/s", step: 0.05, min: SPEED_MIN_MPS, max: SPEED_MAX_MPS, hint: `Overground, e.g. from a 10 m walk test; ${SPEED_MIN_MPS} to ${SPEED_MAX_MPS} m/s; empty if not measured` }),
       h(
         "div",
         { class: "field", dataset: { field: "gain_percent" } },
@@ -146,6 +151,7 @@ export async function mount(container, params) {
   el("code").value = defaults.code;
   el("body_mass_kg").value = defaults.body_mass_kg;
   el("height_m").value = defaults.height_m;
+  el("comfortable_speed_mps").value = defaults.comfortable_speed_mps ?? "";
   gainInput.value = String(toPercent(defaults.gain_fraction));
   el("max_torque_nm").value = defaults.max_torque_nm;
   el("notes").value = defaults.notes || "";
@@ -160,6 +166,7 @@ export async function mount(container, params) {
     code: el("code").value.trim(),
     body_mass_kg: Number.parseFloat(el("body_mass_kg").value),
     height_m: Number.parseFloat(el("height_m").value),
+    comfortable_speed_mps: el("comfortable_speed_mps").value.trim() === "" ? null : Number.parseFloat(el("comfortable_speed_mps").value),
     gain_percent: Number.parseFloat(gainInput.value),
     max_torque_nm: Number.parseFloat(el("max_torque_nm").value),
     paretic_side: form.querySelector('[name="paretic_side"]:checked')?.value,
@@ -216,10 +223,23 @@ export async function mount(container, params) {
   form.addEventListener("input", (event) => {
     if (event.target.name) touched.add(event.target.name);
     update();
+    // The summary under the form goes once no field is highlighted any more.
+    if (formError.textContent && !form.querySelector('[data-invalid="true"]')) formError.textContent = "";
   });
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     formError.textContent = "";
+    // Gain is in % of body mass: 0.2 typed from a paper's fraction asks "Did you mean 20 %?".
+    const typedGain = Number.parseFloat(gainInput.value);
+    const gainPercent = await confirmGainPercent(typedGain, values().body_mass_kg);
+    if (gainPercent === null) {
+      gainInput.focus();
+      return;
+    }
+    if (gainPercent !== typedGain) {
+      gainInput.value = String(gainPercent);
+      update();
+    }
     if (!validate(true)) {
       formError.textContent = "Please correct the highlighted fields.";
       return;
@@ -228,6 +248,7 @@ export async function mount(container, params) {
     const body = {
       code: v.code, body_mass_kg: v.body_mass_kg, height_m: v.height_m, paretic_side: v.paretic_side,
       gain_fraction: toFraction(v.gain_percent), max_torque_nm: v.max_torque_nm, notes: v.notes,
+      comfortable_speed_mps: v.comfortable_speed_mps,
       lower_gain_when_unsure: el("lower_gain_when_unsure").checked, unsure_strides: v.unsure_strides,
       assistance_profile: el("assistance_profile").value, swing_df_floor_nm: v.swing_df_floor_nm,
     };
@@ -240,7 +261,12 @@ export async function mount(container, params) {
       for (const [field, message] of Object.entries(err.fieldErrors || {})) {
         shown = setError(SERVER_FIELD[field] || field, message) || shown;
       }
-      if (!shown && err.status === 409) shown = setError("code", err.message);
+      if (!shown && err.status === 409 && /already exists/.test(err.message)) {
+        const taken = `A participant with code ${v.code} already exists.`;
+        setError("code", `${taken} Choose another code.`);
+        formError.textContent = taken;
+        return;
+      }
       formError.textContent = shown ? "The server rejected some fields (see above)." : err.message;
     }
   });

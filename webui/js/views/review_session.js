@@ -261,7 +261,8 @@ function eventsTable(events) {
   );
 }
 
-const minutes = (s) => (s === null || s === undefined ? "—" : `${fmt(s / 60, 1)} min`);
+/** A duration for people: seconds under two minutes, else minutes. */
+const duration = (s) => (s === null || s === undefined ? "—" : s < 120 ? `${fmt(s, 0)} s` : `${fmt(s / 60, 1)} min`);
 
 /** The session's gait measures (report ``gait_measures``): the whole walk, then one row per bout. */
 function gaitMeasures(gm) {
@@ -270,12 +271,12 @@ function gaitMeasures(gm) {
     ["Walking speed", `${fmt(walk.speed_mps, 2)} m/s`, "gm-speed"],
     ["Cadence", `${fmt(walk.cadence_steps_per_min, 0)} steps/min`, "gm-cadence"],
     ["Steps", `${fmt(walk.n_steps, 0)} (${fmt(walk.n_strides, 0)} strides)`, "gm-steps"],
-    ["Walking time", minutes(walk.walking_time_s), "gm-walking-time"],
+    ["Walking time", duration(walk.walking_time_s), "gm-walking-time"],
     ["Stride time", `${fmt(walk.stride_time_s_mean, 2)} s (CV ${fmt(walk.stride_time_cv_pct, 1)} %)`, "gm-stride-time"],
     ["Stance", `${fmt(walk.stance_pct_mean, 1)} % gait cycle`, "gm-stance"],
-    ["Time assisted", minutes(gm.assisted_time_s), "gm-assisted"],
-    ["Time paused or unassisted", minutes(gm.paused_time_s), "gm-paused"],
-    ["Time faulted", minutes(gm.faulted_time_s), "gm-faulted"],
+    ["Time assisted", duration(gm.assisted_time_s), "gm-assisted"],
+    ["Time paused or unassisted", duration(gm.paused_time_s), "gm-paused"],
+    ["Time faulted", duration(gm.faulted_time_s), "gm-faulted"],
   ];
   const cell = (v) => h("td", { class: "num" }, v);
   const bouts = gm.bouts || [];

@@ -1,0 +1,229 @@
+"""The live view as a clinician uses it on a tablet at arm's length, landscape (1180×820) and
+portrait (820×1180): key numbers above the fold in large type, nothing touchable under 44 px and
+no text under 16 px, one session clock with the data's age, Pause assistance / Resume (torque to
+zero without a fault, then back), the gain typed as a fraction asks what was meant, and a clear
+"Session ended" after Stop. Then the participant form: comfortable speed, the fraction question,
+errors that clear when fixed, the duplicate code in words."""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from tests.webui.conftest import (
+    OPERATOR,
+    api_client,
+    check_watch,
+    new_tablet_page,
+    sign_in_as,
+)
+from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+VIEWPORTS = {"landscape": {"width": 1180, "height": 820}, "portrait": {"width": 820, "height": 1180}}
+KEY_NUMBERS = ["#key-pf-est", "#key-pf-gt", "#key-df-est", "#key-df-gt", "#key-gain-target", "#key-gain-applied",
+               "#key-cadence", "#key-walking-time"]  # fmt: skip
+
+# Interactive elements under 44 px and visible text under 16 px inside the view (not the top bar).
+SIZES_JS = """
+() => {
+  const root = document.querySelector('#view');
+  const shown = (el) => el.checkVisibility({ checkOpacity: true, checkVisibilityCSS: true });
+  const small = [], tiny = [];
+  for (const el of root.querySelectorAll("a, button, input, select, textarea, summary, [role=button]")) {
+    if (!shown(el)) continue;
+    const r = el.getBoundingClientRect();
+    if (r.width < 44 || r.height < 44) small.push(`${el.tagName}#${el.id} ${r.width.toFixed(0)}x${r.height.toFixed(0)}`);
+  }
+  const walker = document.createTreeWalker(root, NodeFilter.SHOW_TEXT);
+  while (walker.nextNode()) {
+    const node = walker.currentNode, el = node.parentElement;
+    if (!node.textContent.trim() || !el || !shown(el)) continue;
+    const px = parseFloat(getComputedStyle(el).fontSize);
+    if (px < 16) tiny.push(`${el.tagName}.${el.className} ${px}px: ${node.textContent.trim().slice(0, 40)}`);
+  }
+  return { small, tiny };
+}
+"""
+
+KEY_GEOMETRY_JS = """
+(ids) => ids.map((id) => {
+  const el = document.querySelector(id);
+  const r = el.getBoundingClientRect();
+  return { id, bottom: r.bottom + window.scrollY, px: parseFloat(getComputedStyle(el).fontSize), visible: el.checkVisibility() };
+})
+"""
+
+
+def _sizes(page: object) -> dict[str, list[str]]:
+    return page.evaluate(SIZES_JS)
+
+
+def _seconds(clock_text: str) -> float:
+    parts = [int(p) for p in clock_text.split(":")]
+    return float(sum(p * 60**i for i, p in enumerate(reversed(parts))))
+
+
+@pytest.fixture(params=list(VIEWPORTS))
+def live_page(request: pytest.FixtureRequest, browser: object, live_server: object) -> Iterator[tuple[object, TelemetryTap, int]]:
+    """A started simulated session (by API) and the operator's live view of it at the viewport."""
+    name = request.param
+    with api_client(live_server, OPERATOR) as api:
+        participant = api.post("/api/participants", json={
+            "code": f"PS-CLIN-{name[:4].upper()}", "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "left",
+            "gain_fraction": 0.20, "max_torque_nm": 40.0,
+        })
+        participant.raise_for_status()
+        session = api.post("/api/sessions", json={"participant_id": participant.json()["id"], "source": "simulated"})
+        session.raise_for_status()
+        sid = session.json()["id"]
+        api.post(f"/api/sessions/{sid}/start").raise_for_status()
+    context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=VIEWPORTS[name])
+    tap = TelemetryTap()
+    tap.attach(page)
+    sign_in_as(page, OPERATOR)
+    page.goto(f"/#/live/{sid}")
+    page.wait_for_selector("#charts:not(.is-stale)", timeout=30_000)
+    page.wait_for_selector("#control-note:has-text('You have control')")
+    yield page, tap, sid
+    with api_client(live_server, OPERATOR) as api:
+        api.post(f"/api/sessions/{sid}/stop")
+    context.close()
+    assert not check_watch(watch), check_watch(watch)
+
+
+def test_live_view_at_arms_length(live_page: tuple[object, TelemetryTap, int], screenshots, request: pytest.FixtureRequest) -> None:
+    page, tap, sid = live_page
+    viewport = page.viewport_size
+    arm_from_ui(page, tap)
+
+    # Key numbers above the fold, large; filled in once strides come in.
+    page.wait_for_function("document.querySelector('#key-pf-gt').textContent !== '—'", timeout=30_000)
+    page.evaluate("window.scrollTo(0, 0)")
+    for key in page.evaluate(KEY_GEOMETRY_JS, KEY_NUMBERS):
+        assert key["visible"] and key["bottom"] <= viewport["height"], f"{key['id']} below the fold: {key}"
+        assert key["px"] >= 18, f"{key['id']} at {key['px']} px"
+    assert re.fullmatch(r"\d+", page.text_content("#key-cadence")), page.text_content("#key-cadence")
+    assert re.fullmatch(r"\d+:\d\d", page.text_content("#key-walking-time"))
+    assert page.text_content("#key-gain-target") == "20 %"
+
+    # One session clock: the stride list speaks the header's time, and the data's age shows.
+    page.wait_for_selector("#rolling-n:has-text('session time')")
+    clock_s = _seconds(page.text_content("#session-clock"))
+    stride_s = float(re.search(r"t = (-?[\d.]+) s", page.text_content("#rolling-n")).group(1))
+    assert abs(clock_s - stride_s) < 5.0, (clock_s, stride_s)
+    assert re.fullmatch(r"updated \d\.\d s ago", page.text_content("#data-age"))
+    assert page.text_content("#health-status") in ("Assistance running normally", "Assistance running; the controller was briefly late")
+    assert not page.is_visible("#h-jitter"), "engineering figures stay behind the disclosure"
+    if request.node.callspec.params["live_page"] == "landscape":
+        screenshots(page, "live_view", docs=True)
+    else:
+        screenshots(page, "live_view_portrait")
+    page.tap("#health-details summary")
+    page.wait_for_selector("#h-jitter:has-text('µs')")
+    sizes = _sizes(page)
+    assert not sizes["small"], f"touch targets under 44 px: {sizes['small']}"
+    assert not sizes["tiny"], f"text under 16 px: {sizes['tiny']}"
+
+    # Pause assistance: the gain ramps to zero, the exo is disarmed, no fault; then Resume.
+    t_pause = time.monotonic()
+    page.tap("#pause")
+    paused = tap.wait_for(lambda f: f["state"] == "paused", 10, "state paused")
+    page.wait_for_selector("#loop-state[data-state='paused']")
+    page.wait_for_selector("#pause:has-text('Resume assistance')")
+    page.wait_for_selector("#health-status:has-text('Assistance paused — zero torque')")
+    ramp = [f for f in tap.since(t_pause) if f["seq"] < paused["seq"]]
+    assert any(f.get("pausing") for f in ramp), "the torque ramps down before the disarm"
+    tap.wait_for(lambda f: f["seq"] > paused["seq"] + 10, 5, "frames while paused")
+    # A state change ends a batch: every tick of a "paused" frame, the first one included, is paused.
+    while_paused = [f for f in tap.frames if f["seq"] >= paused["seq"]]
+    assert len(while_paused) >= 10 and all(f["state"] == "paused" for f in while_paused), "paused until Resume"
+    assert all(c == 0 for f in while_paused for c in f["command_nm"]), "zero torque while paused"
+    assert not [x for f in tap.since(t_pause) for x in f["faults"]], "a pause is not a fault"
+    assert page.text_content("#key-gain-target") == "20 %", "the target is kept"
+    sizes = _sizes(page)
+    assert not sizes["small"] and not sizes["tiny"], sizes
+    page.tap("#pause")
+    page.wait_for_selector("#confirm[open]")
+    assert page.text_content("#confirm-title") == "Resume assistance?"
+    page.tap("#confirm-ok")
+    tap.wait_for(lambda f: f["state"] == "armed" and f["gain"]["applied"] > 0.05, 15, "armed and ramping back")
+    page.wait_for_selector("#loop-state[data-state='armed']")
+
+    # A gain typed as the paper's fraction asks what was meant.
+    page.fill("#gain-entry", "0.25")
+    page.dispatch_event("#gain-entry", "change")
+    page.wait_for_selector("#confirm[open]")
+    assert page.text_content("#confirm-title") == "Did you mean 25 %?"
+    assert page.text_content("#confirm-ok") == "Use 25 %"
+    page.tap("#confirm-ok")
+    page.wait_for_selector("#gain-proposed:has-text('25 %')")
+
+    # Stop: a clear "Session ended", no stale pill, no "Take control".
+    page.tap("#stop-session")
+    page.wait_for_selector("#confirm[open]")
+    page.tap("#confirm-ok")
+    page.wait_for_selector("#session-ended:has-text('Session ended')", timeout=20_000)
+    assert page.text_content("#loop-state") == "SESSION ENDED · stopped"
+    assert page.is_hidden("#take-control") and page.is_hidden("#pause") and page.is_hidden("#arm")
+    page.wait_for_timeout(1500)
+    assert "STALE" not in page.text_content("#conn") and "Live" not in page.text_content("#conn")
+    page.wait_for_selector("#health-status:has-text('Session ended — no assistance')")
+    assert page.get_attribute("#open-review", "href") == f"#/review/{sid}"
+    # Opened again later, the finished session says so at once (no live socket, no "Take control").
+    page.reload()
+    page.wait_for_selector("#session-ended:has-text('stopped after')")
+    assert page.is_hidden("#take-control") and "nothing to control" in page.text_content("#control-note")
+    assert re.fullmatch(r"\d+:\d\d", page.text_content("#session-clock"))
+
+
+def test_participant_form_speed_fraction_and_errors(open_page, screenshots, live_server) -> None:
+    page, watch = open_page(OPERATOR)
+    page.tap("#new-participant")
+    page.fill("#f-code", "PS-CLINFORM")
+    page.fill("#f-height_m", "1.65")
+    page.fill("#f-body_mass_kg", "300")
+    page.fill("#f-comfortable_speed_mps", "7")
+    assert "between 0.1 and 3 m/s" in page.text_content("#e-comfortable_speed_mps")
+    page.tap("#save-participant")
+    assert page.text_content("#form-error") == "Please correct the highlighted fields."
+    page.fill("#f-body_mass_kg", "64")
+    assert page.text_content("#form-error") == "Please correct the highlighted fields.", "one field still wrong"
+    page.fill("#f-comfortable_speed_mps", "0.65")
+    assert page.text_content("#form-error") == "", "the summary clears once the fields are fixed"
+    # A fraction-looking gain asks first; dismissing it keeps the form open.
+    page.fill("#f-gain_percent", "0.2")
+    page.tap("#save-participant")
+    page.wait_for_selector("#confirm[open]")
+    assert page.text_content("#confirm-title") == "Did you mean 20 %?"
+    screenshots(page, "participant_form_fraction")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#confirm", state="hidden")
+    assert page.input_value("#f-gain_percent") == "0.2" and "participants/new" in page.url
+    page.evaluate("window.scrollTo(0, 0)")
+    screenshots(page, "participant_form", docs=True)
+    page.tap("#save-participant")
+    page.wait_for_selector("#confirm[open]")
+    page.tap("#confirm-ok")
+    page.wait_for_selector("tr[data-code='PS-CLINFORM']")
+    with api_client(live_server, OPERATOR) as api:
+        created = [p for p in api.get("/api/participants").json() if p["code"] == "PS-CLINFORM"]
+    assert len(created) == 1 and created[0]["gain_fraction"] == pytest.approx(0.20)
+    assert created[0]["comfortable_speed_mps"] == pytest.approx(0.65)
+
+    # The duplicate code, in words, beside the field.
+    watch.expect_http_error(409, "/api/participants")
+    page.tap("#new-participant")
+    page.fill("#f-code", "PS-CLINFORM")
+    page.fill("#f-body_mass_kg", "70")
+    page.fill("#f-height_m", "1.7")
+    page.tap("#save-participant")
+    page.wait_for_selector("#e-code:not(:empty)")
+    assert page.text_content("#form-error") == "A participant with code PS-CLINFORM already exists."
+    assert "Choose another code" in page.text_content("#e-code")
+    page.fill("#f-code", "PS-CLINFORM2")
+    assert page.text_content("#e-code") == "" and page.text_content("#form-error") == ""
