@@ -29,6 +29,12 @@ test: setup
 test-fast: setup
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not browser and not slow"
 
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+	cd webui && npx eslint .
+
 bench: setup
 	$(BIN)/exostride bench streaming --json
 	$(BIN)/exostride bench training --json

@@ -8,6 +8,9 @@ from pathlib import Path
 
 import pytest
 
+# The shared helpers assert their preconditions; rewrite them like test modules so failures say why.
+pytest.register_assert_rewrite("tests.helpers")
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS_DIR = REPO_ROOT / "test-artifacts"
 

@@ -21,7 +21,7 @@ PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set"))])
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "postgresql":
-        from tests.server.conftest import reset_postgres
+        from tests.helpers.server import reset_postgres
 
         assert PG_URL
         reset_postgres(PG_URL)

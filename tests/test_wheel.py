@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import sysconfig
@@ -27,7 +26,8 @@ from server.dashboard_assets import (
     DashboardAssetsMissing,
     check_dashboard_assets,
 )
-from tests.server.conftest import make_settings
+from tests.helpers.net import free_port
+from tests.helpers.server import make_settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NODE_MODULES = REPO_ROOT / "webui" / "node_modules"
@@ -93,12 +93,6 @@ def test_startup_refuses_missing_assets_naming_the_file_and_the_fix(tmp_path: Pa
         app_module.create_app(make_settings(tmp_path))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _copy_checkout(target: Path) -> None:
     """The files git would commit (tracked and untracked, not ignored), and node_modules as a link."""
     listed = subprocess.run(
@@ -142,7 +136,7 @@ def test_built_wheel_serves_the_dashboard_and_refuses_to_start_without_its_asset
     assert str(REPO_ROOT) not in where and str(site) in where, f"not the wheel's copy: {where}"
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("EXOSTRIDE_")} | {"PYTHONUNBUFFERED": "1"}
-    port = _free_port()
+    port = free_port()
     serve = [str(venv / "bin" / "exostride"), "serve", "--host", "127.0.0.1", "--port", str(port), "--data-dir", str(data)]
     log = (tmp_path / "serve.log").open("w")
     proc = subprocess.Popen(serve, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, env=env)

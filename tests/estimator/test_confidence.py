@@ -28,7 +28,7 @@ from estimator.preprocess import Standardizer
 from estimator.streaming import StreamingEstimator
 from estimator.tcn import TCN, TCNConfig
 from estimator.training import state_to_numpy
-from tests.estimator.conftest import synthetic_trial
+from tests.helpers.estimator import synthetic_trial
 
 REPRESENTATIONS = ("hidden", "inputs")
 

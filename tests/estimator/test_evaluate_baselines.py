@@ -15,7 +15,7 @@ from estimator.artifact import load_artifact
 from estimator.dataset import Participant, write_participants
 from estimator.trial import write_trial
 from server.cli import main as cli
-from tests.estimator.conftest import synthetic_trial
+from tests.helpers.estimator import synthetic_trial
 
 TINY = ["--epochs", "1", "--hidden-channels", "8", "--chunk-len", "96", "--no-progress", "--threads", "1"]
 METHODS = {"model", "zero", "phase_template"}

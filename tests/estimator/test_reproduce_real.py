@@ -14,8 +14,7 @@ from estimator.dataset import Participant, write_participants
 from estimator.reproduce_real import parse_variants
 from estimator.trial import write_trial
 from server.cli import main as cli
-
-from .conftest import synthetic_trial
+from tests.helpers.estimator import synthetic_trial
 
 TINY = ["--epochs", "1", "--finetune-epochs", "1", "--hidden-channels", "8", "--chunk-len", "96", "--no-progress", "--threads", "1"]
 

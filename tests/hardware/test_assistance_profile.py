@@ -14,7 +14,7 @@ from hardware.profile_comparison import compare_profiles
 from hardware.runtime import build_rig
 from hardware.stride_monitor import StanceHysteresis
 from hardware.torque_command import GainRamp, TorqueCommander, TorqueLimits
-from tests.hardware.conftest import ScriptedEstimator, SyntheticSource, make_config
+from tests.helpers.hardware import ScriptedEstimator, SyntheticSource, make_config
 
 FADE_TICKS = round(FADE_S / 0.01)
 

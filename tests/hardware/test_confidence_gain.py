@@ -25,7 +25,7 @@ from hardware.stride_monitor import StrideEvent
 from hardware.torque_command import GAIN_RAMP_PER_S, GainRamp
 from server.recording import SIGNAL_COLUMNS, telemetry_block
 from server.supervisor import telemetry_frame
-from tests.hardware.conftest import make_config
+from tests.helpers.hardware import make_config
 
 PEAKS = StridePeaks(df_peak=-0.1, df_timing=10.0, pf_peak=1.2, pf_timing=50.0)
 STRIDE = StrideEvent(start_s=0.0, duration_s=1.0, gt=None, estimate=PEAKS)

@@ -22,8 +22,7 @@ import pytest
 from hardware import safety
 from hardware.loop import EStop, Rearm, SetGain
 from hardware.mcu_sim import McuConfig
-
-from tests.hardware.conftest import SimRig
+from tests.helpers.hardware import SimRig
 
 LIMIT_S = 0.030
 STALL_S = 0.035  # the loop thread descheduled for 35 ms between two ticks

@@ -21,6 +21,7 @@ def test_bad_options_are_refused(argv: list[str], message: str, capsys: pytest.C
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_short_run_reports_the_spec_keys(capsys: pytest.CaptureFixture[str]) -> None:
     assert bench_loop.main(["--seconds", "3", "--estop-every", "1", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -7,11 +7,9 @@ from scipy import signal
 
 from estimator import channels
 from hardware.loop import Rearm, SetGain, Start
-from hardware.torque_command import DEVICE_LIMIT_NM, GAIN_RAMP_PER_S
-
 from hardware.runtime import build_rig
-
-from tests.hardware.conftest import BODY_MASS_KG, SimRig, make_config
+from hardware.torque_command import DEVICE_LIMIT_NM, GAIN_RAMP_PER_S
+from tests.helpers.hardware import BODY_MASS_KG, SimRig, make_config
 
 
 def test_commands_equal_gain_times_mass_times_filtered_estimate(sim_rig: SimRig) -> None:

@@ -9,8 +9,7 @@ import pytest
 from hardware.can.codec import McuState
 from hardware.loop import ARMED, FAULTED, PAUSED, EStop, Pause, Rearm, Resume, SetGain
 from hardware.torque_command import GAIN_RAMP_PER_S
-
-from .conftest import SimRig
+from tests.helpers.hardware import SimRig
 
 TARGET = 0.3  # make_config's gain fraction
 RAMP_TICKS = round(TARGET / GAIN_RAMP_PER_S / 0.01)  # 0.3 at 0.1 /s: 3 s

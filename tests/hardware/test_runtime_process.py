@@ -19,8 +19,7 @@ from hardware.runtime import (
     Telemetry,
     exit_record,
 )
-
-from tests.hardware.conftest import make_config
+from tests.helpers.hardware import make_config
 
 
 def _drain(loop: LoopProcess, seconds: float, heartbeat: bool = True) -> list[Telemetry]:
@@ -33,6 +32,7 @@ def _drain(loop: LoopProcess, seconds: float, heartbeat: bool = True) -> list[Te
     return out
 
 
+@pytest.mark.slow
 def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
     # The widest overrun thresholds the limits allow: this test is about the channel, not timing.
     config = make_config(
@@ -97,6 +97,7 @@ def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
         loop.close()
 
 
+@pytest.mark.slow
 def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
     loop = LoopProcess.spawn(make_config(session_id=8, realtime=True, source_options={"exit_record_dir": str(tmp_path)}))
     try:

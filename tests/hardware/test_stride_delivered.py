@@ -15,7 +15,7 @@ from estimator.delivery import delivered_estimate
 from estimator.gait_cycle import stride_peaks
 from hardware.stride_monitor import StrideMonitor
 from hardware.torque_command import AssistFilter
-from tests.hardware.conftest import SimRig
+from tests.helpers.hardware import SimRig
 
 
 def _signals() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

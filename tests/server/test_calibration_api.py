@@ -21,7 +21,7 @@ from server.calibration import calibration_cpus
 from server.db.engine import Database
 from server.db.models import Bout, Event, Session
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
-from tests.server.conftest import Api, make_settings, open_api, register_test_model
+from tests.helpers.server import Api, make_settings, open_api, register_test_model
 
 BOUT_S = 12.0
 TINY_JOB = {"epochs": 1, "batch_size": 16, "lr": 1e-3}

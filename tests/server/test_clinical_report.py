@@ -21,8 +21,8 @@ from estimator import channels
 from estimator.delivery import delivered_estimate
 from server.db.models import Bout, Session, User
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
-from tests.estimator.conftest import synthetic_trial
-from tests.server.conftest import Api
+from tests.helpers.estimator import synthetic_trial
+from tests.helpers.server import Api
 
 STRIDE_S = 1.2
 SPEED_MPS = 0.62

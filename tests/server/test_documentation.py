@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import update
 
 from server.db.models import Session
-from tests.server.conftest import Api
+from tests.helpers.server import Api
 
 
 def _session(api: Api, code: str = "PS-DOC") -> int:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.server.conftest import Api, make_settings, open_api, register_test_model
+from tests.helpers.server import Api, make_settings, open_api, register_test_model
 
 
 def register_tcn1out_model(models_dir: Path, model_id: str = "one-head") -> str:

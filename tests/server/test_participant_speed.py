@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tests.server.conftest import Api
+from tests.helpers.server import Api
 
 
 def test_comfortable_speed_is_stored_bounded_and_optional(api: Api) -> None:

@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from tests.server.conftest import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api
 
 DASHBOARD_TIMEOUT_S = 1.0
 

@@ -17,7 +17,7 @@ from bench.abuse import post_raw
 from server.app import create_app
 from server.auth import COOKIE_NAME
 from server.edge import redact
-from tests.server.conftest import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api
 from tests.server.test_tls import serve_in_thread
 
 MB = 1_000_000

@@ -12,7 +12,7 @@ from server.routers.live import (
     MAX_BAD_MESSAGES,
     MAX_MESSAGE_CHARS,
 )
-from tests.server.conftest import Api
+from tests.helpers.server import Api
 
 
 def _session(api: Api) -> int:

@@ -15,7 +15,7 @@ from server import auth
 from server.db.engine import Database
 from server.db.models import Event
 from server.login_throttle import LoginThrottle, retry_after_header
-from tests.server.conftest import PASSWORD, Api, make_settings, open_api
+from tests.helpers.server import PASSWORD, Api, make_settings, open_api
 
 
 class FakeClock:

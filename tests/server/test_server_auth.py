@@ -11,7 +11,7 @@ from sqlalchemy import update
 from server.auth import hash_password, verify_password
 from server.db.engine import Database
 from server.db.models import AuthToken
-from tests.server.conftest import PASSWORD, Api
+from tests.helpers.server import PASSWORD, Api
 
 PUBLIC = {("GET", "/api/health"), ("POST", "/api/auth/login")}
 # Routes a viewer may not call (operator or above).

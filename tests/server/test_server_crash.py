@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,16 +25,11 @@ from server.db.engine import Database
 from server.db.models import SignalChunk
 from server.migrate import upgrade
 from server.settings import Settings
-from tests.server.conftest import PASSWORD
+from tests.helpers.net import free_port
+from tests.helpers.server import PASSWORD
 
 REPO = Path(__file__).resolve().parents[2]
 MAX_LOSS_S = 1.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _serve(data_dir: Path, port: int) -> subprocess.Popen[bytes]:
@@ -95,8 +89,9 @@ def data_dir(tmp_path: Path) -> Iterator[Path]:
     yield settings.data_dir
 
 
+@pytest.mark.slow
 def test_sigkill_mid_session(data_dir: Path) -> None:
-    port = _free_port()
+    port = free_port()
     base = f"http://127.0.0.1:{port}"
     server = _serve(data_dir, port)
     loops: list[int] = []

@@ -20,7 +20,7 @@ import pytest
 from starlette.testclient import WebSocketTestSession
 
 from server import live
-from tests.server.conftest import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api
 
 BODY_MASS_KG = 70.0
 DASHBOARD_TIMEOUT_S = 0.4

@@ -15,7 +15,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 
-from tests.server.conftest import Api, make_settings, open_api, register_test_model
+from tests.helpers.server import Api, make_settings, open_api, register_test_model
 
 EXAMPLES_PER_OPERATION = 28
 MIN_REQUESTS = 500
@@ -29,6 +29,7 @@ def fuzz_api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     yield from open_api(s)
 
 
+@pytest.mark.slow
 def test_no_input_gives_a_server_error(fuzz_api: Api) -> None:
     # A participant and a session to hit, so paths with id 1 reach the handlers.
     p = fuzz_api.participant("FZ-001")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from tests.server.conftest import Api
+from tests.helpers.server import Api
 
 
 def test_presence_lists_every_viewer_and_the_controller(api: Api) -> None:

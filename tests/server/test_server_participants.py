@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.server.conftest import Api
+from tests.helpers.server import Api
 
 
 def test_participant_crud(api: Api) -> None:

@@ -26,8 +26,8 @@ from estimator.report import peak_error_report, report_from_trial
 from estimator.trial import format_csv, read_trial
 from server.db.models import Bout, Session
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
-from tests.estimator.conftest import synthetic_trial
-from tests.server.conftest import Api
+from tests.helpers.estimator import synthetic_trial
+from tests.helpers.server import Api
 
 SHIFT_S = 1.5
 OFF_PLATES_S = (12.0, 16.0)  # lab time where the participant walked off the force plates

@@ -21,7 +21,7 @@ from server.db.models import Bout, Event, Participant, Session, Stride
 from server.recording import SIGNAL_COLUMNS, SessionRecorder, load_recording, recorded_samples
 from server.review import participant_trends
 from server.supervisor import Supervisor
-from tests.server.conftest import Api, make_settings, open_api, register_test_model
+from tests.helpers.server import Api, make_settings, open_api, register_test_model
 
 
 def batch(seq: int, n: int = 4, stride: bool = False, fault: bool = False) -> Telemetry:

@@ -29,8 +29,8 @@ from server.db.engine import Database
 from server.db.models import SignalChunk
 from server.heartbeat import LoopHeartbeat
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
-from tests.estimator.conftest import synthetic_trial
-from tests.server.conftest import Api, make_settings, open_api
+from tests.helpers.estimator import synthetic_trial
+from tests.helpers.server import Api, make_settings, open_api
 
 DASHBOARD_TIMEOUT_S = 1.0
 REPLAY_S = 3.0

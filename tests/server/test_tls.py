@@ -26,7 +26,8 @@ from server.commands import listener_for
 from server.db.engine import Database
 from server.db.models import User
 from server.settings import Settings
-from tests.server.conftest import PASSWORD, USERS, make_settings, password_hash
+from tests.helpers.net import free_port
+from tests.helpers.server import PASSWORD, USERS, make_settings, password_hash
 
 
 def add_user(settings: Settings, name: str) -> None:
@@ -35,12 +36,6 @@ def add_user(settings: Settings, name: str) -> None:
     with database.session() as db:
         db.add(User(username=name, role=USERS[name].value, password_hash=password_hash()))
     database.dispose()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager

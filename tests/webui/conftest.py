@@ -1,58 +1,35 @@
 """Browser-test fixtures: the real server as a subprocess, Debian's chromium through Playwright, and
-pages that record console errors and every host they contact."""
+pages that record console errors and every host they contact (helpers in tests/helpers/browser.py)."""
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 import shutil
-import socket
 import subprocess
-import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]
-TABLET_VIEWPORT = {"width": 1180, "height": 820}
-LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
-OPERATOR = ("olivia", "operator", "olivia-pass-1234")
-VIEWER = ("victor", "viewer", "victor-pass-1234")
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DOCS_IMAGES = REPO_ROOT / "docs" / "images"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _exostride() -> list[str]:
-    exe = Path(sys.executable).with_name("exostride")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "server.cli"]
-
-
-@dataclass
-class LiveServer:
-    base_url: str
-    data_dir: Path
-    log_path: Path
-
-    def log_tail(self, n: int = 40) -> str:
-        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+from tests.helpers.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    DOCS_IMAGES,
+    OPERATOR,
+    REPO_ROOT,
+    VIEWER,
+    LiveServer,
+    PageWatch,
+    check_watch,
+    exostride_command,
+    new_tablet_page,
+    sign_in_as,
+    write_small_png,
+)
+from tests.helpers.net import free_port
 
 
 @pytest.fixture(scope="session")
@@ -79,11 +56,11 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     env.pop("EXOSTRIDE_DB_URL", None)
     for name, role, password in (OPERATOR, VIEWER):
         subprocess.run(
-            [*_exostride(), "user", "add", name, "--role", role, "--password-stdin", "--data-dir", str(data_dir)],
+            [*exostride_command(), "user", "add", name, "--role", role, "--password-stdin", "--data-dir", str(data_dir)],
             input=password + "\n", text=True, env=env, check=True, capture_output=True, timeout=60,
         )
-    port = _free_port()
-    serve = shlex.split(os.environ.get("EXOSTRIDE_WEBUI_SERVE_CMD", "")) or [*_exostride(), "serve"]
+    port = free_port()
+    serve = shlex.split(os.environ.get("EXOSTRIDE_WEBUI_SERVE_CMD", "")) or [*exostride_command(), "serve"]
     log_path = data_dir / "serve.log"
     with log_path.open("w") as log:
         proc = subprocess.Popen(
@@ -114,92 +91,6 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
         proc.wait()
 
 
-class NetworkSwitch:
-    """A TCP relay in front of the server: pages opened at :attr:`base_url` lose the network on
-    :meth:`cut` (every connection closed, new ones refused) until :meth:`restore`. It works below
-    the browser, so it drops the live socket wherever the page holds it (a worker included)."""
-
-    def __init__(self, target_port: int) -> None:
-        self.target_port = target_port
-        self._listener = socket.create_server(("127.0.0.1", 0))
-        self.port = self._listener.getsockname()[1]
-        self._lock = threading.Lock()
-        self._open: set[socket.socket] = set()
-        self.down = False
-        self.refused_live = 0  # live-socket connections refused while down (the page retrying)
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def cut(self) -> None:
-        self.down = True
-        with self._lock:
-            for conn in self._open:
-                _close(conn)
-            self._open.clear()
-
-    def restore(self) -> None:
-        self.down = False
-
-    def close(self) -> None:
-        self.cut()
-        _close(self._listener)
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                client, _ = self._listener.accept()
-            except OSError:
-                return
-            if self.down:
-                threading.Thread(target=self._refuse, args=(client,), daemon=True).start()
-                continue
-            try:
-                upstream = socket.create_connection(("127.0.0.1", self.target_port), timeout=5)
-                upstream.settimeout(None)
-            except OSError:
-                _close(client)
-                continue
-            with self._lock:
-                self._open |= {client, upstream}
-            for src, dst in ((client, upstream), (upstream, client)):
-                threading.Thread(target=self._pump, args=(src, dst), daemon=True).start()
-
-    def _refuse(self, client: socket.socket) -> None:
-        client.settimeout(2)
-        with suppress(OSError):
-            if b"/live" in client.recv(512).split(b"\r\n", 1)[0]:
-                self.refused_live += 1
-        _close(client)
-
-    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
-        with suppress(OSError):
-            while data := src.recv(65536):
-                dst.sendall(data)
-        for conn in (src, dst):
-            _close(conn)
-            with self._lock:
-                self._open.discard(conn)
-
-
-def _close(conn: socket.socket) -> None:
-    with suppress(OSError):
-        conn.shutdown(socket.SHUT_RDWR)
-    with suppress(OSError):
-        conn.close()
-
-
-@contextmanager
-def network_switch(live_server: LiveServer) -> Iterator[NetworkSwitch]:
-    switch = NetworkSwitch(int(urlsplit(live_server.base_url).port or 80))
-    try:
-        yield switch
-    finally:
-        switch.close()
-
-
 @pytest.fixture(scope="session")
 def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     """Debian's chromium, headless; Playwright gives every launch a fresh temporary profile."""
@@ -209,68 +100,6 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, timeout=60_000)
         yield chromium
         chromium.close()
-
-
-@dataclass
-class PageWatch:
-    """What one browser context did: console errors, uncaught exceptions and the hosts it contacted."""
-
-    errors: list[str] = field(default_factory=list)
-    hosts: set[str] = field(default_factory=set)
-    expected: list[tuple[int, str]] = field(default_factory=list)
-
-    def expect_http_error(self, status: int, path: str) -> None:
-        """Declare one deliberate failing request (the browser logs it as a console error)."""
-        self.expected.append((status, path))
-
-    def unexpected_errors(self) -> list[str]:
-        left = []
-        for message in self.errors:
-            ok = any(f"status of {status}" in message and path in message for status, path in self.expected)
-            if not ok:
-                left.append(message)
-        return left
-
-
-def new_tablet_page(
-    browser: object, base_url: str, viewport: dict[str, int] | None = None
-) -> tuple[object, object, PageWatch]:
-    """A fresh context (own cookies and storage) with touch, at tablet size unless ``viewport``
-    says otherwise, and its watch."""
-    context = browser.new_context(
-        viewport=viewport or TABLET_VIEWPORT, has_touch=True, base_url=base_url, device_scale_factor=1
-    )
-    watch = PageWatch()
-
-    def record(route: object) -> None:
-        host = urlsplit(route.request.url).hostname or ""
-        watch.hosts.add(host)
-        if host in LOCAL_HOSTS:
-            route.continue_()
-        else:
-            route.abort()
-
-    context.route("**/*", record)
-    page = context.new_page()
-
-    def on_console(msg: object) -> None:
-        if msg.type == "error":
-            watch.errors.append(f"{msg.text} @ {msg.location.get('url', '')}")
-
-    page.on("console", on_console)
-    page.on("pageerror", lambda exc: watch.errors.append(f"uncaught: {exc}"))
-    page.set_default_timeout(20_000)
-    return context, page, watch
-
-
-def check_watch(watch: PageWatch) -> list[str]:
-    """Problems seen by one context: unexpected console errors, requests that left localhost."""
-    problems = []
-    if watch.unexpected_errors():
-        problems.append(f"console errors: {watch.unexpected_errors()}")
-    if watch.hosts - LOCAL_HOSTS:
-        problems.append(f"requests left localhost: {sorted(watch.hosts - LOCAL_HOSTS)}")
-    return problems
 
 
 @pytest.fixture
@@ -293,15 +122,6 @@ def open_page(browser: object, live_server: LiveServer) -> Iterator[Callable[...
     assert not problems, "; ".join(problems)
 
 
-def sign_in_as(page: object, user: tuple[str, str, str]) -> None:
-    name, _, password = user
-    page.goto("/#/signin")
-    page.fill("#username", name)
-    page.fill("#password", password)
-    page.tap("#signin-submit")
-    page.wait_for_selector("#participants-table")
-
-
 @pytest.fixture(scope="session")
 def screenshots(artifacts_dir: Path) -> Callable[..., Path]:
     """Saves a screenshot under test-artifacts/screenshots/; with EXOSTRIDE_UPDATE_DOC_IMAGES=1, pages
@@ -314,36 +134,8 @@ def screenshots(artifacts_dir: Path) -> Callable[..., Path]:
         page.screenshot(path=str(path), full_page=full_page)
         if docs and os.environ.get("EXOSTRIDE_UPDATE_DOC_IMAGES") == "1":
             DOCS_IMAGES.mkdir(parents=True, exist_ok=True)
-            _write_small_png(path, DOCS_IMAGES / f"{name}.png")
+            write_small_png(path, DOCS_IMAGES / f"{name}.png")
         return path
 
     return shoot
 
-
-def _write_small_png(source: Path, target: Path) -> None:
-    """A palette PNG copy (a few tens of kB) fit for committing."""
-    try:
-        from PIL import Image
-    except ImportError:
-        shutil.copyfile(source, target)
-        return
-    with Image.open(source) as image:
-        image.convert("RGB").quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(target, optimize=True)
-
-
-@contextmanager
-def api_client(live_server: LiveServer, user: tuple[str, str, str]) -> Iterator[httpx.Client]:
-    """An httpx client signed in as ``user`` (bearer token), for checks beside the browser."""
-    with httpx.Client(base_url=live_server.base_url, timeout=10.0) as client:
-        response = client.post("/api/auth/login", json={"username": user[0], "password": user[2]})
-        response.raise_for_status()
-        client.headers["Authorization"] = f"Bearer {response.json()['access_token']}"
-        # The server may answer the login before its token row is committed; wait until it counts.
-        deadline = time.monotonic() + 5.0
-        while client.get("/api/auth/me").status_code == 401 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        yield client
-
-
-def write_artifact(artifacts_dir: Path, name: str, payload: dict) -> None:
-    (artifacts_dir / name).write_text(json.dumps(payload, indent=2) + "\n")

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from server.db.engine import Database
+from tests.helpers.browser import OPERATOR, api_client
 from tests.server.test_calibration_api import record_session, simulated_walks
-from tests.webui.conftest import OPERATOR, api_client
 
 pytestmark = pytest.mark.browser
 

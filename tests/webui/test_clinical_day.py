@@ -11,8 +11,9 @@ import time
 
 import pytest
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
+from playwright.sync_api import expect
 
-from tests.webui.conftest import (
+from tests.helpers.browser import (
     OPERATOR,
     api_client,
     check_watch,
@@ -177,7 +178,8 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.goto("/#/review")
         page.select_option("#filter-participant", str(participant_id))
         page.wait_for_selector(f"#sessions-table tr[data-session='{session_id}']")
-        assert page.locator("#sessions-table tbody tr").count() == 1
+        # The unfiltered list may still be on screen for a moment: wait for the filtered one.
+        expect(page.locator("#sessions-table tbody tr")).to_have_count(1, timeout=10_000)
         sizes["review list"] = small_targets(page)
         page.tap(f"tr[data-session='{session_id}'] a:has-text('Report')")
         page.wait_for_selector("#gait-measures")

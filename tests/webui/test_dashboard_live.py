@@ -17,8 +17,15 @@ from dataclasses import dataclass, field
 import pytest
 from playwright.sync_api import expect
 
-from tests.webui.conftest import (
-    OPERATOR, VIEWER, api_client, check_watch, network_switch, new_tablet_page, sign_in_as, write_artifact,
+from tests.helpers.browser import (
+    OPERATOR,
+    VIEWER,
+    api_client,
+    check_watch,
+    network_switch,
+    new_tablet_page,
+    sign_in_as,
+    write_artifact,
 )
 
 pytestmark = pytest.mark.browser

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.webui.conftest import OPERATOR, VIEWER, api_client
+from tests.helpers.browser import OPERATOR, VIEWER, api_client
 
 pytestmark = pytest.mark.browser
 

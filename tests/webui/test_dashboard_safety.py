@@ -15,9 +15,17 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from tests.webui.conftest import (
-    OPERATOR, VIEWER, TABLET_VIEWPORT, NetworkSwitch, api_client, check_watch, network_switch, new_tablet_page,
-    sign_in_as, write_artifact,
+from tests.helpers.browser import (
+    OPERATOR,
+    TABLET_VIEWPORT,
+    VIEWER,
+    NetworkSwitch,
+    api_client,
+    check_watch,
+    network_switch,
+    new_tablet_page,
+    sign_in_as,
+    write_artifact,
 )
 
 pytestmark = pytest.mark.browser

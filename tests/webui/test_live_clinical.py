@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.webui.conftest import (
+from tests.helpers.browser import (
     OPERATOR,
     api_client,
     check_watch,

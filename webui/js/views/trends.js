@@ -18,6 +18,14 @@ function hintedRange(hints) {
   };
 }
 
+/** Half the x span (s) around a single session: uPlot's default would pad one point out to years. */
+const SINGLE_POINT_HALF_SPAN_S = 86400;
+
+/** The x-range: the sessions' dates, or ± a day around a single one (or several on one instant). */
+function dateRange(_u, dataMin, dataMax) {
+  return dataMin === dataMax ? [dataMin - SINGLE_POINT_HALF_SPAN_S, dataMax + SINGLE_POINT_HALF_SPAN_S] : [dataMin, dataMax];
+}
+
 function trendChart(mount, title, yLabel, xs, series, hints = []) {
   return new uPlot(
     {
@@ -26,7 +34,7 @@ function trendChart(mount, title, yLabel, xs, series, hints = []) {
       height: 220,
       cursor: { show: false },
       legend: { show: true, live: false },
-      scales: { x: { time: true }, y: hints.length ? { range: hintedRange(hints) } : {} },
+      scales: { x: { time: true, range: dateRange }, y: hints.length ? { range: hintedRange(hints) } : {} },
       axes: [
         { label: "session date", size: 50, font: "14px system-ui", labelFont: "700 14px system-ui" },
         { label: yLabel, size: 60, font: "14px system-ui", labelFont: "700 14px system-ui" },

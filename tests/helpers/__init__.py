@@ -1,0 +1,1 @@
+"""Shared test helpers (builders, stand-ins, clients); the fixtures that use them live in the conftest files."""

@@ -1,0 +1,117 @@
+"""Server test helpers: a migrated database, the real app behind httpx with signed-in users, a test model."""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import text
+
+from server.app import create_app
+from server.auth import Role, hash_password, issue_token
+from server.db.engine import Database, make_engine
+from server.db.models import User
+from server.migrate import upgrade
+from server.settings import Settings
+
+PASSWORD = "correct-horse-battery"
+USERS: dict[str, Role] = {
+    "admin1": Role.admin,
+    "op1": Role.operator,
+    "op2": Role.operator,
+    "viewer1": Role.viewer,
+}
+PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
+
+
+def reset_postgres(url: str) -> None:
+    """An empty public schema, so every PostgreSQL test starts from nothing."""
+    engine = make_engine(url)
+    with engine.begin() as conn:
+        conn.execute(text("DROP SCHEMA public CASCADE"))
+        conn.execute(text("CREATE SCHEMA public"))
+    engine.dispose()
+
+
+def backend_params() -> list[object]:
+    """The database backends to run on: SQLite always, PostgreSQL when EXOSTRIDE_TEST_PG_URL is set."""
+    params: list[object] = ["sqlite"]
+    params.append(pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set")))
+    return params
+
+
+def make_settings(tmp_path: Path, backend: str = "sqlite", **overrides: object) -> Settings:
+    """Settings on a fresh data dir under ``tmp_path`` with the database migrated to head."""
+    db_url = PG_URL if backend == "postgresql" else ""
+    if backend == "postgresql":
+        assert PG_URL
+        reset_postgres(PG_URL)
+    settings = Settings(data_dir=tmp_path / "data", db_url=db_url or "", **overrides)
+    settings.ensure_data_dir()
+    upgrade(settings.db_url)
+    return settings
+
+
+@dataclass
+class Api:
+    """The app under test plus a bearer header per test user."""
+
+    client: TestClient
+    settings: Settings
+    tokens: dict[str, str]
+
+    def auth(self, username: str) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.tokens[username]}"}
+
+    def participant(self, code: str = "PS-001", **fields: object) -> dict[str, object]:
+        body = {"code": code, "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "left", **fields}
+        r = self.client.post("/api/participants", json=body, headers=self.auth("op1"))
+        assert r.status_code == 201, r.text
+        return r.json()
+
+
+@functools.cache
+def password_hash() -> str:
+    """One scrypt hash of PASSWORD for every test user (hashing is deliberately slow)."""
+    return hash_password(PASSWORD)
+
+
+def open_api(settings: Settings) -> Iterator[Api]:
+    """The app on ``settings`` with the USERS signed in (tokens issued directly; login has its own tests)."""
+    database = Database(settings.db_url)
+    tokens = {}
+    with database.session() as db:
+        for name, role in USERS.items():
+            user = User(username=name, role=role.value, password_hash=password_hash())
+            db.add(user)
+            db.flush()
+            tokens[name], _ = issue_token(db, user, settings.token_lifetime_s)
+    database.dispose()
+    with TestClient(create_app(settings)) as client:
+        yield Api(client, settings, tokens)
+
+
+def register_test_model(settings: Settings, model_id: str = "test-model") -> str:
+    """A small untrained TCN artifact registered in data_dir/models (for listing and creating sessions)."""
+    import numpy as np
+    import torch
+
+    from estimator import channels
+    from estimator.artifact import ModelArtifact
+    from estimator.preprocess import Standardizer
+    from estimator.tcn import TCNConfig, build_model
+    from estimator.training import state_to_numpy
+
+    torch.manual_seed(0)
+    config = TCNConfig(n_channels=8)
+    ModelArtifact(
+        kind=config.kind, hyperparameters=config.to_dict(), channels=channels.MODEL_CHANNELS,
+        standardizer=Standardizer(mean=np.zeros(16), std=np.ones(16)), weights=state_to_numpy(build_model(config)),
+        fingerprint="0" * 64, model_id=model_id,
+    ).save(settings.models_dir / f"{model_id}.npz")
+    return model_id
