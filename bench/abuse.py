@@ -34,6 +34,7 @@ from typing import Any
 from bench.loop import (
     BENCH_PASSWORD,
     _watch_session,
+    api_to_fault_delays_s,
     bench_server,
     create_session,
     estop_cycles,
@@ -48,15 +49,23 @@ EARLY_ANSWER_S = 0.05
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="exostride bench abuse", description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=25.0, help="length of the attack and of the e-stop measurement (default 25)")
+    p.add_argument(
+        "--seconds", type=float, default=25.0, help="length of the attack and of the e-stop measurement (default 25)"
+    )
     p.add_argument("--login-seconds", type=float, default=20.0, help="length of the failed-login flood (default 20)")
     p.add_argument("--login-workers", type=int, default=16, help="concurrent failed logins (default 16)")
-    p.add_argument("--body-mb", default="10,50", help="sizes of the unauthenticated bodies in MB, comma-separated (default 10,50)")
+    p.add_argument(
+        "--body-mb", default="10,50", help="sizes of the unauthenticated bodies in MB, comma-separated (default 10,50)"
+    )
     p.add_argument("--ws-clients", type=int, default=50, help="WebSocket viewers that never read (default 50)")
-    p.add_argument("--gzip-mb", type=float, default=400.0, help="decompressed size of the gzip bomb in MB (0: none; default 400)")
+    p.add_argument(
+        "--gzip-mb", type=float, default=400.0, help="decompressed size of the gzip bomb in MB (0: none; default 400)"
+    )
     p.add_argument("--estop-every", type=float, default=2.0, help="seconds between e-stops (default 2)")
     p.add_argument(
-        "--attacker-nice", type=int, default=0,
+        "--attacker-nice",
+        type=int,
+        default=0,
         help="niceness of the attacker process (default 0); on a small machine the attacker's own CPU "
         "competes with the server and loop, which a remote attacker's would not",
     )
@@ -177,13 +186,16 @@ def closed_by_server(sockets: Sequence[socket.socket], server_port: int) -> int:
     except OSError:
         return -1
     established = {
-        row[2].split(":")[1] for row in rows
+        row[2].split(":")[1]
+        for row in rows
         if row[1].split(":")[1] == f"{server_port:04X}" and row[2].split(":")[1] in mine and row[3] == "01"
     }
     return len(mine - established)
 
 
-def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, Any], ready: Any, go: Any, out: Any) -> None:
+def _attack(
+    port: int, token: str, sid: int, upload_sid: int, args: dict[str, Any], ready: Any, go: Any, out: Any
+) -> None:
     """Attacker process: prepares the gzip bomb, signals ``ready``, attacks from ``go`` on."""
     import resource
 
@@ -194,9 +206,18 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
     ready.set()
     go.wait()
     result: dict[str, Any] = {
-        "login_attempts": 0, "login_401s": 0, "login_429s": 0, "login_other": 0,
-        "bodies_sent": 0, "body_rejections": 0, "body_statuses": [],
-        "ws_clients": 0, "ws_clients_closed_by_server": 0, "gzip_status": None, "gzip_upload_s": None, "gzip_bomb_mb": round(len(bomb) / 1e6, 2),
+        "login_attempts": 0,
+        "login_401s": 0,
+        "login_429s": 0,
+        "login_other": 0,
+        "bodies_sent": 0,
+        "body_rejections": 0,
+        "body_statuses": [],
+        "ws_clients": 0,
+        "ws_clients_closed_by_server": 0,
+        "gzip_status": None,
+        "gzip_upload_s": None,
+        "gzip_bomb_mb": round(len(bomb) / 1e6, 2),
     }
     start = time.monotonic()
     end = start + args["seconds"]
@@ -204,7 +225,9 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
     async def login_worker(client: httpx.AsyncClient) -> None:
         while time.monotonic() < start + args["login_seconds"]:
             try:
-                r = await client.post("/api/auth/login", json={"username": "bench", "password": "wrong-" + BENCH_PASSWORD})
+                r = await client.post(
+                    "/api/auth/login", json={"username": "bench", "password": "wrong-" + BENCH_PASSWORD}
+                )
                 code = r.status_code
             except httpx.HTTPError:
                 code = 0
@@ -228,8 +251,10 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
         t0 = time.monotonic()
         try:
             r = await client.post(
-                f"/api/sessions/{upload_sid}/ground-truth", headers={"Authorization": f"Bearer {token}"},
-                files={"file": ("trial.csv.gz", bomb, "application/gzip")}, timeout=120.0,
+                f"/api/sessions/{upload_sid}/ground-truth",
+                headers={"Authorization": f"Bearer {token}"},
+                files={"file": ("trial.csv.gz", bomb, "application/gzip")},
+                timeout=120.0,
             )
             result["gzip_status"] = r.status_code
         except httpx.HTTPError as exc:
@@ -239,10 +264,14 @@ def _attack(port: int, token: str, sid: int, upload_sid: int, args: dict[str, An
     async def main() -> None:
         limits = httpx.Limits(max_connections=args["login_workers"] + 4)
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=30.0, limits=limits) as client:
-            viewers = await asyncio.gather(*(asyncio.to_thread(_silent_viewer, port, sid, token) for _ in range(args["ws_clients"])))
+            viewers = await asyncio.gather(
+                *(asyncio.to_thread(_silent_viewer, port, sid, token) for _ in range(args["ws_clients"]))
+            )
             result["ws_clients"] = sum(v is not None for v in viewers)
             await asyncio.gather(
-                *(login_worker(client) for _ in range(args["login_workers"])), bodies(), upload(client),
+                *(login_worker(client) for _ in range(args["login_workers"])),
+                bodies(),
+                upload(client),
             )
             await asyncio.sleep(max(0.0, end - time.monotonic()))
             silent = [v for v in viewers if v is not None]
@@ -295,18 +324,36 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
             http = bench.http
             sid = create_session(bench, "ABUSE-01")
             upload_sid = create_session(bench, "ABUSE-02")
-            attack_args = {k: getattr(args, k) for k in (
-                "seconds", "login_seconds", "login_workers", "body_mb", "ws_clients", "gzip_mb", "attacker_nice",
-            )}
-            attacker = ctx.Process(target=_attack, args=(bench.port, bench.token, sid, upload_sid, attack_args, ready, go, attack_q), daemon=True)
+            attack_args = {
+                k: getattr(args, k)
+                for k in (
+                    "seconds",
+                    "login_seconds",
+                    "login_workers",
+                    "body_mb",
+                    "ws_clients",
+                    "gzip_mb",
+                    "attacker_nice",
+                )
+            }
+            attacker = ctx.Process(
+                target=_attack,
+                args=(bench.port, bench.token, sid, upload_sid, attack_args, ready, go, attack_q),
+                daemon=True,
+            )
             attacker.start()
-            watcher = ctx.Process(target=_watch_session, args=(bench.port, sid, bench.token, 1, done, watched_q), daemon=True)
+            watcher = ctx.Process(
+                target=_watch_session, args=(bench.port, sid, bench.token, 1, done, watched_q), daemon=True
+            )
             watcher.start()
             http.post(f"/api/sessions/{sid}/control")
             if not ready.wait(120.0):
                 raise RuntimeError("the attacker process did not get ready")
             time.sleep(1.0)  # the dashboard is connected
-            if not http.post(f"/api/sessions/{sid}/start").json()["ok"] or not http.post(f"/api/sessions/{sid}/rearm").json()["ok"]:
+            if (
+                not http.post(f"/api/sessions/{sid}/start").json()["ok"]
+                or not http.post(f"/api/sessions/{sid}/rearm").json()["ok"]
+            ):
                 raise RuntimeError("the session did not start and arm")
             sampling = threading.Event()
 
@@ -338,7 +385,7 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
                     process.kill()
     health = watched["health"]
     lost = samples_lost_per_viewer(watched)
-    api_to_fault_s = np.array([f - c for c, f in zip(calls, watched["fault_times"])])
+    api_to_fault_s = np.array(api_to_fault_delays_s(calls, watched))
     tap_ms = float(health.get("estop_latency_ms_p99") or 0.0)
     api_ms_p99 = float(np.percentile(api_to_fault_s, 99) * 1e3) if len(api_to_fault_s) else math.nan
     still_running = final.get("status") == "running"
@@ -356,8 +403,11 @@ def measure_abuse(args: argparse.Namespace) -> dict[str, Any]:
         "rss_mb_max": round(max(rss), 1) if rss else math.nan,
         "server_cpu_s": round(server_cpu_s, 2),
         # faults other than the e-stops asked for, as the session's events recorded them
-        "fault_events": [f"{e['action']}: {e['message']}" for e in events
-                         if e["kind"] in ("fault", "lifecycle") and e["action"] not in ("estop", "rearm", "start")][:8],
+        "fault_events": [
+            f"{e['action']}: {e['message']}"
+            for e in events
+            if e["kind"] in ("fault", "lifecycle") and e["action"] not in ("estop", "rearm", "start")
+        ][:8],
         "final_status": final.get("status"),
         "final_state": final.get("state"),
         "seconds": args.seconds,

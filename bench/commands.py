@@ -1,4 +1,4 @@
-"""`exostride bench streaming|training|loop|timing|abuse`: each benchmark prints one JSON object (SPEC §9)."""
+"""`exostride bench streaming|training|loop|timing|abuse`: each benchmark prints one JSON object (docs/benchmarks.md)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ BENCHMARKS = ("streaming", "training", "loop", "timing", "abuse")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="run a benchmark of SPEC §9 and print JSON")
+    p = sub.add_parser("bench", help="run a benchmark of docs/benchmarks.md and print JSON")
     p.add_argument("name", choices=BENCHMARKS)
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of that benchmark (see --help)")
     p.set_defaults(func=_run)

@@ -1,4 +1,4 @@
-"""`exostride bench loop`: the real-time loop process on the simulated participant (SPEC §9).
+"""`exostride bench loop`: the real-time loop process on the simulated participant (docs/benchmarks.md).
 
 A :class:`hardware.runtime.LoopProcess` runs in real time (armed, torque flowing) for ``--seconds``
 while this process plays the server: heartbeats at 20 Hz, drains telemetry, and issues an e-stop
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
 import multiprocessing as mp
@@ -32,7 +33,12 @@ ESTOP_CODES = {"estop"}
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="exostride bench loop", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="real time to run (default 60)")
-    p.add_argument("--viewers", type=int, default=0, help="live WebSocket viewers through the real server (default 0: the loop alone)")
+    p.add_argument(
+        "--viewers",
+        type=int,
+        default=0,
+        help="live WebSocket viewers through the real server (default 0: the loop alone)",
+    )
     p.add_argument("--estop-every", type=float, default=2.0, help="seconds between e-stops (default 2)")
     p.add_argument("--model", default="", help="model artifact (default: the shipped default model)")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
@@ -77,7 +83,7 @@ def timer_baseline_us_p99(seconds: float = 3.0) -> float:
 
 
 def measure_loop(seconds: float, estop_every_s: float = 2.0, model_path: str = "") -> dict[str, Any]:
-    """Run the loop process for ``seconds`` of real time and return the SPEC §9 measures."""
+    """Run the loop process for ``seconds`` of real time and return the docs/benchmarks.md measures."""
     config = LoopConfig(
         session_id=0, body_mass_kg=70.0, gain_fraction=0.3, max_torque_nm=30.0, model_path=model_path,
         source="simulated", source_options={"seed": 0}, realtime=True,
@@ -157,7 +163,8 @@ def _watch_session(port: int, session_id: int, token: str, viewers: int, done: A
     async def viewer(k: int) -> None:
         async with connect(
             f"ws://127.0.0.1:{port}/api/sessions/{session_id}/live",
-            additional_headers={"Authorization": f"Bearer {token}"}, max_queue=None,
+            additional_headers={"Authorization": f"Bearer {token}"},
+            max_queue=None,
         ) as ws:
             next_beat = 0.0
             while not done.is_set():
@@ -236,7 +243,9 @@ def bench_server(model_path: str = "") -> Iterator[BenchServer]:
     env = {**os.environ, "EXOSTRIDE_DATA_DIR": str(tmp), "EXOSTRIDE_DB_URL": settings.db_url}
     server = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", str(port)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60.0) as http:
@@ -247,7 +256,9 @@ def bench_server(model_path: str = "") -> Iterator[BenchServer]:
                 except httpx.HTTPError:
                     pass
                 time.sleep(0.1)
-            token = http.post("/api/auth/login", json={"username": "bench", "password": BENCH_PASSWORD}).json()["access_token"]
+            token = http.post("/api/auth/login", json={"username": "bench", "password": BENCH_PASSWORD}).json()[
+                "access_token"
+            ]
             http.headers["Authorization"] = f"Bearer {token}"
             yield BenchServer(port, http, token, server.pid, model_id)
     finally:
@@ -263,7 +274,14 @@ def create_session(bench: BenchServer, code: str = "BENCH-01") -> int:
     """A participant ``code`` and a simulated session on it; returns the session id."""
     http = bench.http
     participant = http.post("/api/participants", json={"code": code, "body_mass_kg": 70.0, "gain_fraction": 0.3})
-    session = http.post("/api/sessions", json={"participant_id": participant.json().get("id"), "source_options": {"seed": 0}, "model_id": bench.model_id})
+    session = http.post(
+        "/api/sessions",
+        json={
+            "participant_id": participant.json().get("id"),
+            "source_options": {"seed": 0},
+            "model_id": bench.model_id,
+        },
+    )
     if session.status_code != 201:
         raise RuntimeError(f"cannot create the bench session: {participant.text} {session.text}")
     return int(session.json()["id"])
@@ -286,12 +304,23 @@ def estop_cycles(http: Any, sid: int, seconds: float, estop_every_s: float) -> t
     return calls, rearm_failures
 
 
+def api_to_fault_delays_s(calls: Sequence[float], watched: dict[str, Any]) -> list[float]:
+    """Seconds from each e-stop API call to the zero-torque frame a viewer of :func:`_watch_session` saw.
+
+    Calls and frames pair in order and stop at the shorter list: the watcher may close before the
+    last e-stop's frame arrives (the benches report the pairs as ``estops_measured``).
+    """
+    return [f - c for c, f in zip(calls, watched["fault_times"], strict=False)]
+
+
 def samples_lost_per_viewer(watched: dict[str, Any]) -> list[int]:
     """Samples each viewer of :func:`_watch_session` missed (gaps in the frame sequence, 4 per frame)."""
-    return [sum(b - a - 1 for a, b in zip(s, s[1:])) * 4 for s in watched["seqs"] if s]
+    return [sum(b - a - 1 for a, b in itertools.pairwise(s)) * 4 for s in watched["seqs"] if s]
 
 
-def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.0, model_path: str = "") -> dict[str, Any]:
+def measure_with_viewers(
+    seconds: float, viewers: int, estop_every_s: float = 2.0, model_path: str = ""
+) -> dict[str, Any]:
     """The same measures with the real server in its own process and ``viewers`` live WebSocket clients.
 
     A throwaway data directory gets an operator, a participant and a simulated session; ``exostride
@@ -315,7 +344,10 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
             watcher.start()
             http.post(f"/api/sessions/{sid}/control")
             time.sleep(1.0)  # viewers connected
-            if not http.post(f"/api/sessions/{sid}/start").json()["ok"] or not http.post(f"/api/sessions/{sid}/rearm").json()["ok"]:
+            if (
+                not http.post(f"/api/sessions/{sid}/start").json()["ok"]
+                or not http.post(f"/api/sessions/{sid}/rearm").json()["ok"]
+            ):
                 raise RuntimeError("the session did not start and arm")
             calls, rearm_failures = estop_cycles(http, sid, seconds, estop_every_s)
             time.sleep(0.3)
@@ -328,7 +360,7 @@ def measure_with_viewers(seconds: float, viewers: int, estop_every_s: float = 2.
             watcher.join(5)
     health = watched["health"]
     lost = samples_lost_per_viewer(watched)
-    api_to_fault_s = np.array([f - c for c, f in zip(calls, watched["fault_times"])])
+    api_to_fault_s = np.array(api_to_fault_delays_s(calls, watched))
     tap_ms = float(health.get("estop_latency_ms_p99") or 0.0)
     api_ms_p99 = float(np.percentile(api_to_fault_s, 99) * 1e3) if len(api_to_fault_s) else math.nan
     return {

@@ -1,4 +1,4 @@
-"""`exostride bench streaming`: numpy ring-buffer step vs full-window torch recompute (SPEC §9).
+"""`exostride bench streaming`: numpy ring-buffer step vs full-window torch recompute (docs/benchmarks.md).
 
 Both run on one thread. The full-window engine keeps the last 57 raw samples, standardizes them
 and runs the torch model forward on the window for every new sample, taking the last output; the
@@ -6,9 +6,10 @@ streaming engine does one :meth:`StreamingEstimator.step`. ``max_abs_diff`` is t
 difference of torque and stance probability between the two over every timed step, plus the
 warm-up against a causal torch forward from the sequence start.
 
-A third engine runs :meth:`StreamingEstimator.step_with_confidence` on the same inputs, interleaved
-with the other two: ``confidence_us_median`` and ``confidence_cost_ratio`` (its median over the plain
-step's median, target ≤ 2). A model without confidence statistics gets them fitted on the bench's
+A second pass times :meth:`StreamingEstimator.step_with_confidence` against a fresh plain engine,
+the two alternating step by step on the same inputs: ``confidence_us_median`` and
+``confidence_cost_ratio`` (its median over that pass's plain-step median, target ≤ 2). The passes
+are separate so that the third engine's cache traffic does not inflate the first pass's figures. A model without confidence statistics gets them fitted on the bench's
 own inputs for this run (``confidence_stats``: "synthetic"); the cost does not depend on their values.
 """
 
@@ -31,7 +32,12 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=3000, help="streaming steps to time")
     p.add_argument("--full-window-steps", type=int, default=400, help="full-window recomputes to time")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--representation", choices=REPRESENTATIONS, default=None, help="confidence representation (default: the model's, else hidden)")
+    p.add_argument(
+        "--representation",
+        choices=REPRESENTATIONS,
+        default=None,
+        help="confidence representation (default: the model's, else hidden)",
+    )
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     args = p.parse_args(list(argv))
     if args.steps < 100 or args.full_window_steps < 10:
@@ -77,7 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     rf = engine.receptive_field
     rng = np.random.default_rng(args.seed)
     x = _inputs(artifact, args.steps, rng)
-    confident, stats_from = _with_confidence(artifact, _inputs(artifact, 3000, np.random.default_rng(args.seed)), args.representation)
+    confident, stats_from = _with_confidence(
+        artifact, _inputs(artifact, 3000, np.random.default_rng(args.seed)), args.representation
+    )
     conf_engine = StreamingEstimator(confident)
     mean = torch.from_numpy(artifact.standardizer.mean.astype(np.float32))[:, None]
     std = torch.from_numpy(artifact.standardizer.std.astype(np.float32))[:, None]
@@ -102,22 +110,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             t0 = time.perf_counter()
             stream_out[t] = engine.step(x[t])
             stream_us[t] = (time.perf_counter() - t0) * 1e6
-            t0 = time.perf_counter()
-            conf_out[t] = conf_engine.step_with_confidence(x[t])
-            conf_us[t] = (time.perf_counter() - t0) * 1e6
             if j < len(ends) and t == ends[j]:
                 t0 = time.perf_counter()
                 full_out[j] = full_window(x[t - rf + 1 : t + 1])
                 full_us[j] = (time.perf_counter() - t0) * 1e6
                 j += 1
+        # Second pass: the step with confidence against a fresh plain engine, alternating.
+        plain_engine = StreamingEstimator(artifact)
+        plain_us = np.empty(args.steps)
+        for t in range(args.steps):
+            t0 = time.perf_counter()
+            plain_engine.step(x[t])
+            plain_us[t] = (time.perf_counter() - t0) * 1e6
+            t0 = time.perf_counter()
+            conf_out[t] = conf_engine.step_with_confidence(x[t])
+            conf_us[t] = (time.perf_counter() - t0) * 1e6
         # Warm-up: the first rf-1 outputs against the causal forward from the sequence start.
         warm = (torch.from_numpy(x[: rf - 1].T.astype(np.float32)) - mean) / std
         torque_w, logits_w = model(warm[None])
         warm_ref = np.stack(
-            [torque_w[0].numpy(), torch.softmax(logits_w[0], 0)[1].numpy() if logits_w is not None else np.full(rf - 1, np.nan)],
+            [
+                torque_w[0].numpy(),
+                torch.softmax(logits_w[0], 0)[1].numpy() if logits_w is not None else np.full(rf - 1, np.nan),
+            ],
             axis=1,
         )
-    diffs = np.concatenate([np.abs(stream_out[ends] - full_out).ravel(), np.abs(stream_out[: rf - 1] - warm_ref).ravel()])
+    diffs = np.concatenate(
+        [np.abs(stream_out[ends] - full_out).ravel(), np.abs(stream_out[: rf - 1] - warm_ref).ravel()]
+    )
     result = {
         "full_window_us_median": round(float(np.median(full_us)), 2),
         "full_window_us_p99": round(float(np.percentile(full_us, 99)), 2),
@@ -127,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "max_abs_diff": float(np.nanmax(diffs)),
         "confidence_us_median": round(float(np.median(conf_us)), 2),
         "confidence_us_p99": round(float(np.percentile(conf_us, 99)), 2),
-        "confidence_cost_ratio": round(float(np.median(conf_us) / np.median(stream_us)), 3),
+        "confidence_cost_ratio": round(float(np.median(conf_us) / np.median(plain_us)), 3),
         "confidence_representation": conf_engine.confidence_representation,
         "confidence_stats": stats_from,
         "confidence_mean": round(float(np.nanmean(conf_out[:, 2])), 3),
@@ -140,8 +160,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "threads": 1,
     }
     if not args.json:
-        print(f"streaming {result['streaming_us_median']} µs vs full window {result['full_window_us_median']} µs per sample")
-        print(f"with confidence {result['confidence_us_median']} µs ({result['confidence_cost_ratio']}× the plain step)")
+        print(
+            f"streaming {result['streaming_us_median']} µs vs full window {result['full_window_us_median']} µs per sample"
+        )
+        print(
+            f"with confidence {result['confidence_us_median']} µs ({result['confidence_cost_ratio']}× the plain step)"
+        )
     print(json.dumps(result))
     return 0
 

@@ -22,7 +22,9 @@ import numpy as np
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="exostride bench timing", description=__doc__.splitlines()[0])
-    p.add_argument("--models", nargs="+", type=Path, default=None, help="model artifacts (default: the shipped default model)")
+    p.add_argument(
+        "--models", nargs="+", type=Path, default=None, help="model artifacts (default: the shipped default model)"
+    )
     p.add_argument("--seconds", type=float, default=60.0, help="walking time of the demo participant (default 60)")
     p.add_argument("--seed", type=int, default=0, help="the demo participant's seed (default 0, as in the demo)")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
@@ -48,7 +50,10 @@ def demo_walk(seconds: float, seed: int = 0) -> tuple[Any, Any]:
 
 
 def _summary(block: dict[str, Any]) -> dict[str, Any]:
-    return {name: block["peaks"][name] for name in ("df_timing_error", "pf_timing_error", "df_magnitude_error", "pf_magnitude_error")}
+    return {
+        name: block["peaks"][name]
+        for name in ("df_timing_error", "pf_timing_error", "df_magnitude_error", "pf_magnitude_error")
+    }
 
 
 def time_model(path: Path, prepared: Any) -> dict[str, Any]:
@@ -67,7 +72,9 @@ def time_model(path: Path, prepared: Any) -> dict[str, Any]:
     estimate, _ = engine.run(prepared.x_model if input_set == "model" else prepared.x_imu27)
     truth, stance, valid = targets_of(prepared, target, 0)
     valid = valid & (np.arange(len(truth)) >= engine.receptive_field - 1)
-    report = peak_error_report(prepared.time_s, truth, estimate, stance, valid=valid, delivered=delivered_estimate(estimate))
+    report = peak_error_report(
+        prepared.time_s, truth, estimate, stance, valid=valid, delivered=delivered_estimate(estimate)
+    )
     return {
         "model": str(path),
         "model_id": artifact.model_id,

@@ -1,4 +1,4 @@
-"""`exostride bench training`: training samples (fwd+bwd+step) per second, sequence vs windowed (SPEC §9).
+"""`exostride bench training`: training samples (fwd+bwd+step) per second, sequence vs windowed (docs/benchmarks.md).
 
 A sample is one training window (one supervised output with its 57-sample receptive field). Both
 modes train the paper's TCN2OUT with EMA balancing on the same synthetic standardized data with
@@ -89,13 +89,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = TCNConfig()
     n = 60_000  # 10 min at 100 Hz, as 10 trials
     t = np.arange(n) / 100.0
-    x = (np.sin(2 * np.pi * 0.9 * t[:, None] + rng.uniform(0, 6.3, 16)) + 0.3 * rng.standard_normal((n, 16))).astype(np.float32)
+    x = (np.sin(2 * np.pi * 0.9 * t[:, None] + rng.uniform(0, 6.3, 16)) + 0.3 * rng.standard_normal((n, 16))).astype(
+        np.float32
+    )
     y = (x[:, 3] * 0.8 + 0.1 * rng.standard_normal(n)).astype(np.float32)
     stance = (x[:, 0] > 0).astype(np.float32)
     trials = [TrialSequence(x[i::10][: n // 10], y[i::10][: n // 10], stance[i::10][: n // 10]) for i in range(10)]
     chunks = make_chunks(trials, args.chunk_len, config.receptive_field)
     with threadpool_limits(limits=args.threads):
-        trainers = {m: _Trainer(m, chunks, config, args.batch_size, device, args.seed) for m in ("sequence", "windowed")}
+        trainers = {
+            m: _Trainer(m, chunks, config, args.batch_size, device, args.seed) for m in ("sequence", "windowed")
+        }
         rates = _interleaved_rates(trainers, args.seconds)
     result = {
         "sequence_samples_per_s": round(rates["sequence"][0], 1),
@@ -108,7 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "timed_samples": {m: r[1] for m, r in rates.items()},
     }
     if not args.json:
-        print(f"sequence {result['sequence_samples_per_s']:.0f} vs windowed {result['windowed_samples_per_s']:.0f} samples/s")
+        print(
+            f"sequence {result['sequence_samples_per_s']:.0f} vs windowed {result['windowed_samples_per_s']:.0f} samples/s"
+        )
     print(json.dumps(result))
     return 0
 

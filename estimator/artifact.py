@@ -21,7 +21,7 @@ import os
 import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +46,7 @@ def default_model_path() -> Path:
 
 
 def utc_now_iso() -> str:
-    return datetime.now(timezone.utc).replace(microsecond=0).isoformat()
+    return datetime.now(UTC).replace(microsecond=0).isoformat()
 
 
 def data_fingerprint(entries: Iterable[tuple[str, str, str]]) -> str:
@@ -59,7 +59,7 @@ def data_fingerprint(entries: Iterable[tuple[str, str, str]]) -> str:
 
 def training_trial_entries(entries: Iterable[tuple[str, str, str]]) -> list[dict[str, str]]:
     """The per-trial fingerprints of (participant_id, trial_id, file sha256) triples, sorted."""
-    return [dict(zip(TRAINING_TRIAL_KEYS, e)) for e in sorted(set(entries))]
+    return [dict(zip(TRAINING_TRIAL_KEYS, e, strict=True)) for e in sorted(set(entries))]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -159,7 +159,7 @@ def load_artifact(path: str | Path) -> ModelArtifact:
             if _METADATA_KEY not in npz.files:
                 raise ArtifactError(f"{path}: not an ExoStride model (no metadata entry)")
             meta = json.loads(npz[_METADATA_KEY].tobytes().decode("utf-8"))
-            weights = {k[len(_WEIGHT_PREFIX):]: npz[k] for k in npz.files if k.startswith(_WEIGHT_PREFIX)}
+            weights = {k[len(_WEIGHT_PREFIX) :]: npz[k] for k in npz.files if k.startswith(_WEIGHT_PREFIX)}
     except ArtifactError:
         raise
     except Exception as exc:  # zipfile / json / numpy format errors

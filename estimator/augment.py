@@ -54,12 +54,16 @@ class AugmentConfig:
     def __post_init__(self) -> None:
         unknown = [a for a in self.enabled if a not in AUGMENTATIONS]
         if unknown:
-            raise ValueError(f"unknown augmentation(s) {', '.join(unknown)}; expected some of {', '.join(AUGMENTATIONS)}")
+            raise ValueError(
+                f"unknown augmentation(s) {', '.join(unknown)}; expected some of {', '.join(AUGMENTATIONS)}"
+            )
         for name in ("rotation_deg", "heading_deg", "angle_noise_deg", "gyro_noise_dps", "gyro_bias_dps"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"augmentation {name} must be >= 0, got {getattr(self, name)}")
         if self.rotation_deg > 90.0 or self.heading_deg > 90.0:
-            raise ValueError(f"augmentation rotations must be <= 90 deg, got {self.rotation_deg} and {self.heading_deg}")
+            raise ValueError(
+                f"augmentation rotations must be <= 90 deg, got {self.rotation_deg} and {self.heading_deg}"
+            )
         if not 0.0 <= self.warp_amplitude < 0.5:
             raise ValueError(f"time-warp amplitude must be in [0, 0.5), got {self.warp_amplitude}")
 
@@ -114,7 +118,10 @@ def _random_rotvecs(n: int, max_deg: float, rng: np.random.Generator) -> np.ndar
 
 
 def rotate_segment(
-    angles_deg: np.ndarray | None, gyro_dps: np.ndarray | None, mounting: Rotation, heading_deg: np.ndarray | float = 0.0
+    angles_deg: np.ndarray | None,
+    gyro_dps: np.ndarray | None,
+    mounting: Rotation,
+    heading_deg: np.ndarray | float = 0.0,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """One segment's (M, 3) Euler angles and gyros seen by a sensor mounted rotated by ``mounting``.
 
@@ -146,9 +153,17 @@ def _resample(values: np.ndarray, s: np.ndarray) -> np.ndarray:
     hi = np.minimum(lo + 1, s.shape[1] - 1)
     frac = (s - lo).astype(values.dtype)
     if values.ndim == 3:
-        take = lambda i: np.take_along_axis(values, i[:, None, :].repeat(values.shape[1], 1), axis=2)
+
+        def take(i: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(values, i[:, None, :].repeat(values.shape[1], 1), axis=2)
+
         return take(lo) * (1 - frac[:, None, :]) + take(hi) * frac[:, None, :]
     return np.take_along_axis(values, lo, 1) * (1 - frac) + np.take_along_axis(values, hi, 1) * frac
+
+
+def _rows(x: np.ndarray, cols: list[int] | None) -> np.ndarray | None:
+    """The three channels ``cols`` of x (N, 3+, L) as (N·L, 3) rows; None for a segment without them."""
+    return None if not cols else x[:, cols, :].transpose(0, 2, 1).reshape(-1, 3)
 
 
 def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, rng: np.random.Generator) -> Chunks:
@@ -179,16 +194,22 @@ def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, 
         heading = np.repeat(rng.uniform(-config.heading_deg, config.heading_deg, size=n), length)
         for seg in segments:
             q = Rotation.from_rotvec(np.repeat(_random_rotvecs(n, config.rotation_deg, rng), length, axis=0))
-            rows = lambda cols: None if not cols else x[:, cols, :].transpose(0, 2, 1).reshape(-1, 3)
-            angles, gyro = rotate_segment(rows(seg.angle), rows(seg.gyro), q, heading)
-            for cols, new in ((seg.angle, angles), (seg.gyro, gyro), (seg.acc, q.inv().apply(rows(seg.acc)) if seg.acc else None)):
+            angles, gyro = rotate_segment(_rows(x, seg.angle), _rows(x, seg.gyro), q, heading)
+            acc = _rows(x, seg.acc)
+            for cols, new in (
+                (seg.angle, angles),
+                (seg.gyro, gyro),
+                (seg.acc, None if acc is None else q.inv().apply(acc)),
+            ):
                 if cols and new is not None:
                     x[:, cols, :] = new.reshape(n, length, 3).transpose(0, 2, 1)
     if "mirror" in on:
         # Reflection through the sagittal plane: roll and yaw (angles and rates) and lateral acceleration flip.
         for seg in segments:
             flip = np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]
-            flipped = [c[i] for c, axes in ((seg.angle, (0, 2)), (seg.gyro, (0, 2)), (seg.acc, (1,))) if c for i in axes]
+            flipped = [
+                c[i] for c, axes in ((seg.angle, (0, 2)), (seg.gyro, (0, 2)), (seg.acc, (1,))) if c for i in axes
+            ]
             x[:, flipped, :] *= flip[:, None, :]
     if "noise" in on:
         for seg in segments:
@@ -202,4 +223,6 @@ def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, 
                 x[:, seg.gyro, :] += rng.normal(0.0, config.gyro_bias_dps, size=(n, 3, 1))
     if angle_cols:
         x[:, angle_cols, :] = (x[:, angle_cols, :] + 180.0) % 360.0 - 180.0
-    return Chunks(x.astype(np.float32), np.asarray(y, np.float32), np.asarray(stance, np.float32), mask, chunks.receptive_field)
+    return Chunks(
+        x.astype(np.float32), np.asarray(y, np.float32), np.asarray(stance, np.float32), mask, chunks.receptive_field
+    )

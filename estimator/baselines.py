@@ -111,7 +111,9 @@ class PhaseTemplate:
         if curve.shape != (GAIT_CYCLE_POINTS,) or not np.isfinite(curve).all():
             raise ValueError(f"phase template curve must be {GAIT_CYCLE_POINTS} finite values, got shape {curve.shape}")
         if not (math.isfinite(self.mean_stride_s) and MIN_STRIDE_S <= self.mean_stride_s <= MAX_STRIDE_S):
-            raise ValueError(f"phase template mean_stride_s must be in [{MIN_STRIDE_S}, {MAX_STRIDE_S}] s, got {self.mean_stride_s}")
+            raise ValueError(
+                f"phase template mean_stride_s must be in [{MIN_STRIDE_S}, {MAX_STRIDE_S}] s, got {self.mean_stride_s}"
+            )
         if self.history_strides < 1:
             raise ValueError(f"phase template history_strides must be >= 1, got {self.history_strides}")
         object.__setattr__(self, "curve_nm_per_kg", curve)
@@ -131,7 +133,9 @@ class PhaseTemplate:
                 "ground truth valid throughout) in the training data"
             )
         curve = np.concatenate(curves).mean(axis=0)
-        return cls(curve, float(all_durations.mean()), int(all_durations.size), f"{source} ({all_durations.size} strides)")
+        return cls(
+            curve, float(all_durations.mean()), int(all_durations.size), f"{source} ({all_durations.size} strides)"
+        )
 
     @classmethod
     def normative(cls, speed_mps: float) -> PhaseTemplate:

@@ -38,7 +38,14 @@ CancelFlag = Callable[[], bool]
 # Share of the progress bar spent before training (base model scoring) and after it (scoring, artifact).
 _PROGRESS_BEFORE, _PROGRESS_AFTER = 0.05, 0.95
 # Comparisons on the held-out bout: the headline measures of the before/after table.
-HEADLINE_MEASURES: tuple[str, ...] = ("r2", "rmse", "pf_timing_error", "df_timing_error", "pf_magnitude_error", "df_magnitude_error")
+HEADLINE_MEASURES: tuple[str, ...] = (
+    "r2",
+    "rmse",
+    "pf_timing_error",
+    "df_timing_error",
+    "pf_magnitude_error",
+    "df_magnitude_error",
+)
 
 
 class CalibrationCancelled(Exception):
@@ -106,7 +113,13 @@ def fitted_from_artifact(artifact: ModelArtifact) -> Any:
     trained_on = [(e["participant_id"], e["trial_id"], e["sha256"]) for e in artifact.training_trials]
     result = TrainResult(model, int(artifact.provenance.get("best_epoch", 0) or 0), math.nan)
     return FittedModel(
-        model, artifact.standardizer, input_set_of(artifact), result, trained_on, target=target, lead_samples=lead,
+        model,
+        artifact.standardizer,
+        input_set_of(artifact),
+        result,
+        trained_on,
+        target=target,
+        lead_samples=lead,
         ignored_channels=tuple(artifact.provenance.get("ignored_channels", []) or ()),
         augment=artifact.provenance.get("augment"),
     )
@@ -220,8 +233,12 @@ def _fine_tune(
     device = torch.device("cpu")
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     balancer = EMALossBalancer() if model.config.has_stance_head else None
-    train_src = BatchSource(standardize_chunks(train_raw, fitted.standardizer, ignored), "sequence", config.batch_size, device)
-    val_src = BatchSource(standardize_chunks(val_raw, fitted.standardizer, ignored), "sequence", config.batch_size, device)
+    train_src = BatchSource(
+        standardize_chunks(train_raw, fitted.standardizer, ignored), "sequence", config.batch_size, device
+    )
+    val_src = BatchSource(
+        standardize_chunks(val_raw, fitted.standardizer, ignored), "sequence", config.batch_size, device
+    )
     start = time.perf_counter()
     best_val = mean_task_losses(model, val_src)[0]  # epoch 0: the base model itself
     best_state, best_epoch, stale = copy.deepcopy(model.state_dict()), 0, 0
@@ -249,7 +266,10 @@ def _fine_tune(
         else:
             stale += 1
             if stale >= config.patience:
-                progress(_PROGRESS_BEFORE + span * epoch / config.epochs, f"early stop after epoch {epoch} (best {best_epoch})")
+                progress(
+                    _PROGRESS_BEFORE + span * epoch / config.epochs,
+                    f"early stop after epoch {epoch} (best {best_epoch})",
+                )
                 break
     model.load_state_dict(best_state)
     zero_input_weights(model, ignored)
@@ -291,7 +311,9 @@ def calibrate(
         base_template = PhaseTemplate.normative(speed)
     before = held_out_scores(base_fitted, test, base_template)
     report_progress(_PROGRESS_BEFORE, f"fine-tuning on {len(held_in)} bout(s) of {participant}")
-    model, history, best_epoch, best_val, wall_s, n_windows = _fine_tune(base_fitted, held_in, config, report_progress, is_cancelled)
+    model, history, best_epoch, best_val, wall_s, n_windows = _fine_tune(
+        base_fitted, held_in, config, report_progress, is_cancelled
+    )
     personal = FittedModel(
         model,
         base_fitted.standardizer,
@@ -384,7 +406,12 @@ def format_calibration(report: Mapping[str, Any]) -> str:
     for name, row in report["table"].items():
         cells = [
             f"{num(row[f'{m}_raw'], d)}/{num(row[f'{m}_delivered'], d)}"
-            for m, d in (("pf_timing_error", 1), ("df_timing_error", 1), ("pf_magnitude_error", 3), ("df_magnitude_error", 3))
+            for m, d in (
+                ("pf_timing_error", 1),
+                ("df_timing_error", 1),
+                ("pf_magnitude_error", 3),
+                ("df_magnitude_error", 3),
+            )
         ]
         lines.append(f"{name:<24}{num(row['r2'], 3):>7}{num(row['rmse'], 3):>7}" + "".join(f"{c:>15}" for c in cells))
     lines.append("timings: mean |error| in % gait cycle; magnitudes in Nm/kg; delivered = after the loop's 7 Hz filter")

@@ -1,4 +1,4 @@
-"""Names, frames and physical ranges of the trial format (SPEC §3): the contract every layer shares.
+"""Names, frames and physical ranges of the trial format (docs/data-format.md): the contract every layer shares.
 
 Sensor frames
 -------------
@@ -82,9 +82,7 @@ ENCODER_PROXY_SIGN: float = -1.0
 
 # Columns of unimpaired IMU vectors (x_u, y_u, z_u) map to post-stroke (x, y, z) as v_ps = M @ v_u.
 # Orientations map as R_ps = R_u @ M.T.
-UNIMPAIRED_TO_POSTSTROKE_AXES: np.ndarray = np.array(
-    [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]
-)
+UNIMPAIRED_TO_POSTSTROKE_AXES: np.ndarray = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 
 # Physical ranges enforced by readers (inclusive).
 PHYSICAL_RANGES: dict[str, tuple[float, float]] = {

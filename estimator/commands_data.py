@@ -28,8 +28,17 @@ def _report(args: argparse.Namespace) -> int:
 def _participant(args: argparse.Namespace):
     from estimator.dataset import Participant
 
-    missing = [flag for flag, value in (("--participant-id", args.participant_id), ("--cohort", args.cohort),
-               ("--mass-kg", args.mass_kg), ("--height-m", args.height_m), ("--speed-mps", args.speed_mps)) if value is None]
+    missing = [
+        flag
+        for flag, value in (
+            ("--participant-id", args.participant_id),
+            ("--cohort", args.cohort),
+            ("--mass-kg", args.mass_kg),
+            ("--height-m", args.height_m),
+            ("--speed-mps", args.speed_mps),
+        )
+        if value is None
+    ]
     if missing:
         raise ValueError(f"{args.format}: the participant needs {', '.join(missing)}")
     side = args.paretic_side or ("none" if args.cohort == "unimpaired" else None)
@@ -47,9 +56,16 @@ def _import_c3d(args: argparse.Namespace) -> int:
         if not args.src.exists():
             raise TrialFormatError(f"{args.src}: no such file or folder")
         results = import_c3d_source(
-            args.src, args.out, sides=sides, cohort=args.cohort or "unimpaired", participant_id=args.participant_id,
-            body_mass_kg=args.mass_kg, height_m=args.height_m, subjects_csv=args.subjects,
-            encoder=not args.no_encoder, compress=args.gzip,
+            args.src,
+            args.out,
+            sides=sides,
+            cohort=args.cohort or "unimpaired",
+            participant_id=args.participant_id,
+            body_mass_kg=args.mass_kg,
+            height_m=args.height_m,
+            subjects_csv=args.subjects,
+            encoder=not args.no_encoder,
+            compress=args.gzip,
         )
     except (TrialFormatError, OSError, ValueError) as exc:
         print(f"exostride import: {exc}", file=sys.stderr)
@@ -65,10 +81,10 @@ def _import(args: argparse.Namespace) -> int:
     if args.format == "c3d":
         return _import_c3d(args)
     from estimator.importers import ImportFormatError
+    from estimator.importers.common import source_stem
     from estimator.importers.opensim import import_opensim
     from estimator.importers.trial_csv import import_trial_csv
     from estimator.importers.xsens import find_segment_files, import_xsens
-    from estimator.importers.common import source_stem
     from estimator.trial import TrialFormatError
 
     src: Path = args.src
@@ -82,23 +98,43 @@ def _import(args: argparse.Namespace) -> int:
             if args.imu is None:
                 raise ImportFormatError("opensim: --imu IMU.csv is required (the IMU channels in our column names)")
             result = import_opensim(
-                src, args.imu, args.out, participant, args.trial_id, grf_path=args.grf,
-                moment_column=args.moment_column, grf_column=args.grf_column, ik_path=args.ik,
-                ankle_angle_column=args.ankle_angle_column, imu_offset_s=args.imu_offset_s,
-                treadmill_speed_mps=args.treadmill_speed_mps, compress=args.gzip,
+                src,
+                args.imu,
+                args.out,
+                participant,
+                args.trial_id,
+                grf_path=args.grf,
+                moment_column=args.moment_column,
+                grf_column=args.grf_column,
+                ik_path=args.ik,
+                ankle_angle_column=args.ankle_angle_column,
+                imu_offset_s=args.imu_offset_s,
+                treadmill_speed_mps=args.treadmill_speed_mps,
+                compress=args.gzip,
             )
         else:
             if args.moments is None:
-                raise ImportFormatError("xsens: --moments FILE is required (OpenSim .sto or a CSV with time_s, ankle_moment_nm_per_kg)")
+                raise ImportFormatError(
+                    "xsens: --moments FILE is required (OpenSim .sto or a CSV with time_s, ankle_moment_nm_per_kg)"
+                )
             files = find_segment_files(src) if src.is_dir() else {}
             files.update({seg: getattr(args, seg) for seg in ("foot", "shank", "thigh") if getattr(args, seg)})
             missing = [seg for seg in ("foot", "shank", "thigh") if seg not in files]
             if missing:
                 raise ImportFormatError(f"xsens: SRC must be a folder of exports, or pass --{' --'.join(missing)}")
             result = import_xsens(
-                files, args.moments, args.out, participant, args.trial_id or source_stem(src), grf_path=args.grf,
-                grf_column=args.grf_column, gyro_unit=args.gyro_unit, imu_rate_hz=args.imu_rate_hz,
-                imu_offset_s=args.imu_offset_s, treadmill_speed_mps=args.treadmill_speed_mps, compress=args.gzip,
+                files,
+                args.moments,
+                args.out,
+                participant,
+                args.trial_id or source_stem(src),
+                grf_path=args.grf,
+                grf_column=args.grf_column,
+                gyro_unit=args.gyro_unit,
+                imu_rate_hz=args.imu_rate_hz,
+                imu_offset_s=args.imu_offset_s,
+                treadmill_speed_mps=args.treadmill_speed_mps,
+                compress=args.gzip,
             )
     except (TrialFormatError, OSError, ValueError) as exc:
         print(f"exostride import: {exc}", file=sys.stderr)
@@ -118,7 +154,7 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         "the participant to DIR/participants.csv. Layouts: docs/data-format.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="SRC per format:\n"
-        "  csv      a trial CSV with the SPEC §3 columns at any sample rate (e.g. 200 or 148 Hz)\n"
+        "  csv      a trial CSV with the trial-format columns (docs/data-format.md) at any sample rate (e.g. 200 or 148 Hz)\n"
         "  opensim  an inverse-dynamics .sto/.mot[.gz] (ankle_angle_l/r_moment, N·m); needs --imu, optional --grf, --ik\n"
         "  xsens    a folder of MT Manager exports *foot*, *shank*, *thigh* (.txt/.csv); needs --moments\n"
         "  c3d      a Vicon Plug-in Gait .c3d with force plates, or a folder of them; participant\n"
@@ -131,9 +167,14 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gzip", action="store_true", help="write <trial_id>.csv.gz")
     who = p.add_argument_group("participant (a row of participants.csv, replaced if the id exists)")
     who.add_argument("--participant-id", help="required, except for c3d (default: the file name)")
-    who.add_argument("--cohort", choices=("unimpaired", "post_stroke"), help="required, except for c3d (default unimpaired)")
     who.add_argument(
-        "--mass-kg", "--body-mass-kg", dest="mass_kg", type=float,
+        "--cohort", choices=("unimpaired", "post_stroke"), help="required, except for c3d (default unimpaired)"
+    )
+    who.add_argument(
+        "--mass-kg",
+        "--body-mass-kg",
+        dest="mass_kg",
+        type=float,
         help="body mass, 20-250 kg (moments are divided by it); c3d: overrides PROCESSING:Bodymass",
     )
     who.add_argument("--height-m", type=float, help="c3d: overrides PROCESSING:Height")
@@ -141,15 +182,20 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     who.add_argument("--speed-mps", type=float, help="comfortable walking speed (c3d: measured)")
     lab = p.add_argument_group("c3d sources")
     lab.add_argument(
-        "--side", choices=("left", "right", "both"), default="left",
+        "--side",
+        choices=("left", "right", "both"),
+        default="left",
         help="leg(s) to import, one trial each; a right leg is mirrored into a left-leg trial (default left)",
     )
     lab.add_argument(
-        "--subjects", type=Path, metavar="CSV",
+        "--subjects",
+        type=Path,
+        metavar="CSV",
         help="per-file subject data: columns file, and any of participant_id, body_mass_kg, height_m",
     )
     lab.add_argument(
-        "--no-encoder", action="store_true",
+        "--no-encoder",
+        action="store_true",
         help="c3d: leave encoder_angle_deg empty (the foot-pitch proxy then stands in) instead of the PiG ankle angle",
     )
     src = p.add_argument_group("opensim / xsens sources")
@@ -163,7 +209,9 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--foot", type=Path, help="xsens: the foot export (instead of finding it in SRC)")
     src.add_argument("--shank", type=Path, help="xsens: the shank export")
     src.add_argument("--thigh", type=Path, help="xsens: the thigh export")
-    src.add_argument("--gyro-unit", choices=("rad/s", "deg/s"), default="rad/s", help="xsens Gyr_* unit (default rad/s)")
+    src.add_argument(
+        "--gyro-unit", choices=("rad/s", "deg/s"), default="rad/s", help="xsens Gyr_* unit (default rad/s)"
+    )
     src.add_argument("--imu-rate-hz", type=float, help="xsens: rate when exports lack SampleTimeFine and Update Rate")
     src.add_argument("--imu-offset-s", type=float, default=0.0, help="added to the IMU clock to reach the lab clock")
     src.add_argument("--treadmill-speed-mps", type=float, help="when no source has it (default: --speed-mps)")
@@ -175,12 +223,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_import_parser(sub)
     report = sub.add_parser(
         "report",
-        help="peak-error report (SPEC §8) of a trial with an estimate_nm_per_kg column",
+        help="peak-error report (the peak-error report of docs/data-format.md) of a trial with an estimate_nm_per_kg column",
         description="Strides from the stance flag, DF/PF peak magnitude and timing errors of the estimate "
         "against the ground truth (low-passed like the training targets), MAE/RMSE/R².",
     )
     report.add_argument("trial", type=Path, metavar="TRIAL.csv", help="trial file (.csv or .csv.gz)")
-    report.add_argument("--json", action="store_true", help="print the SPEC §8 JSON instead of a table")
+    report.add_argument(
+        "--json",
+        action="store_true",
+        help="print the the peak-error report of docs/data-format.md JSON instead of a table",
+    )
     report.add_argument("--pdf", type=Path, metavar="OUT.pdf", help="also write the report figures to a PDF")
     report.add_argument(
         "--raw-ground-truth", action="store_true", help="compare with the unfiltered ground-truth moment"

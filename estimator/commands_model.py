@@ -53,10 +53,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "uses every trial of --cohort in --data, which must then be its training data.",
     )
     p.add_argument("model", type=Path, help="model artifact (.npz)")
-    p.add_argument("--data", required=True, type=Path, help="dataset folder, or a folder of datasets, holding the training data")
+    p.add_argument(
+        "--data", required=True, type=Path, help="dataset folder, or a folder of datasets, holding the training data"
+    )
     p.add_argument("--out", type=Path, default=None, help="model file to write (default: replace MODEL)")
     p.add_argument("--cohort", choices=("post_stroke", "unimpaired", "all"), default="all")
-    p.add_argument("--representation", choices=("hidden", "inputs"), default="hidden", help="what is compared with the training data (default hidden)")
+    p.add_argument(
+        "--representation",
+        choices=("hidden", "inputs"),
+        default="hidden",
+        help="what is compared with the training data (default hidden)",
+    )
     p.set_defaults(func=_attach_confidence, parser=p)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II, or evaluate on real walking")
@@ -65,14 +72,37 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("table1", "table2", "real"),
         help="table1: feature importance; table2: model comparison; real: simulator-trained models, leave one real participant out",
     )
-    p.add_argument("--sim", "--data", dest="data", required=True, type=Path, help="folder with the Unimpaired and Post-stroke datasets (simulated)")
-    p.add_argument("--out", required=True, type=Path, help="output folder for tableN.json, tableN.md, tableN.png (real: real.json, real.md)")
+    p.add_argument(
+        "--sim",
+        "--data",
+        dest="data",
+        required=True,
+        type=Path,
+        help="folder with the Unimpaired and Post-stroke datasets (simulated)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="output folder for tableN.json, tableN.md, tableN.png (real: real.json, real.md)",
+    )
     p.add_argument("--max-folds", type=int, default=None, help="run only the first N leave-one-out folds")
-    p.add_argument("--model-out", type=Path, default=None, help="table2 only: also train and write the deployable TCN2OUT")
+    p.add_argument(
+        "--model-out", type=Path, default=None, help="table2 only: also train and write the deployable TCN2OUT"
+    )
     g = p.add_argument_group("real only (docs/reproduction.md, real walking)")
-    g.add_argument("--real", type=Path, default=None, help="real dataset folder (e.g. from exostride import c3d), one participant per person")
-    g.add_argument("--variants", default="all", help="comma list of recipes (estimator.reproduce_real.REAL_VARIANTS) or all")
-    g.add_argument("--finetune-epochs", type=int, default=20, help="epochs of fine-tuning on the held-in real participant(s)")
+    g.add_argument(
+        "--real",
+        type=Path,
+        default=None,
+        help="real dataset folder (e.g. from exostride import c3d), one participant per person",
+    )
+    g.add_argument(
+        "--variants", default="all", help="comma list of recipes (estimator.reproduce_real.REAL_VARIANTS) or all"
+    )
+    g.add_argument(
+        "--finetune-epochs", type=int, default=20, help="epochs of fine-tuning on the held-in real participant(s)"
+    )
     _add_training_options(p)
     p.set_defaults(func=_reproduce, parser=p)
 
@@ -81,9 +111,16 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("training (defaults: the paper's protocol)")
     g.add_argument("--epochs", type=int, default=80, help="epochs per training stage (paper: 80)")
     g.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate (paper: 1e-4)")
-    g.add_argument("--batch-size", type=int, default=32, help="window-equivalent slots per batch (chunks in sequence mode)")
+    g.add_argument(
+        "--batch-size", type=int, default=32, help="window-equivalent slots per batch (chunks in sequence mode)"
+    )
     g.add_argument("--chunk-len", type=int, default=128, help="samples per sequence chunk (>= receptive field 57)")
-    g.add_argument("--mode", choices=("sequence", "windowed"), default="sequence", help="whole-chunk training or explicit 57-sample windows")
+    g.add_argument(
+        "--mode",
+        choices=("sequence", "windowed"),
+        default="sequence",
+        help="whole-chunk training or explicit 57-sample windows",
+    )
     g.add_argument("--device", default="auto", help="auto (CUDA when available), cpu, cuda, cuda:N")
     g.add_argument("--seed", type=int, default=0, help="seed of torch, numpy and the data splits")
     g.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
@@ -91,16 +128,35 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dropout", type=float, default=None, help="dropout after each convolution (default 0)")
     g.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     g = p.add_argument_group("training for transfer (docs/reproduction.md)")
-    g.add_argument("--target", choices=("net", "biological"), default="net", help="net ankle moment (default, the paper's) or net − assist / body mass")
-    g.add_argument("--lead-ms", type=float, default=0.0, help="train on the moment this far ahead, to offset the assist filter and actuator delay (default 0)")
+    g.add_argument(
+        "--target",
+        choices=("net", "biological"),
+        default="net",
+        help="net ankle moment (default, the paper's) or net − assist / body mass",
+    )
+    g.add_argument(
+        "--lead-ms",
+        type=float,
+        default=0.0,
+        help="train on the moment this far ahead, to offset the assist filter and actuator delay (default 0)",
+    )
     g.add_argument(
         "--inputs",
         choices=("paper", "sagittal", "sagittal_imu"),
         default="paper",
         help="paper: all 16 channels; sagittal: out-of-plane channels ignored; sagittal_imu: also the encoder (the 16-channel interface is kept)",
     )
-    g.add_argument("--augment", default="none", help="none (default), default (rotation,noise,bias,warp), all, or a comma list of rotation,mirror,noise,bias,warp")
-    g.add_argument("--rotation-deg", type=float, default=15.0, help="largest random sensor-mounting rotation per segment (default 15)")
+    g.add_argument(
+        "--augment",
+        default="none",
+        help="none (default), default (rotation,noise,bias,warp), all, or a comma list of rotation,mirror,noise,bias,warp",
+    )
+    g.add_argument(
+        "--rotation-deg",
+        type=float,
+        default=15.0,
+        help="largest random sensor-mounting rotation per segment (default 15)",
+    )
 
 
 def _settings(args: argparse.Namespace):
@@ -172,7 +228,9 @@ def _train(args: argparse.Namespace) -> int:
         ps = [t for t in trials if t.cohort == "post_stroke"]
         needed = {"finetuned": (uni, ps), "poststroke_only": (ps,), "unimpaired_only": (uni,)}[args.variant]
         if any(not group for group in needed):
-            return _fail(f"{args.data}: variant {args.variant} needs unimpaired and/or post_stroke trials that are missing")
+            return _fail(
+                f"{args.data}: variant {args.variant} needs unimpaired and/or post_stroke trials that are missing"
+            )
         tcn = settings.tcn(args.kind)
         if args.variant == "poststroke_only":
             fitted = fit(tcn, ps, settings.train, desc=f"train {args.kind}")
@@ -189,7 +247,9 @@ def _train(args: argparse.Namespace) -> int:
         artifact.save(args.out)
     except ValueError as exc:
         return _fail(str(exc))
-    print(f"wrote {args.out} ({artifact.model_id}); validation MSE {fitted.result.best_val_mse:.4f} at epoch {fitted.result.best_epoch}")
+    print(
+        f"wrote {args.out} ({artifact.model_id}); validation MSE {fitted.result.best_val_mse:.4f} at epoch {fitted.result.best_epoch}"
+    )
     return 0
 
 
@@ -241,7 +301,9 @@ def _reproduce(args: argparse.Namespace) -> int:
             if args.real is None:
                 return _fail("reproduce real needs --real DIR (the real dataset)")
             if args.model_out is not None:
-                return _fail("--model-out applies to table2 only; reproduce real writes every recipe's models to OUT/models")
+                return _fail(
+                    "--model-out applies to table2 only; reproduce real writes every recipe's models to OUT/models"
+                )
             table = reproduce_real.run_real(
                 args.data,
                 args.real,
@@ -255,7 +317,9 @@ def _reproduce(args: argparse.Namespace) -> int:
             print(f"wrote {args.out}/real.json, real.md in {table['wall_time_s']['total_s']:.0f} s")
             return 0
         if args.table == "table2":
-            table = reproduce.run_table2(args.data, args.out, settings, model_out=args.model_out, command=_command_line(args))
+            table = reproduce.run_table2(
+                args.data, args.out, settings, model_out=args.model_out, command=_command_line(args)
+            )
             print((args.out / "table2.md").read_text(encoding="utf-8"))
         else:
             if args.model_out is not None:

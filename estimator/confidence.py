@@ -313,7 +313,12 @@ def fit_confidence(
     weights = 1.0 / eigval[:k] - 1.0 / rest_var
     draft = ConfidenceStats(representation, mean, eigvec[:, :k].T, weights, 1.0 / rest_var, 1.0, 2.0, smoothing_s)
     smoothed = np.concatenate(
-        [smooth_distances(draft.rms_distances(representation_features(artifact, x, representation, model)[first:]), smoothing_s) for x in trials]
+        [
+            smooth_distances(
+                draft.rms_distances(representation_features(artifact, x, representation, model)[first:]), smoothing_s
+            )
+            for x in trials
+        ]
     )
     full_at = float(np.quantile(smoothed, FULL_QUANTILE))
     return ConfidenceStats(

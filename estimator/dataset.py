@@ -1,4 +1,4 @@
-"""A dataset folder (SPEC §3): ``participants.csv`` plus one folder of trial files per participant."""
+"""A dataset folder (docs/data-format.md): ``participants.csv`` plus one folder of trial files per participant."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ PARTICIPANT_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
 class DatasetError(TrialFormatError):
-    """A dataset folder or its ``participants.csv`` breaks SPEC §3."""
+    """A dataset folder or its ``participants.csv`` breaks docs/data-format.md."""
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,7 @@ class Participant:
 
     @property
     def instrumented_side(self) -> str:
-        """The paretic leg, or the left one for unimpaired participants (SPEC §3)."""
+        """The paretic leg, or the left one for unimpaired participants (docs/data-format.md)."""
         return "left" if self.paretic_side == "none" else self.paretic_side
 
 
@@ -133,7 +133,7 @@ def read_participants(dataset_dir: str | Path) -> list[Participant]:
         where = f"{path}: {row_label(i)}"
         if len(row) != len(header):
             raise DatasetError(f"{where}: expected {len(header)} fields, found {len(row)}")
-        cells = {h: cell.strip() for h, cell in zip(header, row)}
+        cells = {h: cell.strip() for h, cell in zip(header, row, strict=True)}
         fields = {
             c: _parse_number(cells[c], f"{where}, column {c}") if c in NUMERIC_FIELDS else cells[c]
             for c in channels.PARTICIPANT_COLUMNS
@@ -144,13 +144,10 @@ def read_participants(dataset_dir: str | Path) -> list[Participant]:
             raise DatasetError(f"{where}, column {column}: {message}")
         pid = fields["participant_id"]
         if pid in seen:
-            raise DatasetError(
-                f"{where}, column participant_id: {pid!r} repeats data row {seen[pid] + 1}"
-            )
+            raise DatasetError(f"{where}, column participant_id: {pid!r} repeats data row {seen[pid] + 1}")
         seen[pid] = i
         participants.append(Participant(**fields))  # type: ignore[arg-type]
     return participants
-
 
 
 def write_participants(dataset_dir: str | Path, participants: Iterable[Participant]) -> None:
@@ -191,17 +188,13 @@ class Dataset:
             if d.is_dir() and not d.name.startswith(".") and d.name not in self._by_id
         )
         if strays:
-            raise DatasetError(
-                f"{self.path}: folder(s) {', '.join(strays)} have no row in {PARTICIPANTS_FILE}"
-            )
+            raise DatasetError(f"{self.path}: folder(s) {', '.join(strays)} have no row in {PARTICIPANTS_FILE}")
 
     def participant(self, participant_id: str) -> Participant:
         try:
             return self._by_id[participant_id]
         except KeyError:
-            raise DatasetError(
-                f"{self.path / PARTICIPANTS_FILE}: no participant {participant_id!r}"
-            ) from None
+            raise DatasetError(f"{self.path / PARTICIPANTS_FILE}: no participant {participant_id!r}") from None
 
     def trial_paths(self, participant_id: str) -> list[Path]:
         """The participant's trial files (``.csv`` and ``.csv.gz``), sorted by trial id."""

@@ -73,7 +73,9 @@ def template_recordings(trials: Sequence[Any], target: str = "net", lead_samples
 def fit_phase_template(trials: Sequence[Any], target: str = "net", lead_samples: int = 0) -> PhaseTemplate:
     """The phase template of a model's training trials (its own target and lead)."""
     participants = sorted({t.participant_id for t in trials})
-    return PhaseTemplate.fit(template_recordings(trials, target, lead_samples), f"training data of {', '.join(participants)}")
+    return PhaseTemplate.fit(
+        template_recordings(trials, target, lead_samples), f"training data of {', '.join(participants)}"
+    )
 
 
 def baseline_metrics(
@@ -124,7 +126,13 @@ def _score(
     entry: dict[str, Any] = {"n_samples": int(cat["scored"].sum())}
     if entry["n_samples"]:
         entry.update(
-            torque_metrics(cat["truth"], cat["estimate"], cat["stance"], cat["p_stance"] if with_stance else None, valid=cat["scored"])
+            torque_metrics(
+                cat["truth"],
+                cat["estimate"],
+                cat["stance"],
+                cat["p_stance"] if with_stance else None,
+                valid=cat["scored"],
+            )
         )
     entry["n_strides"] = int(sum(r["n_strides"] for r in reports))
     entry["peaks"] = _peak_error_summaries(reports)
@@ -133,7 +141,9 @@ def _score(
 
 def _flat(entry: Mapping[str, Any]) -> dict[str, float]:
     """The scalar measures of one method's entry, for the mean ± SD over participants."""
-    out = {k: float(entry[k]) for k in SAMPLE_METRICS if k in entry and entry[k] is not None and math.isfinite(entry[k])}
+    out = {
+        k: float(entry[k]) for k in SAMPLE_METRICS if k in entry and entry[k] is not None and math.isfinite(entry[k])
+    }
     for block, peaks in entry["peaks"].items():
         for name, s in peaks.items():
             if s["mean"] is not None:
@@ -182,7 +192,9 @@ def overlap_check(artifact: ModelArtifact, trials: Sequence[Any], data_dir: str 
                 f"({', '.join(both[:5])}{', …' if len(both) > 5 else ''}): these figures are not held-out"
             )
         elif seen:
-            result["message"] = f"participants {', '.join(seen)} were in training (other trials): not participant-held-out"
+            result["message"] = (
+                f"participants {', '.join(seen)} were in training (other trials): not participant-held-out"
+            )
         return result
     candidates = {"the evaluated trials": evaluated, **_folder_trial_sets(data_dir)}
     matched = [name for name, entries in candidates.items() if data_fingerprint(entries) == artifact.fingerprint]
@@ -200,7 +212,9 @@ def overlap_check(artifact: ModelArtifact, trials: Sequence[Any], data_dir: str 
     return result
 
 
-def evaluate_model(artifact: ModelArtifact, data_dir: str | Path, cohorts: Sequence[str] | None = None) -> dict[str, Any]:
+def evaluate_model(
+    artifact: ModelArtifact, data_dir: str | Path, cohorts: Sequence[str] | None = None
+) -> dict[str, Any]:
     """The model and both baselines per trial, per participant and overall (JSON-ready)."""
     from estimator.report import peak_error_report
     from estimator.streaming import StreamingEstimator
@@ -256,7 +270,9 @@ def evaluate_model(artifact: ModelArtifact, data_dir: str | Path, cohorts: Seque
     if not verdict["beats_phase_template"]:
         warnings.append(verdict["message"])
     if stored_template is None:
-        warnings.append("the model carries no phase template of its training data; phase_template is the normative curve at each trial's speed")
+        warnings.append(
+            "the model carries no phase template of its training data; phase_template is the normative curve at each trial's speed"
+        )
     return json_ready(
         {
             "model_id": artifact.model_id,
@@ -288,7 +304,10 @@ def _confidence_report(engine: Any, parts: Sequence[tuple[np.ndarray, np.ndarray
     from estimator.confidence import confidence_separation
 
     if not engine.has_confidence:
-        return {"available": False, "message": "the model carries no confidence statistics (exostride model attach-confidence)"}
+        return {
+            "available": False,
+            "message": "the model carries no confidence statistics (exostride model attach-confidence)",
+        }
     conf = np.concatenate([c for c, _ in parts]) if parts else np.empty(0)
     err = np.concatenate([e for _, e in parts]) if parts else np.empty(0)
     return {"representation": engine.confidence_representation, **confidence_separation(conf, err)}
@@ -299,7 +318,11 @@ def _verdict(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[s
     model_r2 = summary["model"].get("r2", {}).get("mean")
     template_r2 = summary["phase_template"].get("r2", {}).get("mean")
     if model_r2 is None or template_r2 is None:
-        return {"beats_phase_template": False, "delta_r2": None, "message": "R² undefined: cannot compare the model with phase_template"}
+        return {
+            "beats_phase_template": False,
+            "delta_r2": None,
+            "message": "R² undefined: cannot compare the model with phase_template",
+        }
     delta = model_r2 - template_r2
     beats = bool(delta > 0.0)
     message = (

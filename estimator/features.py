@@ -20,7 +20,10 @@ def model_features(values: Mapping[str, float]) -> np.ndarray:
     """
     try:
         features = np.fromiter(
-            (values.get(name, math.nan) if name == channels.ENCODER else values[name] for name in channels.MODEL_CHANNELS),
+            (
+                values.get(name, math.nan) if name == channels.ENCODER else values[name]
+                for name in channels.MODEL_CHANNELS
+            ),
             dtype=np.float64,
             count=len(channels.MODEL_CHANNELS),
         )

@@ -96,7 +96,9 @@ def torque_metrics(
     if valid is not None:
         m = valid_samples(valid, truth.size)
         if not m.any():
-            raise ValueError(f"metrics need at least one valid sample; all {truth.size} are marked invalid (gt_valid = 0)")
+            raise ValueError(
+                f"metrics need at least one valid sample; all {truth.size} are marked invalid (gt_valid = 0)"
+            )
         truth, estimate = truth[m], estimate[m]
         series = {name: values[m] for name, values in series.items()}
     in_stance = series["stance"] > 0.5

@@ -54,9 +54,7 @@ class NormativeData:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pct, mean, sd) of ``quantity`` at ``speed_mps`` for a walker of leg length ``leg_length_m``."""
         if quantity not in self.mean:
-            raise ValueError(
-                f"unknown normative quantity {quantity!r}; known: {', '.join(self.quantities)}"
-            )
+            raise ValueError(f"unknown normative quantity {quantity!r}; known: {', '.join(self.quantities)}")
         weights = speed_category_weights(speed_mps, leg_length_m)
         return self.pct.copy(), weights @ self.mean[quantity], weights @ self.sd[quantity]
 

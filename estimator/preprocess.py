@@ -1,4 +1,4 @@
-"""Preprocessing as in the paper (SPEC §3): time alignment and resampling to 100 Hz, the unimpaired →
+"""Preprocessing as in the paper (docs/data-format.md): time alignment and resampling to 100 Hz, the unimpaired →
 post-stroke frame rotation, the encoder proxy, the ground-truth low-pass, channel selection and
 standardization with training statistics only."""
 
@@ -116,7 +116,7 @@ def align_streams(
     ``offsets_s[i]`` is added to stream i's clock first (e.g. a sync offset). Columns other than
     time must not repeat across streams. Euler angles are unwrapped before resampling and
     wrapped back into [-180, 180). ``stance`` is re-thresholded from the resampled GRF
-    (``stance_from="grf"``, the SPEC §3 definition) or taken from the nearest source sample.
+    (``stance_from="grf"``, the docs/data-format.md definition) or taken from the nearest source sample.
     """
     names = list(names or [f"stream {i + 1}" for i in range(len(frames))])
     offsets = list(offsets_s or [0.0] * len(frames))
@@ -308,7 +308,9 @@ class Standardizer:
             raise ValueError("Standardizer.fit needs at least one training array")
         widths = {a.shape[1] for a in arrays}
         if len(widths) != 1 or any(a.ndim != 2 for a in arrays):
-            raise ValueError(f"training arrays must be 2-D with one channel count, got shapes {[a.shape for a in arrays]}")
+            raise ValueError(
+                f"training arrays must be 2-D with one channel count, got shapes {[a.shape for a in arrays]}"
+            )
         count = sum(a.shape[0] for a in arrays)
         if count == 0:
             raise ValueError("Standardizer.fit got no rows")

@@ -1,4 +1,4 @@
-"""The peak-error report of SPEC §8: a pure function of time, ground truth, estimate and stance."""
+"""The peak-error report of the peak-error report of docs/data-format.md: a pure function of time, ground truth, estimate and stance."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def peak_error_report(
     valid: np.ndarray | None = None,
     delivered: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """SPEC §8 for one recording (Nm/kg, stance 0/1); JSON-ready, with null for undefined values.
+    """the peak-error report of docs/data-format.md for one recording (Nm/kg, stance 0/1); JSON-ready, with null for undefined values.
 
     ``metrics`` are over every sample where both signals are finite; peak errors are over the
     included strides where both have peaks. Errors are estimate minus ground truth.
@@ -136,7 +136,12 @@ def peak_error_report(
         es = stride_peaks(est, stance_arr, s.start, s.end)
         for name, field in PEAK_ERRORS:
             signed[name].append(getattr(es, field) - getattr(gt, field))
-        row: dict[str, Any] = {"start_s": s.start_s, "duration_s": s.duration_s, "gt": _peaks_dict(gt), "estimate": _peaks_dict(es)}
+        row: dict[str, Any] = {
+            "start_s": s.start_s,
+            "duration_s": s.duration_s,
+            "gt": _peaks_dict(gt),
+            "estimate": _peaks_dict(es),
+        }
         if delivered_arr is not None:
             de = stride_peaks(delivered_arr, stance_arr, s.start, s.end)
             for name, field in PEAK_ERRORS:
@@ -167,7 +172,9 @@ def report_from_trial(df: pd.DataFrame, lowpass_ground_truth: bool = True, sourc
     estimate is compared with what it was trained to reproduce; pass False to use it raw.
     """
     if channels.ESTIMATE not in df.columns:
-        raise TrialFormatError(f"{source}: no {channels.ESTIMATE} column; the report compares an estimate with the ground truth")
+        raise TrialFormatError(
+            f"{source}: no {channels.ESTIMATE} column; the report compares an estimate with the ground truth"
+        )
     truth = df[channels.MOMENT].to_numpy(dtype=np.float64)
     if lowpass_ground_truth:
         truth = lowpass_moment(truth)

@@ -84,7 +84,10 @@ def _draw_gait_cycle(ax: Axes, report: Mapping[str, Any], normative_band: Normat
         ax.fill_between(pct, mean - sd, mean + sd, color=palette.OK, alpha=0.12, lw=0, label="normative ±1 SD")
     cycle = report["gait_cycle"]
     pct = np.asarray(cycle["pct"], dtype=np.float64)
-    for key, color, dash, label in (("gt", palette.INK, (0, (6, 4)), "ground truth"), ("est", palette.ACCENT, "-", "estimate")):
+    for key, color, dash, label in (
+        ("gt", palette.INK, (0, (6, 4)), "ground truth"),
+        ("est", palette.ACCENT, "-", "estimate"),
+    ):
         mean, sd = _curve(cycle[f"{key}_mean"]), _curve(cycle[f"{key}_sd"])
         ax.plot(pct, mean, color=color, lw=2.0, ls=dash, label=f"{label} (mean)")
         ax.fill_between(pct, mean - sd, mean + sd, color=color, alpha=0.12, lw=0)
@@ -113,17 +116,33 @@ def _draw_peak_errors(axes: Sequence[Axes], report: Mapping[str, Any]) -> None:
         ("Peak magnitude error (estimate)", "absolute error (Nm/kg)", ("df_magnitude_error", "pf_magnitude_error")),
         ("Peak timing error (estimate)", "absolute error (% gait cycle)", ("df_timing_error", "pf_timing_error")),
     )
-    for ax, (title, ylabel, keys) in zip(axes, panels):
+    for ax, (title, ylabel, keys) in zip(axes, panels, strict=True):
         means = [peaks[k]["mean"] for k in keys]
         sds = [peaks[k]["sd"] or 0.0 for k in keys]
         heights = [0.0 if m is None else m for m in means]
-        ax.bar([0, 1], heights, yerr=sds, capsize=6, color=[palette.ACCENT_LIGHT, palette.ACCENT],
-               edgecolor=palette.INK, width=0.6, error_kw={"ecolor": palette.INK})
-        for x, key, m in zip((0, 1), keys, means):
+        ax.bar(
+            [0, 1],
+            heights,
+            yerr=sds,
+            capsize=6,
+            color=[palette.ACCENT_LIGHT, palette.ACCENT],
+            edgecolor=palette.INK,
+            width=0.6,
+            error_kw={"ecolor": palette.INK},
+        )
+        for x, (key, m) in enumerate(zip(keys, means, strict=True)):
             bias = peaks[key]["bias"]
             text = "n/a" if m is None else f"{m:.2f} ± {sds[x]:.2f}\nbias {bias:+.2f}"
-            ax.annotate(text, (x, heights[x] + sds[x]), xytext=(0, 5), textcoords="offset points",
-                        ha="center", va="bottom", fontsize=8, color=palette.INK)
+            ax.annotate(
+                text,
+                (x, heights[x] + sds[x]),
+                xytext=(0, 5),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                fontsize=8,
+                color=palette.INK,
+            )
         ax.set_xticks([0, 1], ["Dorsiflexion\npeak", "Plantarflexion\npeak"])
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize=10)
@@ -215,10 +234,17 @@ def measure_rows(measures: Mapping[str, Any] | None) -> list[tuple[str, str]]:
         ("Strides / steps (instrumented leg ×2)", f"{w['n_strides']} / {w['n_steps']}"),
         ("Stride time (s), mean (CV %)", f"{_num(w['stride_time_s_mean'], 3)} ({_num(cv, 1)})"),
         ("Stance (% of stride)", _num(w["stance_pct_mean"], 1)),
-        ("Walking time / bouts", f"{format_duration(w['walking_time_s'])} / {measures.get('n_bouts', len(measures.get('bouts', [])))}"),
+        (
+            "Walking time / bouts",
+            f"{format_duration(w['walking_time_s'])} / {measures.get('n_bouts', len(measures.get('bouts', [])))}",
+        ),
         ("Recorded time", format_duration(measures.get("recorded_time_s"))),
-        ("Time assisted / paused / faulted", " / ".join(format_duration(measures.get(k)) for k in
-                                                        ("assisted_time_s", "paused_time_s", "faulted_time_s"))),
+        (
+            "Time assisted / paused / faulted",
+            " / ".join(
+                format_duration(measures.get(k)) for k in ("assisted_time_s", "paused_time_s", "faulted_time_s")
+            ),
+        ),
     ]
 
 
@@ -232,7 +258,11 @@ def peak_rows(report: Mapping[str, Any]) -> list[tuple[str, str, str]]:
 
     delivered = (report.get("delivered") or {}).get("peaks", {})
     return [
-        (label, cell(report["peaks"][key], 1 if "timing" in key else 2), cell(delivered.get(key), 1 if "timing" in key else 2))
+        (
+            label,
+            cell(report["peaks"][key], 1 if "timing" in key else 2),
+            cell(delivered.get(key), 1 if "timing" in key else 2),
+        )
         for key, label in PEAK_LABELS.items()
     ]
 
@@ -254,21 +284,41 @@ class _Page:
     def room(self, height_in: float) -> bool:
         if self.cut or self.y_in + height_in > self.height_in - MARGIN_IN:
             if not self.cut:
-                self.fig.text(*self._xy(MARGIN_IN, self.y_in + 0.05), "… more in the dashboard (Review → Documentation)",
-                              fontsize=8, style="italic", color=palette.INK_SOFT, va="top")
+                self.fig.text(
+                    *self._xy(MARGIN_IN, self.y_in + 0.05),
+                    "… more in the dashboard (Review → Documentation)",
+                    fontsize=8,
+                    style="italic",
+                    color=palette.INK_SOFT,
+                    va="top",
+                )
             self.cut = True
             return False
         return True
 
-    def text(self, text: str, size: float = 9.0, weight: str = "normal", color: str = palette.INK,
-             x_in: float = MARGIN_IN, gap_in: float = 0.04) -> None:
+    def text(
+        self,
+        text: str,
+        size: float = 9.0,
+        weight: str = "normal",
+        color: str = palette.INK,
+        x_in: float = MARGIN_IN,
+        gap_in: float = 0.04,
+    ) -> None:
         chars = int((self.width_in - x_in - MARGIN_IN) * 72.0 / (0.52 * size))
         lines = textwrap.wrap(text, chars) or [""]
         height = len(lines) * size * 1.35 / 72.0
         if not self.room(height):
             return
-        self.fig.text(*self._xy(x_in, self.y_in), "\n".join(lines), fontsize=size, weight=weight, color=color,
-                      va="top", linespacing=1.35)
+        self.fig.text(
+            *self._xy(x_in, self.y_in),
+            "\n".join(lines),
+            fontsize=size,
+            weight=weight,
+            color=color,
+            va="top",
+            linespacing=1.35,
+        )
         self.y_in += height + gap_in
 
     def heading(self, text: str) -> None:
@@ -280,19 +330,31 @@ class _Page:
         self.fig.add_artist(_rule(self.fig, MARGIN_IN / self.width_in, 1 - MARGIN_IN / self.width_in, y))
         self.y_in += 0.08
 
-    def rows(self, rows: Sequence[Sequence[str]], columns_in: Sequence[float], size: float = 9.0,
-             label_columns: Sequence[int] = (), header: bool = False) -> None:
+    def rows(
+        self,
+        rows: Sequence[Sequence[str]],
+        columns_in: Sequence[float],
+        size: float = 9.0,
+        label_columns: Sequence[int] = (),
+        header: bool = False,
+    ) -> None:
         """A table: ``label_columns`` in the soft ink, the first row bold when ``header``."""
         line_in = size * 1.45 / 72.0
         for i, row in enumerate(rows):
             if not self.room(line_in):
                 return
             x = MARGIN_IN
-            for j, (cell, width) in enumerate(zip(row, columns_in)):
+            for j, (cell, width) in enumerate(zip(row, columns_in, strict=True)):
                 bold = header and i == 0
                 color = palette.INK_SOFT if j in label_columns and not bold else palette.INK
-                self.fig.text(*self._xy(x, self.y_in), cell, fontsize=size, weight="bold" if bold else "normal",
-                              color=color, va="top")
+                self.fig.text(
+                    *self._xy(x, self.y_in),
+                    cell,
+                    fontsize=size,
+                    weight="bold" if bold else "normal",
+                    color=color,
+                    va="top",
+                )
                 x += width
             self.y_in += line_in
 
@@ -303,8 +365,12 @@ class _Page:
         each = width_in / n
         out = []
         for i in range(n):
-            rect = ((MARGIN_IN + left_in + i * each) / self.width_in, 1.0 - bottom_in / self.height_in,
-                    (each - (left_in if i < n - 1 else 0.0)) / self.width_in, (height_in - 0.75) / self.height_in)
+            rect = (
+                (MARGIN_IN + left_in + i * each) / self.width_in,
+                1.0 - bottom_in / self.height_in,
+                (each - (left_in if i < n - 1 else 0.0)) / self.width_in,
+                (height_in - 0.75) / self.height_in,
+            )
             out.append(self.fig.add_axes(rect))
         self.y_in += height_in
         return out
@@ -341,8 +407,11 @@ def report_pages(
     half = (first.width_in - 2 * MARGIN_IN) / 2
     header = list(clinical.header)
     pairs = [header[i : i + 2] for i in range(0, len(header), 2)]
-    first.rows([[c for pair in row for c in pair] + [""] * (4 - 2 * len(row)) for row in pairs],
-               (1.45, half - 1.45, 1.1, half - 1.1), label_columns=(0, 2))
+    first.rows(
+        [[c for pair in row for c in pair] + [""] * (4 - 2 * len(row)) for row in pairs],
+        (1.45, half - 1.45, 1.1, half - 1.1),
+        label_columns=(0, 2),
+    )
     if clinical.sign_off:
         first.text(clinical.sign_off, size=8.5, color=palette.INK_SOFT, gap_in=0.0)
     first.heading("Summary")
@@ -350,18 +419,28 @@ def report_pages(
     first.heading("Gait cycle")
     (ax,) = first.axes(4.4)
     _draw_gait_cycle(ax, report, normative_band)
-    first.text("Shaded: ±1 SD across strides; green: the normative band for healthy adults at the session's speed.",
-               size=8, color=palette.INK_SOFT)
+    first.text(
+        "Shaded: ±1 SD across strides; green: the normative band for healthy adults at the session's speed.",
+        size=8,
+        color=palette.INK_SOFT,
+    )
     first.heading("Gait measures")
     first.rows(measure_rows(clinical.measures), (3.1, 4.0), label_columns=(0,))
 
     second = pages[1]
     second.heading("Peak errors against the lab ground truth")
     what, _ = _peak_block(report)
-    second.rows([("Absolute error: mean ± SD (bias)", "Estimate", "Delivered torque"), *peak_rows(report)],
-                (3.1, 1.95, 1.95), size=8.5, header=True)
-    second.text(f"Positive bias: the {what}'s peak is late (timing) or larger (magnitude) than the lab's.", size=8,
-                color=palette.INK_SOFT)
+    second.rows(
+        [("Absolute error: mean ± SD (bias)", "Estimate", "Delivered torque"), *peak_rows(report)],
+        (3.1, 1.95, 1.95),
+        size=8.5,
+        header=True,
+    )
+    second.text(
+        f"Positive bias: the {what}'s peak is late (timing) or larger (magnitude) than the lab's.",
+        size=8,
+        color=palette.INK_SOFT,
+    )
     _draw_peak_errors(second.axes(2.5, n=2), report)
     faulted_s = (clinical.measures or {}).get("faulted_time_s")
     in_fault = [f"Time in the fault state: {format_duration(faulted_s)} in total."] if faulted_s else []

@@ -1,4 +1,4 @@
-"""Reproduction of the paper's tables on a dataset folder (SPEC §2, §5).
+"""Reproduction of the paper's tables on a dataset folder (docs/reproduction.md).
 
 Table II: TCN2OUT and TCN1OUT, each fine-tuned from Unimpaired pretraining or trained on
 Post-stroke only, by leave-one-participant-out over the post-stroke participants. Pretraining
@@ -139,14 +139,19 @@ def run_table2(
     timings["pretraining_s"] = time.perf_counter() - t0
 
     folds = _folds(participants_of(post_stroke), settings.max_folds, "post-stroke")
-    results: dict[str, list[dict[str, Any]]] = {**{f"{k}_{v}": [] for k, v in TABLE2_CONFIGS}, **{b: [] for b in BASELINES}}
+    results: dict[str, list[dict[str, Any]]] = {
+        **{f"{k}_{v}": [] for k, v in TABLE2_CONFIGS},
+        **{b: [] for b in BASELINES},
+    }
     t0 = time.perf_counter()
     for i, test_id in enumerate(folds):
         train_trials = [t for t in post_stroke if t.participant_id != test_id]
         test_trials = [t for t in post_stroke if t.participant_id == test_id]
         for kind, variant in TABLE2_CONFIGS:
             init = pretrained[kind] if variant == "finetuned" else None
-            fitted = fit(settings.tcn(kind), train_trials, cfg, init=init, desc=f"fold {i + 1}/{len(folds)} {kind} {variant}")
+            fitted = fit(
+                settings.tcn(kind), train_trials, cfg, init=init, desc=f"fold {i + 1}/{len(folds)} {kind} {variant}"
+            )
             metrics = evaluate(fitted, test_trials)
             results[f"{kind}_{variant}"].append(
                 {"test_participant": test_id, "best_epoch": fitted.result.best_epoch, **metrics}
@@ -173,7 +178,9 @@ def run_table2(
         "summary": summary,
         "paper": PAPER_TABLE2,
         "best_config_by_r2": max(CONFIG_LABELS, key=lambda n: summary[n]["r2"]["mean"]),
-        "beats_phase_template": {n: bool(summary[n]["r2"]["mean"] > summary["phase_template"]["r2"]["mean"]) for n in CONFIG_LABELS},
+        "beats_phase_template": {
+            n: bool(summary[n]["r2"]["mean"] > summary["phase_template"]["r2"]["mean"]) for n in CONFIG_LABELS
+        },
         "command": command,
     }
     if model_out is not None:
@@ -222,7 +229,13 @@ def run_table1(
     for i, test_id in enumerate(folds):
         train_trials = [t for t in unimpaired if t.participant_id != test_id]
         test_trials = [t for t in unimpaired if t.participant_id == test_id]
-        fitted = fit(settings.tcn("tcn1out", n_in), train_trials, cfg, input_set="imu27", desc=f"fold {i + 1}/{len(folds)} tcn1out 27ch")
+        fitted = fit(
+            settings.tcn("tcn1out", n_in),
+            train_trials,
+            cfg,
+            input_set="imu27",
+            desc=f"fold {i + 1}/{len(folds)} tcn1out 27ch",
+        )
         base = evaluate(fitted, test_trials)
         baseline.append({"test_participant": test_id, **base})
         for group, marker in TABLE1_GROUPS.items():
@@ -268,7 +281,9 @@ def table2_markdown(table: dict[str, Any]) -> str:
     for name, summary in table["summary"].items():
         cells = [format_mean_sd(summary[m]) if m in summary else "–" for m in metrics]
         paper = table["paper"].get(name, {}).get("r2")
-        lines.append(f"| {ROW_LABELS[name]} | " + " | ".join(cells) + f" | {format_mean_sd(paper) if paper else 'n/a'} |")
+        lines.append(
+            f"| {ROW_LABELS[name]} | " + " | ".join(cells) + f" | {format_mean_sd(paper) if paper else 'n/a'} |"
+        )
     n_folds = len(next(iter(table["folds"].values())))
     beats = table.get("beats_phase_template", {})
     winners = [CONFIG_LABELS[n] for n, ok in beats.items() if ok]
@@ -286,7 +301,11 @@ def table2_markdown(table: dict[str, Any]) -> str:
             "",
             "Baselines on the same held-out samples: zero predicts 0; phase template is the fold's training "
             "participants' mean gait-cycle curve, read causally from online heel strikes. "
-            + (f"Beating phase template (mean R²): {', '.join(winners)}." if winners else "No model beats phase template (mean R²)."),
+            + (
+                f"Beating phase template (mean R²): {', '.join(winners)}."
+                if winners
+                else "No model beats phase template (mean R²)."
+            ),
         ]
     return "\n".join(lines) + "\n"
 
@@ -325,14 +344,16 @@ def plot_table2(table: dict[str, Any], path: Path) -> None:
     labels = [ROW_LABELS[n].replace(", ", "\n").replace(" (", "\n(") for n in names]
     colors = ["#8c8c8c" if n in BASELINE_LABELS else "#4c72b0" for n in names]
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
-    for ax, metric in zip(axes, ("r2", "rmse")):
+    for ax, metric in zip(axes, ("r2", "rmse"), strict=True):
         mean = [table["summary"][n][metric]["mean"] for n in names]
         sd = [table["summary"][n][metric]["sd"] for n in names]
         ax.bar(range(len(names)), mean, yerr=sd, capsize=4, color=colors, label="this reproduction (grey: baselines)")
         for j, n in enumerate(names):
             paper = table["paper"].get(n, {}).get(metric)
             if paper:
-                ax.errorbar(j + 0.25, paper["mean"], yerr=paper["sd"], fmt="D", color="#dd8452", capsize=4, label="paper")
+                ax.errorbar(
+                    j + 0.25, paper["mean"], yerr=paper["sd"], fmt="D", color="#dd8452", capsize=4, label="paper"
+                )
         ax.set_xticks(range(len(names)), labels, fontsize=7.5)
         ax.set_ylabel(METRIC_LABELS[metric])
         ax.grid(axis="y", alpha=0.3)
@@ -352,7 +373,7 @@ def plot_table1(table: dict[str, Any], path: Path) -> None:
 
     groups = list(table["randomized"])
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    for ax, metric in zip(axes, ("delta_mae", "delta_r2")):
+    for ax, metric in zip(axes, ("delta_mae", "delta_r2"), strict=True):
         mean = [table["randomized"][g]["summary"][metric]["mean"] for g in groups]
         sd = [table["randomized"][g]["summary"][metric]["sd"] for g in groups]
         ax.bar(range(len(groups)), mean, yerr=sd, capsize=4, color="#55a868")

@@ -48,7 +48,12 @@ REAL_VARIANTS: dict[str, dict[str, Any]] = {
     "augment_sagittal_imu": {"augment": AugmentConfig(), "inputs": "sagittal_imu"},
     "augment_sagittal_lead30": {"augment": AugmentConfig(), "inputs": "sagittal", "lead_ms": 30.0},
     "augment_sagittal_biological": {"augment": AugmentConfig(), "inputs": "sagittal", "target": "biological"},
-    "augment_sagittal_biological_lead30": {"augment": AugmentConfig(), "inputs": "sagittal", "target": "biological", "lead_ms": 30.0},
+    "augment_sagittal_biological_lead30": {
+        "augment": AugmentConfig(),
+        "inputs": "sagittal",
+        "target": "biological",
+        "lead_ms": 30.0,
+    },
 }
 STAGES: tuple[str, ...] = ("sim", "sim_real")
 METHODS: tuple[str, ...] = ("model", "zero", "phase_template")
@@ -61,7 +66,9 @@ def parse_variants(spec: str | None) -> list[str]:
     names = [n.strip() for n in spec.split(",") if n.strip()]
     unknown = [n for n in names if n not in REAL_VARIANTS]
     if unknown or not names:
-        raise ValueError(f"unknown variant(s) {', '.join(unknown) or '(none)'}; expected some of {', '.join(REAL_VARIANTS)}")
+        raise ValueError(
+            f"unknown variant(s) {', '.join(unknown) or '(none)'}; expected some of {', '.join(REAL_VARIANTS)}"
+        )
     return names
 
 
@@ -73,7 +80,10 @@ def _entry(report: dict[str, Any], participant_id: str) -> dict[str, Any]:
         e = by_method[method]
         delivered = e["peaks"]["delivered"]
         out[method] = {
-            **{k: e.get(k) for k in ("r2", "rmse", "mae", "rmse_stance", "rmse_swing", "stance_accuracy", "n_samples", "n_strides")},
+            **{
+                k: e.get(k)
+                for k in ("r2", "rmse", "mae", "rmse_stance", "rmse_swing", "stance_accuracy", "n_samples", "n_strides")
+            },
             "pf_timing_error_delivered": delivered["pf_timing_error"]["mean"],
             "df_timing_error_delivered": delivered["df_timing_error"]["mean"],
             "pf_magnitude_error_delivered": delivered["pf_magnitude_error"]["mean"],
@@ -81,13 +91,17 @@ def _entry(report: dict[str, Any], participant_id: str) -> dict[str, Any]:
     return out
 
 
-def _light_artifact(fitted: FittedModel, metrics: dict[str, Any], provenance: dict[str, Any], template_trials: Sequence[LoadedTrial]) -> Any:
+def _light_artifact(
+    fitted: FittedModel, metrics: dict[str, Any], provenance: dict[str, Any], template_trials: Sequence[LoadedTrial]
+) -> Any:
     """An artifact with the phase template of ``template_trials`` but no run-time confidence
     statistics (their fit costs more than the whole evaluation; the shipped models carry them)."""
     from estimator.evaluation import fit_phase_template
 
     artifact = to_artifact(fitted, metrics=metrics, provenance=provenance)
-    artifact.baselines = {"phase_template": fit_phase_template(template_trials, fitted.target, fitted.lead_samples).to_dict()}
+    artifact.baselines = {
+        "phase_template": fit_phase_template(template_trials, fitted.target, fitted.lead_samples).to_dict()
+    }
     return artifact
 
 
@@ -126,9 +140,13 @@ def run_real(
     real = load_trials(real_dir, progress=settings.progress)
     real_ids = participants_of(real)
     if len(real_ids) < 2:
-        raise ValueError(f"{real_dir}: leave-one-participant-out needs at least 2 real participants, found {len(real_ids)}")
+        raise ValueError(
+            f"{real_dir}: leave-one-participant-out needs at least 2 real participants, found {len(real_ids)}"
+        )
     if set(real_ids) & set(participants_of(sim)):
-        raise ValueError(f"participant ids {sorted(set(real_ids) & set(participants_of(sim)))} appear in both the simulated and the real data")
+        raise ValueError(
+            f"participant ids {sorted(set(real_ids) & set(participants_of(sim)))} appear in both the simulated and the real data"
+        )
     results: dict[str, Any] = {}
     timings: dict[str, float] = {}
     for name in names:
@@ -146,12 +164,20 @@ def run_real(
             # The simulator model on the held-in participant(s): the figure recipes are chosen by.
             fold["sim_on_held_in"] = [sim_scores[h]["model"]["r2"] for h in fold["held_in"]]
             t0 = time.perf_counter()
-            tuned = fit(tcn, held_in, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: fine-tune, {test_id} out")
+            tuned = fit(
+                tcn,
+                held_in,
+                replace(cfg, epochs=finetune_epochs),
+                init=sim_model,
+                desc=f"{name}: fine-tune, {test_id} out",
+            )
             timings[f"{name}_finetune_{test_id}_s"] = time.perf_counter() - t0
             fold["sim_real"] = _score(tuned, real_dir, [*sim, *held_in])[test_id]
             entry["folds"][test_id] = fold
         t0 = time.perf_counter()
-        all_real = fit(tcn, real, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: fine-tune, all real")
+        all_real = fit(
+            tcn, real, replace(cfg, epochs=finetune_epochs), init=sim_model, desc=f"{name}: fine-tune, all real"
+        )
         timings[f"{name}_finetune_all_s"] = time.perf_counter() - t0
         entry["models"] = {}
         for stage, fitted, protocol in (

@@ -1,4 +1,4 @@
-"""Sample-by-sample TCN inference on numpy alone (SPEC §5), for the 100 Hz control loop.
+"""Sample-by-sample TCN inference on numpy alone (docs/reproduction.md), for the 100 Hz control loop.
 
 Each dilated causal convolution keeps a ring buffer of its last (k-1)·d inputs plus the current one.
 A step writes the new input row straight into the buffer (as the ``out=`` of the operation that
@@ -111,7 +111,9 @@ class StreamingEstimator:
         self.n_inputs = int(hp["n_inputs"])
         self.n_channels = int(hp["n_channels"])
         if len(artifact.channels) != self.n_inputs:
-            raise ValueError(f"artifact lists {len(artifact.channels)} channels but the model has {self.n_inputs} inputs")
+            raise ValueError(
+                f"artifact lists {len(artifact.channels)} channels but the model has {self.n_inputs} inputs"
+            )
         self.receptive_field = 1 + 2 * (self.kernel_size - 1) * sum(2**i for i in range(self.n_blocks))
         self._dtype = np.dtype(dtype)
         self._mean = np.asarray(artifact.standardizer.mean, dtype=np.float64)

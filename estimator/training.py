@@ -1,4 +1,4 @@
-"""Training of TCN1OUT / TCN2OUT (SPEC §5): sequence and windowed modes, EMA loss balancing, protocol.
+"""Training of TCN1OUT / TCN2OUT (docs/reproduction.md): sequence and windowed modes, EMA loss balancing, protocol.
 
 Batches ("32 window-equivalents"). The paper draws batches of 32 windows. In sequence mode a batch
 holds ``batch_size`` = 32 chunks instead: each of the paper's 32 slots becomes one randomly drawn
@@ -131,8 +131,8 @@ class EMALossBalancer:
         else:
             if len(detached) != len(self.ema):
                 raise ValueError(f"expected {len(self.ema)} losses, got {len(detached)}")
-            self.ema = [self.alpha * l + (1.0 - self.alpha) * e for l, e in zip(detached, self.ema)]
-        return sum(loss / ema for loss, ema in zip(losses, self.ema))
+            self.ema = [self.alpha * d + (1.0 - self.alpha) * e for d, e in zip(detached, self.ema, strict=True)]
+        return sum(loss / ema for loss, ema in zip(losses, self.ema, strict=True))
 
 
 @dataclass
@@ -203,8 +203,8 @@ def mean_task_losses(model: TCN, source: BatchSource) -> list[float]:
     with torch.no_grad():
         for batch in source.batches(None):
             n = int(batch.mask.sum()) if batch.mask is not None else len(batch.y)
-            losses = [float(l) * n for l in task_losses(model, batch)]
-            totals = losses if totals is None else [a + b for a, b in zip(totals, losses)]
+            losses = [float(loss) * n for loss in task_losses(model, batch)]
+            totals = losses if totals is None else [a + b for a, b in zip(totals, losses, strict=True)]
     model.train(was_training)
     assert totals is not None
     return [t / source.n_windows for t in totals]
@@ -474,13 +474,19 @@ def fit(
     ignored = [names.index(c) for c in INPUT_MASKS[config.inputs] if c in names]
     standardizer = init.standardizer if init is not None else Standardizer.fit([t.inputs(input_set) for t in trials])
     raw = make_chunks(
-        to_sequences(trials, None, input_set, config.target, config.lead_samples), config.chunk_len, tcn_config.receptive_field
+        to_sequences(trials, None, input_set, config.target, config.lead_samples),
+        config.chunk_len,
+        tcn_config.receptive_field,
     )
     train_raw, val_raw = raw.split(config.val_fraction, np.random.default_rng(config.seed))
-    epoch_chunks = None
+    epoch_chunks: Callable[[np.random.Generator], Chunks] | None = None
     if config.augment is not None:
         augment = config.augment
-        epoch_chunks = lambda rng: standardize_chunks(augment_chunks(train_raw, names, augment, rng), standardizer, ignored)
+
+        def augmented(rng: np.random.Generator) -> Chunks:
+            return standardize_chunks(augment_chunks(train_raw, names, augment, rng), standardizer, ignored)
+
+        epoch_chunks = augmented
     seed_everything(config.seed)
     model = TCN(tcn_config)
     if init is not None:
@@ -541,10 +547,12 @@ def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform
         y, stance, valid = targets_of(t.prepared, fitted.target, fitted.lead_samples)
         parts.append((y[rf - 1 :], torque[rf - 1 :], stance[rf - 1 :], p_stance[rf - 1 :], valid[rf - 1 :]))
         now, _, valid_now = targets_of(t.prepared, fitted.target, 0)
-        per_trial.append({"estimate": torque, "truth_now": now, "valid_now": valid_now, "stance": stance, "start": rf - 1})
+        per_trial.append(
+            {"estimate": torque, "truth_now": now, "valid_now": valid_now, "stance": stance, "start": rf - 1}
+        )
     if not parts:
         raise ValueError("no evaluation trial is as long as the receptive field")
-    y, e, s, p, v = (np.concatenate(a) for a in zip(*parts))
+    y, e, s, p, v = (np.concatenate(a) for a in zip(*parts, strict=True))
     return Predictions(y, e, s, p, v, per_trial)
 
 
@@ -610,7 +618,9 @@ def to_artifact(
     )
     if template_trials:
         source = f"{len(template_trials)} training trials of {', '.join(participants_of(template_trials))}"
-        artifact.confidence = fit_confidence(artifact, [t.inputs(fitted.input_set) for t in template_trials], source=source).to_dict()
+        artifact.confidence = fit_confidence(
+            artifact, [t.inputs(fitted.input_set) for t in template_trials], source=source
+        ).to_dict()
     return artifact
 
 

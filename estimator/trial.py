@@ -1,4 +1,4 @@
-"""One trial file (SPEC §3): strict reading, validation and atomic writing.
+"""One trial file (docs/data-format.md): strict reading, validation and atomic writing.
 
 Rows in error messages are *data rows*, counted from 1 below the header, followed by the file
 line (the row number a spreadsheet shows, the header being line 1): "data row 5 (line 6)".
@@ -42,7 +42,7 @@ FILE_MODE = 0o644
 
 
 class TrialFormatError(ValueError):
-    """A trial file or frame breaks SPEC §3; the message names the file and the row and/or column."""
+    """A trial file or frame breaks docs/data-format.md; the message names the file and the row and/or column."""
 
 
 def row_label(index: int) -> str:
@@ -94,7 +94,7 @@ def check_columns(columns: Sequence[str], source: str) -> None:
     if unknown:
         raise TrialFormatError(
             f"{source}: unknown column(s) {', '.join(unknown)}; "
-            f"allowed are the SPEC §3 columns and {', '.join(channels.OPTIONAL_COLUMNS)}"
+            f"allowed are the trial-format columns of docs/data-format.md and {', '.join(channels.OPTIONAL_COLUMNS)}"
         )
 
 
@@ -149,7 +149,7 @@ def _more(count: int) -> str:
 
 
 def validate_trial(df: pd.DataFrame, source: str = "<frame>") -> None:
-    """Check a trial frame against SPEC §3; raises :class:`TrialFormatError` on the first problem."""
+    """Check a trial frame against docs/data-format.md; raises :class:`TrialFormatError` on the first problem."""
     check_columns([str(c) for c in df.columns], source)
     if len(df) < 2:
         raise TrialFormatError(f"{source}: a trial needs at least 2 data rows, found {len(df)}")
@@ -216,7 +216,7 @@ def _check_time(time_s: np.ndarray, source: str) -> None:
 
 
 def ordered_columns(df: pd.DataFrame) -> list[str]:
-    """Canonical column order: SPEC §3 columns, then the optional ones present."""
+    """Canonical column order: the trial-format columns, then the optional ones present."""
     return [*channels.TRIAL_COLUMNS, *(c for c in channels.OPTIONAL_COLUMNS if c in df.columns)]
 
 

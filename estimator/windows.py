@@ -39,7 +39,9 @@ class TrialSequence:
                 f"stance {self.stance.shape} must be (T, C), (T,), (T,)"
             )
         if self.valid is not None and self.valid.shape != (n,):
-            raise ValueError(f"trial {self.participant_id}/{self.trial_id}: valid mask {self.valid.shape} must be ({n},)")
+            raise ValueError(
+                f"trial {self.participant_id}/{self.trial_id}: valid mask {self.valid.shape} must be ({n},)"
+            )
 
 
 def n_windows(length: int, receptive_field: int) -> int:
@@ -64,7 +66,9 @@ class Chunks:
         return int(self.mask.sum())
 
     def subset(self, index: np.ndarray) -> Chunks:
-        return Chunks(self.x[index], self.y_nm_per_kg[index], self.stance[index], self.mask[index], self.receptive_field)
+        return Chunks(
+            self.x[index], self.y_nm_per_kg[index], self.stance[index], self.mask[index], self.receptive_field
+        )
 
     def split(self, val_fraction: float, rng: np.random.Generator) -> tuple[Chunks, Chunks]:
         """Random train/validation split of the chunks (at least one chunk each when possible)."""
@@ -106,7 +110,9 @@ def make_chunks(trials: Sequence[TrialSequence], chunk_len: int, receptive_field
     xs, ys, ss, ms = [], [], [], []
     for trial in trials:
         if trial.x.shape[1] != n_in:
-            raise ValueError(f"trial {trial.participant_id}/{trial.trial_id} has {trial.x.shape[1]} inputs, expected {n_in}")
+            raise ValueError(
+                f"trial {trial.participant_id}/{trial.trial_id} has {trial.x.shape[1]} inputs, expected {n_in}"
+            )
         length = len(trial.x)
         if length < receptive_field:
             continue

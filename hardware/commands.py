@@ -59,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add this layer's subcommands to the `exostride` parser."""
     p = sub.add_parser(
         "simulate-cohort",
-        help="write the simulated Unimpaired and Post-stroke datasets (SPEC §4)",
+        help="write the simulated Unimpaired and Post-stroke datasets (docs/simulator.md)",
         description=(
             "Simulate the paper's protocol: 6 unimpaired participants x 6 trials of 4 min (2 min at "
             "1.0 m/s, then a ramp to 1.2, 1.4, 0.8 or 0.6 m/s) and 4 left-paretic post-stroke "

@@ -1,4 +1,4 @@
-"""The 100 Hz assistance loop (SPEC §6), on a monotonic clock or a simulated one; same code.
+"""The 100 Hz assistance loop (docs/safety.md), on a monotonic clock or a simulated one; same code.
 
 Each tick, in order: sample the sensors → build the 16 features → streaming estimate (with its
 confidence when the model has statistics) → causal Butterworth → ``gain × mass × filtered`` →

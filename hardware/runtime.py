@@ -185,7 +185,7 @@ class Telemetry:
     Per tick: the loop's signals, the 16 model inputs (``features``, NaN on unusable ticks) and the
     raw sensor row (``imu27`` (n, 27) in ``IMU_COLUMNS`` order, ``encoder_deg``, ``speed_mps``,
     ``vertical_grf_n``; NaN where the source does not know them), so that a recording can be
-    exported as a complete trial file (SPEC §3).
+    exported as a complete trial file (docs/data-format.md).
     """
 
     seq: int
@@ -418,11 +418,13 @@ class _LoopChild:
         self.parent_pid = os.getppid()
         # multiprocessing terminates daemonic children at the server's exit: leave the safe way
         signal.signal(signal.SIGTERM, self._on_sigterm)
-        # a faster-than-real-time (simulated-clock) loop is a batch job: no precedence
-        self.scheduling = enable_realtime_priority() if config.realtime else "normal"
         self.rig = build_rig(config)
         self.loop = self.rig.loop
         gc.freeze()  # everything built so far never needs scanning: keeps collector pauses short
+        # Real-time precedence only once the rig is built: loading the model and the simulated world
+        # at SCHED_FIFO would starve the server (and its heartbeat thread) on a 2-core machine.
+        # A faster-than-real-time (simulated-clock) loop is a batch job: no precedence.
+        self.scheduling = enable_realtime_priority() if config.realtime else "normal"
         self.monotonic = MonotonicClock()
         self.pending_ack_id: int | None = None
         self.seq = 0

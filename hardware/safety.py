@@ -1,4 +1,4 @@
-"""The safety supervisor (SPEC §6): detects faults, latches them until an explicit re-arm, records them.
+"""The safety supervisor (docs/safety.md): detects faults, latches them until an explicit re-arm, records them.
 
 Each detection returns at once and the loop commands zero torque in the same tick. A latched
 supervisor records every *new* fault code (one record per code per latch episode) so that the

@@ -48,6 +48,8 @@ COMMAND_TIMEOUT_S = 2.0
 ESTOP_TIMEOUT_S = 0.2
 ACK_POLL_S = 0.001  # how often the event loop looks for a command's Ack (a non-blocking pipe poll)
 ARMED = "armed"
+END_WRITE_ATTEMPTS = 3  # recording a session's end: tries before giving up (the route then answers 500)
+END_WRITE_RETRY_S = 0.5
 
 
 async def send_command(process: LoopProcess, cmd: Any, timeout_s: float) -> Ack:
@@ -388,15 +390,30 @@ class Supervisor:
                 audit(db, live.session_id, event.action, event.username, "running", status, event.message, kind=event.kind)
 
         try:
-            await self.run_db(record_end)
+            await self._record_end(live, record_end)
         finally:
             live.state = final_state
             live.writer.shutdown(wait=False)
             live.poller.shutdown(wait=False)
             self.live.pop(live.session_id, None)
-            live.hub.set_controller(None)
+            # The end first, then the lease: a dashboard that sees "nobody has control" already
+            # knows the session ended and does not take control of it again.
             live.hub.publish_control({"type": "status", "status": status, "reason": reason})
+            live.hub.set_controller(None)
         return status
+
+    async def _record_end(self, live: LiveSession, record_end: Callable[[OrmSession], None]) -> None:
+        """Write the end; retried, since a session left ``running`` after its loop is gone would
+        never end (the loop is closed, nothing else ends it)."""
+        for attempt in range(1, END_WRITE_ATTEMPTS + 1):
+            try:
+                await self.run_db(record_end)
+                return
+            except Exception:
+                if attempt == END_WRITE_ATTEMPTS:
+                    raise
+                log.exception("session %s: recording its end failed (attempt %d); retrying", live.session_id, attempt)
+                await asyncio.sleep(END_WRITE_RETRY_S)
 
     async def shutdown(self) -> None:
         """Server shutting down: stop every loop; their sessions become ``interrupted``."""

@@ -1,4 +1,4 @@
-"""Lab-export importers: each turns one recording into a SPEC §3 trial of a dataset folder.
+"""Lab-export importers: each turns one recording into a docs/data-format.md trial of a dataset folder.
 
 Formats (``exostride import FORMAT SRC --out DIR``):
 

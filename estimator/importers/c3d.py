@@ -167,7 +167,8 @@ def _read_events(
     seconds = seconds[1] + 60.0 * seconds[0] if seconds.ndim == 2 else seconds.ravel()
     if len(contexts) != len(labels) or seconds.size < len(labels):
         raise ImportFormatError(f"{path}: EVENT:LABELS, CONTEXTS and TIMES have different lengths")
-    for label, context, t_s in zip(labels, contexts, seconds):
+    # EVENT:TIMES may hold more (unused) slots than there are labels.
+    for label, context, t_s in zip(labels, contexts, seconds[: len(labels)], strict=True):
         label, context = label.strip(), context.strip()
         side = next((s for s, c in EVENT_CONTEXT.items() if c.lower() == context.lower()), None)
         if side is None or label not in ("Foot Strike", "Foot Off"):
@@ -214,7 +215,7 @@ def _read_plates(c3d: Mapping, parameters: Mapping[str, Any], rate_hz: float, n:
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(start, stop) of the runs of True in a boolean vector."""
     edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
 def fill_short_gaps(values: np.ndarray, max_gap: int) -> np.ndarray:
@@ -380,7 +381,9 @@ def pelvis_centre_mm(rec: C3dRecording) -> np.ndarray:
     if not markers and "PELO" in rec.points:
         markers = [rec.points["PELO"]]
     if not markers:
-        raise ImportFormatError(f"{rec.path}: no pelvis markers ({', '.join(PELVIS_MARKERS)} or PELO) for the walking direction")
+        raise ImportFormatError(
+            f"{rec.path}: no pelvis markers ({', '.join(PELVIS_MARKERS)} or PELO) for the walking direction"
+        )
     stacked = np.stack(markers)
     counts = np.isfinite(stacked[..., 0]).sum(axis=0)
     with np.errstate(invalid="ignore"):
@@ -430,7 +433,9 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     """
     source = f"{rec.path} ({side} leg)"
     if not rec.plates:
-        raise ImportFormatError(f"{rec.path}: no force plates (FORCE_PLATFORM:USED is 0); stance and gt_valid need them")
+        raise ImportFormatError(
+            f"{rec.path}: no force plates (FORCE_PLATFORM:USED is 0); stance and gt_valid need them"
+        )
     p = SIDE_PREFIX[side]
     labels = required_labels(side)
     *segment_points, moment_points = _points(rec, labels, source)
@@ -444,7 +449,10 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     complete = np.all([np.isfinite(x).all(axis=1) for x in frames], axis=0)
     start, stop = _longest_run(complete)
     if (stop - start) < MIN_TRIAL_S * rec.rate_hz:
-        worst = max(labels[:-1], key=lambda lab: int((~np.isfinite(fill_short_gaps(rec.points[lab], max_gap)).all(axis=1)).sum()))
+        worst = max(
+            labels[:-1],
+            key=lambda lab: int((~np.isfinite(fill_short_gaps(rec.points[lab], max_gap)).all(axis=1)).sum()),
+        )
         raise ImportFormatError(
             f"{source}: gaps: the segment points are complete for only {(stop - start) / rec.rate_hz:.2f} s "
             f"(at least {MIN_TRIAL_S:g} s needed; {worst} is missing longest, beyond the "
@@ -496,14 +504,19 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         markers = [fill_gaps_everywhere(rec.points[f"{q}{m}"]) for m in ("HEE", "TOE") if f"{q}{m}" in rec.points]
         if not markers:
             return np.ones(n, dtype=bool)
-        speeds = [np.linalg.norm(np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2], axis=1) for m in markers]
+        speeds = [
+            np.linalg.norm(np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2], axis=1)
+            for m in markers
+        ]
         return np.min(speeds, axis=0) / MM_PER_M < FOOT_ON_GROUND_MPS
 
     contacts = contacts_of(side)
     if events:
         stance, known = stance_from_events(events, n, source)
     else:
-        notes.append(f"{side}: no gait events; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only")
+        notes.append(
+            f"{side}: no gait events; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only"
+        )
         known = np.zeros(n, dtype=bool)
     touches = contacts.touches & on_ground(side)
     other_touches = contacts_of(other).touches & on_ground(other)
@@ -515,7 +528,9 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     pig_grf = rec.points.get(f"{p}GroundReactionForce")
     pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
     if pig_grf is None:
-        notes.append(f"{side}: PiG has no {p}GroundReactionForce: no plate was assigned to this foot, stance is not valid")
+        notes.append(
+            f"{side}: PiG has no {p}GroundReactionForce: no plate was assigned to this foot, stance is not valid"
+        )
     moment_cropped = moment[crop]
     moment_gap = _dilate(~np.isfinite(moment_cropped), round(GAP_MARGIN_S * rate))
     valid_stance = (stance > 0) & on_one_plate & pig_used_plate
@@ -581,7 +596,9 @@ def to_trial_rate(frame: pd.DataFrame, rate_hz: float) -> pd.DataFrame:
     grid = signals[channels.TIME].to_numpy()
     nearest = np.clip(np.round(grid * rate_hz).astype(int), 0, len(frame) - 1)
     signals[channels.STANCE] = frame[channels.STANCE].to_numpy()[nearest]
-    signals[channels.GT_VALID] = gt_valid_on_grid(grid, frame[channels.TIME].to_numpy(), frame[channels.GT_VALID].to_numpy())
+    signals[channels.GT_VALID] = gt_valid_on_grid(
+        grid, frame[channels.TIME].to_numpy(), frame[channels.GT_VALID].to_numpy()
+    )
     signals[channels.TIME] = np.arange(len(signals)) * channels.SAMPLE_PERIOD_S
     return signals[[*channels.TRIAL_COLUMNS, channels.GT_VALID]]
 
@@ -640,7 +657,9 @@ def read_subjects_csv(path: Path) -> dict[str, dict[str, str]]:
     allowed = {"file", "participant_id", "body_mass_kg", "height_m"}
     unknown = sorted(set(rows[0]) - allowed)
     if unknown:
-        raise ImportFormatError(f"{path}: unknown column(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        raise ImportFormatError(
+            f"{path}: unknown column(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}"
+        )
     table: dict[str, dict[str, str]] = {}
     for i, row in enumerate(rows):
         key = Path(row["file"].strip()).name
@@ -651,7 +670,9 @@ def read_subjects_csv(path: Path) -> dict[str, dict[str, str]]:
                 try:
                     float(text)
                 except ValueError:
-                    raise ImportFormatError(f"{path}: data row {i + 1}, column {column}: {text!r} is not a number") from None
+                    raise ImportFormatError(
+                        f"{path}: data row {i + 1}, column {column}: {text!r} is not a number"
+                    ) from None
         table[key] = {k: (v or "").strip() for k, v in row.items()}
     return table
 
@@ -689,7 +710,9 @@ def subject_data(
             f"{rec.path}: no height (PROCESSING:Height is absent); give --height-m (or a height_m column in --subjects)"
         )
     if not BODY_MASS_RANGE_KG[0] <= mass <= BODY_MASS_RANGE_KG[1]:
-        raise ImportFormatError(f"{rec.path}: body mass {mass:g} kg is outside {BODY_MASS_RANGE_KG[0]:g}-{BODY_MASS_RANGE_KG[1]:g} kg")
+        raise ImportFormatError(
+            f"{rec.path}: body mass {mass:g} kg is outside {BODY_MASS_RANGE_KG[0]:g}-{BODY_MASS_RANGE_KG[1]:g} kg"
+        )
     pig_mass = pig_normalising_mass_kg(rec)
     if pig_mass is None:
         pig_mass = mass
@@ -735,7 +758,11 @@ def import_c3d(
         validate_trial(leg.frame, source=f"trial imported from {path} ({side} leg)")
         write_trial(leg.frame, target)
         valid = leg.frame[channels.GT_VALID].to_numpy() == 1.0
-        notes = [*subject_notes, *leg.notes, f"{side}: ground truth valid in {int(valid.sum())} of {len(valid)} samples"]
+        notes = [
+            *subject_notes,
+            *leg.notes,
+            f"{side}: ground truth valid in {int(valid.sum())} of {len(valid)} samples",
+        ]
         results.append(ImportResult(target, participant, len(leg.frame), {str(path): rec.rate_hz}, tuple(notes)))
     upsert_participant(out_dir, participant)
     return results
@@ -759,7 +786,9 @@ def import_c3d_source(
     if not files:
         raise ImportFormatError(f"{src}: no .c3d files in the folder")
     if participant_id and len(files) > 1:
-        raise ValueError("--participant-id names one participant; with a folder use a participant_id column in --subjects")
+        raise ValueError(
+            "--participant-id names one participant; with a folder use a participant_id column in --subjects"
+        )
     subjects = read_subjects_csv(subjects_csv) if subjects_csv else {}
     results = []
     for path in files:

@@ -174,20 +174,27 @@ def finish_trial(
     rates = {name: source_rate_hz(s[channels.TIME].to_numpy()) for s, name in zip(streams, stream_names)}
     offsets = list(offsets_s or [0.0] * len(streams))
     # gt_valid is a flag, not a signal: it is carried onto the grid apart from the resampling.
-    flags = [(s[channels.TIME].to_numpy() + o, s[channels.GT_VALID].to_numpy()) for s, o in zip(streams, offsets)
-             if channels.GT_VALID in s.columns]
+    flags = [
+        (s[channels.TIME].to_numpy() + o, s[channels.GT_VALID].to_numpy())
+        for s, o in zip(streams, offsets)
+        if channels.GT_VALID in s.columns
+    ]
     streams = [s.drop(columns=[channels.GT_VALID], errors="ignore") for s in streams]
     frame = align_streams(streams, names=stream_names, offsets_s=offsets)
     for source_time_s, valid in flags:
         frame[channels.GT_VALID] = gt_valid_on_grid(frame[channels.TIME].to_numpy(), source_time_s, valid)
-    frame = frame.drop(columns=[c for c in frame.columns if c not in channels.TRIAL_COLUMNS + channels.OPTIONAL_COLUMNS])
+    frame = frame.drop(
+        columns=[c for c in frame.columns if c not in channels.TRIAL_COLUMNS + channels.OPTIONAL_COLUMNS]
+    )
     if channels.GRF not in frame.columns:
         raise ImportFormatError(
             f"{', '.join(stream_names)}: no vertical GRF: give an external-loads file or a {channels.GRF} column"
         )
     n = len(frame)
     defaults: Mapping[str, np.ndarray] = {
-        channels.SPEED: np.full(n, participant.comfortable_speed_mps if treadmill_speed_mps is None else treadmill_speed_mps),
+        channels.SPEED: np.full(
+            n, participant.comfortable_speed_mps if treadmill_speed_mps is None else treadmill_speed_mps
+        ),
         channels.ENCODER: np.full(n, np.nan),
         channels.ASSIST: np.zeros(n),
     }

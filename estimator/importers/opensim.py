@@ -5,7 +5,7 @@ Storage layout (OpenSim 3 and 4): free header lines (a name, ``version=1``, ``nR
 ``nColumns=``, ``inDegrees=``, ...) closed by a line ``endheader``, then one tab-separated line of
 column labels starting with ``time``, then the rows. Inverse dynamics labels generalized forces
 ``<coordinate>_moment`` in N·m (``ankle_angle_r_moment``, ``ankle_angle_l_moment``). OpenSim's
-``ankle_angle`` is positive in dorsiflexion, so the plantarflexion-positive moment of SPEC §3 is
+``ankle_angle`` is positive in dorsiflexion, so the plantarflexion-positive moment of docs/data-format.md is
 its negative, divided by body mass.
 
 Inverse kinematics (``.mot``, ``inDegrees=yes`` as OpenSim writes it; radians with ``inDegrees=no``)
@@ -51,8 +51,10 @@ def read_storage(path: str | Path) -> Storage:
     """Parse an OpenSim ``.sto``/``.mot`` file (header up to ``endheader``, then a labelled table)."""
     path = Path(path)
     header: dict[str, str] = {}
+    header_lines = 0  # up to and including 'endheader'
     with open_text(path) as fh:
-        for index, line in enumerate(fh):
+        for line in fh:
+            header_lines += 1
             text = line.strip()
             if text.lower() == "endheader":
                 labels = fh.readline()
@@ -64,7 +66,7 @@ def read_storage(path: str | Path) -> Storage:
             raise ImportFormatError(f"{path}: no 'endheader' line; not an OpenSim storage file")
     if not labels.strip():
         raise ImportFormatError(f"{path}: no column labels after 'endheader'")
-    table = read_numeric_table(path, index + 1, labels)
+    table = read_numeric_table(path, header_lines, labels)
     require_columns(table, ["time"], str(path), " (the first column of a storage file is 'time')")
     if "nRows" in header and header["nRows"].isdigit() and int(header["nRows"]) != len(table):
         raise ImportFormatError(f"{path}: header says nRows={header['nRows']} but the table has {len(table)} rows")
@@ -77,9 +79,7 @@ def ankle_moment_from_storage(
     """``time_s`` and the plantarflexion-positive ankle moment in Nm/kg of the instrumented side."""
     column = column or f"ankle_angle_{SIDE_LETTER[side]}_moment"
     candidates = [c for c in storage.table.columns if c.endswith("_moment")]
-    require_columns(
-        storage.table, [column], source, f" (moment columns present: {', '.join(candidates) or 'none'})"
-    )
+    require_columns(storage.table, [column], source, f" (moment columns present: {', '.join(candidates) or 'none'})")
     require_finite(storage.table, [channels.TIME, column], source)
     return pd.DataFrame(
         {
@@ -201,4 +201,3 @@ def read_imu_csv(path: Path) -> pd.DataFrame:
         )
     require_finite(frame, [c for c in frame.columns if c != channels.ENCODER], str(path))
     return frame
-

@@ -25,7 +25,7 @@ from estimator.trial import check_columns, row_label, trial_id_of
 
 
 def read_trial_csv_any_rate(path: Path) -> pd.DataFrame:
-    """A trial CSV with the SPEC §3 columns but any monotonic time base (e.g. 200 Hz or 148 Hz)."""
+    """A trial CSV with the trial-format columns (docs/data-format.md) but any monotonic time base (e.g. 200 Hz or 148 Hz)."""
     with open_text(path) as fh:
         header = fh.readline()
     if not header.strip():

@@ -137,9 +137,9 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"the IMU rate must be a positive number of Hz, not {rate_hz!r}")
     metadata: dict[str, str] = {}
-    header, skip = "", 0
+    header, skip = "", 0  # skip: the lines before the header
     with open_text(path) as fh:
-        for skip, line in enumerate(fh):
+        for line in fh:
             text = line.strip()
             if text.startswith("//"):
                 key, _, value = text[2:].partition(":")
@@ -147,6 +147,7 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
             elif text:
                 header = line
                 break
+            skip += 1
     if not header:
         raise ImportFormatError(f"{path}: no header line after the // comments; not an MT Manager export")
     table = read_numeric_table(path, skip, header)
@@ -209,7 +210,8 @@ def find_segment_files(folder: Path) -> dict[str, Path]:
     found: dict[str, Path] = {}
     for segment in channels.SEGMENTS:
         matches = sorted(
-            p for p in folder.iterdir()
+            p
+            for p in folder.iterdir()
             if p.is_file() and segment in p.name.lower() and p.suffix.lower() in (".txt", ".csv")
         )
         if len(matches) != 1:

@@ -1,4 +1,4 @@
-"""The paper's two simulated datasets (SPEC §4), written in the dataset format (SPEC §3).
+"""The paper's two simulated datasets (docs/simulator.md), written in the dataset format (docs/data-format.md).
 
 Unimpaired: 6 participants (4 male, 2 female), 6 trials of 4 min: 2 min at 1.0 m/s, then a ramp
 (:data:`RAMP_S`) to a target speed held to the end. Each participant walks all four targets once plus

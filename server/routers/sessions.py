@@ -184,7 +184,10 @@ def read_session(db: DbSession, user: CurrentUser, supervisor: SupervisorDep, se
 
 @router.post("/{session_id}/control", response_model=SessionOut)
 def acquire_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: RowId) -> SessionOut:
+    """Take the control lease; 409 once the session has ended (nothing is left to control)."""
     session = get_session(db, session_id)
+    if session.status in ENDED_STATUSES:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}: nothing to control")
     take_control(db, session, user, supervisor)
     return session_out(session, supervisor)
 

@@ -20,10 +20,20 @@ def _artifact(kind: str = "tcn2out") -> ModelArtifact:
     rng = np.random.default_rng(0)
     return ModelArtifact(
         kind=kind,
-        hyperparameters={"kind": kind, "n_inputs": 16, "n_channels": 4, "kernel_size": 5, "n_blocks": 3, "dropout": 0.0},
+        hyperparameters={
+            "kind": kind,
+            "n_inputs": 16,
+            "n_channels": 4,
+            "kernel_size": 5,
+            "n_blocks": 3,
+            "dropout": 0.0,
+        },
         channels=channels.MODEL_CHANNELS,
         standardizer=Standardizer(mean=rng.normal(size=16), std=rng.uniform(0.5, 2.0, 16)),
-        weights={"blocks.0.conv1.weight": rng.normal(size=(4, 16, 5)).astype(np.float32), "torque_head.bias": np.ones(1)},
+        weights={
+            "blocks.0.conv1.weight": rng.normal(size=(4, 16, 5)).astype(np.float32),
+            "torque_head.bias": np.ones(1),
+        },
         fingerprint=data_fingerprint([("P01", "T01", "ab"), ("U01", "T02", "cd")]),
         metrics={"r2": {"mean": 0.7, "sd": 0.1}},
         provenance={"command": "exostride train ..."},
@@ -81,7 +91,9 @@ def test_artifact_and_streaming_load_without_torch(tmp_path: Path) -> None:
 
 
 def test_the_blocker_really_blocks_torch() -> None:
-    out = subprocess.run([sys.executable, "-c", BLOCK_TORCH + "import torch"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", BLOCK_TORCH + "import torch"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode != 0 and "torch is blocked" in out.stderr
 
 

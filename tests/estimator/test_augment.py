@@ -65,7 +65,9 @@ def test_test_data_is_consistent_to_begin_with() -> None:
 @pytest.mark.parametrize("name", ["rotation", "mirror"])
 def test_rotation_and_mirror_keep_gyro_and_orientation_consistent(name: str) -> None:
     chunks = _chunks()
-    out = augment_chunks(chunks, NAMES, AugmentConfig(enabled=(name,), rotation_deg=15.0, heading_deg=10.0), np.random.default_rng(0))
+    out = augment_chunks(
+        chunks, NAMES, AugmentConfig(enabled=(name,), rotation_deg=15.0, heading_deg=10.0), np.random.default_rng(0)
+    )
     assert _gyro_error_dps(out) < 0.05
     assert np.abs(out.x - chunks.x).max() > 1.0  # it did change the sensors' view
     np.testing.assert_array_equal(out.y_nm_per_kg, chunks.y_nm_per_kg)  # the ankle moment did not change
@@ -76,10 +78,17 @@ def test_rotation_is_a_mounting_rotation_of_the_stated_size() -> None:
     angles = _segment_motion(0.0)
     q = Rotation.from_rotvec([0.0, 0.0, np.deg2rad(12.0)])
     new_angles, _ = rotate_segment(angles, None, q)
-    relative = Rotation.from_euler("xyz", angles, degrees=True).inv() * Rotation.from_euler("xyz", new_angles, degrees=True)
+    relative = Rotation.from_euler("xyz", angles, degrees=True).inv() * Rotation.from_euler(
+        "xyz", new_angles, degrees=True
+    )
     np.testing.assert_allclose(np.rad2deg(relative.magnitude()), 12.0, atol=1e-6)
     chunks = _chunks(20)
-    out = augment_chunks(chunks, NAMES, AugmentConfig(enabled=("rotation",), rotation_deg=15.0, heading_deg=0.0), np.random.default_rng(1))
+    out = augment_chunks(
+        chunks,
+        NAMES,
+        AugmentConfig(enabled=("rotation",), rotation_deg=15.0, heading_deg=0.0),
+        np.random.default_rng(1),
+    )
     thigh = [NAMES.index(channels.imu_column("thigh", "angle", a)) for a in channels.AXES]
     for i in range(len(chunks)):
         r0 = Rotation.from_euler("xyz", chunks.x[i, thigh, :].T, degrees=True)
@@ -105,7 +114,10 @@ def test_noise_and_bias_have_the_stated_size() -> None:
     gyro = [i for i, n in enumerate(NAMES) if "_gyro_" in n]
     assert np.std(diff[:, gyro, :]) == pytest.approx(3.0, rel=0.05)
     assert np.abs(diff[:, NAMES.index(channels.ENCODER), :]).max() == 0.0  # the encoder is no IMU channel
-    bias = augment_chunks(chunks, NAMES, AugmentConfig(enabled=("bias",), gyro_bias_dps=4.0), np.random.default_rng(4)).x - chunks.x
+    bias = (
+        augment_chunks(chunks, NAMES, AugmentConfig(enabled=("bias",), gyro_bias_dps=4.0), np.random.default_rng(4)).x
+        - chunks.x
+    )
     assert np.ptp(bias[:, gyro, :], axis=2).max() < 1e-3  # constant over a chunk
     assert np.std(bias[:, gyro, 0]) == pytest.approx(4.0, rel=0.2)
 

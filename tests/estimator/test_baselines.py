@@ -116,14 +116,19 @@ def test_round_trip_and_normative_fallback() -> None:
     assert again.mean_stride_s == template.mean_stride_s and again.source == template.source
     normative = PhaseTemplate.normative(1.0)
     assert normative.n_strides == 0 and "normative" in normative.source
-    assert 1.0 < normative.curve_nm_per_kg.max() < 2.0 and 40.0 < GAIT_CYCLE_PCT[np.argmax(normative.curve_nm_per_kg)] < 60.0
+    assert (
+        1.0 < normative.curve_nm_per_kg.max() < 2.0
+        and 40.0 < GAIT_CYCLE_PCT[np.argmax(normative.curve_nm_per_kg)] < 60.0
+    )
 
 
 def test_bad_inputs_are_rejected() -> None:
     rec = periodic([1.0] * 3)
     template = PhaseTemplate.fit([rec])
     with pytest.raises(ValueError, match="no valid stride"):
-        PhaseTemplate.fit([GaitRecording(rec.time_s, rec.moment_nm_per_kg, rec.stance, np.zeros(rec.time_s.size, bool))])
+        PhaseTemplate.fit(
+            [GaitRecording(rec.time_s, rec.moment_nm_per_kg, rec.stance, np.zeros(rec.time_s.size, bool))]
+        )
     with pytest.raises(ValueError, match="equal-length"):
         template.predict(rec.time_s, rec.stance[:-1])
     with pytest.raises(ValueError, match="strictly increasing"):

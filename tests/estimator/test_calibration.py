@@ -60,7 +60,9 @@ def cohort(tmp_path_factory: pytest.TempPathFactory) -> tuple[ModelArtifact, lis
 def calibrated(cohort: tuple[ModelArtifact, list[LoadedTrial]]) -> tuple[CalibrationResult, list[tuple[float, str]]]:
     base, mine = cohort
     calls: list[tuple[float, str]] = []
-    result = calibrate(base, mine, config=FAST, progress=lambda f, m: calls.append((f, m)), provenance={"source": "test"})
+    result = calibrate(
+        base, mine, config=FAST, progress=lambda f, m: calls.append((f, m)), provenance={"source": "test"}
+    )
     return result, calls
 
 
@@ -132,8 +134,17 @@ def test_bad_requests_name_what_is_wrong(cohort) -> None:
     with pytest.raises(ValueError, match="at least 2 bouts"):
         split_bouts(mine[:1], None)
     with pytest.raises(ValueError, match="one participant"):
-        split_bouts([*mine[:2], LoadedTrial(mine[0].prepared.__class__(**{**mine[0].prepared.__dict__, "participant_id": "X9"}),
-                                            "post_stroke", "0" * 64)], None)
+        split_bouts(
+            [
+                *mine[:2],
+                LoadedTrial(
+                    mine[0].prepared.__class__(**{**mine[0].prepared.__dict__, "participant_id": "X9"}),
+                    "post_stroke",
+                    "0" * 64,
+                ),
+            ],
+            None,
+        )
     held_in, held_out = split_bouts(mine, "T02")
     assert held_out.trial_id == "T02" and "T02" not in [t.trial_id for t in held_in]
     with pytest.raises(ValueError, match="learning rate"):

@@ -50,13 +50,17 @@ def plain_artifact(training_inputs: list[np.ndarray]) -> ModelArtifact:
     torch.manual_seed(0)
     model = TCN(TCNConfig(kind="tcn2out", n_channels=32)).eval()
     std = Standardizer.fit(training_inputs)
-    return ModelArtifact("tcn2out", model.config.to_dict(), channels.MODEL_CHANNELS, std, state_to_numpy(model), "0" * 64)
+    return ModelArtifact(
+        "tcn2out", model.config.to_dict(), channels.MODEL_CHANNELS, std, state_to_numpy(model), "0" * 64
+    )
 
 
 @pytest.fixture(scope="module")
 def artifacts(plain_artifact: ModelArtifact, training_inputs: list[np.ndarray]) -> dict[str, ModelArtifact]:
     return {
-        rep: dataclasses.replace(plain_artifact, confidence=fit_confidence(plain_artifact, training_inputs, rep, "test").to_dict())
+        rep: dataclasses.replace(
+            plain_artifact, confidence=fit_confidence(plain_artifact, training_inputs, rep, "test").to_dict()
+        )
         for rep in REPRESENTATIONS
     }
 
@@ -127,7 +131,9 @@ def test_streaming_confidence_matches_the_offline_computation(artifacts: dict[st
     x = walking(seed=13) * np.linspace(1.0, 1.8, 2000)[:, None]  # drifts out of the training range
     stats = ConfidenceStats.from_dict(artifact.confidence)
     first = StreamingEstimator(artifact).receptive_field - 1
-    offline = stats.confidence_of(smooth_distances(stats.rms_distances(representation_features(artifact, x, rep)[first:])))
+    offline = stats.confidence_of(
+        smooth_distances(stats.rms_distances(representation_features(artifact, x, rep)[first:]))
+    )
     online = stream(artifact, x)[first:]
     assert offline.min() < 0.2 and offline.max() == 1.0  # covers the whole mapping
     np.testing.assert_allclose(online, offline, atol=2e-3)
@@ -212,7 +218,9 @@ def test_auroc_and_separation_on_known_cases() -> None:
     assert confidence_separation(np.full(3, np.nan), np.ones(3))["available"] is False
 
 
-def test_training_attach_command_and_evaluate_report_the_confidence(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_training_attach_command_and_evaluate_report_the_confidence(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     """`train` stores statistics; `model attach-confidence` adds them to an older model; `evaluate` reports the separation."""
     import json
 
@@ -235,7 +243,22 @@ def test_training_attach_command_and_evaluate_report_the_confidence(tmp_path: Pa
     assert cli(["evaluate", str(old), str(data)]) == 0
     assert "carries no confidence statistics" in capsys.readouterr().out
     attached = tmp_path / "attached.npz"
-    assert cli(["model", "attach-confidence", str(old), "--data", str(data), "--out", str(attached), "--representation", "inputs"]) == 0
+    assert (
+        cli(
+            [
+                "model",
+                "attach-confidence",
+                str(old),
+                "--data",
+                str(data),
+                "--out",
+                str(attached),
+                "--representation",
+                "inputs",
+            ]
+        )
+        == 0
+    )
     assert "all 4 trials" in capsys.readouterr().out
     assert ConfidenceStats.from_dict(load_artifact(attached).confidence).representation == "inputs"
     assert cli(["evaluate", str(attached), str(data)]) == 0

@@ -86,7 +86,10 @@ def test_evaluate_reports_baselines_and_warns_on_training_data(
         assert "stance_accuracy" in by_method["model"] and "stance_accuracy" not in by_method["zero"]
         for block in ("raw", "delivered"):
             assert set(by_method["phase_template"]["peaks"][block]) == {
-                "df_magnitude_error", "pf_magnitude_error", "df_timing_error", "pf_timing_error"
+                "df_magnitude_error",
+                "pf_magnitude_error",
+                "df_timing_error",
+                "pf_timing_error",
             }
     zero, template = report["summary"]["zero"], report["summary"]["phase_template"]
     # the synthetic moment is phase-locked; alternating stride times cost the template some phase

@@ -17,7 +17,9 @@ def test_heel_strikes_are_rising_edges() -> None:
 def test_segment_strides_excludes_implausible_durations() -> None:
     lengths = [110, 110, 40, 350, 120]  # samples at 100 Hz: 1.1, 1.1, 0.4 (short), 3.5 (long), 1.2 s
     # The trial opens in swing: a heel strike is only seen as a rising edge.
-    stance = np.concatenate([[0.0]] + [np.r_[np.ones(int(0.6 * n)), np.zeros(n - int(0.6 * n))] for n in lengths] + [np.ones(3)])
+    stance = np.concatenate(
+        [[0.0]] + [np.r_[np.ones(int(0.6 * n)), np.zeros(n - int(0.6 * n))] for n in lengths] + [np.ones(3)]
+    )
     time_s = np.arange(stance.size) / 100.0
     strides, excluded = segment_strides(time_s, stance)
     assert excluded == 2

@@ -45,8 +45,13 @@ def test_a_pause_splits_bouts_and_loop_time_is_assisted_paused_or_faulted() -> N
     df, strides_s = _walk(20.0)
     n = len(df)
     pause = 10.0
-    stand = pd.DataFrame({channels.TIME: df[channels.TIME].iloc[-1] + 0.01 * (1 + np.arange(int(pause * 100))),
-                          channels.STANCE: 1.0, channels.SPEED: 0.0})
+    stand = pd.DataFrame(
+        {
+            channels.TIME: df[channels.TIME].iloc[-1] + 0.01 * (1 + np.arange(int(pause * 100))),
+            channels.STANCE: 1.0,
+            channels.SPEED: 0.0,
+        }
+    )
     second = df[[channels.TIME, channels.STANCE, channels.SPEED]].copy()
     second[channels.TIME] += stand[channels.TIME].iloc[-1] + 0.01
     walk = pd.concat([df[[channels.TIME, channels.STANCE, channels.SPEED]], stand, second], ignore_index=True)
@@ -56,8 +61,9 @@ def test_a_pause_splits_bouts_and_loop_time_is_assisted_paused_or_faulted() -> N
     state[n : n + 300] = 2  # faulted for 3 s
     gain = np.full(total, 0.2)
     gain[200:300] = 0.0  # armed at zero gain: paused
-    m = gait_measures(walk[channels.TIME].to_numpy(), walk[channels.STANCE].to_numpy(), walk[channels.SPEED].to_numpy(),
-                      state, gain)
+    m = gait_measures(
+        walk[channels.TIME].to_numpy(), walk[channels.STANCE].to_numpy(), walk[channels.SPEED].to_numpy(), state, gain
+    )
     assert len(m.bouts) == 2 and m.walk.n_strides == 2 * len(strides_s)
     assert [b.n_strides for b in m.bouts] == [len(strides_s)] * 2
     assert m.bouts[1].start_s > m.bouts[0].end_s + pause

@@ -34,7 +34,9 @@ def imported(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], 
     out = tmp_path_factory.mktemp("c3d_dataset")
     results = import_c3d(BTK, out, sides=SIDES)
     results += import_c3d(OMCS, out, sides=SIDES, body_mass_kg=OMCS_MASS_KG, height_m=OMCS_HEIGHT_M)
-    return {(r.trial_path.parent.name, r.trial_path.name.rsplit("_", 1)[1][: -len(".csv")]): r.trial_path for r in results}
+    return {
+        (r.trial_path.parent.name, r.trial_path.name.rsplit("_", 1)[1][: -len(".csv")]): r.trial_path for r in results
+    }
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +143,12 @@ def _skew_rate_dps(rotation: Rotation, rate_hz: float) -> np.ndarray:
     """Body angular velocity from the skew part of Rᵀ dR/dt (matrix central differences)."""
     matrices = rotation.as_matrix()
     omega = np.einsum("nji,njk->nik", matrices, np.gradient(matrices, 1.0 / rate_hz, axis=0))
-    return np.rad2deg(0.5 * np.stack([omega[:, 2, 1] - omega[:, 1, 2], omega[:, 0, 2] - omega[:, 2, 0], omega[:, 1, 0] - omega[:, 0, 1]], axis=1))
+    return np.rad2deg(
+        0.5
+        * np.stack(
+            [omega[:, 2, 1] - omega[:, 1, 2], omega[:, 0, 2] - omega[:, 2, 0], omega[:, 1, 0] - omega[:, 0, 1]], axis=1
+        )
+    )
 
 
 @pytest.mark.parametrize("side", SIDES)
@@ -164,7 +171,7 @@ def _events(c3d: dict, side: str) -> list[tuple[int, str]]:
     times = p["EVENT"]["TIMES"]["value"][1]
     return sorted(
         (round(t * 100.0) - first, label)
-        for t, label, context in zip(times, p["EVENT"]["LABELS"]["value"], p["EVENT"]["CONTEXTS"]["value"])
+        for t, label, context in zip(times, p["EVENT"]["LABELS"]["value"], p["EVENT"]["CONTEXTS"]["value"], strict=True)
         if context == side.capitalize()
     )
 
@@ -235,8 +242,12 @@ def test_cohort_choice_gives_the_same_model_frames(tmp_path: Path, trials: dict)
     as_unimpaired = to_poststroke_frames(trials[(BTK.stem, "left")], "unimpaired")
     gyros = [c for c in channels.IMU_COLUMNS if "_angle_" not in c]
     np.testing.assert_allclose(as_post_stroke[gyros], as_unimpaired[gyros], atol=1e-3)
-    r_a = Rotation.from_euler("xyz", as_post_stroke[[channels.imu_column("shank", "angle", a) for a in "xyz"]].to_numpy(), degrees=True)
-    r_b = Rotation.from_euler("xyz", as_unimpaired[[channels.imu_column("shank", "angle", a) for a in "xyz"]].to_numpy(), degrees=True)
+    r_a = Rotation.from_euler(
+        "xyz", as_post_stroke[[channels.imu_column("shank", "angle", a) for a in "xyz"]].to_numpy(), degrees=True
+    )
+    r_b = Rotation.from_euler(
+        "xyz", as_unimpaired[[channels.imu_column("shank", "angle", a) for a in "xyz"]].to_numpy(), degrees=True
+    )
     assert np.rad2deg((r_a.inv() * r_b).magnitude()).max() < 1e-2
 
 
@@ -320,7 +331,7 @@ def test_without_events_stance_comes_from_the_plates(tmp_path: Path, trials: dic
         c3d["parameters"]["EVENT"]["CONTEXTS"]["value"] = ["General"] * len(contexts)
 
     result = import_c3d(_modified(tmp_path, "no_events.c3d", forget_sides), tmp_path / "out", sides=SIDES)
-    for side, trial in zip(SIDES, result):
+    for side, trial in zip(SIDES, result, strict=True):
         df = read_trial(trial.trial_path)
         stance = df[channels.STANCE].to_numpy() == 1
         np.testing.assert_array_equal(stance, df[channels.GRF].to_numpy() > channels.STANCE_GRF_THRESHOLD_N)
@@ -377,7 +388,9 @@ def test_missing_body_mass_names_the_flag_and_suggests_one(tmp_path: Path) -> No
 def test_cli_imports_a_folder_with_a_subjects_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "dataset"
     subjects = DATA / "subjects.csv"
-    assert exostride(["import", "c3d", str(DATA), "--out", str(out), "--side", "both", "--subjects", str(subjects)]) == 0
+    assert (
+        exostride(["import", "c3d", str(DATA), "--out", str(out), "--side", "both", "--subjects", str(subjects)]) == 0
+    )
     participants = {p.participant_id: p for p in read_participants(out)}
     assert set(participants) == {"btk01", "omcs01"}
     assert participants["omcs01"].body_mass_kg == pytest.approx(OMCS_MASS_KG)

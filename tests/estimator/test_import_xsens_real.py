@@ -51,7 +51,9 @@ def test_real_export_reads(name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(n for n, (_, rate, _) in READABLE.items() if rate is not None))
 def test_without_a_rate_the_error_asks_for_one(name: str) -> None:
-    with pytest.raises(ImportFormatError, match=r"PacketCounter cannot be turned into time; give the rate \(--imu-rate-hz\)"):
+    with pytest.raises(
+        ImportFormatError, match=r"PacketCounter cannot be turned into time; give the rate \(--imu-rate-hz\)"
+    ):
         read_mt_export(REAL / name)
 
 
@@ -80,8 +82,10 @@ def test_matrix_quaternion_and_euler_give_the_same_orientation(tmp_path: Path) -
     for other in (quat, mat):
         np.testing.assert_array_equal(other.key, euler.key)
         # Rounded to 6 decimals in the file: the rotations agree within a few thousandths of a degree.
-        angle = (Rotation.from_euler("xyz", euler.angle_deg, degrees=True).inv()
-                 * Rotation.from_euler("xyz", other.angle_deg, degrees=True)).magnitude()
+        angle = (
+            Rotation.from_euler("xyz", euler.angle_deg, degrees=True).inv()
+            * Rotation.from_euler("xyz", other.angle_deg, degrees=True)
+        ).magnitude()
         assert np.rad2deg(angle).max() < 0.01, other.orientation
         np.testing.assert_allclose(other.angle_deg, euler.angle_deg, atol=0.01)
 
@@ -89,8 +93,12 @@ def test_matrix_quaternion_and_euler_give_the_same_orientation(tmp_path: Path) -
 def test_space_separated_export_reads_like_the_tab_one(tmp_path: Path) -> None:
     source = REAL / "MT2022_ACC_GYRO_ROT_EULER_TAB_00B42D4F.txt"
     spaced = tmp_path / "spaced.txt"
-    spaced.write_text("\n".join(line if line.startswith("//") else line.replace("\t", " ")
-                                for line in source.read_text().splitlines()) + "\n")
+    spaced.write_text(
+        "\n".join(
+            line if line.startswith("//") else line.replace("\t", " ") for line in source.read_text().splitlines()
+        )
+        + "\n"
+    )
     a, b = read_mt_export(source, rate_hz=100.0), read_mt_export(spaced, rate_hz=100.0)
     np.testing.assert_array_equal(a.angle_deg, b.angle_deg)
     np.testing.assert_array_equal(a.acc_mps2, b.acc_mps2)
@@ -99,7 +107,7 @@ def test_space_separated_export_reads_like_the_tab_one(tmp_path: Path) -> None:
 def test_packet_counter_wraps_at_16_bits(tmp_path: Path) -> None:
     source = REAL / "MT46_01-000_00B42D4D.txt"
     lines = source.read_text().splitlines()
-    for i, counter in zip(range(5, 10), (65534, 65535, 0, 1, 2)):
+    for i, counter in zip(range(5, 10), (65534, 65535, 0, 1, 2), strict=True):
         lines[i] = f"{counter:05d}" + lines[i][5:]
     wrapped = tmp_path / "wrapped.txt"
     wrapped.write_text("\n".join(lines) + "\n")
@@ -109,7 +117,9 @@ def test_packet_counter_wraps_at_16_bits(tmp_path: Path) -> None:
 def _moments_csv(tmp_path: Path, n: int) -> Path:
     t = np.arange(n) * channels.SAMPLE_PERIOD_S
     path = tmp_path / "lab.csv"
-    pd.DataFrame({channels.TIME: t, channels.MOMENT: 0.1 * t, channels.GRF: np.full(n, 600.0)}).to_csv(path, index=False)
+    pd.DataFrame({channels.TIME: t, channels.MOMENT: 0.1 * t, channels.GRF: np.full(n, 600.0)}).to_csv(
+        path, index=False
+    )
     return path
 
 
@@ -119,10 +129,33 @@ def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name:
     _, rate_hz, n = READABLE[name]
     src = REAL / name
     out = tmp_path / "ds"
-    argv = ["import", "xsens", str(src), "--foot", str(src), "--shank", str(src), "--thigh", str(src),
-            "--moments", str(_moments_csv(tmp_path, n)), "--out", str(out), "--trial-id", "still",
-            "--participant-id", "X01", "--cohort", "unimpaired", "--mass-kg", "70", "--height-m", "1.7",
-            "--speed-mps", "1.0"]
+    argv = [
+        "import",
+        "xsens",
+        str(src),
+        "--foot",
+        str(src),
+        "--shank",
+        str(src),
+        "--thigh",
+        str(src),
+        "--moments",
+        str(_moments_csv(tmp_path, n)),
+        "--out",
+        str(out),
+        "--trial-id",
+        "still",
+        "--participant-id",
+        "X01",
+        "--cohort",
+        "unimpaired",
+        "--mass-kg",
+        "70",
+        "--height-m",
+        "1.7",
+        "--speed-mps",
+        "1.0",
+    ]
     if rate_hz is not None:
         argv += ["--imu-rate-hz", str(rate_hz)]
     assert exostride(argv) == 0, capsys.readouterr().err
@@ -140,9 +173,32 @@ def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name:
 
 def test_acceleration_only_export_fails_the_import(tmp_path: Path, capsys) -> None:
     src = REAL / ACC_ONLY
-    argv = ["import", "xsens", str(src), "--foot", str(src), "--shank", str(src), "--thigh", str(src),
-            "--moments", str(_moments_csv(tmp_path, 5)), "--out", str(tmp_path / "ds"), "--imu-rate-hz", "100",
-            "--participant-id", "X01", "--cohort", "unimpaired", "--mass-kg", "70", "--height-m", "1.7",
-            "--speed-mps", "1.0"]
+    argv = [
+        "import",
+        "xsens",
+        str(src),
+        "--foot",
+        str(src),
+        "--shank",
+        str(src),
+        "--thigh",
+        str(src),
+        "--moments",
+        str(_moments_csv(tmp_path, 5)),
+        "--out",
+        str(tmp_path / "ds"),
+        "--imu-rate-hz",
+        "100",
+        "--participant-id",
+        "X01",
+        "--cohort",
+        "unimpaired",
+        "--mass-kg",
+        "70",
+        "--height-m",
+        "1.7",
+        "--speed-mps",
+        "1.0",
+    ]
     assert exostride(argv) == 2
     assert "no orientation" in capsys.readouterr().err

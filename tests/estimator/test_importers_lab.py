@@ -23,7 +23,14 @@ MASS = PS.body_mass_kg
 
 def _write_sto(path: Path, table: pd.DataFrame, title: str, in_degrees: str = "no") -> Path:
     """OpenSim storage layout: header lines, 'endheader', tab-separated labels and rows."""
-    lines = [title, "version=1", f"nRows={len(table)}", f"nColumns={table.shape[1]}", f"inDegrees={in_degrees}", "endheader"]
+    lines = [
+        title,
+        "version=1",
+        f"nRows={len(table)}",
+        f"nColumns={table.shape[1]}",
+        f"inDegrees={in_degrees}",
+        "endheader",
+    ]
     lines.append("\t".join(table.columns))
     lines += ["\t".join(f"{v:.8f}" for v in row) for row in table.to_numpy()]
     path.write_text("\n".join(lines) + "\n")
@@ -41,7 +48,7 @@ def _write_mt_export(path: Path, frame: pd.DataFrame, separator: str = "\t") -> 
         separator.join(frame.columns),
     ]
     cells = [frame[c].map(str if frame[c].dtype.kind in "iu" else "{:.9g}".format) for c in frame.columns]
-    lines += [separator.join(row) for row in zip(*cells)]
+    lines += [separator.join(row) for row in zip(*cells, strict=True)]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -139,12 +146,19 @@ def test_opensim_bad_inputs(tmp_path: Path, make_trial) -> None:
     right = Participant("PS08", "post_stroke", 80.0, 1.75, "right", 0.6)
     only_left = tmp_path / "left_only.sto"
     only_left.write_text(sto.read_text().replace("\tankle_angle_r_moment", "\tsubtalar_angle_r_moment"))
-    with pytest.raises(ImportFormatError, match=r"missing column\(s\) ankle_angle_r_moment \(moment columns present: .*ankle_angle_l_moment"):
+    with pytest.raises(
+        ImportFormatError,
+        match=r"missing column\(s\) ankle_angle_r_moment \(moment columns present: .*ankle_angle_l_moment",
+    ):
         import_opensim(only_left, imu_csv, tmp_path / "ds", right)
     with pytest.raises(ImportFormatError, match="no vertical GRF"):
         import_opensim(sto, imu_csv, tmp_path / "ds", PS)
     ambiguous = tmp_path / "plates.mot"
-    ambiguous.write_text(mot.read_text().replace("r_ground_force_vy", "ground_force_vy").replace("l_ground_force_vy", "1_ground_force_vy"))
+    ambiguous.write_text(
+        mot.read_text()
+        .replace("r_ground_force_vy", "ground_force_vy")
+        .replace("l_ground_force_vy", "1_ground_force_vy")
+    )
     with pytest.raises(ImportFormatError, match="which vertical force belongs to the left foot"):
         import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=ambiguous)
     import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=ambiguous, grf_column="1_ground_force_vy")
@@ -153,7 +167,9 @@ def test_opensim_bad_inputs(tmp_path: Path, make_trial) -> None:
     cells = text[10].split("\t")
     text[10] = "\t".join([cells[0], "abc", *cells[2:]])
     bad_value.write_text("\n".join(text) + "\n")
-    with pytest.raises(ImportFormatError, match=r"bad_value.sto: line 11, column hip_flexion_l_moment: 'abc' is not a number"):
+    with pytest.raises(
+        ImportFormatError, match=r"bad_value.sto: line 11, column hip_flexion_l_moment: 'abc' is not a number"
+    ):
         read_storage(bad_value)
 
 
@@ -201,9 +217,29 @@ def test_xsens_exports_with_moment_csv(tmp_path: Path, make_trial) -> None:
 def test_xsens_cli_folder_and_bad_exports(tmp_path: Path, make_trial, capsys) -> None:
     files, lab_csv, _ = _xsens_files(tmp_path, make_trial, separator=",")
     out = tmp_path / "ds"
-    argv = ["import", "xsens", str(files["foot"].parent), "--out", str(out), "--moments", str(lab_csv),
-            "--participant-id", "PS09", "--cohort", "post_stroke", "--mass-kg", "70", "--height-m", "1.7",
-            "--paretic-side", "right", "--speed-mps", "0.55", "--trial-id", "cws1"]
+    argv = [
+        "import",
+        "xsens",
+        str(files["foot"].parent),
+        "--out",
+        str(out),
+        "--moments",
+        str(lab_csv),
+        "--participant-id",
+        "PS09",
+        "--cohort",
+        "post_stroke",
+        "--mass-kg",
+        "70",
+        "--height-m",
+        "1.7",
+        "--paretic-side",
+        "right",
+        "--speed-mps",
+        "0.55",
+        "--trial-id",
+        "cws1",
+    ]
     assert exostride(argv) == 0
     assert "wrote" in capsys.readouterr().out
     assert Dataset(out).trial_ids("PS09") == ["cws1"]
@@ -222,8 +258,24 @@ def test_xsens_cli_folder_and_bad_exports(tmp_path: Path, make_trial, capsys) ->
 def test_csv_cli_round_trip(tmp_path: Path, make_trial, capsys) -> None:
     src = tmp_path / "t200.csv"
     make_trial(duration_s=2.0, rate_hz=200.0).to_csv(src, index=False)
-    argv = ["import", "csv", str(src), "--out", str(tmp_path / "ds"), "--participant-id", "U01",
-            "--cohort", "unimpaired", "--mass-kg", "70", "--height-m", "1.8", "--speed-mps", "1.2", "--gzip"]
+    argv = [
+        "import",
+        "csv",
+        str(src),
+        "--out",
+        str(tmp_path / "ds"),
+        "--participant-id",
+        "U01",
+        "--cohort",
+        "unimpaired",
+        "--mass-kg",
+        "70",
+        "--height-m",
+        "1.8",
+        "--speed-mps",
+        "1.2",
+        "--gzip",
+    ]
     assert exostride(argv) == 0
     assert "t200.csv 200 Hz" in capsys.readouterr().out
     assert Dataset(tmp_path / "ds").trial_paths("U01")[0].name == "t200.csv.gz"
@@ -247,8 +299,15 @@ def test_storage_with_trailing_tabs_and_whitespace(tmp_path: Path) -> None:
 def _write_ik(path: Path, t: np.ndarray, angle_deg: np.ndarray, in_degrees: str = "yes") -> Path:
     """An IK .mot: OpenSim coordinates by name, the ankle's dorsiflexion positive."""
     values = angle_deg if in_degrees == "yes" else np.deg2rad(angle_deg)
-    table = pd.DataFrame({"time": t, "hip_flexion_l": 20 * np.sin(t), "knee_angle_l": -30 * np.sin(t),
-                          "ankle_angle_l": values, "ankle_angle_r": 0 * t})
+    table = pd.DataFrame(
+        {
+            "time": t,
+            "hip_flexion_l": 20 * np.sin(t),
+            "knee_angle_l": -30 * np.sin(t),
+            "ankle_angle_l": values,
+            "ankle_angle_r": 0 * t,
+        }
+    )
     return _write_sto(path, table, "Coordinates", in_degrees=in_degrees)
 
 
@@ -263,7 +322,10 @@ def test_opensim_ik_ankle_angle_becomes_the_encoder(tmp_path: Path, make_trial, 
     df = Dataset(tmp_path / "ds").read_trial("PS07", "walk1_ID")
     expected = 12.0 * np.sin(2 * np.pi * df[channels.TIME] / 1.1) + 3.0
     np.testing.assert_allclose(df[channels.ENCODER][2:-2], expected[2:-2], atol=0.05)
-    with pytest.raises(ImportFormatError, match=r"missing column\(s\) ankle_l \(ankle angle columns present: ankle_angle_l, ankle_angle_r\)"):
+    with pytest.raises(
+        ImportFormatError,
+        match=r"missing column\(s\) ankle_l \(ankle angle columns present: ankle_angle_l, ankle_angle_r\)",
+    ):
         import_opensim(sto, imu_csv, tmp_path / "ds", PS, grf_path=mot, ik_path=ik, ankle_angle_column="ankle_l")
     too_far = _write_ik(tmp_path / "far.mot", t, dorsiflexion_deg + 100.0)
     with pytest.raises(TrialFormatError, match="encoder_angle_deg"):
@@ -278,9 +340,31 @@ def test_opensim_ik_through_the_cli_and_gzipped_storage(tmp_path: Path, make_tri
     gz.write_bytes(gzip.compress(sto.read_bytes()))
     t = np.arange(0, 6.0, 0.01)
     ik = _write_ik(tmp_path / "walk7_ik.mot", t, 5.0 + 0 * t)
-    argv = ["import", "opensim", str(gz), "--imu", str(imu_csv), "--grf", str(mot), "--ik", str(ik),
-            "--out", str(tmp_path / "ds"), "--participant-id", "PS07", "--cohort", "post_stroke", "--mass-kg", "80",
-            "--height-m", "1.75", "--paretic-side", "left", "--speed-mps", "0.6"]
+    argv = [
+        "import",
+        "opensim",
+        str(gz),
+        "--imu",
+        str(imu_csv),
+        "--grf",
+        str(mot),
+        "--ik",
+        str(ik),
+        "--out",
+        str(tmp_path / "ds"),
+        "--participant-id",
+        "PS07",
+        "--cohort",
+        "post_stroke",
+        "--mass-kg",
+        "80",
+        "--height-m",
+        "1.75",
+        "--paretic-side",
+        "left",
+        "--speed-mps",
+        "0.6",
+    ]
     assert exostride(argv) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "PS07/walk7.csv" in out and "walk7_ik.mot 100 Hz" in out and "walk7.sto.gz 120 Hz" in out
@@ -300,8 +384,23 @@ def test_source_rate_of_rounded_time_stamps(tmp_path: Path, make_trial, capsys, 
     trial = make_trial(duration_s=3.0, rate_hz=rate_hz)
     trial[channels.TIME] = trial[channels.TIME].round(decimals)
     trial.to_csv(src, index=False)
-    argv = ["import", "csv", str(src), "--out", str(tmp_path / "ds"), "--participant-id", "U01",
-            "--cohort", "unimpaired", "--mass-kg", "70", "--height-m", "1.8", "--speed-mps", "1.2"]
+    argv = [
+        "import",
+        "csv",
+        str(src),
+        "--out",
+        str(tmp_path / "ds"),
+        "--participant-id",
+        "U01",
+        "--cohort",
+        "unimpaired",
+        "--mass-kg",
+        "70",
+        "--height-m",
+        "1.8",
+        "--speed-mps",
+        "1.2",
+    ]
     assert exostride(argv) == 0, capsys.readouterr().err
     assert f"fast.csv {rate_hz:.4g} Hz" in capsys.readouterr().out
 
@@ -318,5 +417,7 @@ def test_csv_import_keeps_gt_valid_a_flag(tmp_path: Path, make_trial) -> None:
     np.testing.assert_array_equal(out[channels.GT_VALID] == 0, (t > 0.999) & (t < 2.001))
     df.loc[50, channels.GT_VALID] = 0.5
     df.to_csv(tmp_path / "half.csv", index=False)
-    with pytest.raises(ImportFormatError, match=r"half\.csv: data row 51 \(line 52\), column gt_valid: 0.5 is not 0 or 1"):
+    with pytest.raises(
+        ImportFormatError, match=r"half\.csv: data row 51 \(line 52\), column gt_valid: 0.5 is not 0 or 1"
+    ):
         import_trial_csv(tmp_path / "half.csv", tmp_path / "ds", PS)

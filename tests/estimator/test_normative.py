@@ -28,7 +28,11 @@ def test_the_file_has_every_quantity_at_every_speed_every_2_percent() -> None:
     data = load_normative()
     assert np.array_equal(data.pct, np.arange(0.0, 101.0, 2.0))
     assert set(data.quantities) >= {
-        "pelvis_tilt", "hip_flexion", "knee_flexion", "ankle_dorsiflexion", "ankle_plantarflexor_moment",
+        "pelvis_tilt",
+        "hip_flexion",
+        "knee_flexion",
+        "ankle_dorsiflexion",
+        "ankle_plantarflexor_moment",
     }
     for q in data.quantities:
         assert data.mean[q].shape == data.sd[q].shape == (len(SPEED_CATEGORIES), 51)

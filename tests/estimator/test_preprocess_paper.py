@@ -73,7 +73,9 @@ def test_resampling_irregular_source_and_stream_alignment() -> None:
         align_streams([imu, gt.assign(time_s=gt[channels.TIME] + 100.0)])
     with pytest.raises(TrialFormatError, match="also come from another stream"):
         align_streams([gt, gt])
-    with pytest.raises(TrialFormatError, match=r"stream 1: data row 3 \(line 4\), column time_s: time is not increasing"):
+    with pytest.raises(
+        TrialFormatError, match=r"stream 1: data row 3 \(line 4\), column time_s: time is not increasing"
+    ):
         align_streams([gt.assign(time_s=np.r_[0.0, 0.1, 0.05, 0.2, gt_t[4:]])])
 
 
@@ -109,11 +111,17 @@ def test_known_rotation_unimpaired_to_poststroke(make_trial) -> None:
     out = rotate_unimpaired_to_poststroke(df)
     for seg in channels.SEGMENTS:
         # z_u points right, so +10 dps about z_u is -10 dps about the post-stroke y (left).
-        np.testing.assert_allclose(out[[f"{seg}_gyro_{a}_dps" for a in "xyz"]].to_numpy(), [[0.0, -10.0, 0.0]] * len(df), atol=1e-12)
+        np.testing.assert_allclose(
+            out[[f"{seg}_gyro_{a}_dps" for a in "xyz"]].to_numpy(), [[0.0, -10.0, 0.0]] * len(df), atol=1e-12
+        )
         # x_u points distally (down): gravity reaction reads -9.81 on x_u and +9.81 on the proximal z.
         # y_u anterior -> x; z_u right -> -y.
-        np.testing.assert_allclose(out[[f"{seg}_acc_{a}_mps2" for a in "xyz"]].to_numpy(), [[1.0, -2.0, 9.81]] * len(df), atol=1e-12)
-        np.testing.assert_allclose(out[[f"{seg}_angle_{a}_deg" for a in "xyz"]].to_numpy(), [[0.0, 20.0, 0.0]] * len(df), atol=1e-9)
+        np.testing.assert_allclose(
+            out[[f"{seg}_acc_{a}_mps2" for a in "xyz"]].to_numpy(), [[1.0, -2.0, 9.81]] * len(df), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            out[[f"{seg}_angle_{a}_deg" for a in "xyz"]].to_numpy(), [[0.0, 20.0, 0.0]] * len(df), atol=1e-9
+        )
     # Non-IMU columns are untouched.
     pd.testing.assert_series_equal(out[channels.MOMENT], df[channels.MOMENT])
 
@@ -138,7 +146,9 @@ def test_encoder_proxy_and_prepare_trial(make_trial) -> None:
     assert prepared.x_imu27.shape == (500, 27) and prepared.y_nm_per_kg.dtype == np.float32
     assert (prepared.participant_id, prepared.trial_id) == ("PS01", "cws1")
     with_exo = prepare_trial(make_trial(duration_s=5.0, exo=True), PS)
-    np.testing.assert_allclose(with_exo.x_model[:, -1], df[channels.ENCODER_PROXY].to_numpy(np.float32) + 1.0, rtol=1e-6)
+    np.testing.assert_allclose(
+        with_exo.x_model[:, -1], df[channels.ENCODER_PROXY].to_numpy(np.float32) + 1.0, rtol=1e-6
+    )
     # For unimpaired participants the proxy is taken after the rotation: -z_u becomes post-stroke y.
     unimpaired = prepare_trial(df, U)
     foot_u = Rotation.from_euler("xyz", df[[f"foot_angle_{a}_deg" for a in "xyz"]].to_numpy(), degrees=True)

@@ -1,4 +1,4 @@
-"""The SPEC §8 report on known synthetic strides: exact errors, exclusions, JSON and the CLI."""
+"""The the peak-error report of docs/data-format.md report on known synthetic strides: exact errors, exclusions, JSON and the CLI."""
 
 from __future__ import annotations
 
@@ -52,8 +52,18 @@ def test_known_strides_give_exact_errors() -> None:
     assert first == {
         "start_s": 0.01,
         "duration_s": pytest.approx(1.1),
-        "gt": {"df_peak": -0.2, "df_timing": pytest.approx(500 / 110), "pf_peak": 1.5, "pf_timing": pytest.approx(5500 / 110)},
-        "estimate": {"df_peak": -0.3, "df_timing": pytest.approx(700 / 110), "pf_peak": 1.8, "pf_timing": pytest.approx(5800 / 110)},
+        "gt": {
+            "df_peak": -0.2,
+            "df_timing": pytest.approx(500 / 110),
+            "pf_peak": 1.5,
+            "pf_timing": pytest.approx(5500 / 110),
+        },
+        "estimate": {
+            "df_peak": -0.3,
+            "df_timing": pytest.approx(700 / 110),
+            "pf_peak": 1.8,
+            "pf_timing": pytest.approx(5800 / 110),
+        },
     }
     expected_mae = np.mean(np.abs(est - gt))
     assert report["metrics"]["mae"] == pytest.approx(expected_mae)

@@ -43,7 +43,9 @@ def test_pdf_export_and_cli(tmp_path: Path, make_trial) -> None:
     write_report_pdf(report, out, title="PS01 cws1")
     data = out.read_bytes()
     assert data.startswith(b"%PDF")
-    assert len(re.findall(rb"/Type\s*/Page\b(?!s)", data)) == 2  # clinical report: header + gait cycle, peak errors + measures
+    assert (
+        len(re.findall(rb"/Type\s*/Page\b(?!s)", data)) == 2
+    )  # clinical report: header + gait cycle, peak errors + measures
     write_trial(df, tmp_path / "t.csv")
     assert exostride(["report", str(tmp_path / "t.csv"), "--pdf", str(tmp_path / "cli.pdf")]) == 0
     assert (tmp_path / "cli.pdf").read_bytes().startswith(b"%PDF")

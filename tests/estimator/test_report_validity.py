@@ -71,7 +71,10 @@ def test_delivered_peaks_and_metrics() -> None:
     report = peak_error_report(time_s, gt, est, stance, delivered=delivered)
     assert list(report["delivered"]) == ["metrics", "peaks"]
     assert report["strides"][0]["delivered"] == {
-        "df_peak": -0.3, "df_timing": pytest.approx(1000 / 110), "pf_peak": 1.8, "pf_timing": pytest.approx(6100 / 110),
+        "df_peak": -0.3,
+        "df_timing": pytest.approx(1000 / 110),
+        "pf_peak": 1.8,
+        "pf_timing": pytest.approx(6100 / 110),
     }
     raw, late = report["peaks"], report["delivered"]["peaks"]
     assert late["df_timing_error"]["bias"] == pytest.approx(raw["df_timing_error"]["bias"] + 300 / 110)
@@ -94,7 +97,10 @@ def test_trial_report_honours_gt_valid_and_adds_delivered(tmp_path: Path, make_t
     plain = report_from_trial(df)
     assert plain["n_invalid"] == 0 and plain["n_strides"] == 9
     expected = peak_error_report(
-        df[channels.TIME].to_numpy(), plain_truth(df), df[channels.ESTIMATE].to_numpy(), df[channels.STANCE].to_numpy(),
+        df[channels.TIME].to_numpy(),
+        plain_truth(df),
+        df[channels.ESTIMATE].to_numpy(),
+        df[channels.STANCE].to_numpy(),
         delivered=delivered_estimate(df[channels.ESTIMATE].to_numpy()),
     )
     assert plain["delivered"] == expected["delivered"]

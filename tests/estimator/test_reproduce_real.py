@@ -16,7 +16,19 @@ from estimator.trial import write_trial
 from server.cli import main as cli
 from tests.helpers.estimator import synthetic_trial
 
-TINY = ["--epochs", "1", "--finetune-epochs", "1", "--hidden-channels", "8", "--chunk-len", "96", "--no-progress", "--threads", "1"]
+TINY = [
+    "--epochs",
+    "1",
+    "--finetune-epochs",
+    "1",
+    "--hidden-channels",
+    "8",
+    "--chunk-len",
+    "96",
+    "--no-progress",
+    "--threads",
+    "1",
+]
 
 
 @pytest.fixture(scope="module")
@@ -48,10 +60,24 @@ def _real(folder: Path, ids: tuple[str, ...] = ("R01", "R02")) -> Path:
 def test_reproduce_real_reports_each_participant_beside_baselines(sim: Path, tmp_path: Path) -> None:
     real = _real(tmp_path / "real")
     out = tmp_path / "out"
-    args = ["reproduce", "real", "--sim", str(sim), "--real", str(real), "--out", str(out), "--variants", "paper,augment_sagittal_lead30"]
+    args = [
+        "reproduce",
+        "real",
+        "--sim",
+        str(sim),
+        "--real",
+        str(real),
+        "--out",
+        str(out),
+        "--variants",
+        "paper,augment_sagittal_lead30",
+    ]
     assert cli([*args, *TINY]) == 0
     table = json.loads((out / "real.json").read_text())
-    assert list(table["variants"]) == ["paper", "augment_sagittal_lead30"] and table["real"]["participants"] == ["R01", "R02"]
+    assert list(table["variants"]) == ["paper", "augment_sagittal_lead30"] and table["real"]["participants"] == [
+        "R01",
+        "R02",
+    ]
     for entry in table["variants"].values():
         assert set(entry["folds"]) == {"R01", "R02"}
         for pid, fold in entry["folds"].items():
@@ -79,7 +105,24 @@ def test_reproduce_real_names_bad_input(sim: Path, tmp_path: Path, capsys: pytes
     assert cli(["reproduce", "real", "--sim", str(sim), "--out", str(tmp_path / "o"), *TINY]) == 2
     assert "--real" in capsys.readouterr().err
     two = _real(tmp_path / "two")
-    assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(two), "--out", str(tmp_path / "o"), "--model-out", "m.npz", *TINY]) == 2
+    assert (
+        cli(
+            [
+                "reproduce",
+                "real",
+                "--sim",
+                str(sim),
+                "--real",
+                str(two),
+                "--out",
+                str(tmp_path / "o"),
+                "--model-out",
+                "m.npz",
+                *TINY,
+            ]
+        )
+        == 2
+    )
     assert "OUT/models" in capsys.readouterr().err
     one = _real(tmp_path / "one", ids=("R01",))
     assert cli(["reproduce", "real", "--sim", str(sim), "--real", str(one), "--out", str(tmp_path / "o"), *TINY]) == 2

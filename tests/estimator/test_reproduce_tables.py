@@ -23,9 +23,25 @@ def cohort(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_reproduce_table2_writes_well_formed_tables(cohort: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_reproduce_table2_writes_well_formed_tables(
+    cohort: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     model = tmp_path / "model.npz"
-    rc = cli(["reproduce", "table2", "--data", str(cohort), "--out", str(tmp_path), "--max-folds", "2", "--model-out", str(model), *TINY])
+    rc = cli(
+        [
+            "reproduce",
+            "table2",
+            "--data",
+            str(cohort),
+            "--out",
+            str(tmp_path),
+            "--max-folds",
+            "2",
+            "--model-out",
+            str(model),
+            *TINY,
+        ]
+    )
     assert rc == 0
     table = json.loads((tmp_path / "table2.json").read_text())
     assert set(table["summary"]) == set(ROW_LABELS) == {*CONFIG_LABELS, "zero", "phase_template"}
@@ -53,9 +69,23 @@ def test_reproduce_table2_writes_well_formed_tables(cohort: Path, tmp_path: Path
     assert artifact.kind == "tcn2out" and artifact.hyperparameters["n_channels"] == 8
     assert artifact.metrics["lopo_tcn2out_finetuned"]["r2"]["n"] == 2
     assert artifact.provenance["command"].startswith("exostride reproduce table2")
-    assert sorted(artifact.provenance["participants"]) == ["P01", "P02", "P03", "P04", "U01", "U02", "U03", "U04", "U05", "U06"]
+    assert sorted(artifact.provenance["participants"]) == [
+        "P01",
+        "P02",
+        "P03",
+        "P04",
+        "U01",
+        "U02",
+        "U03",
+        "U04",
+        "U05",
+        "U06",
+    ]
     assert {e["participant_id"] for e in artifact.training_trials} == set(artifact.provenance["participants"])
-    assert "P01" in artifact.baselines["phase_template"]["source"] and "U01" not in artifact.baselines["phase_template"]["source"]
+    assert (
+        "P01" in artifact.baselines["phase_template"]["source"]
+        and "U01" not in artifact.baselines["phase_template"]["source"]
+    )
     assert set(artifact.metrics["lopo_baselines"]) == {"zero", "phase_template"}
 
     assert cli(["evaluate", str(model), str(cohort), "--json"]) == 0
@@ -78,7 +108,23 @@ def test_reproduce_table1_reports_deltas(cohort: Path, tmp_path: Path) -> None:
 
 def test_train_command_writes_a_model(cohort: Path, tmp_path: Path) -> None:
     out = tmp_path / "m.npz"
-    assert cli(["train", "--data", str(cohort), "--out", str(out), "--kind", "tcn1out", "--variant", "poststroke_only", *TINY]) == 0
+    assert (
+        cli(
+            [
+                "train",
+                "--data",
+                str(cohort),
+                "--out",
+                str(out),
+                "--kind",
+                "tcn1out",
+                "--variant",
+                "poststroke_only",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     artifact = load_artifact(out)
     assert artifact.kind == "tcn1out" and artifact.provenance["variant"] == "poststroke_only"
 
@@ -88,7 +134,9 @@ def test_bad_inputs_give_clear_errors(cohort: Path, tmp_path: Path, capsys: pyte
     assert "data folder not found" in capsys.readouterr().err
     assert cli(["reproduce", "table2", "--data", str(cohort), "--out", str(tmp_path), "--max-folds", "0", *TINY]) == 2
     assert "--max-folds must be >= 1" in capsys.readouterr().err
-    assert cli(["reproduce", "table1", "--data", str(cohort), "--out", str(tmp_path), "--model-out", "x.npz", *TINY]) == 2
+    assert (
+        cli(["reproduce", "table1", "--data", str(cohort), "--out", str(tmp_path), "--model-out", "x.npz", *TINY]) == 2
+    )
     assert "table2 only" in capsys.readouterr().err
     assert cli(["evaluate", str(tmp_path / "missing.npz"), str(cohort)]) == 2
     assert "model file not found" in capsys.readouterr().err

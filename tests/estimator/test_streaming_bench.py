@@ -1,4 +1,4 @@
-"""`exostride bench streaming` prints one JSON object with the SPEC §9 keys (small run)."""
+"""`exostride bench streaming` prints one JSON object with the docs/benchmarks.md keys (small run)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,9 @@ def test_bench_streaming_json(capsys: pytest.CaptureFixture) -> None:
     # The step with confidence, timed in the same run (the ratio's target is checked by the bench, not here).
     for key in ("confidence_us_median", "confidence_us_p99", "confidence_cost_ratio"):
         assert isinstance(result[key], float) and result[key] > 0.0
-    assert result["confidence_cost_ratio"] == pytest.approx(result["confidence_us_median"] / result["streaming_us_median"], rel=0.02)
+    assert result["confidence_cost_ratio"] == pytest.approx(
+        result["confidence_us_median"] / result["streaming_us_median"], rel=0.02
+    )
     assert result["confidence_representation"] == "hidden"
     from estimator.artifact import default_model_path, load_artifact
 

@@ -24,7 +24,9 @@ def _trained_like(kind: str, seed: int = 0) -> tuple[TCN, ModelArtifact]:
                 p.normal_(0.0, 0.1)
     rng = np.random.default_rng(seed)
     std = Standardizer(mean=rng.normal(0, 5, 16), std=rng.uniform(1, 30, 16))
-    artifact = ModelArtifact(kind, model.config.to_dict(), channels.MODEL_CHANNELS, std, state_to_numpy(model), "0" * 64)
+    artifact = ModelArtifact(
+        kind, model.config.to_dict(), channels.MODEL_CHANNELS, std, state_to_numpy(model), "0" * 64
+    )
     return model, artifact
 
 

@@ -1,4 +1,4 @@
-"""`exostride bench training` prints one JSON object with the SPEC §9 keys (short run)."""
+"""`exostride bench training` prints one JSON object with the docs/benchmarks.md keys (short run)."""
 
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ def test_one_sequence_batch_equals_the_batch_of_its_windows() -> None:
     chunks = make_chunks(_sequences((300,), seed=2), chunk_len=100, receptive_field=57)
     seq_batch = BatchSource(chunks, "sequence", len(chunks), torch.device("cpu")).batches(None)[0]
     win_batch = BatchSource(chunks, "windowed", chunks.n_windows, torch.device("cpu")).batches(None)[0]
-    for a, b in zip(task_losses(model, seq_batch), task_losses(model, win_batch)):
+    for a, b in zip(task_losses(model, seq_batch), task_losses(model, win_batch), strict=True):
         assert float(a.detach()) == pytest.approx(float(b.detach()), rel=1e-5)
 
 

@@ -49,7 +49,12 @@ def test_invalid_targets_get_no_loss_but_stay_inputs() -> None:
     for garbage in (0.0, 1e3):
         chunks = make_chunks([_sequence(n, valid, garbage)], chunk_len=100, receptive_field=57)
         assert chunks.n_windows == int(valid[56:].sum())
-        losses.append([mean_task_losses(model, BatchSource(chunks, mode, 8, torch.device("cpu")))[0] for mode in ("sequence", "windowed")])
+        losses.append(
+            [
+                mean_task_losses(model, BatchSource(chunks, mode, 8, torch.device("cpu")))[0]
+                for mode in ("sequence", "windowed")
+            ]
+        )
     np.testing.assert_allclose(losses[0], losses[1], rtol=1e-6)  # garbage targets change nothing
     np.testing.assert_allclose(losses[0][0], losses[0][1], rtol=1e-5)
     # The invalid samples are still inputs: changing them changes the loss on later valid outputs.
@@ -66,7 +71,9 @@ def test_chunks_without_a_valid_target_are_dropped_and_bad_masks_named() -> None
     chunks = make_chunks([_sequence(300, valid, 0.0)], chunk_len=100, receptive_field=57)
     assert chunks.mask.any(axis=1).all() and chunks.n_windows == 50
     with pytest.raises(ValueError, match="valid mask"):
-        TrialSequence(np.zeros((10, 2), np.float32), np.zeros(10, np.float32), np.zeros(10, np.float32), valid=np.ones(9, bool))
+        TrialSequence(
+            np.zeros((10, 2), np.float32), np.zeros(10, np.float32), np.zeros(10, np.float32), valid=np.ones(9, bool)
+        )
 
 
 def _loaded(make_trial, exo: bool = True, seed: int = 0, gt_valid: np.ndarray | None = None) -> LoadedTrial:
@@ -135,9 +142,13 @@ def test_evaluation_scores_valid_samples_of_the_model_target(make_trial) -> None
     assert fitted.lead_samples == 3
     scored = evaluate(fitted, [trial])
     # Corrupting the moment where gt_valid = 0 changes nothing; where valid, it does.
-    corrupt = dataclasses.replace(trial.prepared, y_nm_per_kg=np.where(gt, trial.prepared.y_nm_per_kg, 9.0).astype(np.float32))
+    corrupt = dataclasses.replace(
+        trial.prepared, y_nm_per_kg=np.where(gt, trial.prepared.y_nm_per_kg, 9.0).astype(np.float32)
+    )
     assert evaluate(fitted, [dataclasses.replace(trial, prepared=corrupt)]) == pytest.approx(scored)
-    corrupt = dataclasses.replace(trial.prepared, y_nm_per_kg=np.where(gt, 9.0, trial.prepared.y_nm_per_kg).astype(np.float32))
+    corrupt = dataclasses.replace(
+        trial.prepared, y_nm_per_kg=np.where(gt, 9.0, trial.prepared.y_nm_per_kg).astype(np.float32)
+    )
     assert evaluate(fitted, [dataclasses.replace(trial, prepared=corrupt)])["mae"] > scored["mae"] + 1.0
 
 

@@ -1,4 +1,4 @@
-"""Trial reader, validator and writer: every SPEC §3 bad-input case, round trip and speed."""
+"""Trial reader, validator and writer: every docs/data-format.md bad-input case, round trip and speed."""
 
 from __future__ import annotations
 
@@ -162,7 +162,9 @@ def test_non_numeric_cell_is_located(tmp_path: Path, trial_df: pd.DataFrame) -> 
     cells[3] = "abc"
     lines[6] = ",".join(cells)
     path.write_text("\n".join(lines) + "\n")
-    with pytest.raises(TrialFormatError, match=r"data row 6 \(line 7\), column foot_angle_y_deg: 'abc' is not a number"):
+    with pytest.raises(
+        TrialFormatError, match=r"data row 6 \(line 7\), column foot_angle_y_deg: 'abc' is not a number"
+    ):
         read_trial(path)
 
 

@@ -33,7 +33,7 @@ def test_gathered_windows_are_the_trial_windows() -> None:
     idx_chunk, idx_end = chunks.window_index()
     x, y, stance = chunks.gather_windows(idx_chunk, idx_end)
     assert x.shape == (len(y), 3, RF)
-    for window, t in zip(x, y.astype(int)):
+    for window, t in zip(x, y.astype(int), strict=True):
         np.testing.assert_array_equal(window, trial.x[t - RF + 1 : t + 1].T)
     np.testing.assert_array_equal(stance, trial.stance[y.astype(int)])
 

@@ -1,4 +1,4 @@
-"""Fault injection: one test per fault of SPEC §6.
+"""Fault injection: one test per fault of docs/safety.md.
 
 Each test runs the loop armed with torque flowing, injects one fault, and checks on the bus that
 the torque command is zero within 30 ms (3 ticks) of the moment the fault becomes detectable, that

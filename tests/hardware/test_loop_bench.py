@@ -1,4 +1,4 @@
-"""`exostride bench loop`: options are validated; a short real run reports the SPEC §9 keys."""
+"""`exostride bench loop`: options are validated; a short real run reports the docs/benchmarks.md keys."""
 
 from __future__ import annotations
 

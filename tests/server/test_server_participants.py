@@ -1,4 +1,4 @@
-"""Participants CRUD with the SPEC §7 bounds, models listing and trends."""
+"""Participants CRUD with the docs/api.md bounds, models listing and trends."""
 
 from __future__ import annotations
 

@@ -81,13 +81,17 @@ def confirm_if_asked(page: object, timeout_ms: int = 1500) -> None:
     page.tap("#confirm-ok")
 
 
-def wait_for_status(api: object, session_id: int, done: set[str], timeout_s: float = 30.0) -> dict:
+def wait_for_status(page: object, api: object, session_id: int, done: set[str], timeout_s: float = 30.0) -> dict:
+    """Poll the session's status beside the page. Waits through the page (``wait_for_timeout``), not
+    ``time.sleep``: every context routes its requests through Python (tests/helpers/browser.py
+    records the hosts), and a sync-API route handler only runs while Python is inside a Playwright
+    call, so a sleep here would hold the page's own requests (its Stop among them) until it ends."""
     deadline = time.monotonic() + timeout_s
     while True:
         session = api.get(f"/api/sessions/{session_id}").json()
         if session["status"] in done or time.monotonic() > deadline:
             return session
-        time.sleep(0.2)
+        page.wait_for_timeout(200)
 
 
 @pytest.mark.parametrize("orientation", list(VIEWPORTS))
@@ -168,7 +172,7 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.wait_for_selector("#confirm", state="hidden")
         with api_client(live_server, OPERATOR) as api:
             stop_asked = time.monotonic()
-            status = wait_for_status(api, session_id, {"stopped"}, timeout_s=60.0)["status"]
+            status = wait_for_status(page, api, session_id, {"stopped"}, timeout_s=60.0)["status"]
         assert status == "stopped", f"{status} {time.monotonic() - stop_asked:.0f} s after Stop; page: {page.text_content('#live-error')!r}; sent {sent[-6:]}; answered {[r for r in tap.responses if 'health' not in r][-6:]}"
         page.wait_for_timeout(1500)
         if not page.is_hidden("#take-control"):

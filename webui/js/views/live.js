@@ -529,7 +529,7 @@ export async function mount(container, params) {
         controller = msg.controller ?? null;
         renderPresence();
         renderState();
-        if (operator && controller === null && !autoAcquired) acquireControl(true);
+        if (operator && controller === null && !autoAcquired && !ended()) acquireControl(true);
       } else if (msg.type === "status") {
         session = { ...session, status: msg.status };
         renderConnection();
