@@ -147,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "max_abs_diff": float(np.nanmax(diffs)),
         "confidence_us_median": round(float(np.median(conf_us)), 2),
         "confidence_us_p99": round(float(np.percentile(conf_us, 99)), 2),
+        "confidence_plain_us_median": round(float(np.median(plain_us)), 2),
         "confidence_cost_ratio": round(float(np.median(conf_us) / np.median(plain_us)), 3),
         "confidence_representation": conf_engine.confidence_representation,
         "confidence_stats": stats_from,

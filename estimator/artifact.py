@@ -140,7 +140,7 @@ class ModelArtifact:
         os.close(fd)
         try:
             with open(tmp, "wb") as f:
-                np.savez_compressed(f, **{_METADATA_KEY: blob}, **arrays)
+                np.savez_compressed(f, allow_pickle=False, **{_METADATA_KEY: blob, **arrays})
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         finally:

@@ -100,11 +100,12 @@ def _segments(names: Sequence[str]) -> list[_Segment]:
 
     def cols(seg: str, kind: str) -> list[int] | None:
         found = [index.get(channels.imu_column(seg, kind, ax)) for ax in channels.AXES]
-        if all(i is None for i in found):
+        present = [i for i in found if i is not None]
+        if not present:
             return None
-        if any(i is None for i in found):
+        if len(present) < len(found):
             raise ValueError(f"augmentation needs all three {seg} {kind} axes or none, channel list has {found}")
-        return [int(i) for i in found]  # type: ignore[arg-type]
+        return present
 
     out = [_Segment(cols(s, "angle"), cols(s, "gyro"), cols(s, "acc")) for s in channels.SEGMENTS]
     return [s for s in out if s.angle or s.gyro or s.acc]

@@ -163,9 +163,9 @@ class PhaseTemplate:
             expected_s[k] = float(np.mean(history)) if history else self.mean_stride_s
         last = np.searchsorted(strikes, np.arange(t.size), side="right") - 1
         after = last >= 0
-        k = last[after]
-        elapsed_s = t[after] - t[strikes[k]]
-        pct = np.clip(100.0 * elapsed_s / expected_s[k], 0.0, 100.0)
+        stride = last[after]
+        elapsed_s = t[after] - t[strikes[stride]]
+        pct = np.clip(100.0 * elapsed_s / expected_s[stride], 0.0, 100.0)
         value = np.interp(pct, GAIT_CYCLE_PCT, self.curve_nm_per_kg)
         value[elapsed_s > MAX_STRIDE_S] = 0.0
         out[after] = value

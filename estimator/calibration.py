@@ -170,8 +170,8 @@ def held_out_scores(fitted: Any, trial: Any, template: PhaseTemplate | None) -> 
 
     pr = predict_trials(fitted, [trial])
     whole = pr.per_trial[0]
-    first = int(whole["start"])
-    torque, stance = whole["estimate"], whole["stance"]
+    first = whole.start
+    torque, stance = whole.estimate_nm_per_kg, whole.stance
     p_stance = None
     if fitted.model.config.has_stance_head:
         p_stance = np.full(len(torque), np.nan)

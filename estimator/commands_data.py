@@ -6,6 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from estimator.dataset import Participant
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -25,7 +29,7 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _participant(args: argparse.Namespace):
+def _participant(args: argparse.Namespace) -> Participant:
     from estimator.dataset import Participant
 
     missing = [
@@ -48,10 +52,10 @@ def _participant(args: argparse.Namespace):
 
 
 def _import_c3d(args: argparse.Namespace) -> int:
-    from estimator.importers.c3d import import_c3d_source
+    from estimator.importers.c3d import SIDES, Side, import_c3d_source
     from estimator.trial import TrialFormatError
 
-    sides = ("left", "right") if args.side == "both" else (args.side,)
+    sides: tuple[Side, ...] = SIDES if args.side == "both" else (args.side,)
     try:
         if not args.src.exists():
             raise TrialFormatError(f"{args.src}: no such file or folder")

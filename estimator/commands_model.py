@@ -7,6 +7,10 @@ import json
 import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from estimator.reproduce import ReproduceSettings
 
 TRAIN_VARIANTS: tuple[str, ...] = ("finetuned", "poststroke_only", "unimpaired_only")
 
@@ -159,7 +163,7 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _settings(args: argparse.Namespace):
+def _settings(args: argparse.Namespace) -> ReproduceSettings:
     from estimator.augment import AugmentConfig
     from estimator.reproduce import ReproduceSettings
     from estimator.training import TrainConfig

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from estimator import channels
 
@@ -170,19 +171,19 @@ class ConfidenceStats:
 class ConfidenceMonitor:
     """Causal state of the confidence: the smoothed distance of one stream (numpy, no allocation per step)."""
 
-    def __init__(self, stats: ConfidenceStats, dtype: type = np.float32) -> None:
+    def __init__(self, stats: ConfidenceStats, dtype: DTypeLike = np.float32) -> None:
         self.stats = stats
-        self._mean = stats.mean.astype(dtype)
-        self._components = np.ascontiguousarray(stats.components, dtype=dtype)
-        self._weights = stats.component_weights.astype(dtype)
+        self._mean: np.ndarray = stats.mean.astype(dtype)
+        self._components: np.ndarray = np.ascontiguousarray(stats.components, dtype=dtype)
+        self._weights: np.ndarray = stats.component_weights.astype(dtype)
         self._rest = float(stats.rest_inv_var)
         self._inv_dim = 1.0 / stats.dim
         self._alpha = smoothing_alpha(stats.smoothing_s)
         self._full_at, self._zero_at = float(stats.full_at), float(stats.zero_at)
         self._span = self._zero_at - self._full_at
-        self._c = np.zeros(stats.dim, dtype)
-        self._z = np.zeros(len(self._weights), dtype)
-        self._zz = np.zeros(len(self._weights), dtype)
+        self._c: np.ndarray = np.zeros(stats.dim, dtype)
+        self._z: np.ndarray = np.zeros(len(self._weights), dtype)
+        self._zz: np.ndarray = np.zeros(len(self._weights), dtype)
         self.smoothed = math.nan
 
     def reset(self) -> None:

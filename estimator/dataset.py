@@ -120,10 +120,10 @@ def read_participants(dataset_dir: str | Path) -> list[Participant]:
     duplicates = sorted(c for c, count in Counter(header).items() if count > 1)
     missing = [c for c in channels.PARTICIPANT_COLUMNS if c not in header]
     unknown = [c for c in header if c not in channels.PARTICIPANT_COLUMNS]
-    for problem, names in (("duplicate", duplicates), ("missing", missing), ("unknown", unknown)):
+    for kind, names in (("duplicate", duplicates), ("missing", missing), ("unknown", unknown)):
         if names:
             raise DatasetError(
-                f"{path}: {problem} column(s) {', '.join(names)}; the columns are {', '.join(channels.PARTICIPANT_COLUMNS)}"
+                f"{path}: {kind} column(s) {', '.join(names)}; the columns are {', '.join(channels.PARTICIPANT_COLUMNS)}"
             )
     participants: list[Participant] = []
     seen: dict[str, int] = {}
@@ -134,19 +134,30 @@ def read_participants(dataset_dir: str | Path) -> list[Participant]:
         if len(row) != len(header):
             raise DatasetError(f"{where}: expected {len(header)} fields, found {len(row)}")
         cells = {h: cell.strip() for h, cell in zip(header, row, strict=True)}
-        fields = {
-            c: _parse_number(cells[c], f"{where}, column {c}") if c in NUMERIC_FIELDS else cells[c]
+        numbers = {
+            c: _parse_number(cells[c], f"{where}, column {c}")
             for c in channels.PARTICIPANT_COLUMNS
+            if c in NUMERIC_FIELDS
         }
+        fields: dict[str, str | float] = {c: numbers.get(c, cells[c]) for c in channels.PARTICIPANT_COLUMNS}
         problem = participant_problem(fields)
         if problem is not None:
             column, message = problem
             raise DatasetError(f"{where}, column {column}: {message}")
-        pid = fields["participant_id"]
+        pid = cells["participant_id"]
         if pid in seen:
             raise DatasetError(f"{where}, column participant_id: {pid!r} repeats data row {seen[pid] + 1}")
         seen[pid] = i
-        participants.append(Participant(**fields))  # type: ignore[arg-type]
+        participants.append(
+            Participant(
+                participant_id=pid,
+                cohort=cells["cohort"],
+                body_mass_kg=numbers["body_mass_kg"],
+                height_m=numbers["height_m"],
+                paretic_side=cells["paretic_side"],
+                comfortable_speed_mps=numbers["comfortable_speed_mps"],
+            )
+        )
     return participants
 
 

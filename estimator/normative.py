@@ -95,8 +95,8 @@ def load_normative() -> NormativeData:
     units: dict[str, str] = {}
     for quantity, rows in table.groupby("quantity", sort=False):
         by_speed = rows.pivot(index="speed", columns="gait_cycle_pct")
-        mean[str(quantity)] = by_speed["mean"].loc[list(SPEED_CATEGORIES), pct].to_numpy(np.float64)
-        sd[str(quantity)] = by_speed["sd"].loc[list(SPEED_CATEGORIES), pct].to_numpy(np.float64)
+        mean[str(quantity)] = by_speed["mean"].loc[list(SPEED_CATEGORIES), pct.tolist()].to_numpy(np.float64)
+        sd[str(quantity)] = by_speed["sd"].loc[list(SPEED_CATEGORIES), pct.tolist()].to_numpy(np.float64)
         units[str(quantity)] = str(rows["unit"].iloc[0])
     for array in (*mean.values(), *sd.values()):
         array.setflags(write=False)

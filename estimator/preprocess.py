@@ -103,6 +103,21 @@ def resample_block(t: np.ndarray, values: np.ndarray, grid: np.ndarray, rate_hz:
     return CubicSpline(t, values, axis=0)(grid)
 
 
+def stream_offsets_and_names(
+    n_streams: int, offsets_s: Sequence[float] | None, names: Sequence[str] | None
+) -> tuple[list[float], list[str]]:
+    """One clock offset (0 s by default) and one name ("stream i" by default) per stream.
+
+    A list of another length than the streams is an error: pairing it up would drop a stream silently.
+    """
+    offsets = [0.0] * n_streams if offsets_s is None else [float(o) for o in offsets_s]
+    labels = [f"stream {i + 1}" for i in range(n_streams)] if names is None else list(names)
+    for what, values in (("offsets_s", offsets), ("names", labels)):
+        if len(values) != n_streams:
+            raise ValueError(f"{what} has {len(values)} entries for {n_streams} streams")
+    return offsets, labels
+
+
 def align_streams(
     frames: Sequence[pd.DataFrame],
     rate_hz: float = channels.SAMPLE_RATE_HZ,
@@ -118,9 +133,8 @@ def align_streams(
     wrapped back into [-180, 180). ``stance`` is re-thresholded from the resampled GRF
     (``stance_from="grf"``, the docs/data-format.md definition) or taken from the nearest source sample.
     """
-    names = list(names or [f"stream {i + 1}" for i in range(len(frames))])
-    offsets = list(offsets_s or [0.0] * len(frames))
-    times = [_checked_time(f, n, o) for f, n, o in zip(frames, names, offsets)]
+    offsets, names = stream_offsets_and_names(len(frames), offsets_s, names)
+    times = [_checked_time(f, n, o) for f, n, o in zip(frames, names, offsets, strict=True)]
     start, end = max(t[0] for t in times), min(t[-1] for t in times)
     if end <= start:
         raise TrialFormatError(f"{', '.join(names)}: the recordings do not overlap in time")
@@ -128,7 +142,7 @@ def align_streams(
     grid = start + np.arange(n) / rate_hz
     out: dict[str, np.ndarray] = {channels.TIME: grid}
     stance_source: tuple[np.ndarray, np.ndarray] | None = None
-    for frame, name, t in zip(frames, names, times):
+    for frame, name, t in zip(frames, names, times, strict=True):
         columns = [str(c) for c in frame.columns if c != channels.TIME]
         repeated = [c for c in columns if c in out]
         if repeated:

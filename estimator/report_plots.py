@@ -65,10 +65,11 @@ class ClinicalContext:
 def _band(normative_band: NormativeBand | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     if normative_band is None:
         return None
-    if isinstance(normative_band, Mapping):
-        parts = (normative_band["pct"], normative_band["mean"], normative_band["sd"])
-    else:
-        parts = tuple(normative_band)
+    parts: Sequence[Sequence[float] | np.ndarray] = (
+        (normative_band["pct"], normative_band["mean"], normative_band["sd"])
+        if isinstance(normative_band, Mapping)
+        else tuple(normative_band)
+    )
     pct, mean, sd = (np.asarray(p, dtype=np.float64) for p in parts)
     return pct, mean, sd
 

@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 
 from estimator import channels
 from estimator.augment import AugmentConfig, augment_chunks
-from estimator.tcn import TCN, TCNConfig
+from estimator.tcn import TCN, ResidualBlock, TCNConfig
 from estimator.windows import Chunks, TrialSequence, make_chunks
 
 TRAINING_MODES: tuple[str, ...] = ("sequence", "windowed")
@@ -125,6 +125,8 @@ class EMALossBalancer:
         self.ema: list[torch.Tensor] | None = None
 
     def __call__(self, losses: Sequence[torch.Tensor]) -> torch.Tensor:
+        if not losses:
+            raise ValueError("no losses to balance")
         detached = [loss.detach() for loss in losses]
         if self.ema is None:
             self.ema = detached
@@ -132,7 +134,8 @@ class EMALossBalancer:
             if len(detached) != len(self.ema):
                 raise ValueError(f"expected {len(self.ema)} losses, got {len(detached)}")
             self.ema = [self.alpha * d + (1.0 - self.alpha) * e for d, e in zip(detached, self.ema, strict=True)]
-        return sum(loss / ema for loss, ema in zip(losses, self.ema, strict=True))
+        terms = [loss / ema for loss, ema in zip(losses, self.ema, strict=True)]
+        return sum(terms[1:], terms[0])
 
 
 @dataclass
@@ -191,8 +194,10 @@ class BatchSource:
             idx = torch.from_numpy(index).to(self.device)
             return Batch(self._x[idx], self._y[idx], self._s[idx], self._m[idx])
         x, y, s = self.chunks.gather_windows(self._win_chunk[index], self._win_end[index])
-        to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(self.device)  # noqa: E731
-        return Batch(to(x), to(y), to(s), None)
+        return Batch(self._on_device(x), self._on_device(y), self._on_device(s), None)
+
+    def _on_device(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a)).to(self.device)
 
 
 def mean_task_losses(model: TCN, source: BatchSource) -> list[float]:
@@ -335,11 +340,11 @@ def dataset_dirs(data_dir: str | Path) -> list[Path]:
 def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, progress: bool = True) -> list[LoadedTrial]:
     """Read and prepare every trial of the given cohorts (all when None) under ``data_dir``."""
     from estimator.artifact import file_sha256
-    from estimator.dataset import Dataset
+    from estimator.dataset import Dataset, Participant
     from estimator.preprocess import prepare_trial
     from estimator.trial import read_trial, trial_id_of
 
-    jobs = []
+    jobs: list[tuple[Participant, Path]] = []
     for folder in dataset_dirs(data_dir):
         ds = Dataset(folder)
         for p in ds.participants:
@@ -443,6 +448,7 @@ def zero_input_weights(model: TCN, ignored: Sequence[int]) -> None:
     if not len(ignored):
         return
     block = model.blocks[0]
+    assert isinstance(block, ResidualBlock)  # a TCN's blocks are ResidualBlocks; narrows the Module
     with torch.no_grad():
         block.conv1.weight[:, list(ignored), :] = 0.0
         if block.downsample is not None:
@@ -516,6 +522,17 @@ def fit(
     )
 
 
+@dataclass(frozen=True)
+class TrialOutput:
+    """One trial's whole causal output and the truth at the same time (no lead): what the exo delivers."""
+
+    estimate_nm_per_kg: np.ndarray
+    truth_now_nm_per_kg: np.ndarray
+    valid_now: np.ndarray
+    stance: np.ndarray
+    start: int  # the first sample whose receptive field lies inside the trial
+
+
 @dataclass
 class Predictions:
     """A model's causal outputs on trials, with the truth it is scored against (scored samples only)."""
@@ -525,8 +542,7 @@ class Predictions:
     stance: np.ndarray
     p_stance: np.ndarray
     valid: np.ndarray
-    # Per trial, the whole output and the truth at the same time (no lead): what the exo delivers.
-    per_trial: list[dict[str, np.ndarray]] = field(default_factory=list)
+    per_trial: list[TrialOutput] = field(default_factory=list)
 
 
 def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform: Any = None) -> Predictions:
@@ -536,7 +552,7 @@ def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform
     """
     rf = fitted.model.receptive_field
     parts: list[tuple[np.ndarray, ...]] = []
-    per_trial = []
+    per_trial: list[TrialOutput] = []
     for t in trials:
         x_raw = t.inputs(fitted.input_set)
         if transform is not None:
@@ -547,9 +563,7 @@ def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform
         y, stance, valid = targets_of(t.prepared, fitted.target, fitted.lead_samples)
         parts.append((y[rf - 1 :], torque[rf - 1 :], stance[rf - 1 :], p_stance[rf - 1 :], valid[rf - 1 :]))
         now, _, valid_now = targets_of(t.prepared, fitted.target, 0)
-        per_trial.append(
-            {"estimate": torque, "truth_now": now, "valid_now": valid_now, "stance": stance, "start": rf - 1}
-        )
+        per_trial.append(TrialOutput(torque, now, valid_now, stance, rf - 1))
     if not parts:
         raise ValueError("no evaluation trial is as long as the receptive field")
     y, e, s, p, v = (np.concatenate(a) for a in zip(*parts, strict=True))

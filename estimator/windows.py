@@ -82,7 +82,8 @@ class Chunks:
 
     def window_index(self) -> tuple[np.ndarray, np.ndarray]:
         """(chunk, end position) of every owned window."""
-        return np.nonzero(self.mask)
+        chunk, end = np.nonzero(self.mask)
+        return chunk, end
 
     def gather_windows(self, chunk: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Explicit windows (B, C, receptive_field) ending at ``end`` in ``chunk``, with their targets."""

@@ -39,7 +39,9 @@ def validate_profile(profile: str, swing_df_floor_nm: float | None) -> None:
     if swing_df_floor_nm is None:
         return
     if not (math.isfinite(swing_df_floor_nm) and 0.0 < swing_df_floor_nm <= SWING_DF_FLOOR_MAX_NM):
-        raise ValueError(f"swing_df_floor_nm must be within (0, {SWING_DF_FLOOR_MAX_NM:g}] Nm, got {swing_df_floor_nm!r}")
+        raise ValueError(
+            f"swing_df_floor_nm must be within (0, {SWING_DF_FLOOR_MAX_NM:g}] Nm, got {swing_df_floor_nm!r}"
+        )
     if profile != STANCE_AWARE:
         raise ValueError(f"swing_df_floor_nm needs assistance_profile {STANCE_AWARE!r}, not {profile!r}")
 

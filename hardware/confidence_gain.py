@@ -90,12 +90,16 @@ class ConfidenceGain:
             self.low_run, self.good_run = self.low_run + 1, 0
             if not self.lowered and self.low_run >= self.strides:
                 what = "unknown" if math.isnan(mean) else f"below {self.threshold:g} (last stride {mean:.2f})"
-                self._change(time_s, self.lowered_scale, f"estimate uncertain: confidence {what} for {self.strides} strides")
+                self._change(
+                    time_s, self.lowered_scale, f"estimate uncertain: confidence {what} for {self.strides} strides"
+                )
         else:
             self.good_run, self.low_run = self.good_run + 1, 0
             if self.lowered and self.good_run >= self.strides:
                 self._change(
-                    time_s, 1.0, f"confidence back at or above {self.threshold:g} for {self.strides} strides (last {mean:.2f})"
+                    time_s,
+                    1.0,
+                    f"confidence back at or above {self.threshold:g} for {self.strides} strides (last {mean:.2f})",
                 )
         return self.scale
 

@@ -16,12 +16,12 @@ import numpy as np
 
 from hardware.can.codec import (
     ARM_CONFIRM_XOR,
+    MCU_FAULT_SIGNALS,
     ArmRequest,
     CanCodec,
     CounterCheck,
     DecodedFrame,
     FrameError,
-    MCU_FAULT_SIGNALS,
     McuState,
     RollingCounter,
     TorqueMode,

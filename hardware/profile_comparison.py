@@ -76,7 +76,10 @@ def run_profile(
 
 
 def compare_profiles(
-    duration_s: float = 20.0, seed: int = 4, gain_fraction: float = 0.3, swing_df_floor_nm: float | None = None,
+    duration_s: float = 20.0,
+    seed: int = 4,
+    gain_fraction: float = 0.3,
+    swing_df_floor_nm: float | None = None,
     model_path: str = "",
 ) -> dict[str, Any]:
     """Both profiles on the same participant; ``duration_s`` of assisted walking each."""
@@ -96,7 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--swing-df-floor-nm", type=float, default=None)
     parser.add_argument("--model", default="", help="model artifact (default: the shipped model)")
     args = parser.parse_args(argv)
-    print(json.dumps(compare_profiles(args.duration_s, args.seed, args.gain, args.swing_df_floor_nm, args.model), indent=2))
+    print(
+        json.dumps(
+            compare_profiles(args.duration_s, args.seed, args.gain, args.swing_df_floor_nm, args.model), indent=2
+        )
+    )
     return 0
 
 

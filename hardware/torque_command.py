@@ -49,7 +49,7 @@ class AssistFilter:
         self._state = [[0.0, 0.0] for _ in self._sections]
 
     def step(self, x: float) -> float:
-        for (b0, b1, b2, _a0, a1, a2), z in zip(self._sections, self._state):
+        for (b0, b1, b2, _a0, a1, a2), z in zip(self._sections, self._state, strict=True):
             y = b0 * x + z[0]
             z[0] = b1 * x - a1 * y + z[1]
             z[1] = b2 * x - a2 * y

@@ -50,7 +50,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     database = Database(settings.db_url)
     supervisor = Supervisor(settings, database)
     calibrations = CalibrationService(
-        settings, database,
+        settings,
+        database,
         armed=lambda: any(s.state == "armed" for s in list(supervisor.live.values())),
         loop_pids=lambda: [p for s in list(supervisor.live.values()) if (p := s.process.pid) is not None],
     )
@@ -102,8 +103,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     supervisor.observers.append(lambda _sid, batch: leg_view.LEG_VIEW.show_telemetry(batch))
 
     # Only what the dashboard loads: index, its own folders, the npm libraries (never node_modules itself).
-    for name, folder in vendor_dirs.items():
-        app.mount(f"/vendor/{name}", StaticFiles(directory=folder), name=f"vendor-{name}")
+    for name, vendor_dir in vendor_dirs.items():
+        app.mount(f"/vendor/{name}", StaticFiles(directory=vendor_dir), name=f"vendor-{name}")
     for folder in SERVED_DIRS:
         app.mount(f"/{folder}", StaticFiles(directory=WEBUI_DIR / folder), name=f"webui-{folder}")
 

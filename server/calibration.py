@@ -156,15 +156,20 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
 
         # Recordings are in the exo's (post-stroke) sensor frames: no unimpaired rotation applies.
         person = DatasetParticipant(
-            participant_id=spec.participant_code, cohort="post_stroke", body_mass_kg=spec.body_mass_kg,
-            height_m=spec.height_m, paretic_side=spec.paretic_side if spec.paretic_side != "none" else "left",
+            participant_id=spec.participant_code,
+            cohort="post_stroke",
+            body_mass_kg=spec.body_mass_kg,
+            height_m=spec.height_m,
+            paretic_side=spec.paretic_side if spec.paretic_side != "none" else "left",
             comfortable_speed_mps=spec.bouts[0].speed_mps,
         )
         trials = []
         for bout in spec.bouts:
             df = read_trial(bout.path)
             speed = float(df[channels.SPEED].median())
-            trials.append(LoadedTrial(prepare_trial(df, person, bout.bout_id), "post_stroke", file_sha256(bout.path), speed))
+            trials.append(
+                LoadedTrial(prepare_trial(df, person, bout.bout_id), "post_stroke", file_sha256(bout.path), speed)
+            )
         progress.put(("progress", 0.0, f"read {len(trials)} bouts"))
 
         def cancelled() -> bool:
@@ -178,8 +183,13 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
             return bool(cancel_event.is_set())
 
         result = calibrate(
-            load_artifact(spec.base_model_path), trials, spec.held_out, CalibrationConfig(**spec.config),
-            progress=lambda f, m: progress.put(("progress", f, m)), cancel=cancelled, provenance=spec.provenance,
+            load_artifact(spec.base_model_path),
+            trials,
+            spec.held_out,
+            CalibrationConfig(**spec.config),
+            progress=lambda f, m: progress.put(("progress", f, m)),
+            cancel=cancelled,
+            provenance=spec.provenance,
         )
         path = Path(spec.out_dir) / f"{result.artifact.model_id}.npz"
         result.artifact.save(path)
@@ -193,7 +203,9 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
 class CalibrationService:
     """Starts, tracks and cancels calibration jobs (one process per job)."""
 
-    def __init__(self, settings: Settings, database: Database, armed: Callable[[], bool], loop_pids: Callable[[], list[int]]) -> None:
+    def __init__(
+        self, settings: Settings, database: Database, armed: Callable[[], bool], loop_pids: Callable[[], list[int]]
+    ) -> None:
         self.settings = settings
         self.database = database
         self.armed = armed
@@ -209,14 +221,18 @@ class CalibrationService:
         if len(set(session_ids)) != len(session_ids):
             raise CalibrationRequestError(422, f"session ids must be unique, got {list(session_ids)}")
         if len(session_ids) < 2:
-            raise CalibrationRequestError(422, "choose at least 2 sessions with ground truth: one is held out to test the personal model")
+            raise CalibrationRequestError(
+                422, "choose at least 2 sessions with ground truth: one is held out to test the personal model"
+            )
         bouts = []
         for sid in session_ids:
             session = db.get(Session, sid)
             if session is None:
                 raise CalibrationRequestError(404, f"session {sid} not found")
             if session.participant_id != participant.id:
-                raise CalibrationRequestError(422, f"session {sid} belongs to another participant, not {participant.code}")
+                raise CalibrationRequestError(
+                    422, f"session {sid} belongs to another participant, not {participant.code}"
+                )
             if session.status == "running":
                 raise CalibrationRequestError(409, f"session {sid} is still running; calibrate after it stops")
             try:
@@ -229,7 +245,9 @@ class CalibrationService:
             try:
                 read_trial(path)  # the child reads it the same way: refuse now, with the reason
             except TrialFormatError as exc:
-                raise CalibrationRequestError(422, f"session {sid} is not a usable trial: {exc}".replace(str(path), f"session {sid}")) from exc
+                raise CalibrationRequestError(
+                    422, f"session {sid} is not a usable trial: {exc}".replace(str(path), f"session {sid}")
+                ) from exc
             bouts.append(Bout(sid, bout_id_of(sid), path, session_speed_mps(session)))
         return bouts
 
@@ -238,7 +256,9 @@ class CalibrationService:
         from sqlalchemy import select
 
         out = []
-        for session in db.scalars(select(Session).where(Session.participant_id == participant.id).order_by(Session.id.desc())):
+        for session in db.scalars(
+            select(Session).where(Session.participant_id == participant.id).order_by(Session.id.desc())
+        ):
             ground_truth, reason = None, None
             if session.status == "running":
                 reason = "still running"
@@ -247,8 +267,16 @@ class CalibrationService:
                     ground_truth = export_plan(db, session).ground_truth
                 except ReviewError as exc:
                     reason = str(exc)
-            out.append({"session_id": session.id, "created_at": session.created_at, "source": session.source,
-                        "status": session.status, "ground_truth": ground_truth, "unusable_because": reason})
+            out.append(
+                {
+                    "session_id": session.id,
+                    "created_at": session.created_at,
+                    "source": session.source,
+                    "status": session.status,
+                    "ground_truth": ground_truth,
+                    "unusable_because": reason,
+                }
+            )
         return out
 
     def _cpus(self) -> tuple[int, ...] | None:
@@ -263,21 +291,32 @@ class CalibrationService:
         return calibration_cpus(sorted(os.sched_getaffinity(0)), loops)
 
     def start(
-        self, db: OrmSession, participant: Participant, session_ids: Sequence[int], held_out_session_id: int | None,
-        base_model_id: str | None, username: str,
+        self,
+        db: OrmSession,
+        participant: Participant,
+        session_ids: Sequence[int],
+        held_out_session_id: int | None,
+        base_model_id: str | None,
+        username: str,
     ) -> CalibrationJob:
         """Validate the request, write the bouts and start the job's process."""
         if not session_ids:
             raise CalibrationRequestError(422, "choose the sessions to calibrate on")
         held_out = session_ids[-1] if held_out_session_id is None else held_out_session_id
         if held_out not in session_ids:
-            raise CalibrationRequestError(422, f"held-out session {held_out} is not one of the chosen sessions {list(session_ids)}")
+            raise CalibrationRequestError(
+                422, f"held-out session {held_out} is not one of the chosen sessions {list(session_ids)}"
+            )
         base = resolve_model(db, self.settings.models_dir, base_model_id, participant.id)
         if base is None:
-            raise CalibrationRequestError(404, f"model {base_model_id or '(default)'} not found for participant {participant.code}")
+            raise CalibrationRequestError(
+                404, f"model {base_model_id or '(default)'} not found for participant {participant.code}"
+            )
         cpus = self._cpus()
         if cpus is None and self.armed():
-            raise CalibrationRequestError(409, "a session is armed on this one-CPU machine; calibrate when no assistance is armed")
+            raise CalibrationRequestError(
+                409, "a session is armed on this one-CPU machine; calibrate when no assistance is armed"
+            )
         job_id = uuid.uuid4().hex[:16]
         folder = self.settings.data_dir / CALIBRATION_DIR / job_id
         folder.mkdir(parents=True, exist_ok=True)
@@ -289,24 +328,51 @@ class CalibrationService:
         out_dir = personal_dir(self.settings.models_dir, participant.id)
         out_dir.mkdir(parents=True, exist_ok=True)
         spec = JobSpec(
-            job_id=job_id, participant_code=participant.code, body_mass_kg=participant.body_mass_kg,
-            height_m=participant.height_m or UNKNOWN_HEIGHT_M, paretic_side=participant.paretic_side,
-            base_model_path=base.path, bouts=tuple(bouts), held_out=bout_id_of(held_out), out_dir=str(out_dir),
-            cpus=cpus, config=dict(self.config),
-            provenance={"participant_db_id": participant.id, "session_ids": list(session_ids), "calibrated_by": username},
+            job_id=job_id,
+            participant_code=participant.code,
+            body_mass_kg=participant.body_mass_kg,
+            height_m=participant.height_m or UNKNOWN_HEIGHT_M,
+            paretic_side=participant.paretic_side,
+            base_model_path=base.path,
+            bouts=tuple(bouts),
+            held_out=bout_id_of(held_out),
+            out_dir=str(out_dir),
+            cpus=cpus,
+            config=dict(self.config),
+            provenance={
+                "participant_db_id": participant.id,
+                "session_ids": list(session_ids),
+                "calibrated_by": username,
+            },
         )
         job = CalibrationJob(job_id, participant.id, username, base.model_id, list(session_ids), held_out, cpus=cpus)
         job.queue, job.cancel_event, job.hold_event = self._ctx.Queue(), self._ctx.Event(), self._ctx.Event()
         job.process = self._ctx.Process(
-            target=_child_main, args=(spec, job.queue, job.cancel_event, job.hold_event), name=f"calibration-{job_id}", daemon=True
+            target=_child_main,
+            args=(spec, job.queue, job.cancel_event, job.hold_event),
+            name=f"calibration-{job_id}",
+            daemon=True,
         )
-        audit(db, None, "calibration_start", username, None,
-              {"job": job_id, "participant": participant.code, "base_model_id": base.model_id,
-               "sessions": list(session_ids), "held_out_session": held_out})
+        audit(
+            db,
+            None,
+            "calibration_start",
+            username,
+            None,
+            {
+                "job": job_id,
+                "participant": participant.code,
+                "base_model_id": base.model_id,
+                "sessions": list(session_ids),
+                "held_out_session": held_out,
+            },
+        )
         job.process.start()
         with self._lock:
             self.jobs[job_id] = job
-        threading.Thread(target=self._monitor, args=(job, folder), name=f"calibration-monitor-{job_id}", daemon=True).start()
+        threading.Thread(
+            target=self._monitor, args=(job, folder), name=f"calibration-monitor-{job_id}", daemon=True
+        ).start()
         return job
 
     def get(self, participant_id: int, job_id: str) -> CalibrationJob:
@@ -349,7 +415,12 @@ class CalibrationService:
                     kind, value, text = job.queue.get(timeout=HOLD_POLL_S)
                 except queue.Empty:
                     if not job.process.is_alive():
-                        self._finish(job, "failed", None, f"the calibration process ended unexpectedly (exit code {job.process.exitcode})")
+                        self._finish(
+                            job,
+                            "failed",
+                            None,
+                            f"the calibration process ended unexpectedly (exit code {job.process.exitcode})",
+                        )
                         return
                     continue
                 if kind == "progress":
@@ -368,9 +439,19 @@ class CalibrationService:
             if status == "done" and report is not None:
                 sync_models(db, self.settings.models_dir)
                 job.report, job.model_id, job.progress, job.message = report, report.get("model_id"), 1.0, "done"
-                audit(db, None, "calibration_done", job.username, None,
-                      {"job": job.job_id, "model_id": job.model_id, "r2_before": report["table"]["base_model"]["r2"],
-                       "r2_after": report["table"]["personal_model"]["r2"]})
+                audit(
+                    db,
+                    None,
+                    "calibration_done",
+                    job.username,
+                    None,
+                    {
+                        "job": job.job_id,
+                        "model_id": job.model_id,
+                        "r2_before": report["table"]["base_model"]["r2"],
+                        "r2_after": report["table"]["personal_model"]["r2"],
+                    },
+                )
             else:
                 job.message = text
                 job.error = text if status == "failed" else None

@@ -18,7 +18,9 @@ DEMO_PARTICIPANT = "DEMO-PS01"
 
 def _data_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-dir", help="data directory (default: the user's data folder; env EXOSTRIDE_DATA_DIR)")
-    parser.add_argument("--db", help="SQLAlchemy database URL (default: SQLite in the data directory; env EXOSTRIDE_DB_URL)")
+    parser.add_argument(
+        "--db", help="SQLAlchemy database URL (default: SQLite in the data directory; env EXOSTRIDE_DB_URL)"
+    )
 
 
 def _server_options(parser: argparse.ArgumentParser) -> None:
@@ -26,13 +28,15 @@ def _server_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", help="address to listen on (env EXOSTRIDE_HOST, default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port to listen on (env EXOSTRIDE_PORT, default 8000)")
     parser.add_argument(
-        "--tls", action="store_true",
+        "--tls",
+        action="store_true",
         help="serve HTTPS with a self-signed certificate kept in the data directory (made on first use)",
     )
     parser.add_argument("--certfile", help="PEM certificate to serve instead (implies --tls; needs --keyfile)")
     parser.add_argument("--keyfile", help="PEM private key of --certfile")
     parser.add_argument(
-        "--insecure-http", action="store_true",
+        "--insecure-http",
+        action="store_true",
         help="allow plain HTTP on an address other than loopback (passwords and tokens cross the network in clear)",
     )
 
@@ -66,7 +70,9 @@ def listener_for(args: argparse.Namespace, settings: Settings) -> Listener:
             )
         return Listener()
     settings.https = True
-    return Listener(str(cert.certfile), str(cert.keyfile), tls.pairing_text(tls.pairing_url(settings.host, settings.port), cert))
+    return Listener(
+        str(cert.certfile), str(cert.keyfile), tls.pairing_text(tls.pairing_url(settings.host, settings.port), cert)
+    )
 
 
 def settings_from(args: argparse.Namespace) -> Settings:
@@ -108,8 +114,14 @@ def _serve(settings: Settings, listener: Listener) -> int:
         print(listener.banner, end="")
         sys.stdout.flush()
     uvicorn.run(
-        app, host=settings.host, port=settings.port, log_level="info", ws_ping_interval=5.0,
-        ws_max_size=WS_MAX_MESSAGE_BYTES, ssl_certfile=listener.certfile, ssl_keyfile=listener.keyfile,
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="info",
+        ws_ping_interval=5.0,
+        ws_max_size=WS_MAX_MESSAGE_BYTES,
+        ssl_certfile=listener.certfile,
+        ssl_keyfile=listener.keyfile,
     )
     return 0
 
@@ -146,11 +158,17 @@ def ensure_demo(settings: Settings) -> str | None:
                 password = secrets.token_urlsafe(12)
                 create_user(db, DEMO_OPERATOR, Role.operator, password)
             if db.scalar(select(Participant).where(Participant.code == DEMO_PARTICIPANT)) is None:
-                db.add(Participant(
-                    code=DEMO_PARTICIPANT, body_mass_kg=72.0, height_m=1.72, paretic_side="left",
-                    gain_fraction=settings.limits.gain_fraction_default, max_torque_nm=30.0,
-                    notes="Simulated post-stroke participant (left paretic) of the embedded demo.",
-                ))
+                db.add(
+                    Participant(
+                        code=DEMO_PARTICIPANT,
+                        body_mass_kg=72.0,
+                        height_m=1.72,
+                        paretic_side="left",
+                        gain_fraction=settings.limits.gain_fraction_default,
+                        max_torque_nm=30.0,
+                        notes="Simulated post-stroke participant (left paretic) of the embedded demo.",
+                    )
+                )
     finally:
         database.dispose()
     return password

@@ -55,8 +55,11 @@ def check_dashboard_assets(webui_dir: Path = WEBUI_DIR) -> dict[str, Path]:
     for library in VENDOR_LIBRARIES:
         folder = library_dir(library, webui_dir)
         if folder is None:
-            missing += [webui_dir / library.npm_dist / f for f in library.files
-                        if not (webui_dir / VENDOR_DIR / library.name / f).is_file()]
+            missing += [
+                webui_dir / library.npm_dist / f
+                for f in library.files
+                if not (webui_dir / VENDOR_DIR / library.name / f).is_file()
+            ]
         else:
             found[library.name] = folder
     if missing:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Annotated, Any
 
 import anyio
@@ -141,7 +141,7 @@ async def estop_user(request: Request, database: Annotated[Database, Depends(get
     return await current_user(request, database)
 
 
-def require_role(minimum: Role) -> Callable[[User], User]:
+def require_role(minimum: Role) -> Callable[[User], Awaitable[User]]:
     """A dependency that lets through users whose role is at least ``minimum`` (viewer < operator < admin)."""
 
     async def check(user: Annotated[User, Depends(current_user)]) -> User:

@@ -40,8 +40,9 @@ ESTOP_PATH = re.compile(r"/api/sessions/[^/]+/estop")
 HSTS_VALUE = b"max-age=31536000"
 
 
-async def _reject_http(scope: Scope, receive: Receive, send: Send, status_code: int, detail: str,
-                       headers: dict[str, str] | None = None) -> None:
+async def _reject_http(
+    scope: Scope, receive: Receive, send: Send, status_code: int, detail: str, headers: dict[str, str] | None = None
+) -> None:
     await JSONResponse({"detail": detail}, status_code, headers=headers)(scope, receive, send)
 
 
@@ -158,8 +159,14 @@ class AuthGate:
         if scope["type"] == "http" and scope["path"].startswith("/api/") and scope["path"] not in PUBLIC_API_PATHS:
             token = request_token(HTTPConnection(scope))
             if not token or not await token_is_known(self.database, token, lookup_limiter(scope["app"].state)):
-                await _reject_http(scope, receive, send, 401, "not signed in or session expired",
-                                   headers={"WWW-Authenticate": "Bearer"})
+                await _reject_http(
+                    scope,
+                    receive,
+                    send,
+                    401,
+                    "not signed in or session expired",
+                    headers={"WWW-Authenticate": "Bearer"},
+                )
                 return
         await self.app(scope, receive, send)
 
@@ -176,8 +183,14 @@ class LoginGate:
             client = scope.get("client")
             wait_s = self.throttle.retry_after_s([self.throttle.address_key(client[0] if client else None)])
             if wait_s > 0:
-                await _reject_http(scope, receive, send, 429, too_many_detail(wait_s),
-                                   headers={"Retry-After": retry_after_header(wait_s)})
+                await _reject_http(
+                    scope,
+                    receive,
+                    send,
+                    429,
+                    too_many_detail(wait_s),
+                    headers={"Retry-After": retry_after_header(wait_s)},
+                )
                 return
         await self.app(scope, receive, send)
 
@@ -195,7 +208,10 @@ class Hsts:
 
         async def with_hsts(message: Message) -> None:
             if message["type"] == "http.response.start":
-                message = {**message, "headers": [*message.get("headers", []), (b"strict-transport-security", HSTS_VALUE)]}
+                message = {
+                    **message,
+                    "headers": [*message.get("headers", []), (b"strict-transport-security", HSTS_VALUE)],
+                }
             await send(message)
 
         await self.app(scope, receive, with_hsts)

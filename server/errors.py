@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 
 
 def _validation_detail(exc: RequestValidationError) -> list[dict[str, object]]:
-    out = []
+    out: list[dict[str, object]] = []
     for err in exc.errors():
         out.append({"loc": list(err.get("loc", ())), "msg": str(err.get("msg", "")), "type": str(err.get("type", ""))})
     return out

@@ -37,6 +37,8 @@ from server.deps import CurrentUser
 if TYPE_CHECKING:
     import viser
 
+    from hardware.runtime import Telemetry
+
 log = logging.getLogger(__name__)
 
 RENDER_RATE_HZ = 20.0
@@ -58,6 +60,9 @@ SWING_FOOT_RGB = (150, 150, 150)
 SEGMENT_RGB = (90, 110, 130)
 SEGMENTS = ("thigh", "shank", "foot")
 
+EulerDeg = tuple[float, float, float]
+"""A segment's roll, pitch and yaw in degrees (extrinsic x-y-z)."""
+
 
 @dataclass(frozen=True)
 class LegPose:
@@ -75,7 +80,10 @@ def leg_pose(orientation_deg: Mapping[str, Sequence[float]]) -> LegPose:
     Each segment extends from its proximal joint along the sensor's −z axis; the foot's sole
     runs along its +x axis below the ankle.
     """
-    raw = {seg: Rotation.from_euler("xyz", np.asarray(orientation_deg[seg], dtype=float)[:3], degrees=True) for seg in SEGMENTS}
+    raw = {
+        seg: Rotation.from_euler("xyz", np.asarray(orientation_deg[seg], dtype=float)[:3], degrees=True)
+        for seg in SEGMENTS
+    }
     heading = Rotation.from_euler("z", -raw["thigh"].as_euler("ZYX")[0])
     rotations = {seg: heading * r for seg, r in raw.items()}
     hip = np.array([0.0, 0.0, HIP_HEIGHT_M])
@@ -115,7 +123,7 @@ class LegView:
         self._server: viser.ViserServer | None = None
         self._handles: dict[str, Any] = {}
         self._lock = threading.Lock()
-        self._pending: tuple[dict[str, tuple[float, float, float]], float, bool] | None = None
+        self._pending: tuple[dict[str, EulerDeg], float, bool] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -160,13 +168,16 @@ class LegView:
         """Store the latest pose (cheap; called from the server's event loop at telemetry rate)."""
         if not orientation_deg or any(seg not in orientation_deg for seg in SEGMENTS):
             return
-        pose = {seg: tuple(float(v) for v in orientation_deg[seg][:3]) for seg in SEGMENTS}
-        if not all(np.isfinite(v).all() for v in pose.values()):
-            return
+        pose: dict[str, EulerDeg] = {}
+        for seg in SEGMENTS:
+            angles = [float(v) for v in orientation_deg[seg][:3]]
+            if len(angles) < 3 or not np.isfinite(angles).all():
+                return
+            pose[seg] = (angles[0], angles[1], angles[2])
         with self._lock:
             self._pending = (pose, float(torque_nm) if np.isfinite(torque_nm) else 0.0, bool(stance))
 
-    def show_telemetry(self, batch: Any) -> None:
+    def show_telemetry(self, batch: Telemetry) -> None:
         """Pose from the latest sample of a loop ``Telemetry`` batch: its ``orientation_deg``, the
         measured exo torque, and stance from the ground truth when known, else ``p_stance``."""
         if not len(batch.time_s):
@@ -194,8 +205,17 @@ class LegView:
         for joint in ("hip", "knee", "ankle"):
             h[joint] = scene.add_icosphere(f"/leg/{joint}", radius=0.045, color=(30, 30, 30))
         arc = torque_arc_points(np.zeros(3), 0.0)
-        h["arc"] = scene.add_line_segments("/torque/arc", points=np.stack([arc[:-1], arc[1:]], axis=1), colors=PLANTARFLEXION_RGB, thickness=0.018)
-        h["head"] = scene.add_arrows("/torque/head", points=np.zeros((1, 2, 3)), colors=PLANTARFLEXION_RGB, shaft_radius=0.008, head_radius=0.025, head_length=0.04)
+        h["arc"] = scene.add_line_segments(
+            "/torque/arc", points=np.stack([arc[:-1], arc[1:]], axis=1), colors=PLANTARFLEXION_RGB, thickness=0.018
+        )
+        h["head"] = scene.add_arrows(
+            "/torque/head",
+            points=np.zeros((1, 2, 3)),
+            colors=PLANTARFLEXION_RGB,
+            shaft_radius=0.008,
+            head_radius=0.025,
+            head_length=0.04,
+        )
         h["torque_label"] = scene.add_label("/torque/label", "torque 0 Nm", anchor="bottom-left")
         h["stance_label"] = scene.add_label("/leg/stance_label", "SWING", anchor="top-center")
 
@@ -204,23 +224,28 @@ class LegView:
         while not self._stop.wait(period_s):
             with self._lock:
                 pending, self._pending = self._pending, None
-            if pending is None or not self._server.get_clients():
+            server = self._server  # stop() may clear it while this thread finishes
+            if pending is None or server is None or not server.get_clients():
                 continue
             try:
                 self._apply(*pending)
             except Exception as exc:  # a bad sample must not end the view
                 log.warning("leg view: could not pose the leg: %s", exc)
 
-    def _apply(self, orientation_deg: dict[str, tuple[float, float, float]], torque_nm: float, stance: bool) -> None:
+    def _apply(self, orientation_deg: dict[str, EulerDeg], torque_nm: float, stance: bool) -> None:
+        server = self._server
+        if server is None:
+            raise RuntimeError("leg view: cannot pose the leg, the 3D view is not running")
         pose = leg_pose(orientation_deg)
         h = self._handles
-        server = self._server
         with server.atomic():
             for seg, top, length in (("thigh", pose.hip_m, THIGH_LENGTH_M), ("shank", pose.knee_m, SHANK_LENGTH_M)):
                 h[seg].position = top + pose.rotations[seg].apply([0.0, 0.0, -length / 2])
                 h[seg].wxyz = _wxyz(pose.rotations[seg])
             foot_rot = pose.rotations["foot"]
-            h["foot"].position = pose.ankle_m + foot_rot.apply([FOOT_LENGTH_M / 2 - HEEL_BEHIND_ANKLE_M, 0.0, -ANKLE_HEIGHT_M + 0.025])
+            h["foot"].position = pose.ankle_m + foot_rot.apply(
+                [FOOT_LENGTH_M / 2 - HEEL_BEHIND_ANKLE_M, 0.0, -ANKLE_HEIGHT_M + 0.025]
+            )
             h["foot"].wxyz = _wxyz(foot_rot)
             h["foot"].color = STANCE_FOOT_RGB if stance else SWING_FOOT_RGB
             h["hip"].position, h["knee"].position, h["ankle"].position = pose.hip_m, pose.knee_m, pose.ankle_m
@@ -278,9 +303,10 @@ async def viser_page(path: str, request: Request, user: CurrentUser) -> Response
     # The page itself comes uncompressed, to be edited; assets pass through as viser encoded them.
     headers = {"accept-encoding": "identity" if page else request.headers.get("accept-encoding", "identity")}
     try:
-        async with httpx.AsyncClient(timeout=10.0) as client, client.stream(
-            "GET", f"http://127.0.0.1:{port}/{path}", headers=headers
-        ) as upstream:
+        async with (
+            httpx.AsyncClient(timeout=10.0) as client,
+            client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as upstream,
+        ):
             # Raw bytes: the body stays gzip-encoded as viser sent it, matching Content-Encoding.
             body = b"".join([chunk async for chunk in upstream.aiter_raw()])
     except httpx.HTTPError as exc:
@@ -315,7 +341,10 @@ async def viser_socket(websocket: WebSocket) -> None:
     offered = websocket.scope.get("subprotocols") or []
     try:
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{LEG_VIEW.port}", subprotocols=offered or None, max_size=None, compression=None,
+            f"ws://127.0.0.1:{LEG_VIEW.port}",
+            subprotocols=offered or None,
+            max_size=None,
+            compression=None,
             open_timeout=5.0,
         )
     except (OSError, websockets.WebSocketException) as exc:
@@ -348,7 +377,9 @@ async def viser_socket(websocket: WebSocket) -> None:
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.WebSocketException, RuntimeError):
+            with contextlib.suppress(
+                asyncio.CancelledError, WebSocketDisconnect, websockets.WebSocketException, RuntimeError
+            ):
                 await task
         await upstream.close()
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):

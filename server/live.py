@@ -102,7 +102,9 @@ class LiveClient:
                     if self.too_slow:
                         self.closed = True
                         with contextlib.suppress(Exception):
-                            await asyncio.wait_for(ws.close(code=CLOSE_TOO_SLOW, reason="client too slow"), CLOSE_TIMEOUT_S)
+                            await asyncio.wait_for(
+                                ws.close(code=CLOSE_TOO_SLOW, reason="client too slow"), CLOSE_TIMEOUT_S
+                            )
                         return
                     text = self.control.popleft() if self.control else self.telemetry.popleft()
                     await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
@@ -148,9 +150,7 @@ class LiveHub:
             client.push_control(text)
 
     def presence(self) -> dict[str, Any]:
-        viewers = sorted(
-            {(c.username, c.role) for c in self.clients if not c.closed}, key=lambda v: v[0]
-        )
+        viewers = sorted({(c.username, c.role) for c in self.clients if not c.closed}, key=lambda v: v[0])
         return {
             "type": "presence",
             "viewers": [{"username": u, "role": r} for u, r in viewers],

@@ -68,7 +68,9 @@ def telemetry_block(batch: Any) -> np.ndarray:
     block = np.empty((n, len(SIGNAL_COLUMNS)), dtype=np.float32)
     if n == 0:
         return block
-    block[:, _IMU_START : _IMU_START + len(channels.IMU_COLUMNS)] = np.asarray(batch.imu27, dtype=np.float32).reshape(n, -1)
+    block[:, _IMU_START : _IMU_START + len(channels.IMU_COLUMNS)] = np.asarray(batch.imu27, dtype=np.float32).reshape(
+        n, -1
+    )
     for column, name in _TELEMETRY_SERIES.items():
         block[:, _COLUMN_INDEX[column]] = getattr(batch, name)
     confidence = getattr(batch, "confidence", None)
@@ -99,7 +101,12 @@ def stride_row(session_id: int, stride: Any) -> Stride:
 def scale_change_event(db: OrmSession, session_id: int, change: Any) -> Event:
     """The audit event of a confidence-scale change of the gain (who: the system)."""
     return audit(
-        db, session_id, "assist_scale", "system", round(float(change.old_scale), 3), round(float(change.new_scale), 3),
+        db,
+        session_id,
+        "assist_scale",
+        "system",
+        round(float(change.old_scale), 3),
+        round(float(change.new_scale), 3),
         f"{change.reason} (loop t={float(change.time_s):.2f} s)",
     )
 
@@ -162,7 +169,11 @@ class SessionRecorder:
         return block, first_seq, strides, faults, changes
 
     def write(
-        self, block: np.ndarray | None, first_seq: int, strides: Sequence[Any], faults: Sequence[Any],
+        self,
+        block: np.ndarray | None,
+        first_seq: int,
+        strides: Sequence[Any],
+        faults: Sequence[Any],
         scale_changes: Sequence[Any] = (),
     ) -> None:
         """Commit one chunk with its strides, faults and confidence-scale changes in a single transaction."""
@@ -240,7 +251,9 @@ def load_recording(db: OrmSession, session_id: int) -> Recording:
 
 
 def recorded_samples(db: OrmSession, session_id: int) -> int:
-    return int(db.scalar(select(func.coalesce(func.sum(SignalChunk.n_samples), 0)).where(SignalChunk.session_id == session_id)))
+    # An aggregate always yields exactly one row; coalesce makes it 0 for a session without chunks.
+    total = select(func.coalesce(func.sum(SignalChunk.n_samples), 0)).where(SignalChunk.session_id == session_id)
+    return int(db.execute(total).scalar_one())
 
 
 def audit(
@@ -259,8 +272,13 @@ def audit(
         return None if v is None else v if isinstance(v, str) else json.dumps(v)
 
     event = Event(
-        session_id=session_id, kind=kind, action=action, username=username,
-        old_value=text(old), new_value=text(new), message=message,
+        session_id=session_id,
+        kind=kind,
+        action=action,
+        username=username,
+        old_value=text(old),
+        new_value=text(new),
+        message=message,
     )
     db.add(event)
     return event

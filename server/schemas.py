@@ -270,8 +270,12 @@ class TrendPoint(BaseModel):
     gt_pf_peak_mean: float | None = Field(description="mean ground-truth plantarflexion peak, Nm/kg")
     stride_duration_s_mean: float | None = Field(description="mean live-segmented stride duration, s")
     # Mean absolute estimate − ground-truth errors over strides with ground truth.
-    pf_magnitude_error_mean: float | None = Field(description="mean absolute plantarflexion peak magnitude error, Nm/kg")
-    pf_timing_error_mean: float | None = Field(description="mean absolute plantarflexion peak timing error, % gait cycle")
+    pf_magnitude_error_mean: float | None = Field(
+        description="mean absolute plantarflexion peak magnitude error, Nm/kg"
+    )
+    pf_timing_error_mean: float | None = Field(
+        description="mean absolute plantarflexion peak timing error, % gait cycle"
+    )
     df_timing_error_mean: float | None = Field(description="mean absolute dorsiflexion peak timing error, % gait cycle")
     # Gait measures of the recording (estimator.gait_measures); null without a recording.
     speed_mps: float | None = Field(description="mean walking/treadmill speed while walking, m/s")

@@ -17,11 +17,18 @@ RatingPoint = Literal["before", "during", "after"]
 AdverseCategory = Literal["fall", "near_fall", "pain", "skin", "device", "other"]
 AdverseSeverity = Literal["mild", "moderate", "severe"]
 # Free text: trimmed, not empty, no NUL (PostgreSQL text refuses it); newlines are kept.
-FreeText = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=NOTE_MAX_CHARS, pattern=r"^[^\x00]*$")]
+FreeText = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=NOTE_MAX_CHARS, pattern=r"^[^\x00]*$")
+]
 SessionTime = Annotated[
     float | None,
-    Field(default=None, ge=0.0, le=SESSION_TIME_MAX_S, allow_inf_nan=False,
-          description="the recording's time this entry refers to (s since the session's first sample), if any"),
+    Field(
+        default=None,
+        ge=0.0,
+        le=SESSION_TIME_MAX_S,
+        allow_inf_nan=False,
+        description="the recording's time this entry refers to (s since the session's first sample), if any",
+    ),
 ]
 
 

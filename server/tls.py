@@ -70,8 +70,12 @@ def fingerprint(cert: x509.Certificate) -> str:
 
 def _generate(certfile: Path, keyfile: Path, dns: list[str], ips: list[IpAddress]) -> None:
     key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "ExoStride"),
-                      x509.NameAttribute(NameOID.COMMON_NAME, dns[0] if dns else "localhost")])
+    name = x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "ExoStride"),
+            x509.NameAttribute(NameOID.COMMON_NAME, dns[0] if dns else "localhost"),
+        ]
+    )
     now = datetime.now(UTC)
     cert = (
         x509.CertificateBuilder()
@@ -81,12 +85,24 @@ def _generate(certfile: Path, keyfile: Path, dns: list[str], ips: list[IpAddress
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - timedelta(minutes=5))
         .not_valid_after(now + timedelta(days=VALIDITY_DAYS))
-        .add_extension(x509.SubjectAlternativeName([*map(x509.DNSName, dns), *map(x509.IPAddress, ips)]), critical=False)
+        .add_extension(
+            x509.SubjectAlternativeName([*map(x509.DNSName, dns), *map(x509.IPAddress, ips)]), critical=False
+        )
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(x509.KeyUsage(
-            digital_signature=True, content_commitment=False, key_encipherment=False, data_encipherment=False,
-            key_agreement=False, key_cert_sign=True, crl_sign=False, encipher_only=False, decipher_only=False,
-        ), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
         .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(key.public_key()), critical=False)
@@ -95,9 +111,9 @@ def _generate(certfile: Path, keyfile: Path, dns: list[str], ips: list[IpAddress
     keyfile.parent.mkdir(parents=True, exist_ok=True)
     keyfile.touch(mode=0o600, exist_ok=True)
     keyfile.chmod(0o600)
-    keyfile.write_bytes(key.private_bytes(
-        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-    ))
+    keyfile.write_bytes(
+        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    )
     certfile.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
 
 
@@ -106,7 +122,11 @@ def _names(cert: x509.Certificate) -> tuple[list[str], list[IpAddress]]:
         san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     except x509.ExtensionNotFound:
         return [], []
-    ips = [a for a in san.get_values_for_type(x509.IPAddress) if isinstance(a, ipaddress.IPv4Address | ipaddress.IPv6Address)]
+    ips = [
+        a
+        for a in san.get_values_for_type(x509.IPAddress)
+        if isinstance(a, ipaddress.IPv4Address | ipaddress.IPv6Address)
+    ]
     return list(san.get_values_for_type(x509.DNSName)), ips
 
 

@@ -542,15 +542,15 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         origin, ant, lat, prox = (
             virtual_imu.lowpass_markers(walk(frames[labels.index(f"{p}{code}{a}")]), rate) for a in AXIS_POINTS
         )
-        a, l, pr = ant - origin, lateral_sign * (lat - origin), prox - origin
+        ant_axis, lat_axis, prox_axis = ant - origin, lateral_sign * (lat - origin), prox - origin
         if segment == "foot":  # PiG foot: P toe → ankle (posterior), A up out of the dorsum
-            rotation = virtual_imu.frame_from_axes(-pr, l, a)
+            rotation = virtual_imu.frame_from_axes(-prox_axis, lat_axis, ant_axis)
             rotation, roll_deg, pitch_deg = _level_foot(rotation, stance, rate)
             notes.append(f"{side}: foot levelled at foot-flat by {roll_deg:+.1f} deg roll, {pitch_deg:+.1f} deg pitch")
         else:
-            rotation = virtual_imu.frame_from_axes(a, l, pr)
+            rotation = virtual_imu.frame_from_axes(ant_axis, lat_axis, prox_axis)
         signals = virtual_imu.imu_signals(
-            virtual_imu.SegmentFrame(rotation, origin + SENSOR_FRACTION_ALONG_P * pr), rate
+            virtual_imu.SegmentFrame(rotation, origin + SENSOR_FRACTION_ALONG_P * prox_axis), rate
         )
         if cohort == "unimpaired":
             signals = virtual_imu.to_unimpaired_mounting(signals)

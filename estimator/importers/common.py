@@ -15,7 +15,7 @@ import pandas as pd
 
 from estimator import channels
 from estimator.dataset import Participant, upsert_participant
-from estimator.preprocess import align_streams
+from estimator.preprocess import align_streams, stream_offsets_and_names
 from estimator.trial import TrialFormatError, row_label, validate_trial, write_trial
 
 
@@ -171,16 +171,16 @@ def finish_trial(
     re-derived from ``vertical_grf_n`` > ``channels.STANCE_GRF_THRESHOLD_N``. A stream's ``gt_valid``
     is kept as a flag: a grid sample is valid only between two valid source samples.
     """
-    rates = {name: source_rate_hz(s[channels.TIME].to_numpy()) for s, name in zip(streams, stream_names)}
-    offsets = list(offsets_s or [0.0] * len(streams))
+    offsets, names = stream_offsets_and_names(len(streams), offsets_s, stream_names)
+    rates = {name: source_rate_hz(s[channels.TIME].to_numpy()) for s, name in zip(streams, names, strict=True)}
     # gt_valid is a flag, not a signal: it is carried onto the grid apart from the resampling.
     flags = [
         (s[channels.TIME].to_numpy() + o, s[channels.GT_VALID].to_numpy())
-        for s, o in zip(streams, offsets)
+        for s, o in zip(streams, offsets, strict=True)
         if channels.GT_VALID in s.columns
     ]
     streams = [s.drop(columns=[channels.GT_VALID], errors="ignore") for s in streams]
-    frame = align_streams(streams, names=stream_names, offsets_s=offsets)
+    frame = align_streams(streams, names=names, offsets_s=offsets)
     for source_time_s, valid in flags:
         frame[channels.GT_VALID] = gt_valid_on_grid(frame[channels.TIME].to_numpy(), source_time_s, valid)
     frame = frame.drop(

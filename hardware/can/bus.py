@@ -21,6 +21,4 @@ def open_bus(interface: str = "virtual", channel: str = "exostride", **options: 
     try:
         return can.Bus(interface=interface, channel=channel, **options)
     except (can.CanError, OSError, ImportError) as exc:
-        raise can.CanInitializationError(
-            f"cannot open CAN bus {interface}:{channel}: {exc}"
-        ) from exc
+        raise can.CanInitializationError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc

@@ -94,7 +94,7 @@ def crc8_sae_j1850(data: bytes) -> int:
     return crc ^ 0xFF
 
 
-def frame_checksum(arbitration_id: int, data: bytes) -> int:
+def frame_checksum(arbitration_id: int, data: bytes | bytearray) -> int:
     """The checksum byte of a frame: CRC over the id (2 bytes LE) and data bytes 0..6."""
     return crc8_sae_j1850(arbitration_id.to_bytes(2, "little") + bytes(data[:7]))
 
@@ -121,7 +121,10 @@ class CanCodec:
     """The DBC and the checksum/counter rules; every encode is ``strict=True``."""
 
     def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
-        self.db = cantools.database.load_file(str(dbc_path))
+        db = cantools.database.load_file(str(dbc_path))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{dbc_path}: not a CAN database (got {type(db).__name__})")
+        self.db: cantools.database.can.Database = db
         self._by_name = {m.name: m for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._checksum_signal = {m.name: self._protection(m, "_checksum", 8) for m in self.db.messages}
@@ -131,7 +134,12 @@ class CanCodec:
             if checksum is not None:
                 sig = message.get_signal_by_name(checksum)
                 if (sig.start, sig.length, sig.byte_order, sig.is_signed, sig.scale, sig.offset) != (
-                    56, 8, "little_endian", False, 1, 0
+                    56,
+                    8,
+                    "little_endian",
+                    False,
+                    1,
+                    0,
                 ) or message.length != 8:
                     raise ValueError(f"{dbc_path}: {message.name}.{checksum} must be the raw data byte 7")
 
@@ -155,6 +163,8 @@ class CanCodec:
     def limits(self, name: str, signal: str) -> tuple[float, float]:
         """The physical (min, max) of a signal as declared in the DBC."""
         sig = self._message(name).get_signal_by_name(signal)
+        if sig.minimum is None or sig.maximum is None:
+            raise ValueError(f"{name}.{signal} declares no physical range in {DBC_PATH.name}")
         return float(sig.minimum), float(sig.maximum)
 
     def encode(self, name: str, signals: Mapping[str, float]) -> can.Message:
@@ -165,13 +175,12 @@ class CanCodec:
             if isinstance(value, float) and not math.isfinite(value):
                 raise SignalValueError(f"{name}.{signal} must be a finite number, got {value!r}")
         checksum_signal = self._checksum_signal[name]
-        if checksum_signal is None:
-            data = message.encode(values, strict=True)
-        else:
+        if checksum_signal is not None:
             # encode with a zero checksum, then write the CRC into byte 7, where the DBC puts the
             # checksum signal (checked at load): the same bytes as a second encode, at half the cost
             values[checksum_signal] = 0
-            data = bytearray(message.encode(values, strict=True))
+        data = bytearray(message.encode(values, strict=True))  # can.Message keeps a bytearray as is
+        if checksum_signal is not None:
             data[7] = frame_checksum(message.frame_id, data)
         return can.Message(arbitration_id=message.frame_id, data=data, is_extended_id=False)
 
@@ -183,14 +192,16 @@ class CanCodec:
         if message is None:
             raise FrameError(f"unknown CAN id 0x{msg.arbitration_id:03X}")
         if len(msg.data) != message.length:
-            raise FrameError(
-                f"{message.name}: expected {message.length} data bytes, got {len(msg.data)}"
-            )
+            raise FrameError(f"{message.name}: expected {message.length} data bytes, got {len(msg.data)}")
         if not self.checksum_ok(msg):
             raise FrameError(f"{message.name}: bad checksum")
-        signals = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        signals: dict[str, float] = {}
+        for signal, value in message.decode_simple(bytes(msg.data), decode_choices=False, scaling=True).items():
+            if not isinstance(value, int | float):  # without choices cantools yields numbers only
+                raise FrameError(f"{message.name}.{signal}: decoded to {value!r}, not a number")
+            signals[signal] = value
         stamp = msg.timestamp if timestamp_s is None else timestamp_s
-        return DecodedFrame(message.name, dict(signals), stamp)
+        return DecodedFrame(message.name, signals, stamp)
 
     def checksum_ok(self, msg: can.Message) -> bool:
         name = self.name_of(msg.arbitration_id, msg.is_extended_id)

@@ -55,8 +55,9 @@ class HostLink:
 
     def _send(self, name: str, signals: dict[str, float]) -> None:
         counter_signal = self.codec.counter_signal(name)
-        counter = self._counters[name] if counter_signal is not None else None
-        if counter is not None:
+        counter = None
+        if counter_signal is not None:
+            counter = self._counters[name]
             signals[counter_signal] = counter.current
         try:
             self.bus.send(self.codec.encode(name, signals), timeout=0.002)

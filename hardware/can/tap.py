@@ -28,9 +28,7 @@ class TappedCommand:
 class BusTap(can.Listener):
     """Records TorqueCommand frames (time on ``clock``) and resolves pending zero-torque waits."""
 
-    def __init__(
-        self, codec: CanCodec, clock: Callable[[], float] = time.monotonic, keep: int = 100_000
-    ) -> None:
+    def __init__(self, codec: CanCodec, clock: Callable[[], float] = time.monotonic, keep: int = 100_000) -> None:
         self._codec = codec
         self._clock = clock
         self._torque_id = codec.frame_id("TorqueCommand")
@@ -47,9 +45,7 @@ class BusTap(can.Listener):
             signals = self._codec.decode(msg, timestamp_s=now).signals
         except FrameError:
             return
-        cmd = TappedCommand(
-            now, signals["torque_cmd_nm"], int(signals["torque_mode"]), int(signals["torque_counter"])
-        )
+        cmd = TappedCommand(now, signals["torque_cmd_nm"], int(signals["torque_mode"]), int(signals["torque_counter"]))
         with self._lock:
             self.commands.append(cmd)
             if cmd.torque_nm == 0.0 and self._pending:

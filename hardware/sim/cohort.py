@@ -13,11 +13,13 @@ participant and per trial, so the output is the same for a seed whatever the num
 
 from __future__ import annotations
 
+import functools
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 from tqdm import tqdm
@@ -90,9 +92,7 @@ def _trial_seed(seed: int, *key: int) -> int:
 def sample_participants(seed: int) -> list[ParticipantProfile]:
     """The cohort's participants: U01-U06 unimpaired, P01-P04 left-paretic post-stroke."""
     profiles = [
-        sample_profile(
-            "unimpaired", f"U{i + 1:02d}", np.random.default_rng(_seed(seed, 0, i)), sex=UNIMPAIRED_SEXES[i]
-        )
+        sample_profile("unimpaired", f"U{i + 1:02d}", np.random.default_rng(_seed(seed, 0, i)), sex=UNIMPAIRED_SEXES[i])
         for i in range(UNIMPAIRED_PARTICIPANTS)
     ]
     profiles += [
@@ -147,23 +147,23 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
         local = index if profile.cohort == "unimpaired" else index - UNIMPAIRED_PARTICIPANTS
         for trial in range(TRIALS_PER_PARTICIPANT):
             trial_id = f"T{trial + 1:02d}"
-            common = {
-                "profile": profile,
-                "trial_id": trial_id,
-                "seed": _trial_seed(seed, cohort_key, local, trial + 1),
-                "path": out_dir / profile.participant_id / f"{trial_id}{TRIAL_SUFFIX}",
-            }
+            new_plan = functools.partial(
+                TrialPlan,
+                profile=profile,
+                trial_id=trial_id,
+                seed=_trial_seed(seed, cohort_key, local, trial + 1),
+                path=out_dir / profile.participant_id / f"{trial_id}{TRIAL_SUFFIX}",
+            )
             if profile.cohort == "unimpaired":
                 targets = unimpaired_targets(local, np.random.default_rng(_seed(seed, cohort_key, local, 0)))
                 plans.append(
-                    TrialPlan(
+                    new_plan(
                         duration_s=UNIMPAIRED_TRIAL_S * duration_scale,
                         speed_start_mps=UNIMPAIRED_BASE_SPEED_MPS,
                         speed_end_mps=targets[trial],
                         switch_s=UNIMPAIRED_SWITCH_S * duration_scale,
                         ramp_s=RAMP_S * duration_scale,
                         exo_active=False,
-                        **common,
                     )
                 )
             else:
@@ -172,7 +172,7 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
                 duration = POST_STROKE_TRIAL_S * duration_scale
                 knots = post_stroke_speed_knots(speed, duration, duration_scale, trial_rng)
                 plans.append(
-                    TrialPlan(
+                    new_plan(
                         duration_s=duration,
                         speed_start_mps=speed,
                         speed_end_mps=knots[-1][1],
@@ -181,7 +181,6 @@ def plan_cohort(out_dir: Path, seed: int, duration_scale: float) -> tuple[list[P
                         exo_active=True,
                         speed_knots=knots,
                         assist_gain_fraction=float(trial_rng.uniform(*ASSIST_GAIN_RANGE)),
-                        **common,
                     )
                 )
     return profiles, plans
@@ -221,13 +220,24 @@ def participant_record(profile: ParticipantProfile) -> Participant:
     )
 
 
+class CohortSummary(TypedDict):
+    """What :func:`simulate_cohort` wrote: folder, counts, bytes and wall time (s)."""
+
+    out_dir: str
+    participants: int
+    trials: int
+    samples: int
+    bytes: int
+    seconds: float
+
+
 def simulate_cohort(
     out_dir: str | Path,
     seed: int = 0,
     duration_scale: float = 1.0,
     progress: bool = True,
     workers: int = 1,
-) -> dict[str, object]:
+) -> CohortSummary:
     """Write both datasets into one dataset folder; returns a summary (participants, trials, samples, bytes, seconds)."""
     if not 0.0 < duration_scale <= 1.0:
         raise ValueError(f"duration_scale must be in (0, 1], got {duration_scale!r}")

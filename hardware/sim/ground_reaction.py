@@ -21,9 +21,7 @@ def vertical_grf_n(
     peak = 0.36 + 0.2 * np.clip(speed_mps - 0.6, -0.3, 1.0)
     envelope = np.sin(np.pi * s) ** 0.45
     shape = (
-        0.78
-        + peak * np.exp(-(((s - 0.24) / 0.11) ** 2))
-        + peak * push_off_scale * np.exp(-(((s - 0.76) / 0.11) ** 2))
+        0.78 + peak * np.exp(-(((s - 0.24) / 0.11) ** 2)) + peak * push_off_scale * np.exp(-(((s - 0.76) / 0.11) ** 2))
     )
     return np.where(inside, body_weight_n * envelope * shape, 0.0)
 

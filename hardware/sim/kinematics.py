@@ -36,7 +36,6 @@ FOOT_SENSOR_FORWARD_FRACTION = 0.35
 FOOT_SENSOR_HEIGHT_M = 0.03
 
 
-
 @dataclass(frozen=True)
 class LegGeometry:
     """Segment lengths (m) of the instrumented leg."""

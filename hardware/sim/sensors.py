@@ -60,13 +60,17 @@ def mount_rotation(cohort: str) -> Rotation:
     raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, got {cohort!r}")
 
 
-def _gauss_markov(state: np.ndarray, sd: np.ndarray, time_constant_s: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+def _gauss_markov(
+    state: np.ndarray, sd: np.ndarray, time_constant_s: np.ndarray, n: int, rng: np.random.Generator
+) -> np.ndarray:
     """(n, k) samples of k first-order Gauss-Markov processes at 100 Hz continuing from ``state`` (k,).
 
     ``x[i] = φ·x[i−1] + w[i]`` with ``φ = exp(−dt/τ)`` and ``w ~ N(0, sd²(1 − φ²))``, in closed form
     ``x[i] = φ^i·(φ·x[−1] + Σ_{j≤i} φ^−j·w[j])`` (a stride is far shorter than τ, so φ^−j stays small).
     """
-    decay = np.broadcast_to(np.exp(-channels.SAMPLE_PERIOD_S / np.asarray(time_constant_s, dtype=np.float64)), state.shape)
+    decay = np.broadcast_to(
+        np.exp(-channels.SAMPLE_PERIOD_S / np.asarray(time_constant_s, dtype=np.float64)), state.shape
+    )
     innovation = rng.standard_normal((n, state.size)) * (np.asarray(sd) * np.sqrt(1.0 - decay**2))
     powers = decay[None, :] ** np.arange(n)[:, None]
     return powers * (decay * state + np.cumsum(innovation / powers, axis=0))
@@ -128,7 +132,9 @@ class Imu:
         tau = np.concatenate([ORIENTATION_DRIFT_TIME_CONSTANT_S, np.full(3, GYRO_BIAS_DRIFT_TIME_CONSTANT_S)])
         path = _gauss_markov(self.drift_state, sd, tau, n, rng)
         self.drift_state = path[-1].copy()
-        return quaternions.from_euler_xyz_deg(self.orientation_error_deg + path[:, :3]), self.gyro_bias_dps + path[:, 3:]
+        return quaternions.from_euler_xyz_deg(self.orientation_error_deg + path[:, :3]), self.gyro_bias_dps + path[
+            :, 3:
+        ]
 
     def measure(
         self,
@@ -183,4 +189,8 @@ class Encoder:
     def measure(self, ankle_dorsiflexion_deg: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if not self.noisy:
             return ankle_dorsiflexion_deg.copy()
-        return ankle_dorsiflexion_deg + self.offset_deg + rng.normal(0.0, ENCODER_NOISE_SD_DEG, ankle_dorsiflexion_deg.shape)
+        return (
+            ankle_dorsiflexion_deg
+            + self.offset_deg
+            + rng.normal(0.0, ENCODER_NOISE_SD_DEG, ankle_dorsiflexion_deg.shape)
+        )

@@ -16,7 +16,9 @@ MAX_TREADMILL_SPEED_MPS = 3.0
 def _check_speed(name: str, value: float) -> float:
     value = float(value)
     if not math.isfinite(value) or not 0.1 <= value <= MAX_TREADMILL_SPEED_MPS:
-        raise ValueError(f"{name} must be a walking speed between 0.1 and {MAX_TREADMILL_SPEED_MPS:g} m/s, got {value!r}")
+        raise ValueError(
+            f"{name} must be a walking speed between 0.1 and {MAX_TREADMILL_SPEED_MPS:g} m/s, got {value!r}"
+        )
     return value
 
 

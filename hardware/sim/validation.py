@@ -69,7 +69,7 @@ def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | 
     )
 
 
-def validate_dataset(dataset_dir: str | Path) -> dict[str, object]:
+def validate_dataset(dataset_dir: str | Path) -> dict[str, pd.DataFrame]:
     """The realism figures of a simulated cohort (``docs/simulator.md``), per cohort and speed.
 
     Unimpaired trials are measured on their second half (after the ramp, at the target speed);
@@ -132,7 +132,9 @@ def phase_template_r2(dataset_dir: str | Path, cohort: str = "post_stroke") -> d
                 trials.append((frame[channels.MOMENT].to_numpy(), strides))
         strides_by_participant[p.participant_id] = trials
     if len(strides_by_participant) < 2:
-        raise ValueError(f"need at least 2 {cohort} participants with complete strides, found {len(strides_by_participant)}")
+        raise ValueError(
+            f"need at least 2 {cohort} participants with complete strides, found {len(strides_by_participant)}"
+        )
     points = 101
     curves = {
         pid: np.concatenate([normalize_strides(moment, strides, points=points) for moment, strides in trials])
@@ -172,7 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     oracle = phase_template_r2(args[0])
     print()
     print("oracle phase template R² (post-stroke, leave one participant out):")
-    print(", ".join(f"{pid} {value:.3f}" for pid, value in oracle.items()) + f"; mean {np.mean(list(oracle.values())):.3f}")
+    print(
+        ", ".join(f"{pid} {value:.3f}" for pid, value in oracle.items())
+        + f"; mean {np.mean(list(oracle.values())):.3f}"
+    )
     return 0
 
 

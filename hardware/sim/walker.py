@@ -76,15 +76,19 @@ MIN_LEVER_GRF_FRACTION = 0.05
 ANKLE_RESPONSE_TIME_CONSTANT_S = 0.04
 # Below this the exo's deflection of the ankle is left out (far below encoder noise).
 MIN_DEFLECTION_DEG = 1e-4
-_FOOT_EULER, _FOOT_GYRO, _FOOT_ACC = (
-    [_COL[channels.imu_column("foot", kind, ax)] for ax in channels.AXES] for kind in ("angle", "gyro", "acc")
-)
+
+
+def _xyz_columns(seg: str, kind: str) -> list[int]:
+    """Row indices of one segment's x, y, z channels of a kind ("angle", "gyro", "acc")."""
+    return [_COL[channels.imu_column(seg, kind, ax)] for ax in channels.AXES]
+
+
+_FOOT_EULER, _FOOT_GYRO, _FOOT_ACC = (_xyz_columns("foot", kind) for kind in ("angle", "gyro", "acc"))
 
 
 def _imu_slices() -> list[tuple[list[int], list[int], list[int]]]:
     return [
-        tuple([_COL[channels.imu_column(seg, kind, ax)] for ax in channels.AXES] for kind in ("angle", "gyro", "acc"))
-        for seg in channels.SEGMENTS
+        (_xyz_columns(seg, "angle"), _xyz_columns(seg, "gyro"), _xyz_columns(seg, "acc")) for seg in channels.SEGMENTS
     ]
 
 
@@ -183,7 +187,7 @@ class SimulatedWalker:
                 row[_COL[channels.MOMENT]] += extra_nm_per_kg
                 row[_COL[channels.ASSIST]] = assist_torque_nm
                 self._plantarflex_foot(row, self._deflection_deg, (self._deflection_deg - previous_deg) / dt)
-        return dict(zip(COLUMNS, row.tolist()))
+        return dict(zip(COLUMNS, row.tolist(), strict=True))
 
     def _plantarflex_foot(self, row: np.ndarray, deflection_deg: float, rate_dps: float) -> None:
         """Rotate the foot's readings (and the encoder) by an extra plantarflexion about the ankle axis, in place.
@@ -270,7 +274,13 @@ class SimulatedWalker:
         # threshold marks initial contact on that sample (as force-plate events define 0 % of the cycle).
         stance_phase = (mid + GRF_LEAD_S / spec.duration_s) / spec.stance_fraction
         moment, grf = self._stride_moment_nm_per_kg(
-            spec, mid, stance_phase, sagittal, segment_angles_deg(mean_joints), segment_angles_deg(reference_joints), hip
+            spec,
+            mid,
+            stance_phase,
+            sagittal,
+            segment_angles_deg(mean_joints),
+            segment_angles_deg(reference_joints),
+            hip,
         )
         if self._noisy:
             # Inverse-dynamics error comes mostly from the force plate: large in stance, tiny in swing.
@@ -290,9 +300,7 @@ class SimulatedWalker:
         self._next = self._draw_after(nxt)
         return rows
 
-    def _foot_motion(
-        self, sagittal_deg: np.ndarray, hip_m: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _foot_motion(self, sagittal_deg: np.ndarray, hip_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(COM − ankle (n, 2), COM acceleration (n, 2), foot angular acceleration (n,)) at the middle third of the samples."""
         n = sagittal_deg.shape[1] // 3
         h = DIFFERENCE_HALF_INTERVAL_S
@@ -358,9 +366,9 @@ class SimulatedWalker:
         cop_noise = sum(c * np.sin((k + 1) * np.pi * s) for k, c in enumerate(spec.moment_shape)) * COP_NOISE_M
         lever = foot.clip_lever_m(
             lever0
-            + loading * self.profile.foot_length_m * (
-                COP_SHANK_COUPLING * shank_progression + COP_PUSH_OFF_COUPLING * late * extra_plantarflexion
-            )
+            + loading
+            * self.profile.foot_length_m
+            * (COP_SHANK_COUPLING * shank_progression + COP_PUSH_OFF_COUPLING * late * extra_plantarflexion)
             + cop_noise
         )
         cop = floor + np.column_stack([lever, np.zeros(n)])

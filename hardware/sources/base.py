@@ -10,10 +10,14 @@ import numpy as np
 
 from estimator import channels
 
-_ANGLE_INDEX: dict[str, tuple[int, int, int]] = {
-    seg: tuple(channels.IMU_COLUMNS.index(channels.imu_column(seg, "angle", ax)) for ax in channels.AXES)
-    for seg in channels.SEGMENTS
-}
+
+def _angle_index(seg: str) -> tuple[int, int, int]:
+    """Positions of a segment's roll, pitch and yaw in :data:`estimator.channels.IMU_COLUMNS`."""
+    roll, pitch, yaw = (channels.IMU_COLUMNS.index(channels.imu_column(seg, "angle", ax)) for ax in channels.AXES)
+    return roll, pitch, yaw
+
+
+_ANGLE_INDEX: dict[str, tuple[int, int, int]] = {seg: _angle_index(seg) for seg in channels.SEGMENTS}
 
 
 @dataclass(frozen=True)
@@ -34,13 +38,14 @@ class SensorSample:
 
     def as_columns(self) -> dict[str, float]:
         """The sample as ``{column: value}`` for the IMU channels and the encoder."""
-        out = dict(zip(channels.IMU_COLUMNS, self.imu27.tolist()))
+        out = dict(zip(channels.IMU_COLUMNS, self.imu27.tolist(), strict=True))
         out[channels.ENCODER] = self.encoder_deg
         return out
 
     def orientation_deg(self) -> dict[str, tuple[float, float, float]]:
         """Roll/pitch/yaw of each segment, for the 3D view."""
-        return {seg: tuple(float(self.imu27[i]) for i in idx) for seg, idx in _ANGLE_INDEX.items()}
+        imu = self.imu27
+        return {seg: (float(imu[r]), float(imu[p]), float(imu[y])) for seg, (r, p, y) in _ANGLE_INDEX.items()}
 
 
 class SourceExhausted(Exception):
@@ -54,7 +59,7 @@ class SensorSource(abc.ABC):
     def read(self) -> SensorSample:
         """The next sample. Live sources return the latest one; raise on an unrecoverable error."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a default no-op: sources that hold no device or file need no cleanup
         """Release the device or file (idempotent)."""
 
     def __enter__(self) -> SensorSource:

@@ -41,7 +41,7 @@ class SimulatedSource(SensorSource):
 
     @classmethod
     def from_options(
-        cls, options: Mapping[str, object], assist_torque_nm: Callable[[], float] = lambda: 0.0
+        cls, options: Mapping[str, str | int | float | bool], assist_torque_nm: Callable[[], float] = lambda: 0.0
     ) -> SimulatedSource:
         """Build a walker from ``source_options``.
 
@@ -57,7 +57,9 @@ class SimulatedSource(SensorSource):
         seed = int(options.get("seed", 0))
         profile = sample_profile(cohort, str(options.get("participant_id", "SIM01")), np.random.default_rng(seed))
         speed = float(options.get("speed_mps", profile.comfortable_speed_mps))
-        walker = SimulatedWalker(profile, constant_speed(speed), seed=seed, exo_active=bool(options.get("exo_active", True)))
+        walker = SimulatedWalker(
+            profile, constant_speed(speed), seed=seed, exo_active=bool(options.get("exo_active", True))
+        )
         return cls(walker, assist_torque_nm)
 
     def read(self) -> SensorSample:

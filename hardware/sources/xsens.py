@@ -66,7 +66,9 @@ def build_frame(mid: int, data: bytes, bid: int = BUS_ID) -> bytes:
     """One Xbus frame, with the extended length form for payloads of 255 bytes or more."""
     if len(data) > MAX_DATA_LENGTH:
         raise ValueError(f"Xbus payload of {len(data)} bytes exceeds {MAX_DATA_LENGTH}")
-    length = bytes([len(data)]) if len(data) < EXTENDED_LENGTH else bytes([EXTENDED_LENGTH]) + struct.pack(">H", len(data))
+    length = (
+        bytes([len(data)]) if len(data) < EXTENDED_LENGTH else bytes([EXTENDED_LENGTH]) + struct.pack(">H", len(data))
+    )
     body = bytes([bid, mid]) + length + data
     return bytes([PREAMBLE]) + body + bytes([xbus_checksum(body)])
 
@@ -321,7 +323,10 @@ class XsensSource(SensorSource):
         if not isinstance(ports, Mapping) or set(ports) != set(channels.SEGMENTS):
             raise ValueError(f"hardware source needs source_options['ports'] with keys {channels.SEGMENTS}")
         baudrate = int(options.get("baudrate", 921_600))
-        imus = {seg: XsensImu(serial.Serial(str(ports[seg]), baudrate=baudrate, timeout=0), seg) for seg in channels.SEGMENTS}
+        imus = {
+            seg: XsensImu(serial.Serial(str(ports[seg]), baudrate=baudrate, timeout=0), seg)
+            for seg in channels.SEGMENTS
+        }
         if options.get("configure", True):
             for imu in imus.values():
                 imu.configure(int(channels.SAMPLE_RATE_HZ))
@@ -364,4 +369,6 @@ class XsensSource(SensorSource):
 
 def frames_of(packets: Iterable[Mapping[int, bytes]]) -> bytes:
     """Concatenated MTData2 frames from ``{xdi: payload}`` dicts (for tests and recordings)."""
-    return b"".join(build_frame(MID_MTDATA2, b"".join(mtdata2_item(x, p) for x, p in items.items())) for items in packets)
+    return b"".join(
+        build_frame(MID_MTDATA2, b"".join(mtdata2_item(x, p) for x, p in items.items())) for items in packets
+    )

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import sqlalchemy as sa
 from alembic import op
+from sqlalchemy.schema import SchemaItem
 
 import server.db.models
 
@@ -22,7 +23,7 @@ depends_on: str | Sequence[str] | None = None
 _UTC = server.db.models.UTCDateTime(timezone=True)
 
 
-def _common(table: str) -> list[sa.SchemaItem]:
+def _common(table: str) -> list[SchemaItem]:
     """The columns and constraints every documentation entry has."""
     return [
         sa.Column("id", sa.Integer(), nullable=False),
@@ -30,25 +31,30 @@ def _common(table: str) -> list[sa.SchemaItem]:
         sa.Column("at", _UTC, nullable=False),
         sa.Column("session_time_s", sa.Float(), nullable=True),
         sa.Column("author", sa.String(length=64), nullable=False),
-        sa.ForeignKeyConstraint(["session_id"], ["sessions.id"], name=op.f(f"fk_{table}_session_id_sessions"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["session_id"], ["sessions.id"], name=op.f(f"fk_{table}_session_id_sessions"), ondelete="CASCADE"
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f(f"pk_{table}")),
     ]
 
 
 def upgrade() -> None:
     op.create_table(
-        "session_notes", *_common("session_notes"),
+        "session_notes",
+        *_common("session_notes"),
         sa.Column("kind", sa.String(length=16), nullable=False),
         sa.Column("text", sa.Text(), nullable=False),
     )
     op.create_table(
-        "session_ratings", *_common("session_ratings"),
+        "session_ratings",
+        *_common("session_ratings"),
         sa.Column("point", sa.String(length=16), nullable=False),
         sa.Column("comfort_0_to_10", sa.Integer(), nullable=True),
         sa.Column("borg_rpe_6_to_20", sa.Integer(), nullable=True),
     )
     op.create_table(
-        "adverse_events", *_common("adverse_events"),
+        "adverse_events",
+        *_common("adverse_events"),
         sa.Column("category", sa.String(length=16), nullable=False),
         sa.Column("severity", sa.String(length=16), nullable=False),
         sa.Column("description", sa.Text(), nullable=False),
@@ -63,7 +69,9 @@ def upgrade() -> None:
         sa.Column("signed_by", sa.String(length=64), nullable=False),
         sa.Column("signed_at", _UTC, nullable=False),
         sa.Column("statement", sa.Text(), nullable=False),
-        sa.ForeignKeyConstraint(["session_id"], ["sessions.id"], name=op.f("fk_session_sign_offs_session_id_sessions"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["session_id"], ["sessions.id"], name=op.f("fk_session_sign_offs_session_id_sessions"), ondelete="CASCADE"
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_session_sign_offs")),
         sa.UniqueConstraint("session_id", name=op.f("uq_session_sign_offs_session_id")),
     )

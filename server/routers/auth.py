@@ -49,7 +49,15 @@ def ticket_book(request: Request) -> TicketBook:
 
 def _audit_lockout(database: Database, username: str, keys: list[str], client: str) -> None:
     with database.session() as db:
-        audit(db, None, "login_lockout", None, None, ", ".join(keys), f"repeated failed logins for {username!r} from {client}")
+        audit(
+            db,
+            None,
+            "login_lockout",
+            None,
+            None,
+            ", ".join(keys),
+            f"repeated failed logins for {username!r} from {client}",
+        )
 
 
 def _too_many(wait_s: float) -> HTTPException:

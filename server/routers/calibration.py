@@ -52,9 +52,17 @@ def service(request: Request) -> CalibrationService:
 
 def job_out(job: CalibrationJob) -> CalibrationOut:
     return CalibrationOut(
-        job_id=job.job_id, participant_id=job.participant_id, status=job.status, progress=round(job.progress, 4),
-        message=job.message, base_model_id=job.base_model_id, session_ids=job.session_ids,
-        held_out_session_id=job.held_out_session_id, model_id=job.model_id, report=job.report, error=job.error,
+        job_id=job.job_id,
+        participant_id=job.participant_id,
+        status=job.status,
+        progress=round(job.progress, 4),
+        message=job.message,
+        base_model_id=job.base_model_id,
+        session_ids=job.session_ids,
+        held_out_session_id=job.held_out_session_id,
+        model_id=job.model_id,
+        report=job.report,
+        error=job.error,
         cpus=None if job.cpus is None else list(job.cpus),
     )
 
@@ -75,7 +83,9 @@ class CalibrationSessionOut(BaseModel):
 
 
 @router.get("/{participant_id}/calibration-sessions", response_model=list[CalibrationSessionOut])
-def calibration_sessions(request: Request, db: DbSession, user: CurrentUser, participant_id: RowId) -> list[CalibrationSessionOut]:
+def calibration_sessions(
+    request: Request, db: DbSession, user: CurrentUser, participant_id: RowId
+) -> list[CalibrationSessionOut]:
     """The participant's sessions, newest first, with whether each has ground truth to calibrate on."""
     participant = get_participant(db, participant_id)
     return [CalibrationSessionOut(**row) for row in service(request).candidate_sessions(db, participant)]
@@ -88,7 +98,9 @@ def start_calibration(
     """Fine-tune a personal model in the background; 202 with the job to poll (docs/api.md)."""
     participant = get_participant(db, participant_id)
     try:
-        job = service(request).start(db, participant, body.session_ids, body.held_out_session_id, body.base_model_id, user.username)
+        job = service(request).start(
+            db, participant, body.session_ids, body.held_out_session_id, body.base_model_id, user.username
+        )
     except CalibrationRequestError as exc:
         db.rollback()
         raise _http(exc) from exc

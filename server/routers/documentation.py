@@ -80,8 +80,10 @@ def add_note(body: NoteCreate, db: DbSession, user: Operator, session_id: RowId)
     if body.kind == "note" and sign_off is not None:
         raise _signed_off(sign_off, session_id)
     if body.kind == "addendum" and sign_off is None:
-        raise HTTPException(status.HTTP_409_CONFLICT,
-                            f"session {session_id} is not signed off yet: add a note of kind 'note' (addenda follow a sign-off)")
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"session {session_id} is not signed off yet: add a note of kind 'note' (addenda follow a sign-off)",
+        )
     note = SessionNote(session_id=session_id, author=user.username, **body.model_dump())
     db.add(note)
     audit(db, session_id, f"{body.kind}_add", user.username, None, body.model_dump())
@@ -128,7 +130,9 @@ def sign_off(body: SignOffCreate, db: DbSession, user: Operator, session_id: Row
     """The clinician signs the session's documentation off (once; not while the session runs)."""
     session = _writable(db, session_id)
     if session.status == "running":
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is still running; sign it off after it stops")
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"session {session_id} is still running; sign it off after it stops"
+        )
     row = SessionSignOff(session_id=session_id, signed_by=user.username, statement=body.statement)
     db.add(row)
     audit(db, session_id, "sign_off", user.username, None, user.username, body.statement)

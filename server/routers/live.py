@@ -28,7 +28,9 @@ MAX_MESSAGE_CHARS = 4096
 MAX_BAD_MESSAGES = 20
 
 
-def _lookup(websocket: WebSocket, session_id: int, token: str | None, ticket_user: tuple[str, str] | None) -> tuple[str, str] | int:
+def _lookup(
+    websocket: WebSocket, session_id: int, token: str | None, ticket_user: tuple[str, str] | None
+) -> tuple[str, str] | int:
     with websocket.app.state.db.session() as db:
         found = ticket_user
         if found is None and token:

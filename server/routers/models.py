@@ -21,16 +21,27 @@ class ModelListOut(ModelOut):
 
 @router.get("/models", response_model=list[ModelListOut])
 def list_models(
-    db: DbSession, user: CurrentUser, settings: SettingsDep,
-    participant_id: int | None = Query(None, ge=1, le=2**31 - 1, description="also list this participant's personal models, first"),
+    db: DbSession,
+    user: CurrentUser,
+    settings: SettingsDep,
+    participant_id: int | None = Query(
+        None, ge=1, le=2**31 - 1, description="also list this participant's personal models, first"
+    ),
 ) -> list[ModelListOut]:
     """The shared models, default first; with ``participant_id``, that participant's personal models
     (newest first) before them. Other participants' personal models are never listed."""
     if participant_id is not None and db.get(Participant, participant_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"participant {participant_id} not found")
     return [
-        ModelListOut(model_id=m.model_id, kind=m.kind, fingerprint=m.fingerprint, created_utc=m.created_utc,
-                     metrics=m.metrics, is_default=m.is_default, participant_id=personal_participant(m, settings.models_dir))
+        ModelListOut(
+            model_id=m.model_id,
+            kind=m.kind,
+            fingerprint=m.fingerprint,
+            created_utc=m.created_utc,
+            metrics=m.metrics,
+            is_default=m.is_default,
+            participant_id=personal_participant(m, settings.models_dir),
+        )
         for m in models_for(db, settings.models_dir, participant_id)
     ]
 

@@ -28,7 +28,9 @@ def check_limits(settings: Settings, gain_fraction: float | None, max_torque_nm:
     if gain_fraction is not None and gain_fraction > limits.gain_fraction_max:
         raise HTTPException(422, f"gain_fraction {gain_fraction:g} exceeds the limit {limits.gain_fraction_max:g}")
     if max_torque_nm is not None and max_torque_nm > limits.device_max_torque_nm:
-        raise HTTPException(422, f"max_torque_nm {max_torque_nm:g} exceeds the device limit {limits.device_max_torque_nm:g} Nm")
+        raise HTTPException(
+            422, f"max_torque_nm {max_torque_nm:g} exceeds the device limit {limits.device_max_torque_nm:g} Nm"
+        )
 
 
 def check_assistance(profile: str, swing_df_floor_nm: float | None) -> None:
@@ -109,7 +111,9 @@ def update_participant(
 def delete_participant(db: DbSession, user: Operator, participant_id: RowId) -> None:
     participant = get_participant(db, participant_id)
     if db.scalar(select(Session.id).where(Session.participant_id == participant.id).limit(1)) is not None:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"participant {participant.id} has recorded sessions; they must be kept")
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"participant {participant.id} has recorded sessions; they must be kept"
+        )
     audit(db, None, "participant_delete", user.username, participant.code, None, f"participant {participant.id}")
     db.delete(participant)
 

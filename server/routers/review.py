@@ -48,7 +48,9 @@ def report(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> dic
 
 @router.get("/{session_id}/report.pdf", response_class=Response, responses={200: {"content": {"application/pdf": {}}}})
 def report_pdf(
-    db: DbSession, user: CurrentUser, session_id: int = SessionId,
+    db: DbSession,
+    user: CurrentUser,
+    session_id: int = SessionId,
     paper: Literal["a4", "letter"] = Query("a4", description="paper size: A4 (default) or US Letter"),
 ) -> Response:
     """The printable clinical report: header, summary in words, gait cycle over the normative
@@ -60,16 +62,30 @@ def report_pdf(
     clinical = clinical_context(db, get_session(db, session_id), report)
     with tempfile.TemporaryDirectory() as tmp:
         path = FsPath(tmp) / "report.pdf"
-        write_report_pdf(report, path, title=f"ExoStride session {session_id} report",
-                         normative_band=(band["pct"], band["mean"], band["sd"]), clinical=clinical, paper=paper)
+        write_report_pdf(
+            report,
+            path,
+            title=f"ExoStride session {session_id} report",
+            normative_band=(band["pct"], band["mean"], band["sd"]),
+            clinical=clinical,
+            paper=paper,
+        )
         pdf = path.read_bytes()
-    return Response(pdf, media_type="application/pdf",
-                    headers={"Content-Disposition": f'attachment; filename="session-{session_id}-report.pdf"'})
+    return Response(
+        pdf,
+        media_type="application/pdf",
+        headers={"Content-Disposition": f'attachment; filename="session-{session_id}-report.pdf"'},
+    )
 
 
-@router.get("/{session_id}/export.csv", response_class=StreamingResponse, responses={200: {"content": {"text/csv": {}}}})
+@router.get(
+    "/{session_id}/export.csv", response_class=StreamingResponse, responses={200: {"content": {"text/csv": {}}}}
+)
 def export_csv(
-    database: DatabaseDep, user: CurrentUser, db: DbSession, session_id: int = SessionId,
+    database: DatabaseDep,
+    user: CurrentUser,
+    db: DbSession,
+    session_id: int = SessionId,
     include_unknown: bool = Query(False, description="export a session without ground truth, its cells empty"),
 ) -> StreamingResponse:
     """The recording as a SPEC §3 trial file (+ ``estimate_nm_per_kg``), streamed chunk by chunk;
@@ -83,8 +99,11 @@ def export_csv(
         with database.session() as stream_db:
             yield from iter_export_csv(stream_db, get_session(stream_db, session_id), plan)
 
-    return StreamingResponse(rows(), media_type="text/csv",
-                             headers={"Content-Disposition": f'attachment; filename="session-{session_id}.csv"'})
+    return StreamingResponse(
+        rows(),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.csv"'},
+    )
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])
@@ -126,9 +145,18 @@ async def upload_ground_truth(
 
     def process() -> GroundTruthOut:
         try:
-            alignment = add_ground_truth(db, session, filename, content, user.username, settings.max_upload_decompressed_bytes)
-            audit(db, session_id, "ground_truth_upload", user.username, None, filename,
-                  f"lag {alignment.lag_s:.2f} s, correlation {alignment.correlation:.3f}")
+            alignment = add_ground_truth(
+                db, session, filename, content, user.username, settings.max_upload_decompressed_bytes
+            )
+            audit(
+                db,
+                session_id,
+                "ground_truth_upload",
+                user.username,
+                None,
+                filename,
+                f"lag {alignment.lag_s:.2f} s, correlation {alignment.correlation:.3f}",
+            )
             report = session_report(db, session)
         except UploadTooLargeError as exc:
             db.rollback()
@@ -136,7 +164,12 @@ async def upload_ground_truth(
         except ReviewError as exc:
             db.rollback()
             raise HTTPException(422, str(exc)) from exc
-        return GroundTruthOut(filename=filename, lag_s=alignment.lag_s, correlation=alignment.correlation,
-                              n_samples=alignment.overlap_samples, report=report)
+        return GroundTruthOut(
+            filename=filename,
+            lag_s=alignment.lag_s,
+            correlation=alignment.correlation,
+            n_samples=alignment.overlap_samples,
+            report=report,
+        )
 
     return await run_in_threadpool(process)

@@ -77,6 +77,11 @@ def test_resampling_irregular_source_and_stream_alignment() -> None:
         TrialFormatError, match=r"stream 1: data row 3 \(line 4\), column time_s: time is not increasing"
     ):
         align_streams([gt.assign(time_s=np.r_[0.0, 0.1, 0.05, 0.2, gt_t[4:]])])
+    # One offset and one name per stream: a shorter list would silently drop a stream.
+    with pytest.raises(ValueError, match="offsets_s has 1 entries for 2 streams"):
+        align_streams([imu, gt], offsets_s=[0.0])
+    with pytest.raises(ValueError, match="names has 3 entries for 2 streams"):
+        align_streams([imu, gt], names=["imu", "gt", "extra"])
 
 
 def test_full_trial_resampled_from_200_hz_passes_validation(make_trial) -> None:

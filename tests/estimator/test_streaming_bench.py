@@ -18,12 +18,11 @@ def test_bench_streaming_json(capsys: pytest.CaptureFixture) -> None:
         assert isinstance(result[key], float)
     assert result["max_abs_diff"] <= 1e-5
     assert result["streaming_us_median"] < result["full_window_us_median"]
-    # The step with confidence, timed in the same run (the ratio's target is checked by the bench, not here).
-    for key in ("confidence_us_median", "confidence_us_p99", "confidence_cost_ratio"):
+    # The step with confidence, timed in a second pass against a fresh plain engine.
+    for key in ("confidence_us_median", "confidence_us_p99", "confidence_plain_us_median", "confidence_cost_ratio"):
         assert isinstance(result[key], float) and result[key] > 0.0
-    assert result["confidence_cost_ratio"] == pytest.approx(
-        result["confidence_us_median"] / result["streaming_us_median"], rel=0.02
-    )
+    ratio = result["confidence_us_median"] / result["confidence_plain_us_median"]
+    assert result["confidence_cost_ratio"] == pytest.approx(ratio, rel=0.01)
     assert result["confidence_representation"] == "hidden"
     from estimator.artifact import default_model_path, load_artifact
 

@@ -9,6 +9,7 @@ test-artifacts/fault_matrix.json.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Callable
@@ -198,7 +199,7 @@ def test_a_failed_send_uses_no_counter_value(sim_rig: SimRig) -> None:
     sim_rig.loop.link.bus = FlakyBus(sim_rig.loop.link.bus, failures=1)
     sim_rig.run(5)
     counters = [int(f.signals["torque_counter"]) for f in sim_rig.recorder.torque()]
-    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
     assert "fault_bad_counter" not in sim_rig.rig.mcu.faults
     assert sim_rig.rig.mcu.faults == {"fault_estop"}  # latched by the host's EStop frame, nothing else
 

@@ -10,8 +10,8 @@ import can
 import pytest
 
 from hardware.can.codec import ARM_CONFIRM_XOR, ArmRequest, CanCodec, McuState
-from hardware.can.listener import LatestValueListener
 from hardware.can.host_link import HostLink
+from hardware.can.listener import LatestValueListener
 from hardware.mcu_sim import McuConfig, SimulatedMcu
 
 

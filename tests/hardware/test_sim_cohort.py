@@ -147,7 +147,7 @@ def test_post_stroke_trials_change_speed_within_the_trial_and_assist_at_a_gain_o
     assert len(stroke) == 24
     lo, hi = POST_STROKE_SPEED_RANGE_MPS
     for plan in stroke:
-        times, speeds = zip(*plan.speed_knots)
+        times, speeds = zip(*plan.speed_knots, strict=True)
         assert list(times) == sorted(times) and times[0] == 0.0
         assert len(set(speeds)) >= 2  # at least one change of belt speed within the 2 min trial
         assert all(lo <= v <= hi for v in speeds)

@@ -144,7 +144,7 @@ def test_xsens_source_gives_aligned_samples_in_channel_order() -> None:
         ports[seg].write(frames_of([packet_items(c, euler=(k, 10.0 + c, 0.0), stf=1000 * c) for c in (5, 6)]))
     sample = source.read()
     assert sample.time_s == pytest.approx(0.6)  # SampleTimeFine 6000 at 10 kHz
-    values = dict(zip(channels.IMU_COLUMNS, sample.imu27))
+    values = dict(zip(channels.IMU_COLUMNS, sample.imu27, strict=True))
     assert values["shank_angle_x_deg"] == 1.0 and values["thigh_angle_y_deg"] == 16.0
     assert values["foot_gyro_y_dps"] == pytest.approx(math.degrees(-0.2), rel=1e-6)
     assert values["foot_acc_z_mps2"] == pytest.approx(9.81, rel=1e-6)

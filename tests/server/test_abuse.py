@@ -11,7 +11,7 @@ from bench.abuse import _parse, gzip_bomb, measure_abuse
 VM_TIMING_FAULTS = {"loop_overrun"}
 
 
-def test_bad_options_are_named() -> None:
+def test_bad_options_are_named(capsys: pytest.CaptureFixture[str]) -> None:
     for argv, message in (
         (["--seconds", "1"], "--seconds"),
         (["--body-mb", "ten"], "--body-mb"),
@@ -20,6 +20,7 @@ def test_bad_options_are_named() -> None:
     ):
         with pytest.raises(SystemExit):
             _parse(argv)
+        assert f"error: {message} " in capsys.readouterr().err, argv
 
 
 def test_gzip_bomb_expands_to_the_size_asked() -> None:

@@ -136,7 +136,10 @@ def test_session_list_filters_by_participant_and_date(api: Api) -> None:
     old = datetime(2026, 3, 1, 9, 30, tzinfo=UTC)
     with c.app.state.db.session() as db:
         db.execute(update(Session).where(Session.id == first).values(created_at=old))
-    ids = lambda **q: [s["id"] for s in c.get("/api/sessions", params=q, headers=op).json()]
+
+    def ids(**q: str | int) -> list[int]:
+        return [s["id"] for s in c.get("/api/sessions", params=q, headers=op).json()]
+
     assert ids(created_from="2026-03-01", created_to="2026-03-02") == [first]
     assert ids(created_to="2026-03-01T09:30:00Z") == []  # the end is exclusive
     assert ids(created_from=(old + timedelta(days=1)).isoformat()) == [second]

@@ -29,6 +29,25 @@ def fuzz_api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     yield from open_api(s)
 
 
+def fuzz_operation(operation: schemathesis.APIOperation, headers: dict[str, str]) -> int:
+    """Send the operation's generated cases with ``headers``; any 5xx fails. Returns the requests sent."""
+    sent = 0
+
+    @given(case=operation.as_strategy())
+    @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    def call(case: schemathesis.Case) -> None:
+        nonlocal sent
+        response = case.call(headers=headers)
+        sent += 1
+        assert response.status_code < 500, (
+            f"{case.method} {case.formatted_path}: {response.status_code} {response.text[:300]}"
+        )
+
+    call()
+    return sent
+
+
 @pytest.mark.slow
 def test_no_input_gives_a_server_error(fuzz_api: Api) -> None:
     # A participant and a session to hit, so paths with id 1 reach the handlers.
@@ -40,19 +59,6 @@ def test_no_input_gives_a_server_error(fuzz_api: Api) -> None:
     assert len(operations) >= 20
     for operation in operations:
         user = "viewer1" if operation.path.endswith("/start") else "op1"
-        headers = fuzz_api.auth(user)
-
-        @given(case=operation.as_strategy())
-        @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, derandomize=True, database=None,
-                  suppress_health_check=list(HealthCheck))
-        def call(case: schemathesis.Case) -> None:
-            nonlocal requests
-            response = case.call(headers=headers)
-            requests += 1
-            assert response.status_code < 500, (
-                f"{case.method} {case.formatted_path}: {response.status_code} {response.text[:300]}"
-            )
-
-        call()
+        requests += fuzz_operation(operation, fuzz_api.auth(user))
     print(f"fuzz: {requests} requests over {len(operations)} operations")
     assert requests >= MIN_REQUESTS, requests

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from tests.server.conftest import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api
 
 STOP_WITHIN_S = 10.0  # generous for a shared 2-core machine; a healthy stop takes well under 1 s
 

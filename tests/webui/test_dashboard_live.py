@@ -82,14 +82,14 @@ def command_scale(frames: list[dict], gain_fraction: float) -> float:
         cmd / est
         for f in frames
         if f["state"] == "armed" and f["gain"]["applied"] == pytest.approx(gain_fraction, abs=1e-3)
-        for cmd, est in zip(f["command_nm"], f["filtered_nm_per_kg"])
+        for cmd, est in zip(f["command_nm"], f["filtered_nm_per_kg"], strict=True)
         if est is not None and cmd is not None and est > 0.3 and abs(cmd) < TORQUE_CAP_NM * 0.95
     ]
     assert len(ratios) >= 10, f"too few assisted samples at gain {gain_fraction} ({len(ratios)})"
     return statistics.median(ratios)
 
 
-def arm_from_ui(page: object, tap: "TelemetryTap", attempts: int = 3) -> None:
+def arm_from_ui(page: object, tap: TelemetryTap, attempts: int = 3) -> None:
     """Press ARM / RE-ARM, confirm, and wait until the loop reports armed. On a starved machine the
     loop can overrun again right after a re-arm, so the operator may need to press it again."""
     for attempt in range(attempts):
@@ -109,7 +109,7 @@ def arm_from_ui(page: object, tap: "TelemetryTap", attempts: int = 3) -> None:
                 ) from None
 
 
-def assisted_frames(page: object, tap: "TelemetryTap", gain_fraction: float, n_frames: int = 30) -> list[dict]:
+def assisted_frames(page: object, tap: TelemetryTap, gain_fraction: float, n_frames: int = 30) -> list[dict]:
     """Collect ``n_frames`` armed frames at the applied gain. On a loaded machine the safety
     supervisor may latch an overrun; the operator then re-arms from the UI, as in the clinic."""
     collected: list[dict] = []

@@ -8,6 +8,7 @@ The tests of this module run in order on one session (starting a loop process co
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import time
 from collections.abc import Iterator
@@ -69,7 +70,7 @@ class SocketLog:
     @staticmethod
     def longest_gap_s(stamps: list[float], since_s: float) -> float:
         window = [t for t in stamps if t >= since_s]
-        return max((b - a for a, b in zip(window, window[1:])), default=float("inf"))
+        return max((b - a for a, b in itertools.pairwise(window)), default=float("inf"))
 
 
 @dataclass

@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from server.leg_view import (
-    ANKLE_HEIGHT_M, HIP_HEIGHT_M, SHANK_LENGTH_M, THIGH_LENGTH_M, THROTTLE_SCRIPT, TORQUE_ARC_RADIUS_M, LegView,
-    inject_throttle, leg_pose, torque_arc_points,
+    ANKLE_HEIGHT_M,
+    HIP_HEIGHT_M,
+    SHANK_LENGTH_M,
+    THIGH_LENGTH_M,
+    THROTTLE_SCRIPT,
+    TORQUE_ARC_RADIUS_M,
+    LegView,
+    inject_throttle,
+    leg_pose,
+    torque_arc_points,
 )
 
 UPRIGHT = {"thigh": (0.0, 0.0, 0.0), "shank": (0.0, 0.0, 0.0), "foot": (0.0, 0.0, 0.0)}
