@@ -17,8 +17,12 @@ from server.migrate import downgrade, upgrade
 PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
 
 
-
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set"))])
+@pytest.fixture(
+    params=[
+        "sqlite",
+        pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set")),
+    ]
+)
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "postgresql":
         from tests.helpers.server import reset_postgres

@@ -40,7 +40,13 @@ DASHBOARD_URLS = {
     "/vendor/uplot/uPlot.iife.min.js": "javascript",
     "/vendor/uplot/uPlot.min.css": "text/css",
 }
-NOT_SERVED = ("/package.json", "/package-lock.json", "/eslint.config.js", "/node_modules/uplot/package.json", "/__init__.py")
+NOT_SERVED = (
+    "/package.json",
+    "/package-lock.json",
+    "/eslint.config.js",
+    "/node_modules/uplot/package.json",
+    "/__init__.py",
+)
 
 
 def _check_serves_dashboard(get: object) -> None:
@@ -79,7 +85,9 @@ def test_assets_come_from_the_packaged_copy_without_node_modules(tmp_path: Path)
     assert check_dashboard_assets(webui) == {"uplot": webui / "vendor" / "uplot"}
 
 
-def test_startup_refuses_missing_assets_naming_the_file_and_the_fix(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_startup_refuses_missing_assets_naming_the_file_and_the_fix(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     webui = _fake_webui(tmp_path, with_vendor=False)
     with pytest.raises(DashboardAssetsMissing) as missing:
         check_dashboard_assets(webui)
@@ -95,9 +103,13 @@ def test_startup_refuses_missing_assets_naming_the_file_and_the_fix(tmp_path: Pa
 
 def _copy_checkout(target: Path) -> None:
     """The files git would commit (tracked and untracked, not ignored), and node_modules as a link."""
-    listed = subprocess.run(
-        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO_ROOT, check=True, capture_output=True
-    ).stdout.decode().split("\0")
+    listed = (
+        subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO_ROOT, check=True, capture_output=True
+        )
+        .stdout.decode()
+        .split("\0")
+    )
     for rel in filter(None, listed):
         source = REPO_ROOT / rel
         if source.is_file():
@@ -113,8 +125,12 @@ def test_built_wheel_serves_the_dashboard_and_refuses_to_start_without_its_asset
     source, dist, venv, data = tmp_path / "src", tmp_path / "dist", tmp_path / "venv", tmp_path / "data"
     _copy_checkout(source)
     pip = [sys.executable, "-m", "pip"]
-    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(source)],
-                   check=True, capture_output=True, timeout=240)
+    subprocess.run(
+        [*pip, "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(source)],
+        check=True,
+        capture_output=True,
+        timeout=240,
+    )
     (wheel,) = dist.glob("exostride-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for library in VENDOR_LIBRARIES:
@@ -123,21 +139,48 @@ def test_built_wheel_serves_the_dashboard_and_refuses_to_start_without_its_asset
     assert not [n for n in names if "node_modules" in n or n.endswith("package.json")], "npm's files stay out"
 
     # A fresh venv; a .pth lends it the project venv's dependencies, without its editable exostride.
-    subprocess.run([getattr(sys, "_base_executable", sys.executable), "-m", "venv", "--without-pip", str(venv)],
-                   check=True, timeout=120)
+    subprocess.run(
+        [getattr(sys, "_base_executable", sys.executable), "-m", "venv", "--without-pip", str(venv)],
+        check=True,
+        timeout=120,
+    )
     python = venv / "bin" / "python"
-    site = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                               check=True, capture_output=True, text=True).stdout.strip())
+    site = Path(
+        subprocess.run(
+            [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    )
     (site / "project_venv.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    subprocess.run([*pip, "--python", str(python), "install", "--no-deps", "-q", str(wheel)],
-                   check=True, capture_output=True, timeout=240)
-    where = subprocess.run([python, "-c", "import server, webui; print(server.__file__, webui.__file__)"],
-                           cwd=tmp_path, check=True, capture_output=True, text=True).stdout
+    subprocess.run(
+        [*pip, "--python", str(python), "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        capture_output=True,
+        timeout=240,
+    )
+    where = subprocess.run(
+        [python, "-c", "import server, webui; print(server.__file__, webui.__file__)"],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     assert str(REPO_ROOT) not in where and str(site) in where, f"not the wheel's copy: {where}"
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("EXOSTRIDE_")} | {"PYTHONUNBUFFERED": "1"}
     port = free_port()
-    serve = [str(venv / "bin" / "exostride"), "serve", "--host", "127.0.0.1", "--port", str(port), "--data-dir", str(data)]
+    serve = [
+        str(venv / "bin" / "exostride"),
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--data-dir",
+        str(data),
+    ]
     log = (tmp_path / "serve.log").open("w")
     proc = subprocess.Popen(serve, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, env=env)
     try:

@@ -19,7 +19,9 @@ from tests.helpers.hardware import ScriptedEstimator, SyntheticSource, make_conf
 FADE_TICKS = round(FADE_S / 0.01)
 
 
-def shaped(profile: StanceAwareProfile, torque_nm: float, p_stance: list[float], floor_scale: float = 1.0) -> list[float]:
+def shaped(
+    profile: StanceAwareProfile, torque_nm: float, p_stance: list[float], floor_scale: float = 1.0
+) -> list[float]:
     return [profile.shape(torque_nm, p, floor_scale) for p in p_stance]
 
 
@@ -114,6 +116,15 @@ def test_stance_aware_removes_late_swing_plantarflexion_of_proportional() -> Non
     result = compare_profiles(duration_s=6.0)
     proportional, stance_aware = result["profiles"]
     assert proportional["profile"] == "proportional" and stance_aware["profile"] == "stance_aware"
-    assert stance_aware["command_pf_peak_late_swing_nm"] == 0.0 < proportional["command_pf_peak_late_swing_nm"]
-    assert stance_aware["command_pf_impulse_swing_nm_s_per_stride"] < proportional["command_pf_impulse_swing_nm_s_per_stride"]
-    assert stance_aware["command_pf_peak_stance_nm"] == pytest.approx(proportional["command_pf_peak_stance_nm"], rel=0.05)
+    # Late swing is judged on the walker's true stance: what is left is where the model still predicts
+    # stance after the real toe-off (a limit of the profile, docs/safety.md), so it shrinks, not vanishes.
+    late_proportional = proportional["command_pf_peak_late_swing_nm"]
+    assert late_proportional > 0.0
+    assert stance_aware["command_pf_peak_late_swing_nm"] <= 0.5 * late_proportional
+    assert (
+        stance_aware["command_pf_impulse_swing_nm_s_per_stride"]
+        < proportional["command_pf_impulse_swing_nm_s_per_stride"]
+    )
+    assert stance_aware["command_pf_peak_stance_nm"] == pytest.approx(
+        proportional["command_pf_peak_stance_nm"], rel=0.05
+    )

@@ -56,7 +56,9 @@ def test_drops_after_n_low_strides_through_the_ramp_and_restores_after_n_good() 
     applied += walk(gain, [0.2] * 3, ramp)
     steps = np.diff([0.3, *applied])
     assert steps.min() >= -GAIN_RAMP_PER_S * 0.01 - 1e-12  # ramped down, never a step
-    assert applied[-1] == 0.0 and applied[99 + 150] == pytest.approx(0.3 - 1.5 * GAIN_RAMP_PER_S, abs=0.002)  # 1.5 s after the drop
+    assert applied[-1] == 0.0 and applied[99 + 150] == pytest.approx(
+        0.3 - 1.5 * GAIN_RAMP_PER_S, abs=0.002
+    )  # 1.5 s after the drop
     applied = walk(gain, [0.8, 0.8], ramp)
     assert gain.scale == 0.0 and applied[-1] == 0.0  # two good strides are not enough
     applied = walk(gain, [0.8] * 4, ramp)

@@ -8,12 +8,23 @@ import pytest
 
 from bench import loop as bench_loop
 
-SPEC_KEYS = {"period_jitter_us_p99", "compute_us_p99", "deadline_misses", "estop_latency_ms_p99", "samples_lost", "viewers"}
+SPEC_KEYS = {
+    "period_jitter_us_p99",
+    "compute_us_p99",
+    "deadline_misses",
+    "estop_latency_ms_p99",
+    "samples_lost",
+    "viewers",
+}
 
 
 @pytest.mark.parametrize(
     ("argv", "message"),
-    [(["--seconds", "1"], "--seconds"), (["--estop-every", "0.1"], "--estop-every"), (["--viewers", "-1"], "--viewers must be >= 0")],
+    [
+        (["--seconds", "1"], "--seconds"),
+        (["--estop-every", "0.1"], "--estop-every"),
+        (["--viewers", "-1"], "--viewers must be >= 0"),
+    ],
 )
 def test_bad_options_are_refused(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):

@@ -20,7 +20,7 @@ def test_commands_equal_gain_times_mass_times_filtered_estimate(sim_rig: SimRig)
     # the loop's biquad equals scipy's causal sosfilt from zero state
     sos = signal.butter(2, 7, fs=100, output="sos")
     np.testing.assert_allclose(filtered, signal.sosfilt(sos, est), rtol=1e-9, atol=1e-12)
-    frames = sim_rig.recorder.torque()[-len(records):]
+    frames = sim_rig.recorder.torque()[-len(records) :]
     commanded = np.array([f.signals["torque_cmd_nm"] for f in frames])
     # past the ramp (0.3 at 0.1/s = 3 s) nothing clamps: 35 Nm > 0.3 * 70 * 1.0
     gain = 0.3

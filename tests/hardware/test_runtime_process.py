@@ -99,7 +99,9 @@ def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
-    loop = LoopProcess.spawn(make_config(session_id=8, realtime=True, source_options={"exit_record_dir": str(tmp_path)}))
+    loop = LoopProcess.spawn(
+        make_config(session_id=8, realtime=True, source_options={"exit_record_dir": str(tmp_path)})
+    )
     try:
         assert loop.send(Start()).ok
         loop._conn.close()  # the server's end of the command channel dies
@@ -114,7 +116,9 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
         assert record["zero_torque_frame_after_s"] is not None and record["zero_torque_frame_after_s"] <= 0.030
     finally:
         loop.close()
-    terminated = LoopProcess.spawn(make_config(session_id=10, realtime=True, source_options={"exit_record_dir": str(tmp_path)}))
+    terminated = LoopProcess.spawn(
+        make_config(session_id=10, realtime=True, source_options={"exit_record_dir": str(tmp_path)})
+    )
     try:
         assert terminated.send(Start()).ok
         terminated._process.terminate()  # what multiprocessing does to daemonic children at exit

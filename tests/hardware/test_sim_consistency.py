@@ -55,7 +55,12 @@ def test_gyros_are_the_body_rate_of_the_euler_angle_orientation(cohort: str, seg
     # The 100 Hz central difference smooths the fastest swing a little; it must agree closely.
     assert np.median(error) < 0.01 * scale
     assert np.percentile(error, 99) < 0.06 * scale
-    assert np.corrcoef(from_angles[:, 1 if cohort == "post_stroke" else 2], gyro[:, 1 if cohort == "post_stroke" else 2])[0, 1] > 0.999
+    assert (
+        np.corrcoef(from_angles[:, 1 if cohort == "post_stroke" else 2], gyro[:, 1 if cohort == "post_stroke" else 2])[
+            0, 1
+        ]
+        > 0.999
+    )
 
 
 def test_with_sensor_noise_gyros_still_follow_the_orientation() -> None:

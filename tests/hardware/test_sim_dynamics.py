@@ -120,7 +120,9 @@ def test_exo_torque_plantarflexes_the_ankle_and_both_moments_change_with_it(stro
     encoder_change = (b[channels.ENCODER] - a[channels.ENCODER]).to_numpy()[settled]
     np.testing.assert_allclose(encoder_change, -deflection_deg, atol=1e-3 * deflection_deg)
     # The foot IMU pitches toes-down by the same angle (post-stroke frame: pitch = -foot angle); the shank does not move.
-    np.testing.assert_allclose((b["foot_angle_y_deg"] - a["foot_angle_y_deg"]).to_numpy()[settled], deflection_deg, atol=0.1)
+    np.testing.assert_allclose(
+        (b["foot_angle_y_deg"] - a["foot_angle_y_deg"]).to_numpy()[settled], deflection_deg, atol=0.1
+    )
     np.testing.assert_array_equal(b["shank_angle_y_deg"], a["shank_angle_y_deg"])
     net_change = (b[channels.MOMENT] - a[channels.MOMENT]).to_numpy()
     biological_change = net_change - torque_nm / mass
@@ -132,7 +134,9 @@ def test_with_phase_based_assist_the_foot_gyro_still_follows_its_orientation(str
     from scipy.spatial.transform import Rotation
 
     walker = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=4, exo_active=True, sensor_noise=False)
-    assist = PhaseBasedAssist(stroke_profile.body_mass_kg, 0.65, stroke_profile.leg_length_m, np.random.default_rng(0), 0.3)
+    assist = PhaseBasedAssist(
+        stroke_profile.body_mass_kg, 0.65, stroke_profile.leg_length_m, np.random.default_rng(0), 0.3
+    )
     frame = walker.run(15.0, assist=assist)
     assert frame[channels.ASSIST].max() > 0.2 * stroke_profile.body_mass_kg
     euler = frame[[channels.imu_column("foot", "angle", ax) for ax in channels.AXES]].to_numpy(copy=True)

@@ -77,4 +77,9 @@ def test_post_stroke_walkers_push_off_less_with_more_variable_strides_at_lower_s
     able_speeds = [p.comfortable_speed_mps for p in cohort if p.cohort == "unimpaired"]
     stroke_speeds = [p.comfortable_speed_mps for p in cohort if p.cohort == "post_stroke"]
     assert max(stroke_speeds) < min(able_speeds)
-    assert all(0.5 <= v <= 0.8 for p in cohort if p.cohort == "post_stroke" for v in post_stroke_speeds(p.comfortable_speed_mps).values())
+    assert all(
+        0.5 <= v <= 0.8
+        for p in cohort
+        if p.cohort == "post_stroke"
+        for v in post_stroke_speeds(p.comfortable_speed_mps).values()
+    )

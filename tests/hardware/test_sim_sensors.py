@@ -16,7 +16,9 @@ from hardware.sim.walker import SimulatedWalker, constant_speed
 def test_mounting_misalignment_reaches_15_degrees_about_the_long_axis_and_no_further() -> None:
     rng = np.random.default_rng(0)
     # Post-stroke mounting is the segment frame itself, so segment_to_sensor is the misalignment.
-    euler = np.array([Imu.sample("post_stroke", rng).segment_to_sensor.as_euler("xyz", degrees=True) for _ in range(400)])
+    euler = np.array(
+        [Imu.sample("post_stroke", rng).segment_to_sensor.as_euler("xyz", degrees=True) for _ in range(400)]
+    )
     assert np.all(np.abs(euler) <= MISALIGNMENT_LIMIT_DEG + 1e-9)
     assert MISALIGNMENT_LIMIT_DEG.tolist() == [5.0, 5.0, 15.0]
     assert np.abs(euler[:, 2]).max() > 13.0 and np.abs(euler[:, :2]).max() > 4.0
@@ -97,5 +99,7 @@ def test_the_walker_s_quaternion_arithmetic_matches_scipy() -> None:
     qa, qb = quaternions.from_euler_xyz_deg(euler), quaternions.from_rotvec(rotvec)
     assert Rotation.from_quat(qa).approx_equal(a, atol=1e-12).all()
     assert Rotation.from_quat(quaternions.multiply(qa, qb)).approx_equal(a * b, atol=1e-12).all()
-    np.testing.assert_allclose(quaternions.to_rotvec(quaternions.multiply(quaternions.conjugate(qa), qa)), 0.0, atol=1e-12)
+    np.testing.assert_allclose(
+        quaternions.to_rotvec(quaternions.multiply(quaternions.conjugate(qa), qa)), 0.0, atol=1e-12
+    )
     np.testing.assert_allclose(quaternions.to_rotvec(qb), rotvec, atol=1e-12)

@@ -46,7 +46,11 @@ def test_assist_torque_partly_adds_to_the_moment_is_echoed_and_moves_only_the_fo
     plain = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=9, exo_active=True)
     assisted = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=9, exo_active=True)
     kept = 1.0 - stroke_profile.phenotype.assist_takeover_fraction
-    untouched = [c for c in channels.TRIAL_COLUMNS if not c.startswith("foot_") and c not in (channels.ASSIST, channels.MOMENT, channels.ENCODER)]
+    untouched = [
+        c
+        for c in channels.TRIAL_COLUMNS
+        if not c.startswith("foot_") and c not in (channels.ASSIST, channels.MOMENT, channels.ENCODER)
+    ]
     for torque in (0.0, 5.0, 12.5, 0.0, 30.0):
         a, b = plain.step(), assisted.step(torque)
         assert b[channels.ASSIST] == torque

@@ -21,7 +21,9 @@ from tests.helpers.hardware import SimRig
 def _signals() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.arange(400) * 0.01
     stance = ((t % 1.0) < 0.6).astype(float)
-    moment = 1.4 * np.exp(-0.5 * (((t % 1.0) - 0.5) / 0.05) ** 2) - 0.2 * np.exp(-0.5 * (((t % 1.0) - 0.06) / 0.02) ** 2)
+    moment = 1.4 * np.exp(-0.5 * (((t % 1.0) - 0.5) / 0.05) ** 2) - 0.2 * np.exp(
+        -0.5 * (((t % 1.0) - 0.06) / 0.02) ** 2
+    )
     return t, stance, moment
 
 
@@ -32,7 +34,11 @@ def test_delivered_peaks_are_the_filtered_estimates_peaks_and_come_later() -> No
     delivered = np.array([filt.step(v) for v in estimate])
     np.testing.assert_allclose(delivered, delivered_estimate(estimate), atol=1e-12)
     monitor = StrideMonitor()
-    events = [e for i in range(t.size) if (e := monitor.update(t[i], estimate[i], moment[i], stance[i], math.nan, delivered[i]))]
+    events = [
+        e
+        for i in range(t.size)
+        if (e := monitor.update(t[i], estimate[i], moment[i], stance[i], math.nan, delivered[i]))
+    ]
     assert len(events) == 2
     first = events[0]
     assert first.delivered == stride_peaks(delivered[100:200], stance[100:200], 0, 100)
@@ -47,7 +53,9 @@ def test_no_delivered_peaks_without_a_delivered_value_for_the_whole_stride() -> 
     delivered = moment.copy()
     delivered[150] = math.nan  # e.g. the filter had no estimate that tick
     monitor = StrideMonitor()
-    events = [e for i in range(t.size) if (e := monitor.update(t[i], moment[i], moment[i], stance[i], math.nan, delivered[i]))]
+    events = [
+        e for i in range(t.size) if (e := monitor.update(t[i], moment[i], moment[i], stance[i], math.nan, delivered[i]))
+    ]
     assert events[0].delivered is None and events[0].estimate is not None
     assert events[1].delivered == events[1].estimate
     # callers that pass no delivered value get none
@@ -94,9 +102,19 @@ def dashboard_rows_show_raw_and_delivered(strides: list[dict]) -> None:
         f"import {{ peakTableRows }} from {json.dumps(STRIDE_PEAKS_JS.as_uri())};\n"
         f"console.log(JSON.stringify(peakTableRows({json.dumps(strides)})));"
     )
-    out = subprocess.run([node, "--input-type=module", "-e", script], capture_output=True, text=True, timeout=30, check=True)
+    out = subprocess.run(
+        [node, "--input-type=module", "-e", script], capture_output=True, text=True, timeout=30, check=True
+    )
     rows = {r["id"]: r for r in json.loads(out.stdout)}
-    assert set(rows) == {"estimate", "delivered", "gt", "error-estimate", "error-delivered", "rolling-estimate", "rolling-delivered"}
+    assert set(rows) == {
+        "estimate",
+        "delivered",
+        "gt",
+        "error-estimate",
+        "error-delivered",
+        "rolling-estimate",
+        "rolling-delivered",
+    }
     last = strides[-1]
     assert rows["delivered"]["cells"] == last["delivered"] and rows["estimate"]["cells"] == last["estimate"]
     for key, value in rows["error-delivered"]["cells"].items():

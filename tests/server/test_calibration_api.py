@@ -59,9 +59,17 @@ def simulated_walks(out: Path, n: int, bout_s: float = BOUT_S) -> list[pd.DataFr
 def record_session(database: Database, participant_id: int, walk: pd.DataFrame, source: str = "simulated") -> int:
     """A stopped session whose recording holds the walk; ``simulated`` records its ground truth too."""
     with database.session() as db:
-        s = Session(participant_id=participant_id, model_id="test-model", model_path="/m.npz", source=source,
-                    source_options={"speed_mps": 0.6}, gain_fraction=0.2, max_torque_nm=20, body_mass_kg=70,
-                    status="stopped")
+        s = Session(
+            participant_id=participant_id,
+            model_id="test-model",
+            model_path="/m.npz",
+            source=source,
+            source_options={"speed_mps": 0.6},
+            gain_fraction=0.2,
+            max_torque_nm=20,
+            body_mass_kg=70,
+            status="stopped",
+        )
         db.add(s)
         db.flush()
         bout = Bout(session_id=s.id)
@@ -71,14 +79,19 @@ def record_session(database: Database, participant_id: int, walk: pd.DataFrame, 
     n = len(walk)
     truth = source == "simulated"
     loop = {
-        "estimate_nm_per_kg": np.zeros(n), "filtered_nm_per_kg": np.zeros(n),
+        "estimate_nm_per_kg": np.zeros(n),
+        "filtered_nm_per_kg": np.zeros(n),
         "ground_truth_nm_per_kg": walk[channels.MOMENT].to_numpy() if truth else np.full(n, np.nan),
         "stance": walk[channels.STANCE].to_numpy() if truth else np.full(n, np.nan),
-        "command_nm": np.zeros(n), "measured_nm": walk[channels.ASSIST].to_numpy(), "p_stance": np.zeros(n),
-        "gain_applied": np.full(n, 0.2), "state_code": np.ones(n),
+        "command_nm": np.zeros(n),
+        "measured_nm": walk[channels.ASSIST].to_numpy(),
+        "p_stance": np.zeros(n),
+        "gain_applied": np.full(n, 0.2),
+        "state_code": np.ones(n),
     }
-    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan))
-                             for c in SIGNAL_COLUMNS])
+    block = np.column_stack(
+        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
+    )
     recorder = SessionRecorder(database, sid, bout_id)
     for first in range(0, n, 100):
         recorder.write(block[first : first + 100].astype(np.float32), first // 100, [], [])
@@ -102,8 +115,11 @@ def wait_for(api: Api, pid: int, job: str, timeout_s: float = 240.0) -> dict:
 def test_a_tiny_calibration_end_to_end(api: Api, walks) -> None:
     a, b = api.participant("PS-A")["id"], api.participant("PS-B")["id"]
     sessions = [record(api, a, w) for w in walks]
-    r = api.client.post(f"/api/participants/{a}/calibrations", json={"session_ids": sessions, "base_model_id": "test-model"},
-                        headers=api.auth("op1"))
+    r = api.client.post(
+        f"/api/participants/{a}/calibrations",
+        json={"session_ids": sessions, "base_model_id": "test-model"},
+        headers=api.auth("op1"),
+    )
     assert r.status_code == 202, r.text
     job = r.json()
     assert job["held_out_session_id"] == sessions[-1] and job["status"] in ("queued", "running")
@@ -121,8 +137,10 @@ def test_a_tiny_calibration_end_to_end(api: Api, walks) -> None:
     listed = api.client.get(f"/api/models?participant_id={a}", headers=api.auth("viewer1")).json()
     assert listed[0]["model_id"] == personal and listed[0]["participant_id"] == a
     assert any(m["is_default"] for m in listed)
-    for other in (api.client.get(f"/api/models?participant_id={b}", headers=api.auth("viewer1")).json(),
-                  api.client.get("/api/models", headers=api.auth("viewer1")).json()):
+    for other in (
+        api.client.get(f"/api/models?participant_id={b}", headers=api.auth("viewer1")).json(),
+        api.client.get("/api/models", headers=api.auth("viewer1")).json(),
+    ):
         assert personal not in [m["model_id"] for m in other]
         assert other[0]["is_default"]
 
@@ -145,8 +163,11 @@ def test_cancel_stops_the_job_without_a_model(api: Api, walks) -> None:
     api.client.app.state.calibration.config = {**TINY_JOB, "epochs": 200, "patience": 200}
     a = api.participant("PS-C")["id"]
     sessions = [record(api, a, w) for w in walks]
-    job = api.client.post(f"/api/participants/{a}/calibrations", json={"session_ids": sessions, "held_out_session_id": sessions[0],
-                          "base_model_id": "test-model"}, headers=api.auth("op1")).json()
+    job = api.client.post(
+        f"/api/participants/{a}/calibrations",
+        json={"session_ids": sessions, "held_out_session_id": sessions[0], "base_model_id": "test-model"},
+        headers=api.auth("op1"),
+    ).json()
     r = api.client.post(f"/api/participants/{a}/calibrations/{job['job_id']}/cancel", headers=api.auth("op1"))
     assert r.status_code == 200, r.text
     ended = wait_for(api, a, job["job_id"])
@@ -168,8 +189,10 @@ def test_bad_requests_are_refused_with_a_clear_message(api: Api, walks) -> None:
         r = api.client.post(url, json=body, headers=api.auth(user))
         return r.status_code, r.text
 
-    offered = {row["session_id"]: row for row in
-               api.client.get(f"/api/participants/{a}/calibration-sessions", headers=api.auth("viewer1")).json()}
+    offered = {
+        row["session_id"]: row
+        for row in api.client.get(f"/api/participants/{a}/calibration-sessions", headers=api.auth("viewer1")).json()
+    }
     assert offered[good[0]]["ground_truth"] == "recorded" and offered[good[0]]["unusable_because"] is None
     assert offered[no_truth]["ground_truth"] is None and "no ground truth" in offered[no_truth]["unusable_because"]
     assert theirs not in offered
@@ -197,7 +220,9 @@ def test_bad_requests_are_refused_with_a_clear_message(api: Api, walks) -> None:
     assert r.status_code == 404 and "participant 424242" in r.json()["detail"]
     with api.client.app.state.db.session() as db:
         assert db.query(Event).filter(Event.action.like("calibration_%")).count() == 0
-    assert not (api.settings.data_dir / "calibrations").exists() or not any((api.settings.data_dir / "calibrations").iterdir())
+    assert not (api.settings.data_dir / "calibrations").exists() or not any(
+        (api.settings.data_dir / "calibrations").iterdir()
+    )
 
 
 def test_calibration_cpus_keep_one_for_the_loop() -> None:

@@ -28,20 +28,38 @@ STRIDE_S = 1.2
 SPEED_MPS = 0.62
 FAULT_S = (20.0, 22.0)  # loop time in the fault state
 
-needs_poppler = pytest.mark.skipif(shutil.which("pdftoppm") is None or shutil.which("pdftotext") is None,
-                                   reason="poppler-utils (pdftoppm, pdftotext) not installed; .ci/run installs it")
+needs_poppler = pytest.mark.skipif(
+    shutil.which("pdftoppm") is None or shutil.which("pdftotext") is None,
+    reason="poppler-utils (pdftoppm, pdftotext) not installed; .ci/run installs it",
+)
 
 
-def record_session(api: Api, participant_id: int, started_at: datetime, stride_s: float = STRIDE_S,
-                   speed_mps: float = SPEED_MPS, duration_s: float = 40.0) -> int:
+def record_session(
+    api: Api,
+    participant_id: int,
+    started_at: datetime,
+    stride_s: float = STRIDE_S,
+    speed_mps: float = SPEED_MPS,
+    duration_s: float = 40.0,
+) -> int:
     """A stopped simulated session whose recording holds a synthetic walk with its ground truth."""
     walk = synthetic_trial(duration_s=duration_s, stride_s=stride_s, seed=3, speed_mps=speed_mps)
     database = api.client.app.state.db
     with database.session() as db:
-        s = Session(participant_id=participant_id, model_id="test-model", model_path="/m.npz", source="simulated",
-                    source_options={"speed_mps": speed_mps}, gain_fraction=0.2, max_torque_nm=20, body_mass_kg=70,
-                    status="stopped", started_at=started_at, created_at=started_at,
-                    created_by_id=db.scalar(select(User.id).where(User.username == "op1")))
+        s = Session(
+            participant_id=participant_id,
+            model_id="test-model",
+            model_path="/m.npz",
+            source="simulated",
+            source_options={"speed_mps": speed_mps},
+            gain_fraction=0.2,
+            max_torque_nm=20,
+            body_mass_kg=70,
+            status="stopped",
+            started_at=started_at,
+            created_at=started_at,
+            created_by_id=db.scalar(select(User.id).where(User.username == "op1")),
+        )
         db.add(s)
         db.flush()
         bout = Bout(session_id=s.id)
@@ -53,12 +71,19 @@ def record_session(api: Api, participant_id: int, started_at: datetime, stride_s
     t = walk[channels.TIME].to_numpy()
     state = np.where((t >= FAULT_S[0]) & (t < FAULT_S[1]), 2.0, 1.0)
     loop = {
-        "estimate_nm_per_kg": estimate, "filtered_nm_per_kg": delivered_estimate(estimate),
-        "ground_truth_nm_per_kg": walk[channels.MOMENT].to_numpy(), "command_nm": np.zeros(n), "measured_nm": np.zeros(n),
-        "p_stance": walk[channels.STANCE].to_numpy(), "stance": walk[channels.STANCE].to_numpy(),
-        "gain_applied": np.full(n, 0.18), "state_code": state,
+        "estimate_nm_per_kg": estimate,
+        "filtered_nm_per_kg": delivered_estimate(estimate),
+        "ground_truth_nm_per_kg": walk[channels.MOMENT].to_numpy(),
+        "command_nm": np.zeros(n),
+        "measured_nm": np.zeros(n),
+        "p_stance": walk[channels.STANCE].to_numpy(),
+        "stance": walk[channels.STANCE].to_numpy(),
+        "gain_applied": np.full(n, 0.18),
+        "state_code": state,
     }
-    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS])
+    block = np.column_stack(
+        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
+    )
     recorder = SessionRecorder(database, sid, bout_id)
     for first in range(0, n, 50):
         recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
@@ -70,11 +95,33 @@ def session_id(api: Api) -> int:
     p = api.participant("PS-CLIN", body_mass_kg=70.0)
     sid = record_session(api, p["id"], datetime(2026, 12, 1, 10, 2, tzinfo=UTC))
     c, op = api.client, api.auth("op1")
-    assert c.post(f"/api/sessions/{sid}/ratings", json={"point": "after", "comfort_0_to_10": 7, "borg_rpe_6_to_20": 12},
-                  headers=op).status_code == 201
-    assert c.post(f"/api/sessions/{sid}/adverse-events", json={"category": "near_fall", "severity": "moderate",
-                  "description": "Tripped on the treadmill edge", "session_time_s": 30}, headers=op).status_code == 201
-    assert c.post(f"/api/sessions/{sid}/notes", json={"text": "Cue: longer steps on the paretic side."}, headers=op).status_code == 201
+    assert (
+        c.post(
+            f"/api/sessions/{sid}/ratings",
+            json={"point": "after", "comfort_0_to_10": 7, "borg_rpe_6_to_20": 12},
+            headers=op,
+        ).status_code
+        == 201
+    )
+    assert (
+        c.post(
+            f"/api/sessions/{sid}/adverse-events",
+            json={
+                "category": "near_fall",
+                "severity": "moderate",
+                "description": "Tripped on the treadmill edge",
+                "session_time_s": 30,
+            },
+            headers=op,
+        ).status_code
+        == 201
+    )
+    assert (
+        c.post(
+            f"/api/sessions/{sid}/notes", json={"text": "Cue: longer steps on the paretic side."}, headers=op
+        ).status_code
+        == 201
+    )
     assert c.post(f"/api/sessions/{sid}/sign-off", json={}, headers=op).status_code == 201
     return sid
 
@@ -92,8 +139,12 @@ def test_report_has_the_gait_measures_of_the_walk(api: Api, session_id: int) -> 
 
 
 def _pdftotext(pdf: Path, page: int) -> str:
-    out = subprocess.run(["pdftotext", "-layout", "-f", str(page), "-l", str(page), str(pdf), "-"],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        ["pdftotext", "-layout", "-f", str(page), "-l", str(page), str(pdf), "-"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return out.stdout
 
 
@@ -112,14 +163,31 @@ def test_pdf_is_a_two_page_clinical_report_on_a4_or_letter(api: Api, session_id:
     pdf.write_bytes(r.content)
     assert _page_size_pt(pdf) == pytest.approx((595.0, 842.0), abs=1.0)  # A4: 210 × 297 mm
     page1, page2 = _pdftotext(pdf, 1), _pdftotext(pdf, 2)
-    for text in ("PS-CLIN", "2026-12-01 10:02 UTC", "Clinician", "op1", "70.0 kg", "target 20 %, applied 18 %",
-                 "simulated at 0.62 m/s", "Signed off by op1", "Summary", "at 0.62 m/s, cadence 100 steps/min",
-                 "Walking speed (m/s)", "Cadence (steps/min)"):
+    for text in (
+        "PS-CLIN",
+        "2026-12-01 10:02 UTC",
+        "Clinician",
+        "op1",
+        "70.0 kg",
+        "target 20 %, applied 18 %",
+        "simulated at 0.62 m/s",
+        "Signed off by op1",
+        "Summary",
+        "at 0.62 m/s, cadence 100 steps/min",
+        "Walking speed (m/s)",
+        "Cadence (steps/min)",
+    ):
         assert text in page1, text
     assert "strides (" in page1 and "plantarflexion peak came" in page1
-    for text in ("Plantarflexion peak timing error (% gait cycle)", "Dorsiflexion peak magnitude error (Nm/kg)",
-                 "Time in the fault state: 2 s in total.", "comfort 7/10, Borg RPE 12", "moderate near-fall", "Tripped on the treadmill edge",
-                 "Cue: longer steps on the paretic side."):
+    for text in (
+        "Plantarflexion peak timing error (% gait cycle)",
+        "Dorsiflexion peak magnitude error (Nm/kg)",
+        "Time in the fault state: 2 s in total.",
+        "comfort 7/10, Borg RPE 12",
+        "moderate near-fall",
+        "Tripped on the treadmill edge",
+        "Cue: longer steps on the paretic side.",
+    ):
         assert text in page2, text
     assert "df_magnitude_error" not in page1 + page2
 
@@ -144,8 +212,10 @@ def test_trends_are_by_date_with_mcid_aware_ranges(api: Api) -> None:
     trends = api.client.get(f"/api/participants/{p['id']}/trends", headers=api.auth("viewer1")).json()
     points = trends["sessions"]
     assert [x["session_id"] for x in points] == [earlier, later]  # by date, not by id
-    assert [datetime.fromisoformat(x["at"]) for x in points] == [datetime(2026, 12, 1, 9, 0, tzinfo=UTC),
-                                                                  datetime(2026, 12, 8, 9, 0, tzinfo=UTC)]
+    assert [datetime.fromisoformat(x["at"]) for x in points] == [
+        datetime(2026, 12, 1, 9, 0, tzinfo=UTC),
+        datetime(2026, 12, 8, 9, 0, tzinfo=UTC),
+    ]
     assert points[0]["stride_time_s_mean"] == pytest.approx(1.317, abs=0.006)
     assert points[1]["cadence_steps_per_min"] == pytest.approx(120 / 1.3, rel=0.01)
     assert points[1]["faulted_time_s"] == pytest.approx(2.0)

@@ -27,21 +27,37 @@ def _set_status(api: Api, sid: int, status: str) -> None:
 def test_notes_ratings_and_adverse_events_are_stored_and_audited(api: Api) -> None:
     c, op = api.client, api.auth("op1")
     sid = _session(api)
-    r = c.post(f"/api/sessions/{sid}/notes", json={"text": "  Walked well, strap re-tightened.\nNo pain. ", "session_time_s": 65.5}, headers=op)
+    r = c.post(
+        f"/api/sessions/{sid}/notes",
+        json={"text": "  Walked well, strap re-tightened.\nNo pain. ", "session_time_s": 65.5},
+        headers=op,
+    )
     assert r.status_code == 201, r.text
     assert r.json()["text"] == "Walked well, strap re-tightened.\nNo pain." and r.json()["author"] == "op1"
     assert r.json()["kind"] == "note" and r.json()["session_time_s"] == 65.5
-    r = c.post(f"/api/sessions/{sid}/ratings", json={"point": "before", "comfort_0_to_10": 8, "borg_rpe_6_to_20": 9}, headers=op)
+    r = c.post(
+        f"/api/sessions/{sid}/ratings",
+        json={"point": "before", "comfort_0_to_10": 8, "borg_rpe_6_to_20": 9},
+        headers=op,
+    )
     assert r.status_code == 201, r.text
     c.post(f"/api/sessions/{sid}/ratings", json={"point": "after", "borg_rpe_6_to_20": 13}, headers=op)
-    r = c.post(f"/api/sessions/{sid}/adverse-events",
-               json={"category": "skin", "severity": "mild", "description": "redness under the shank cuff"}, headers=op)
+    r = c.post(
+        f"/api/sessions/{sid}/adverse-events",
+        json={"category": "skin", "severity": "mild", "description": "redness under the shank cuff"},
+        headers=op,
+    )
     assert r.status_code == 201, r.text
 
     viewer = api.auth("viewer1")
-    assert [n["text"] for n in c.get(f"/api/sessions/{sid}/notes", headers=viewer).json()] == ["Walked well, strap re-tightened.\nNo pain."]
+    assert [n["text"] for n in c.get(f"/api/sessions/{sid}/notes", headers=viewer).json()] == [
+        "Walked well, strap re-tightened.\nNo pain."
+    ]
     ratings = c.get(f"/api/sessions/{sid}/ratings", headers=viewer).json()
-    assert [(x["point"], x["comfort_0_to_10"], x["borg_rpe_6_to_20"]) for x in ratings] == [("before", 8, 9), ("after", None, 13)]
+    assert [(x["point"], x["comfort_0_to_10"], x["borg_rpe_6_to_20"]) for x in ratings] == [
+        ("before", 8, 9),
+        ("after", None, 13),
+    ]
     events = c.get(f"/api/sessions/{sid}/adverse-events", headers=viewer).json()
     assert [(e["category"], e["severity"]) for e in events] == [("skin", "mild")]
     doc = c.get(f"/api/sessions/{sid}/documentation", headers=viewer).json()
@@ -52,7 +68,10 @@ def test_notes_ratings_and_adverse_events_are_stored_and_audited(api: Api) -> No
     assert actions[-4:] == ["note_add", "rating_add", "rating_add", "adverse_event_add"]
     texts = [e["text"] for e in audit]
     assert texts[-1].startswith("op1 reported a mild adverse event (skin) at ") and texts[-1].endswith(" UTC.")
-    assert texts[0].startswith("op1 created the session (participant PS-DOC, model ") and "source simulated) at " in texts[0]
+    assert (
+        texts[0].startswith("op1 created the session (participant PS-DOC, model ")
+        and "source simulated) at " in texts[0]
+    )
     # Viewers read, never write.
     assert c.post(f"/api/sessions/{sid}/notes", json={"text": "x"}, headers=viewer).status_code == 403
 
@@ -75,7 +94,9 @@ def test_sign_off_makes_the_documentation_read_only_except_addenda(api: Api) -> 
     r = c.post(f"/api/sessions/{sid}/sign-off", json={}, headers=op)
     assert r.status_code == 409 and "still running" in r.json()["detail"]
     _set_status(api, sid, "stopped")
-    r = c.post(f"/api/sessions/{sid}/sign-off", json={"statement": "Reviewed with the participant."}, headers=api.auth("op2"))
+    r = c.post(
+        f"/api/sessions/{sid}/sign-off", json={"statement": "Reviewed with the participant."}, headers=api.auth("op2")
+    )
     assert r.status_code == 201, r.text
     assert r.json()["signed_by"] == "op2" and r.json()["statement"] == "Reviewed with the participant."
 
@@ -88,7 +109,9 @@ def test_sign_off_makes_the_documentation_read_only_except_addenda(api: Api) -> 
         r = c.post(f"/api/sessions/{sid}/{path}", json=body, headers=op)
         assert r.status_code == 409, (path, r.text)
         assert "signed off by op2" in r.json()["detail"] and "addendum" in r.json()["detail"]
-    r = c.post(f"/api/sessions/{sid}/notes", json={"text": "Phoned: no pain the next day.", "kind": "addendum"}, headers=op)
+    r = c.post(
+        f"/api/sessions/{sid}/notes", json={"text": "Phoned: no pain the next day.", "kind": "addendum"}, headers=op
+    )
     assert r.status_code == 201 and r.json()["kind"] == "addendum"
     doc = c.get(f"/api/sessions/{sid}/documentation", headers=op).json()
     assert doc["sign_off"]["signed_by"] == "op2" and [n["kind"] for n in doc["notes"]] == ["addendum"]
@@ -106,7 +129,11 @@ def test_sign_off_makes_the_documentation_read_only_except_addenda(api: Api) -> 
         ("ratings", {"point": "halfway", "comfort_0_to_10": 3}, "'before', 'during' or 'after'"),
         ("ratings", {"point": "during", "comfort_0_to_10": 2.5}, "valid integer"),
         ("adverse-events", {"category": "burn", "severity": "mild", "description": "x"}, "'fall', 'near_fall'"),
-        ("adverse-events", {"category": "fall", "severity": "fatal", "description": "x"}, "'mild', 'moderate' or 'severe'"),
+        (
+            "adverse-events",
+            {"category": "fall", "severity": "fatal", "description": "x"},
+            "'mild', 'moderate' or 'severe'",
+        ),
         ("adverse-events", {"category": "fall", "severity": "mild", "description": "   "}, "at least 1 character"),
         ("notes", {"text": "a\x00b"}, "should match pattern"),
         ("notes", {"text": "x" * 4001}, "at most 4000 characters"),
@@ -115,7 +142,9 @@ def test_sign_off_makes_the_documentation_read_only_except_addenda(api: Api) -> 
         ("notes", {"text": "x", "kind": "diary"}, "'note' or 'addendum'"),
     ],
 )
-def test_bad_documentation_is_422_with_a_clear_message(api: Api, path: str, body: dict[str, object], message: str) -> None:
+def test_bad_documentation_is_422_with_a_clear_message(
+    api: Api, path: str, body: dict[str, object], message: str
+) -> None:
     sid = _session(api)
     r = api.client.post(f"/api/sessions/{sid}/{path}", json=body, headers=api.auth("op1"))
     assert r.status_code == 422, r.text
@@ -125,7 +154,10 @@ def test_bad_documentation_is_422_with_a_clear_message(api: Api, path: str, body
 def test_documentation_ids_are_bounded_and_sessions_must_exist(api: Api) -> None:
     c, op = api.client, api.auth("op1")
     assert c.get(f"/api/sessions/{2**63}/notes", headers=op).status_code == 422
-    assert c.post(f"/api/sessions/{2**31}/ratings", json={"point": "before", "comfort_0_to_10": 1}, headers=op).status_code == 422
+    assert (
+        c.post(f"/api/sessions/{2**31}/ratings", json={"point": "before", "comfort_0_to_10": 1}, headers=op).status_code
+        == 422
+    )
     r = c.post("/api/sessions/999/notes", json={"text": "x"}, headers=op)
     assert r.status_code == 404 and "session 999 not found" in r.json()["detail"]
 

@@ -34,14 +34,24 @@ def actions_in_code() -> set[str]:
                 found.add(action)
                 continue
             placeholder = re.search(r"\{[^}]+\}", action)
-            assert placeholder and placeholder.group() in PLACEHOLDERS, f"{path.name}: unknown f-string action {action!r}"
+            assert placeholder and placeholder.group() in PLACEHOLDERS, (
+                f"{path.name}: unknown f-string action {action!r}"
+            )
             found.update(action.replace(placeholder.group(), value) for value in PLACEHOLDERS[placeholder.group()])
     return found
 
 
 def test_the_scan_finds_the_actions() -> None:
     found = actions_in_code()
-    assert {"start", "stop", "assistance_settings", "assist_scale", "note_add", "calibration_failed", "loop_exited"} <= found
+    assert {
+        "start",
+        "stop",
+        "assistance_settings",
+        "assist_scale",
+        "note_add",
+        "calibration_failed",
+        "loop_exited",
+    } <= found
 
 
 def test_every_action_in_the_code_has_a_sentence() -> None:
@@ -50,8 +60,15 @@ def test_every_action_in_the_code_has_a_sentence() -> None:
 
 
 SAMPLE_VALUES = {
-    "assistance_settings": (None, {"assistance_profile": "stance_aware", "swing_df_floor_nm": 2.0,
-                                   "lower_gain_when_unsure": True, "unsure_strides": 3}),
+    "assistance_settings": (
+        None,
+        {
+            "assistance_profile": "stance_aware",
+            "swing_df_floor_nm": 2.0,
+            "lower_gain_when_unsure": True,
+            "unsure_strides": 3,
+        },
+    ),
     "gain": (0.15, 0.2),
     "gain_rejected": (0.15, 0.5),
     "ground_truth_upload": (None, "lab.csv"),
@@ -70,20 +87,53 @@ class Added:
 
 @pytest.mark.parametrize("action", sorted(EVENT_ACTIONS))
 def test_each_sentence_reads_as_a_sentence(action: str) -> None:
-    old, new = SAMPLE_VALUES.get(action, (None, {"job": "j1", "participant": "P-1", "code": "P-1", "point": "post", "severity": "mild",
-                                                 "category": "near_fall", "model_id": "m1", "source": "simulated"}))
+    old, new = SAMPLE_VALUES.get(
+        action,
+        (
+            None,
+            {
+                "job": "j1",
+                "participant": "P-1",
+                "code": "P-1",
+                "point": "post",
+                "severity": "mild",
+                "category": "near_fall",
+                "model_id": "m1",
+                "source": "simulated",
+            },
+        ),
+    )
     event = audit(Added(), 1, action, "op1", old, new, "why")  # stored as the server stores it
     event.at = datetime(2026, 1, 2, 12, 4, 31, tzinfo=UTC)
     text = event_text(event)
-    assert "{" not in text and "_" not in text and "None" not in text and text.endswith(".") and not text.endswith(".."), text
+    assert (
+        "{" not in text and "_" not in text and "None" not in text and text.endswith(".") and not text.endswith("..")
+    ), text
     assert "12:04:31 UTC" in text or action == "assistance_settings", text
 
 
 def test_assistance_settings_in_words() -> None:
-    event = Event(session_id=1, kind="audit", action="assistance_settings", username="olivia", at=datetime.now(UTC),
-                  new_value=json.dumps(SAMPLE_VALUES["assistance_settings"][1]), message="at start")
-    assert event_text(event) == ("Assistance settings at start: stance-aware profile with a 2 Nm swing floor, "
-                                 "lower assistance when unsure after 3 strides.")
-    event.new_value = json.dumps({"assistance_profile": "proportional", "swing_df_floor_nm": None,
-                                  "lower_gain_when_unsure": False, "unsure_strides": 3})
-    assert event_text(event) == "Assistance settings at start: proportional profile, assistance not lowered when unsure."
+    event = Event(
+        session_id=1,
+        kind="audit",
+        action="assistance_settings",
+        username="olivia",
+        at=datetime.now(UTC),
+        new_value=json.dumps(SAMPLE_VALUES["assistance_settings"][1]),
+        message="at start",
+    )
+    assert event_text(event) == (
+        "Assistance settings at start: stance-aware profile with a 2 Nm swing floor, "
+        "lower assistance when unsure after 3 strides."
+    )
+    event.new_value = json.dumps(
+        {
+            "assistance_profile": "proportional",
+            "swing_df_floor_nm": None,
+            "lower_gain_when_unsure": False,
+            "unsure_strides": 3,
+        }
+    )
+    assert (
+        event_text(event) == "Assistance settings at start: proportional profile, assistance not lowered when unsure."
+    )

@@ -57,7 +57,9 @@ def test_settings_are_stored_updated_and_audited(api: Api) -> None:
                          headers=api.auth("op1"))  # fmt: skip
     assert r.status_code == 200, r.text
     assert (r.json()["swing_df_floor_nm"], r.json()["unsure_strides"]) == (None, 2)
-    r = api.client.patch(f"/api/participants/{p['id']}", json={"assistance_profile": "proportional"}, headers=api.auth("op1"))
+    r = api.client.patch(
+        f"/api/participants/{p['id']}", json={"assistance_profile": "proportional"}, headers=api.auth("op1")
+    )
     assert r.status_code == 200 and r.json()["assistance_profile"] == "proportional"
 
 
@@ -91,7 +93,12 @@ def test_patch_keeps_the_floor_tied_to_the_profile(api: Api) -> None:
 
 
 def _start(api: Api, participant: dict[str, Any], model_id: str) -> Any:
-    body = {"participant_id": participant["id"], "source": "simulated", "model_id": model_id, "source_options": {"seed": 1}}
+    body = {
+        "participant_id": participant["id"],
+        "source": "simulated",
+        "model_id": model_id,
+        "source_options": {"seed": 1},
+    }
     r = api.client.post("/api/sessions", json=body, headers=api.auth("op1"))
     assert r.status_code == 201, r.text
     return api.client.post(f"/api/sessions/{r.json()['id']}/start", headers=api.auth("op1")), r.json()["id"]

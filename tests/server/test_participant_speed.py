@@ -11,7 +11,9 @@ def test_comfortable_speed_is_stored_bounded_and_optional(api: Api) -> None:
     assert api.participant("PS-NOSPEED")["comfortable_speed_mps"] is None
     op = api.auth("op1")
     for bad in (5.0, 0.0):
-        r = api.client.post("/api/participants", json={"code": "PS-BAD", "body_mass_kg": 70.0, "comfortable_speed_mps": bad}, headers=op)
+        r = api.client.post(
+            "/api/participants", json={"code": "PS-BAD", "body_mass_kg": 70.0, "comfortable_speed_mps": bad}, headers=op
+        )
         assert r.status_code == 422 and "comfortable_speed_mps" in r.text, r.text
     r = api.client.patch(f"/api/participants/{created['id']}", json={"comfortable_speed_mps": 1.1}, headers=op)
     assert r.status_code == 200 and r.json()["comfortable_speed_mps"] == 1.1

@@ -16,8 +16,12 @@ DASHBOARD_TIMEOUT_S = 1.0
 
 @pytest.fixture(scope="module")
 def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
-    settings = make_settings(tmp_path_factory.mktemp("pause"), realtime=False, loop_heartbeat_timeout_s=1.0,
-                             limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S})
+    settings = make_settings(
+        tmp_path_factory.mktemp("pause"),
+        realtime=False,
+        loop_heartbeat_timeout_s=1.0,
+        limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S},
+    )
     yield from open_api(settings)
 
 
@@ -36,8 +40,11 @@ def _state(api: Api, sid: int) -> str:
 def test_pause_then_resume(api: Api) -> None:
     c, op = api.client, api.auth("op1")
     p = api.participant("PS-PAUSE", gain_fraction=0.1)
-    sid = c.post("/api/sessions", json={"participant_id": p["id"], "source": "simulated", "source_options": {"seed": 1}},
-                 headers=op).json()["id"]
+    sid = c.post(
+        "/api/sessions",
+        json={"participant_id": p["id"], "source": "simulated", "source_options": {"seed": 1}},
+        headers=op,
+    ).json()["id"]
     assert c.post(f"/api/sessions/{sid}/start", headers=op).status_code == 200
     r = c.post(f"/api/sessions/{sid}/pause", headers=op)
     assert r.status_code == 409 and r.json()["detail"] == "pause refused: nothing to pause: assistance is disarmed"

@@ -44,7 +44,11 @@ def test_10mb_unauthenticated_body_is_refused_before_it_is_read(tmp_path: Path) 
 
 def test_signed_in_bodies_are_capped_too(small_api: Api) -> None:
     c, auth = small_api.client, small_api.auth("op1")
-    r = c.post("/api/participants", content=b"{" + b" " * (100 * 1024) + b"}", headers={**auth, "Content-Type": "application/json"})
+    r = c.post(
+        "/api/participants",
+        content=b"{" + b" " * (100 * 1024) + b"}",
+        headers={**auth, "Content-Type": "application/json"},
+    )
     assert r.status_code == 413 and "65536 bytes" in r.json()["detail"]
 
     def streamed() -> Iterator[bytes]:  # no Content-Length: the cap applies while it streams
@@ -69,10 +73,17 @@ def test_the_upload_route_has_its_own_larger_cap(small_api: Api) -> None:
 
 def test_unauthenticated_requests_are_401_before_their_body_is_parsed(api: Api) -> None:
     for headers in ({}, {"Authorization": "Bearer forged"}):
-        r = api.client.post("/api/participants", content=b"{not json", headers={**headers, "Content-Type": "application/json"})
+        r = api.client.post(
+            "/api/participants", content=b"{not json", headers={**headers, "Content-Type": "application/json"}
+        )
         assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", r.text
     # login and health stay open
-    assert api.client.post("/api/auth/login", content=b"{not json", headers={"Content-Type": "application/json"}).status_code == 422
+    assert (
+        api.client.post(
+            "/api/auth/login", content=b"{not json", headers={"Content-Type": "application/json"}
+        ).status_code
+        == 422
+    )
     assert api.client.get("/api/health").status_code == 200
 
 
@@ -97,7 +108,9 @@ def test_cross_origin_start_and_rearm_are_refused_with_the_cookie(api: Api) -> N
     assert c.get(f"/api/sessions/{sid}").json()["status"] == "created"
     # same origin (Origin or Referer) passes the edge
     assert c.post(f"/api/sessions/{sid}/control", headers={"Origin": "http://testserver"}).status_code == 200
-    assert c.delete(f"/api/sessions/{sid}/control", headers={"Referer": "http://testserver/live.html"}).status_code == 200
+    assert (
+        c.delete(f"/api/sessions/{sid}/control", headers={"Referer": "http://testserver/live.html"}).status_code == 200
+    )
     # an e-stop is never refused for its origin: it only takes torque away
     r = c.post(f"/api/sessions/{sid}/estop", json={"reason": "x"}, headers={"Origin": EVIL})
     assert r.status_code != 403, r.text
@@ -112,8 +125,14 @@ def test_configured_origins_are_allowed(tmp_path: Path) -> None:
         c = api.client
         c.cookies.set(COOKIE_NAME, api.tokens["op1"])
         body = {"code": "PS-ORIGIN", "body_mass_kg": 70.0}
-        assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example:8443"}).status_code == 201
-        assert c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example"}).status_code == 403
+        assert (
+            c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example:8443"}).status_code
+            == 201
+        )
+        assert (
+            c.post("/api/participants", json=body, headers={"Origin": "https://tablet.clinic.example"}).status_code
+            == 403
+        )
 
 
 def test_malformed_allowed_origin_is_a_clear_error(tmp_path: Path) -> None:
@@ -126,7 +145,10 @@ def test_cross_origin_websocket_upgrade_is_refused(api: Api) -> None:
     c = api.client
     for headers in ({"Origin": EVIL, **api.auth("viewer1")}, {"Origin": EVIL}):
         c.cookies.set(COOKIE_NAME, api.tokens["viewer1"])
-        with pytest.raises(WebSocketDisconnect) as info, c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers):
+        with (
+            pytest.raises(WebSocketDisconnect) as info,
+            c.websocket_connect(f"/api/sessions/{sid}/live", headers=headers),
+        ):
             pass
         assert info.value.code == 1008
     # the cookie without any Origin is refused too; a browser always sends one
@@ -153,7 +175,10 @@ def test_ids_beyond_the_column_range_are_422(api: Api, big: int) -> None:
             assert r.status_code == 422, (method, path, r.status_code, r.text)
             checked += 1
     assert checked >= 15
-    with pytest.raises(WebSocketDisconnect) as info, api.client.websocket_connect(f"/api/sessions/{big}/live", headers=api.auth("viewer1")):
+    with (
+        pytest.raises(WebSocketDisconnect) as info,
+        api.client.websocket_connect(f"/api/sessions/{big}/live", headers=api.auth("viewer1")),
+    ):
         pass
     assert info.value.code == 1008
 

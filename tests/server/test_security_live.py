@@ -70,6 +70,9 @@ def test_a_stale_ticket_is_refused(api: Api) -> None:
     book = api.client.app.state.ws_tickets
     book.lifetime_s = 0.0
     ticket = book.issue("viewer1", "viewer")
-    with pytest.raises(WebSocketDisconnect) as info, api.client.websocket_connect(f"/api/sessions/{sid}/live?ticket={ticket}"):
+    with (
+        pytest.raises(WebSocketDisconnect) as info,
+        api.client.websocket_connect(f"/api/sessions/{sid}/live?ticket={ticket}"),
+    ):
         pass
     assert info.value.code == CLOSE_UNAUTHORIZED

@@ -63,12 +63,16 @@ def test_bad_throttle_parameters_are_named() -> None:
 
 @pytest.fixture
 def throttled_api(tmp_path: Path) -> Iterator[Api]:
-    yield from open_api(make_settings(tmp_path, login_free_failures=3, login_backoff_base_s=0.5, login_backoff_max_s=0.5))
+    yield from open_api(
+        make_settings(tmp_path, login_free_failures=3, login_backoff_base_s=0.5, login_backoff_max_s=0.5)
+    )
 
 
 def test_a_burst_of_bad_logins_gets_429_then_a_correct_login_after_the_window_works(throttled_api: Api) -> None:
     c = throttled_api.client
-    codes = [c.post("/api/auth/login", json={"username": "op1", "password": f"guess-{i}"}).status_code for i in range(10)]
+    codes = [
+        c.post("/api/auth/login", json={"username": "op1", "password": f"guess-{i}"}).status_code for i in range(10)
+    ]
     assert codes[:3] == [401, 401, 401] and codes[3] == 401 and set(codes[4:]) == {429}
     refused = c.post("/api/auth/login", json={"username": "op1", "password": PASSWORD})
     assert refused.status_code == 429  # even the right password waits out the lockout

@@ -68,7 +68,9 @@ def test_wrong_password_and_unknown_user_are_401(api: Api) -> None:
 
 
 def test_logout_revokes_the_token(api: Api) -> None:
-    token = api.client.post("/api/auth/login", json={"username": "viewer1", "password": PASSWORD}).json()["access_token"]
+    token = api.client.post("/api/auth/login", json={"username": "viewer1", "password": PASSWORD}).json()[
+        "access_token"
+    ]
     api.client.cookies.clear()
     headers = {"Authorization": f"Bearer {token}"}
     assert api.client.get("/api/auth/me", headers=headers).status_code == 200

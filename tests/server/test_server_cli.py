@@ -42,7 +42,9 @@ def test_default_data_dir_is_the_users_data_folder(monkeypatch: pytest.MonkeyPat
     assert Settings().data_dir == Path(platformdirs.user_data_dir("exostride"))
 
 
-def test_user_add_and_db_upgrade(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+def test_user_add_and_db_upgrade(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     d = str(tmp_path / "d")
     assert main(["db", "upgrade", "--data-dir", d]) == 0
     monkeypatch.setattr("sys.stdin", io.StringIO("a-long-password\n"))

@@ -37,7 +37,10 @@ def _serve(data_dir: Path, port: int) -> subprocess.Popen[bytes]:
     env.pop("EXOSTRIDE_DB_URL", None)
     return subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", str(port)],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
 
 
@@ -97,7 +100,9 @@ def test_sigkill_mid_session(data_dir: Path) -> None:
     loops: list[int] = []
     try:
         _wait_healthy(base, server)
-        token = httpx.post(f"{base}/api/auth/login", json={"username": "op1", "password": PASSWORD}).json()["access_token"]
+        token = httpx.post(f"{base}/api/auth/login", json={"username": "op1", "password": PASSWORD}).json()[
+            "access_token"
+        ]
         auth = {"Authorization": f"Bearer {token}"}
         p = httpx.post(f"{base}/api/participants", json={"code": "PS-CRASH", "body_mass_kg": 65.0}, headers=auth).json()
         sid = httpx.post(f"{base}/api/sessions", json={"participant_id": p["id"]}, headers=auth).json()["id"]
@@ -144,14 +149,18 @@ def test_sigkill_mid_session(data_dir: Path) -> None:
     database.dispose()
     lost_s = last_seen_s - last_recorded_s
     print(f"crash: exit record {record}")
-    print(f"crash: viewer saw t={last_seen_s:.2f} s, recorded up to {last_recorded_s:.2f} s, lost {lost_s:.2f} s; "
-          f"exit record after {detected_s:.2f} s, zero-torque frame {record['zero_torque_frame_after_s'] * 1e3:.1f} ms after the fault")
+    print(
+        f"crash: viewer saw t={last_seen_s:.2f} s, recorded up to {last_recorded_s:.2f} s, lost {lost_s:.2f} s; "
+        f"exit record after {detected_s:.2f} s, zero-torque frame {record['zero_torque_frame_after_s'] * 1e3:.1f} ms after the fault"
+    )
     assert lost_s <= MAX_LOSS_S
 
     server = _serve(data_dir, port)
     try:
         _wait_healthy(base, server)
-        token = httpx.post(f"{base}/api/auth/login", json={"username": "op1", "password": PASSWORD}).json()["access_token"]
+        token = httpx.post(f"{base}/api/auth/login", json={"username": "op1", "password": PASSWORD}).json()[
+            "access_token"
+        ]
         auth = {"Authorization": f"Bearer {token}"}
         session = httpx.get(f"{base}/api/sessions/{sid}", headers=auth).json()
         assert session["status"] == "interrupted" and session["controller"] is None

@@ -86,8 +86,9 @@ def in_state(state: str) -> Callable[[dict[str, Any]], bool]:
 def walk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Walk]:
     tmp: Path = tmp_path_factory.mktemp("e2e")
     # A generous server-heartbeat timeout: a loaded CI machine may stall the test's event loop.
-    settings = make_settings(tmp, realtime=False, loop_heartbeat_timeout_s=2.0,
-                             limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S})
+    settings = make_settings(
+        tmp, realtime=False, loop_heartbeat_timeout_s=2.0, limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S}
+    )
     # The loop runs faster than real time; a test client on a busy CI machine may read slower than
     # that, so give it a queue deep enough to keep every frame (the drop policy is tested elsewhere).
     patch = pytest.MonkeyPatch()
@@ -95,7 +96,11 @@ def walk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Walk]:
     for api in open_api(settings):
         c, op = api.client, api.auth("op1")
         p = api.participant("PS-E2E", body_mass_kg=BODY_MASS_KG, max_torque_nm=35.0, gain_fraction=0.2)
-        session = c.post("/api/sessions", json={"participant_id": p["id"], "source_options": {"seed": 3, "speed_mps": 0.65}}, headers=op)
+        session = c.post(
+            "/api/sessions",
+            json={"participant_id": p["id"], "source_options": {"seed": 3, "speed_mps": 0.65}},
+            headers=op,
+        )
         assert session.status_code == 201, session.text
         walk = Walk(api, session.json()["id"])
         sid = walk.session_id
@@ -172,7 +177,7 @@ def test_dashboard_silence_estops_with_dashboard_lost(walk: Walk) -> None:
 
 
 def test_estop_gives_zero_torque_on_the_bus(walk: Walk) -> None:
-    frames = walk.frames[walk.marks["estop"]: walk.marks["end"]]
+    frames = walk.frames[walk.marks["estop"] : walk.marks["end"]]
     faulted = [f for f in frames if f["state"] == "faulted"]
     assert faulted
     # A frame's state is the loop state at its last sample; from then on every command is zero.
@@ -182,9 +187,11 @@ def test_estop_gives_zero_torque_on_the_bus(walk: Walk) -> None:
     assert len(command) > 50 and np.all(command == 0.0), ([(f["seq"], f["state"]) for f in frames], _event_log(walk))
     # The MCU's status frames on the bus report the measured torque back at zero.
     assert np.all(np.abs(measured[-20:]) < 1.0)
-    rearmed = walk.frames[walk.marks["rearmed"]: walk.marks["estop"]]
+    rearmed = walk.frames[walk.marks["rearmed"] : walk.marks["estop"]]
     assert np.max(np.abs(walk.series("measured_nm", "rearmed", "estop"))) > 5.0, (
-        [(f["seq"], f["state"]) for f in rearmed[::5]], _event_log(walk))
+        [(f["seq"], f["state"]) for f in rearmed[::5]],
+        _event_log(walk),
+    )
 
 
 def test_every_gain_change_and_estop_is_audited(walk: Walk) -> None:
@@ -271,7 +278,7 @@ def _lab_trial(walk: Walk, tmp_path: Path, shift_s: float) -> Path:
 
     r = walk.api.client.get(f"/api/sessions/{walk.session_id}/export.csv", headers=walk.api.auth("viewer1"))
     df = pd.read_csv(io.StringIO(r.text))[list(channels.TRIAL_COLUMNS)]
-    df = df.iloc[int(shift_s * 100):].reset_index(drop=True)
+    df = df.iloc[int(shift_s * 100) :].reset_index(drop=True)
     df[channels.TIME] = np.round(np.arange(len(df)) * 0.01, 2)
     for column in df.columns:
         if column != channels.ENCODER and df[column].isna().any():
@@ -285,8 +292,11 @@ def _lab_trial(walk: Walk, tmp_path: Path, shift_s: float) -> Path:
 def test_ground_truth_upload_is_aligned(walk: Walk, tmp_path: Path) -> None:
     path = _lab_trial(walk, tmp_path, shift_s=1.5)
     api = walk.api
-    r = api.client.post(f"/api/sessions/{walk.session_id}/ground-truth", files={"file": ("lab.csv", path.read_bytes(), "text/csv")},
-                        headers=api.auth("op1"))
+    r = api.client.post(
+        f"/api/sessions/{walk.session_id}/ground-truth",
+        files={"file": ("lab.csv", path.read_bytes(), "text/csv")},
+        headers=api.auth("op1"),
+    )
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["lag_s"] == pytest.approx(-1.5, abs=0.011) and body["correlation"] > 0.99
@@ -302,7 +312,10 @@ def test_ground_truth_upload_is_aligned(walk: Walk, tmp_path: Path) -> None:
     ],
 )
 def test_malformed_ground_truth_is_422(walk: Walk, content: bytes, message: str) -> None:
-    r = walk.api.client.post(f"/api/sessions/{walk.session_id}/ground-truth", files={"file": ("lab.csv", content, "text/csv")},
-                             headers=walk.api.auth("op1"))
+    r = walk.api.client.post(
+        f"/api/sessions/{walk.session_id}/ground-truth",
+        files={"file": ("lab.csv", content, "text/csv")},
+        headers=walk.api.auth("op1"),
+    )
     assert r.status_code == 422, r.text
     assert message in r.json()["detail"]

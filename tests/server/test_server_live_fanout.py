@@ -40,7 +40,11 @@ def test_one_encoding_shared_by_every_client() -> None:
     text = hub.publish_telemetry({"type": "telemetry", "seq": 0})
     assert all(c.telemetry[-1] is text for c in clients)
     presence = json.loads(clients[0].control[-1])
-    assert presence == {"type": "presence", "viewers": [{"username": f"u{i}", "role": "viewer"} for i in range(3)], "controller": None}
+    assert presence == {
+        "type": "presence",
+        "viewers": [{"username": f"u{i}", "role": "viewer"} for i in range(3)],
+        "controller": None,
+    }
 
 
 def test_full_queue_drops_oldest_but_never_acks() -> None:

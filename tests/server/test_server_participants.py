@@ -60,7 +60,9 @@ def test_patch_rejects_null_for_required_fields(api: Api) -> None:
 
 def test_participant_with_sessions_cannot_be_deleted(api: Api) -> None:
     p = api.participant()
-    assert api.client.post("/api/sessions", json={"participant_id": p["id"]}, headers=api.auth("op1")).status_code == 201
+    assert (
+        api.client.post("/api/sessions", json={"participant_id": p["id"]}, headers=api.auth("op1")).status_code == 201
+    )
     r = api.client.delete(f"/api/participants/{p['id']}", headers=api.auth("op1"))
     assert r.status_code == 409 and "kept" in r.json()["detail"]
 

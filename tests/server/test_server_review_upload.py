@@ -52,9 +52,17 @@ def _record(api: Api, walk: pd.DataFrame) -> int:
     p = api.participant("PS-REVIEW")
     database = api.client.app.state.db
     with database.session() as db:
-        s = Session(participant_id=p["id"], model_id="test-model", model_path="/m.npz", source="hardware",
-                    source_options={"speed_mps": 1.0}, gain_fraction=0.2, max_torque_nm=20, body_mass_kg=70,
-                    status="stopped")
+        s = Session(
+            participant_id=p["id"],
+            model_id="test-model",
+            model_path="/m.npz",
+            source="hardware",
+            source_options={"speed_mps": 1.0},
+            gain_fraction=0.2,
+            max_torque_nm=20,
+            body_mass_kg=70,
+            status="stopped",
+        )
         db.add(s)
         db.flush()
         bout = Bout(session_id=s.id)
@@ -64,14 +72,20 @@ def _record(api: Api, walk: pd.DataFrame) -> int:
     n = len(walk)
     estimate = walk[channels.ESTIMATE].to_numpy()
     loop = {
-        "estimate_nm_per_kg": estimate, "filtered_nm_per_kg": delivered_estimate(estimate),
-        "ground_truth_nm_per_kg": np.full(n, np.nan), "command_nm": np.zeros(n), "measured_nm": np.zeros(n),
-        "p_stance": walk[channels.STANCE].to_numpy(), "stance": np.full(n, np.nan),
-        "gain_applied": np.full(n, 0.2), "state_code": np.ones(n),
+        "estimate_nm_per_kg": estimate,
+        "filtered_nm_per_kg": delivered_estimate(estimate),
+        "ground_truth_nm_per_kg": np.full(n, np.nan),
+        "command_nm": np.zeros(n),
+        "measured_nm": np.zeros(n),
+        "p_stance": walk[channels.STANCE].to_numpy(),
+        "stance": np.full(n, np.nan),
+        "gain_applied": np.full(n, 0.2),
+        "state_code": np.ones(n),
     }
     # Any other recorded column (a later layout's) stays unknown.
-    block = np.column_stack([walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan))
-                             for c in SIGNAL_COLUMNS])
+    block = np.column_stack(
+        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
+    )
     recorder = SessionRecorder(database, sid, bout_id)
     for first in range(0, n, 50):
         recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
@@ -94,8 +108,11 @@ def _lab_file(walk: pd.DataFrame, with_valid: bool) -> bytes:
 
 
 def _upload(r: Recorded, content: bytes, name: str = "lab.csv") -> object:
-    return r.api.client.post(f"/api/sessions/{r.session_id}/ground-truth", files={"file": (name, content, "text/csv")},
-                             headers=r.api.auth("op1"))
+    return r.api.client.post(
+        f"/api/sessions/{r.session_id}/ground-truth",
+        files={"file": (name, content, "text/csv")},
+        headers=r.api.auth("op1"),
+    )
 
 
 def test_uploaded_gt_valid_reaches_report_and_export(recorded: Recorded, tmp_path: Path) -> None:
@@ -112,9 +129,14 @@ def test_uploaded_gt_valid_reaches_report_and_export(recorded: Recorded, tmp_pat
     valid = ~((lab_t >= OFF_PLATES_S[0] - 1e-9) & (lab_t < OFF_PLATES_S[1] - 1e-9))
     est = walk[channels.ESTIMATE].to_numpy(dtype=np.float32).astype(np.float64)
     expected = peak_error_report(
-        t_rec.astype(np.float32).astype(np.float64), walk[channels.MOMENT].to_numpy(dtype=np.float32).astype(np.float64),
-        est, walk[channels.STANCE].to_numpy(), valid=valid,
-        delivered=delivered_estimate(recorded.walk[channels.ESTIMATE].to_numpy())[int(SHIFT_S * 100) :].astype(np.float32),
+        t_rec.astype(np.float32).astype(np.float64),
+        walk[channels.MOMENT].to_numpy(dtype=np.float32).astype(np.float64),
+        est,
+        walk[channels.STANCE].to_numpy(),
+        valid=valid,
+        delivered=delivered_estimate(recorded.walk[channels.ESTIMATE].to_numpy())[int(SHIFT_S * 100) :].astype(
+            np.float32
+        ),
     )
     assert report["n_invalid"] == expected["n_invalid"] >= 3
     assert report["n_strides"] == expected["n_strides"]
@@ -126,7 +148,9 @@ def test_uploaded_gt_valid_reaches_report_and_export(recorded: Recorded, tmp_pat
     # The report endpoint says the same.
     again = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/report", headers=recorded.api.auth("viewer1"))
     assert again.json()["n_invalid"] == report["n_invalid"]
-    csv = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1"))
+    csv = recorded.api.client.get(
+        f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1")
+    )
     assert csv.status_code == 200
     df = pd.read_csv(io.StringIO(csv.text))
     assert list(df.columns)[-2:] == [channels.ESTIMATE, channels.GT_VALID]
@@ -142,7 +166,9 @@ def test_upload_without_gt_valid_is_valid_throughout(recorded: Recorded) -> None
     r = _upload(recorded, _lab_file(recorded.walk, with_valid=False))
     assert r.status_code == 200, r.text
     assert r.json()["report"]["n_invalid"] == 0
-    csv = recorded.api.client.get(f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1"))
+    csv = recorded.api.client.get(
+        f"/api/sessions/{recorded.session_id}/export.csv", headers=recorded.api.auth("viewer1")
+    )
     assert channels.GT_VALID not in csv.text.splitlines()[0].split(",")
 
 

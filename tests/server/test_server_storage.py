@@ -29,14 +29,26 @@ def batch(seq: int, n: int = 4, stride: bool = False, fault: bool = False) -> Te
     f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
     peaks = StridePeaks(df_peak=-0.1, df_timing=8.0, pf_peak=1.2, pf_timing=50.0)
     return Telemetry(
-        seq=seq, time_s=f32(t), estimate_nm_per_kg=f32(np.sin(t)), filtered_nm_per_kg=f32(np.sin(t) * 0.9),
-        ground_truth_nm_per_kg=f32(np.full(n, np.nan)), command_nm=f32(t * 2), measured_nm=f32(t * 1.9),
-        p_stance=f32(np.full(n, 0.7)), stance=f32(np.ones(n)), features=f32(np.tile(np.arange(16), (n, 1)) + seq),
-        imu27=f32(np.tile(np.arange(27), (n, 1)) + seq), encoder_deg=f32(np.full(n, 5.0)),
-        speed_mps=f32(np.full(n, 0.8)), vertical_grf_n=f32(np.full(n, 400.0)),
-        gain_target=0.2, gain_applied=0.1, state="armed",
+        seq=seq,
+        time_s=f32(t),
+        estimate_nm_per_kg=f32(np.sin(t)),
+        filtered_nm_per_kg=f32(np.sin(t) * 0.9),
+        ground_truth_nm_per_kg=f32(np.full(n, np.nan)),
+        command_nm=f32(t * 2),
+        measured_nm=f32(t * 1.9),
+        p_stance=f32(np.full(n, 0.7)),
+        stance=f32(np.ones(n)),
+        features=f32(np.tile(np.arange(16), (n, 1)) + seq),
+        imu27=f32(np.tile(np.arange(27), (n, 1)) + seq),
+        encoder_deg=f32(np.full(n, 5.0)),
+        speed_mps=f32(np.full(n, 0.8)),
+        vertical_grf_n=f32(np.full(n, 400.0)),
+        gain_target=0.2,
+        gain_applied=0.1,
+        state="armed",
         strides=[StrideEvent(start_s=float(t[0]), duration_s=1.1, gt=None, estimate=peaks)] if stride else [],
-        health=LoopHealth(), faults=[FaultRecord(float(t[0]), "2026-01-01T00:00:00Z", "sensor_stale", "stale")] if fault else [],
+        health=LoopHealth(),
+        faults=[FaultRecord(float(t[0]), "2026-01-01T00:00:00Z", "sensor_stale", "stale")] if fault else [],
         orientation_deg={"shank": (1.0, 2.0, 3.0)},
     )
 
@@ -46,11 +58,22 @@ def database(tmp_path: Path, backend: str) -> Iterator[tuple[Database, int]]:
     settings = make_settings(tmp_path, backend)
     database = Database(settings.db_url)
     with database.session() as db:
-        p = Participant(code="PS-S1", body_mass_kg=60, height_m=1.6, paretic_side="left", gain_fraction=0.2, max_torque_nm=20)
+        p = Participant(
+            code="PS-S1", body_mass_kg=60, height_m=1.6, paretic_side="left", gain_fraction=0.2, max_torque_nm=20
+        )
         db.add(p)
         db.flush()
-        s = Session(participant_id=p.id, model_id="m", model_path="/m.npz", source="simulated", source_options={},
-                    gain_fraction=0.2, max_torque_nm=20, body_mass_kg=60, status="running")
+        s = Session(
+            participant_id=p.id,
+            model_id="m",
+            model_path="/m.npz",
+            source="simulated",
+            source_options={},
+            gain_fraction=0.2,
+            max_torque_nm=20,
+            body_mass_kg=60,
+            status="running",
+        )
         db.add(s)
         db.flush()
         db.add(Bout(session_id=s.id))
@@ -149,5 +172,7 @@ def test_commands_on_a_session_that_is_not_running_are_409(backend_api: Api) -> 
         assert r.status_code == 409 and "not running" in r.json()["detail"], (path, r.text)
     assert c.get(f"/api/sessions/{sid}/report", headers=api.auth("viewer1")).status_code == 409
     assert c.get("/api/sessions/999", headers=api.auth("viewer1")).status_code == 404
-    listed = c.get("/api/sessions", params={"participant_id": p["id"], "status": "created"}, headers=api.auth("viewer1")).json()
+    listed = c.get(
+        "/api/sessions", params={"participant_id": p["id"], "status": "created"}, headers=api.auth("viewer1")
+    ).json()
     assert [s["id"] for s in listed] == [sid]

@@ -40,8 +40,12 @@ REPLAY_S = 3.0
 def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     from estimator.trial import write_trial
 
-    settings = make_settings(tmp_path_factory.mktemp("lifecycle"), realtime=False, loop_heartbeat_timeout_s=1.0,
-                             limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S})
+    settings = make_settings(
+        tmp_path_factory.mktemp("lifecycle"),
+        realtime=False,
+        loop_heartbeat_timeout_s=1.0,
+        limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S},
+    )
     (settings.data_dir / "replays").mkdir()
     write_trial(synthetic_trial(duration_s=REPLAY_S), settings.data_dir / "replays" / "short.csv")
     yield from open_api(settings)
@@ -137,7 +141,9 @@ def test_a_replay_that_runs_out_completes_recorded_to_its_last_sample(api: Api) 
     assert any(e["kind"] == "fault" and e["action"] == "source_ended" for e in events), events
     assert [e["action"] for e in events if e["kind"] == "lifecycle"] == ["completed"]
     with api.client.app.state.db.session() as db:
-        bounds = db.execute(select(SignalChunk.t_start_s, SignalChunk.t_end_s).where(SignalChunk.session_id == sid)).all()
+        bounds = db.execute(
+            select(SignalChunk.t_start_s, SignalChunk.t_end_s).where(SignalChunk.session_id == sid)
+        ).all()
     assert bounds and all(math.isfinite(a) and math.isfinite(b) for a, b in bounds)
     assert max(b for _, b in bounds) == pytest.approx(REPLAY_S - 0.01, abs=1e-4)  # the last row of the trial
     export = api.client.get(f"/api/sessions/{sid}/export.csv", headers=api.auth("viewer1")).text.splitlines()
@@ -233,10 +239,30 @@ def test_chunks_without_sensor_time_get_finite_bounds(tmp_path: Path) -> None:
     with database.session() as db:  # the rows the chunks belong to
         from server.db.models import Bout, Participant, Session
 
-        db.add(Participant(id=1, code="PS-1", body_mass_kg=70.0, height_m=None, paretic_side="left",
-                           gain_fraction=0.2, max_torque_nm=30.0))
-        db.add(Session(id=1, participant_id=1, model_id="m", model_path="", source="replay", source_options={},
-                       gain_fraction=0.2, max_torque_nm=30.0, body_mass_kg=70.0))
+        db.add(
+            Participant(
+                id=1,
+                code="PS-1",
+                body_mass_kg=70.0,
+                height_m=None,
+                paretic_side="left",
+                gain_fraction=0.2,
+                max_torque_nm=30.0,
+            )
+        )
+        db.add(
+            Session(
+                id=1,
+                participant_id=1,
+                model_id="m",
+                model_path="",
+                source="replay",
+                source_options={},
+                gain_fraction=0.2,
+                max_torque_nm=30.0,
+                body_mass_kg=70.0,
+            )
+        )
         db.flush()
         db.add(Bout(id=1, session_id=1))
     block = np.zeros((4, len(SIGNAL_COLUMNS)), dtype=np.float32)

@@ -74,7 +74,9 @@ def test_certificate_is_made_once_and_reused(tmp_path: Path) -> None:
     assert not again.generated and again.fingerprint_sha256 == first.fingerprint_sha256
     # a bound address the certificate does not name makes a new one
     other = tls.ensure_self_signed(tmp_path, "127.0.0.2")
-    assert other.generated and "127.0.0.2" in other.ip_addresses and other.fingerprint_sha256 != first.fingerprint_sha256
+    assert (
+        other.generated and "127.0.0.2" in other.ip_addresses and other.fingerprint_sha256 != first.fingerprint_sha256
+    )
 
 
 def test_bad_certificate_files_are_named(tmp_path: Path) -> None:
@@ -134,7 +136,10 @@ def test_uvicorn_serves_https_with_secure_cookie_and_hsts(tmp_path: Path) -> Non
             assert login.status_code == 200
             assert "secure" in login.headers["set-cookie"].lower().split("; ")
             # the peer certificate is the one whose fingerprint the terminal printed
-            with socket.create_connection(("127.0.0.1", port)) as raw, trust.wrap_socket(raw, server_hostname="localhost") as s:
+            with (
+                socket.create_connection(("127.0.0.1", port)) as raw,
+                trust.wrap_socket(raw, server_hostname="localhost") as s,
+            ):
                 der = s.getpeercert(binary_form=True)
             assert der is not None and tls.fingerprint(x509.load_der_x509_certificate(der)) == cert.fingerprint_sha256
         # and a client that does not trust it is refused

@@ -56,8 +56,23 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     env.pop("EXOSTRIDE_DB_URL", None)
     for name, role, password in (OPERATOR, VIEWER):
         subprocess.run(
-            [*exostride_command(), "user", "add", name, "--role", role, "--password-stdin", "--data-dir", str(data_dir)],
-            input=password + "\n", text=True, env=env, check=True, capture_output=True, timeout=60,
+            [
+                *exostride_command(),
+                "user",
+                "add",
+                name,
+                "--role",
+                role,
+                "--password-stdin",
+                "--data-dir",
+                str(data_dir),
+            ],
+            input=password + "\n",
+            text=True,
+            env=env,
+            check=True,
+            capture_output=True,
+            timeout=60,
         )
     port = free_port()
     serve = shlex.split(os.environ.get("EXOSTRIDE_WEBUI_SERVE_CMD", "")) or [*exostride_command(), "serve"]
@@ -65,7 +80,9 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     with log_path.open("w") as log:
         proc = subprocess.Popen(
             [*serve, "--host", "127.0.0.1", "--port", str(port), "--data-dir", str(data_dir)],
-            stdout=log, stderr=subprocess.STDOUT, env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
         )
     server = LiveServer(f"http://127.0.0.1:{port}", data_dir, log_path)
     deadline = time.monotonic() + 60
@@ -138,4 +155,3 @@ def screenshots(artifacts_dir: Path) -> Callable[..., Path]:
         return path
 
     return shoot
-

@@ -14,14 +14,19 @@ pytestmark = pytest.mark.browser
 
 def test_calibration_panel_end_to_end(open_page, screenshots, live_server, tmp_path) -> None:
     with api_client(live_server, OPERATOR) as api:
-        r = api.post("/api/participants", json={"code": "PS-CALIB", "body_mass_kg": 68.0, "height_m": 1.68, "paretic_side": "left"})
+        r = api.post(
+            "/api/participants",
+            json={"code": "PS-CALIB", "body_mass_kg": 68.0, "height_m": 1.68, "paretic_side": "left"},
+        )
         r.raise_for_status()
         pid = r.json()["id"]
         default_id = next(m["model_id"] for m in api.get("/api/models").json() if m["is_default"])
     database = Database(f"sqlite:///{live_server.data_dir / 'exostride.db'}")
     try:
         sessions = [record_session(database, pid, w) for w in simulated_walks(tmp_path / "walks", 3, bout_s=15.0)]
-        no_truth = record_session(database, pid, simulated_walks(tmp_path / "walks2", 1, bout_s=10.0)[0], source="hardware")
+        no_truth = record_session(
+            database, pid, simulated_walks(tmp_path / "walks2", 1, bout_s=10.0)[0], source="hardware"
+        )
     finally:
         database.dispose()
 
@@ -41,7 +46,13 @@ def test_calibration_panel_end_to_end(open_page, screenshots, live_server, tmp_p
     page.tap("#calib-start")
     page.wait_for_selector("#calib-progress-card:not([hidden])")
     page.wait_for_selector("#calib-result", timeout=240_000)
-    assert float(page.get_attribute("#calib-progress", "value") or page.evaluate("document.querySelector('#calib-progress').value")) == 1.0
+    assert (
+        float(
+            page.get_attribute("#calib-progress", "value")
+            or page.evaluate("document.querySelector('#calib-progress').value")
+        )
+        == 1.0
+    )
     for row in ("base_model", "personal_model", "zero", "phase_template_base", "phase_template_personal"):
         assert page.is_visible(f"#calib-result tr[data-row='{row}']")
     text = page.text_content("#calib-result")

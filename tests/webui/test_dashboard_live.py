@@ -44,7 +44,14 @@ class TelemetryTap:
 
     def attach(self, page: object) -> None:
         self.page = page
-        page.on("response", lambda r: "/api/" in r.url and self.responses.append(f"{r.request.method} {r.url.split('/api/', 1)[1]} {r.status}"))
+        page.on(
+            "response",
+            lambda r: (
+                "/api/" in r.url
+                and self.responses.append(f"{r.request.method} {r.url.split('/api/', 1)[1]} {r.status}")
+            ),
+        )
+
         def on_socket(ws: object) -> None:
             if "/live" not in ws.url:
                 return
@@ -72,7 +79,9 @@ class TelemetryTap:
             seen = len(self.frames)
             self.page.wait_for_timeout(50)  # lets Playwright deliver the WebSocket events
         last = self.frames[-1] if self.frames else None
-        raise AssertionError(f"no telemetry frame with {what} within {timeout_s} s; last: {last and {k: last[k] for k in ('state', 'gain')}}")
+        raise AssertionError(
+            f"no telemetry frame with {what} within {timeout_s} s; last: {last and {k: last[k] for k in ('state', 'gain')}}"
+        )
 
 
 def command_scale(frames: list[dict], gain_fraction: float) -> float:
@@ -127,7 +136,9 @@ def assisted_frames(page: object, tap: TelemetryTap, gain_fraction: float, n_fra
                 faults_seen.extend(codes)
                 arm_from_ui(page, tap)
                 break
-    assert len(collected) >= n_frames, f"only {len(collected)} assisted frames at gain {gain_fraction}; faults {faults_seen}"
+    assert len(collected) >= n_frames, (
+        f"only {len(collected)} assisted frames at gain {gain_fraction}; faults {faults_seen}"
+    )
     return collected
 
 
@@ -144,10 +155,17 @@ class LiveFlow:
 def flow(browser: object, live_server: object) -> Iterator[LiveFlow]:
     """Operator tablet: create the participant by API, then set up and start the session in the UI."""
     with api_client(live_server, OPERATOR) as api:
-        participant = api.post("/api/participants", json={
-            "code": "PS-LIVE", "body_mass_kg": BODY_MASS_KG, "height_m": 1.7, "paretic_side": "left",
-            "gain_fraction": 0.20, "max_torque_nm": TORQUE_CAP_NM,
-        })
+        participant = api.post(
+            "/api/participants",
+            json={
+                "code": "PS-LIVE",
+                "body_mass_kg": BODY_MASS_KG,
+                "height_m": 1.7,
+                "paretic_side": "left",
+                "gain_fraction": 0.20,
+                "max_torque_nm": TORQUE_CAP_NM,
+            },
+        )
         participant.raise_for_status()
     context, page, watch = new_tablet_page(browser, live_server.base_url)
     tap = TelemetryTap()

@@ -117,8 +117,10 @@ def arm(page: object, attempts: int = 3) -> str:
             return body
         except Exception:  # noqa: BLE001 - Playwright's TimeoutError; re-arm as a clinician would
             continue
-    raise AssertionError(f"not armed after {attempts} tries: {page.text_content('#loop-state')!r}, "
-                         f"{page.text_content('#fault-banner')!r}")
+    raise AssertionError(
+        f"not armed after {attempts} tries: {page.text_content('#loop-state')!r}, "
+        f"{page.text_content('#fault-banner')!r}"
+    )
 
 
 def ensure_armed(page: object) -> None:
@@ -133,10 +135,17 @@ def ensure_armed(page: object) -> None:
 def flow(browser: object, live_server: object) -> Iterator[SafetyFlow]:
     """A started (disarmed) session; the operator tablet on its live view, in control."""
     with api_client(live_server, OPERATOR) as api:
-        participant = api.post("/api/participants", json={
-            "code": "PS-SAFE", "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "right",
-            "gain_fraction": GAIN_FRACTION, "max_torque_nm": 40.0,
-        })
+        participant = api.post(
+            "/api/participants",
+            json={
+                "code": "PS-SAFE",
+                "body_mass_kg": 70.0,
+                "height_m": 1.7,
+                "paretic_side": "right",
+                "gain_fraction": GAIN_FRACTION,
+                "max_torque_nm": 40.0,
+            },
+        )
         participant.raise_for_status()
         session = api.post("/api/sessions", json={"participant_id": participant.json()["id"], "source": "simulated"})
         session.raise_for_status()
@@ -165,7 +174,9 @@ def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, 
     page.tap("#arm")
     page.wait_for_selector("#confirm[open]")
     gain_line = page.text_content("#confirm-gain")
-    assert gain_line.startswith("Gain target 20.0 % of body mass × 70.0 kg = 14.0 Nm per Nm/kg; applied now 0 %"), gain_line
+    assert gain_line.startswith("Gain target 20.0 % of body mass × 70.0 kg = 14.0 Nm per Nm/kg; applied now 0 %"), (
+        gain_line
+    )
     assert page.is_visible("#confirm-estop"), "a modal dialog makes the page inert: it carries an E-STOP"
     screenshots(page, "live_arm_confirm")
     page.tap("#confirm-cancel")
@@ -174,15 +185,22 @@ def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, 
 
 
 @pytest.mark.parametrize("size", list(VIEWPORTS))
-def test_estop_stays_in_the_viewport_on_every_page(flow: SafetyFlow, browser, live_server, screenshots, size: str) -> None:
+def test_estop_stays_in_the_viewport_on_every_page(
+    flow: SafetyFlow, browser, live_server, screenshots, size: str
+) -> None:
     """Every page, before and after scrolling to the end, with the Offline pill at its widest."""
     viewport = VIEWPORTS[size]
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=viewport)
     watch.expect_http_error(503, "/api/health")
     page.route("**/api/health", lambda route: route.fulfill(status=503, body="down for the test"))
     pages = [  # never the page sign-in lands on first (#/participants): each must be a hash change
-        "/participants/new", "/participants", f"/participants/{flow.participant_id}",
-        f"/participants/{flow.participant_id}/trends", "/sessions/new", f"/live/{flow.session_id}", "/review",
+        "/participants/new",
+        "/participants",
+        f"/participants/{flow.participant_id}",
+        f"/participants/{flow.participant_id}/trends",
+        "/sessions/new",
+        f"/live/{flow.session_id}",
+        "/review",
         f"/review/{flow.session_id}",
     ]
     problems: list[str] = []
@@ -227,8 +245,10 @@ def back_to_live(page: object, live_url: str) -> None:
     try:
         page.wait_for_selector("#charts:not(.is-stale)")
     except Exception as exc:  # noqa: BLE001 - Playwright's TimeoutError, with what the page says
-        raise AssertionError(f"live view never went live: {page.text_content('#stale-overlay')!r}, "
-                             f"{page.text_content('#loop-state')!r}, {page.evaluate('window.exostrideStats.liveStates')}") from exc
+        raise AssertionError(
+            f"live view never went live: {page.text_content('#stale-overlay')!r}, "
+            f"{page.text_content('#loop-state')!r}, {page.evaluate('window.exostrideStats.liveStates')}"
+        ) from exc
     page.wait_for_selector("#control-note:has-text('You have control')")
 
 
@@ -310,9 +330,15 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
     # Measure once the scene draws steadily: loading viser's scripts takes the main thread for
     # seconds on a shared machine (the heartbeat, in the socket's worker, goes on meanwhile).
     try:
-        page.wait_for_function("(document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames || {}).frames > 24", timeout=60_000)
+        page.wait_for_function(
+            "(document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames || {}).frames > 24", timeout=60_000
+        )
     except Exception as exc:  # noqa: BLE001 - Playwright's TimeoutError, with what the page says
-        raise AssertionError(page.evaluate("JSON.stringify([window.exostrideLegView, document.visibilityState, document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames, document.querySelector('#leg3d').getBoundingClientRect(), window.exostrideStats.fps])")) from exc
+        raise AssertionError(
+            page.evaluate(
+                "JSON.stringify([window.exostrideLegView, document.visibilityState, document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames, document.querySelector('#leg3d').getBoundingClientRect(), window.exostrideStats.fps])"
+            )
+        ) from exc
     legs_before = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames")
     renders_before = page.evaluate("window.exostrideStats.chartRenders")
     t0 = time.monotonic()
@@ -321,7 +347,9 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
         page.wait_for_timeout(1000)
         fps_samples.append(page.evaluate("window.exostrideStats.fps"))
     elapsed_s = time.monotonic() - t0
-    leg_fps = (page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - legs_before) / elapsed_s
+    leg_fps = (
+        page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - legs_before
+    ) / elapsed_s
     chart_fps = (page.evaluate("window.exostrideStats.chartRenders") - renders_before) / elapsed_s
     cap = page.evaluate("window.exostrideLegView.maxFps")
     # Moved out of sight (still laid out, as when scrolled away), the view stops drawing altogether.
@@ -329,21 +357,35 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
     page.wait_for_function("window.exostrideLegView.paused === true")
     paused_before = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames")
     page.wait_for_timeout(1000)
-    paused_frames = page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - paused_before
+    paused_frames = (
+        page.evaluate("document.querySelector('#leg-iframe').contentWindow.exostrideLegFrames.frames") - paused_before
+    )
     page.evaluate("document.querySelector('#leg3d').style.transform = ''")
     page.tap("#leg-toggle")
     page.wait_for_selector("#leg-paused")
     lost = [e["message"] for e in events(live_server, flow.session_id) if e["action"] == "dashboard_lost"]
     heartbeat_gap_s = flow.sockets.longest_gap_s(flow.sockets.heartbeats_s, opened_at)
     server_gap_s = flow.sockets.longest_gap_s(flow.sockets.received_s, opened_at)
-    write_artifact(artifacts_dir, "webui_fps_3d.json", {
-        "fps_samples": fps_samples, "median_fps": statistics.median(fps_samples), "chart_renders_per_s": chart_fps,
-        "leg_view_fps": leg_fps, "leg_view_cap_fps": cap, "leg_frames_while_paused": paused_frames,
-        "longest_heartbeat_gap_s": heartbeat_gap_s, "longest_server_frame_gap_s": server_gap_s, "dashboard_lost": lost,
-    })
+    write_artifact(
+        artifacts_dir,
+        "webui_fps_3d.json",
+        {
+            "fps_samples": fps_samples,
+            "median_fps": statistics.median(fps_samples),
+            "chart_renders_per_s": chart_fps,
+            "leg_view_fps": leg_fps,
+            "leg_view_cap_fps": cap,
+            "leg_frames_while_paused": paused_frames,
+            "longest_heartbeat_gap_s": heartbeat_gap_s,
+            "longest_server_frame_gap_s": server_gap_s,
+            "dashboard_lost": lost,
+        },
+    )
     # The page's heartbeat (sent by the socket's worker) never pauses near the watchdog's timeout
     # while the 3D view loads and draws (it was 6.6 s with the heartbeat on the main thread).
-    assert heartbeat_gap_s < DASHBOARD_TIMEOUT_S - 0.5, f"heartbeats paused for {heartbeat_gap_s:.2f} s with the 3D view open"
+    assert heartbeat_gap_s < DASHBOARD_TIMEOUT_S - 0.5, (
+        f"heartbeats paused for {heartbeat_gap_s:.2f} s with the 3D view open"
+    )
     # So the watchdog must not fire, unless the server itself stalled (its frames stopped too):
     # its watchdog then e-stops on purpose, since it could not have read any heartbeat.
     if server_gap_s < 2.0:

@@ -84,8 +84,10 @@ def test_show_telemetry_takes_the_latest_sample_and_falls_back_to_p_stance() -> 
     view = LegView()
     nan = float("nan")
     batch = SimpleNamespace(
-        time_s=np.array([0.0, 0.01], np.float32), measured_nm=np.array([1.0, 9.5], np.float32),
-        stance=np.array([nan, nan], np.float32), p_stance=np.array([0.1, 0.8], np.float32),
+        time_s=np.array([0.0, 0.01], np.float32),
+        measured_nm=np.array([1.0, 9.5], np.float32),
+        stance=np.array([nan, nan], np.float32),
+        p_stance=np.array([0.1, 0.8], np.float32),
         orientation_deg=dict(UPRIGHT),
     )
     view.show_telemetry(batch)

@@ -69,14 +69,23 @@ def _seconds(clock_text: str) -> float:
 
 
 @pytest.fixture(params=list(VIEWPORTS))
-def live_page(request: pytest.FixtureRequest, browser: object, live_server: object) -> Iterator[tuple[object, TelemetryTap, int]]:
+def live_page(
+    request: pytest.FixtureRequest, browser: object, live_server: object
+) -> Iterator[tuple[object, TelemetryTap, int]]:
     """A started simulated session (by API) and the operator's live view of it at the viewport."""
     name = request.param
     with api_client(live_server, OPERATOR) as api:
-        participant = api.post("/api/participants", json={
-            "code": f"PS-CLIN-{name[:4].upper()}", "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "left",
-            "gain_fraction": 0.20, "max_torque_nm": 40.0,
-        })
+        participant = api.post(
+            "/api/participants",
+            json={
+                "code": f"PS-CLIN-{name[:4].upper()}",
+                "body_mass_kg": 70.0,
+                "height_m": 1.7,
+                "paretic_side": "left",
+                "gain_fraction": 0.20,
+                "max_torque_nm": 40.0,
+            },
+        )
         participant.raise_for_status()
         session = api.post("/api/sessions", json={"participant_id": participant.json()["id"], "source": "simulated"})
         session.raise_for_status()
@@ -96,7 +105,9 @@ def live_page(request: pytest.FixtureRequest, browser: object, live_server: obje
     assert not check_watch(watch), check_watch(watch)
 
 
-def test_live_view_at_arms_length(live_page: tuple[object, TelemetryTap, int], screenshots, request: pytest.FixtureRequest) -> None:
+def test_live_view_at_arms_length(
+    live_page: tuple[object, TelemetryTap, int], screenshots, request: pytest.FixtureRequest
+) -> None:
     page, tap, sid = live_page
     viewport = page.viewport_size
     arm_from_ui(page, tap)
@@ -117,7 +128,10 @@ def test_live_view_at_arms_length(live_page: tuple[object, TelemetryTap, int], s
     stride_s = float(re.search(r"t = (-?[\d.]+) s", page.text_content("#rolling-n")).group(1))
     assert abs(clock_s - stride_s) < 5.0, (clock_s, stride_s)
     assert re.fullmatch(r"updated \d\.\d s ago", page.text_content("#data-age"))
-    assert page.text_content("#health-status") in ("Assistance running normally", "Assistance running; the controller was briefly late")
+    assert page.text_content("#health-status") in (
+        "Assistance running normally",
+        "Assistance running; the controller was briefly late",
+    )
     assert not page.is_visible("#h-jitter"), "engineering figures stay behind the disclosure"
     if request.node.callspec.params["live_page"] == "landscape":
         screenshots(page, "live_view", docs=True)

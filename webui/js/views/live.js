@@ -351,7 +351,6 @@ export async function mount(container, params) {
 
   function renderFaults() {
     if (loopState !== "faulted") {
-      faultsCleared = faults.length;
       faultBanner.hidden = true;
       return;
     }
@@ -507,6 +506,9 @@ export async function mount(container, params) {
     pausing = Boolean(msg.pausing);
     latest = { time_s: msg.time_s[n - 1], gain: msg.gain, health: msg.health };
     assistIndicator.update(msg);
+    // Faults before a batch that is not faulted were cleared (by a re-arm). Counted before this
+    // batch's own faults: those came from ticks before the state changed, and are what latched.
+    if (msg.state !== "faulted") faultsCleared = faults.length;
     if (msg.faults && msg.faults.length) faults = faults.concat(msg.faults);
     if (msg.strides && msg.strides.length) {
       strides.push(...msg.strides);
