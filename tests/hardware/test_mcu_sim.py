@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import can
 import pytest
 
-from hardware.can.codec import ARM_CONFIRM_XOR, ArmRequest, CanCodec, McuState
+from hardware.can.codec import ARM_CONFIRM_XOR, ArmRequest, CanCodec, EStopReason, HostState, McuState
 from hardware.can.host_link import HostLink
 from hardware.can.listener import LatestValueListener
 from hardware.mcu_sim import McuConfig, SimulatedMcu
@@ -30,7 +30,7 @@ class Bench:
         """Stream commands every 10 ms for ``ms`` milliseconds, with heartbeats."""
         for _ in range(ms // 10):
             self.host.send_torque(torque_nm, assist)
-            self.host.send_heartbeat(2)
+            self.host.send_heartbeat(HostState.ARMED)
             self.mcu.advance(0.01)
 
     def arm(self) -> None:
@@ -115,7 +115,7 @@ def test_command_timeout_zeroes_and_latches(bench: Bench) -> None:
 def test_estop_latches_until_the_arm_sequence(bench: Bench) -> None:
     bench.arm()
     bench.command(20.0, ms=100)
-    bench.host.send_estop(0)
+    bench.host.send_estop(EStopReason.OPERATOR)
     bench.command(20.0, ms=100)
     assert bench.mcu.state == McuState.ESTOPPED and abs(bench.mcu.actual_torque_nm) < 0.1
     bench.host.send_disarm()

@@ -16,6 +16,7 @@ from hardware.sim.cohort import (
     ASSIST_GAIN_RANGE,
     POST_STROKE_SPEED_RANGE_MPS,
     UNIMPAIRED_TARGET_SPEEDS_MPS,
+    CohortSummary,
     plan_cohort,
     simulate_cohort,
     simulate_trial,
@@ -28,7 +29,7 @@ SCALE = 0.04  # 9.6 s unimpaired and 4.8 s post-stroke trials
 
 
 @pytest.fixture(scope="module")
-def cohort_dir(tmp_path_factory) -> tuple[Path, dict]:
+def cohort_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, CohortSummary]:
     out = tmp_path_factory.mktemp("cohort") / "sim"
     summary = simulate_cohort(out, seed=3, duration_scale=SCALE, progress=False)
     return out, summary
@@ -63,7 +64,7 @@ def test_the_dataset_has_the_papers_protocol_and_passes_the_reader(cohort_dir) -
 def test_unimpaired_trials_ramp_from_1_0_to_each_target_nine_times(cohort_dir) -> None:
     out, _ = cohort_dir
     dataset = Dataset(out)
-    targets = Counter()
+    targets: Counter[float] = Counter()
     for p in dataset.participants:
         if p.cohort != "unimpaired":
             continue
@@ -74,7 +75,7 @@ def test_unimpaired_trials_ramp_from_1_0_to_each_target_nine_times(cohort_dir) -
             assert speed[-1] in UNIMPAIRED_TARGET_SPEEDS_MPS
             ramp = speed[half : half + 40]
             assert np.all(np.diff(ramp) * np.sign(speed[-1] - 1.0) >= 0)  # monotonic ramp
-            targets[speed[-1]] += 1
+            targets[float(speed[-1])] += 1
     assert targets == {v: 9 for v in UNIMPAIRED_TARGET_SPEEDS_MPS}
 
 
