@@ -227,7 +227,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_import_parser(sub)
     report = sub.add_parser(
         "report",
-        help="peak-error report (the peak-error report of docs/data-format.md) of a trial with an estimate_nm_per_kg column",
+        help="peak-error report (docs/data-format.md) of a trial with an estimate_nm_per_kg column",
         description="Strides from the stance flag, DF/PF peak magnitude and timing errors of the estimate "
         "against the ground truth (low-passed like the training targets), MAE/RMSE/R².",
     )
@@ -235,7 +235,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     report.add_argument(
         "--json",
         action="store_true",
-        help="print the the peak-error report of docs/data-format.md JSON instead of a table",
+        help="print the report's JSON instead of a table",
     )
     report.add_argument("--pdf", type=Path, metavar="OUT.pdf", help="also write the report figures to a PDF")
     report.add_argument(

@@ -1,4 +1,4 @@
-"""Strides and their DF/PF moment peaks (the peak-error report of docs/data-format.md), shared by the report and the live stride monitor."""
+"""Strides and their DF/PF moment peaks (the peak-error report, docs/data-format.md), shared by the report and the live stride monitor."""
 
 from __future__ import annotations
 

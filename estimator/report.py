@@ -1,4 +1,4 @@
-"""The peak-error report of the peak-error report of docs/data-format.md: a pure function of time, ground truth, estimate and stance."""
+"""The peak-error report (docs/data-format.md): a pure function of time, ground truth, estimate and stance."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def peak_error_report(
     valid: np.ndarray | None = None,
     delivered: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """the peak-error report of docs/data-format.md for one recording (Nm/kg, stance 0/1); JSON-ready, with null for undefined values.
+    """The peak-error report for one recording (Nm/kg, stance 0/1); JSON-ready, with null for undefined values.
 
     ``metrics`` are over every sample where both signals are finite; peak errors are over the
     included strides where both have peaks. Errors are estimate minus ground truth.

@@ -88,8 +88,11 @@ class LoopHeartbeat:
             if self.gave_up is None and self.event_loop_lag_s(now) > self.event_loop_stall_s:
                 self.gave_up = f"the server's event loop ran nothing for {self.event_loop_lag_s(now):.1f} s"
             if self.gave_up is not None:
-                log.error("%s: %s; no more heartbeats, the loop process will fault server_lost",
-                          self._thread.name, self.gave_up)
+                log.error(
+                    "%s: %s; no more heartbeats, the loop process will fault server_lost",
+                    self._thread.name,
+                    self.gave_up,
+                )
                 return
             self.process.heartbeat()
             if self.watch is not None:

@@ -69,12 +69,22 @@ def stride_dict(start_s: float, duration_s: float, gt: Any, estimate: Any) -> di
 def stride_row_dict(row: Stride) -> dict[str, Any]:
     gt = None
     if row.gt_df_peak is not None:
-        gt = {"df_peak": row.gt_df_peak, "df_timing": row.gt_df_timing, "pf_peak": row.gt_pf_peak, "pf_timing": row.gt_pf_timing}
+        gt = {
+            "df_peak": row.gt_df_peak,
+            "df_timing": row.gt_df_timing,
+            "pf_peak": row.gt_pf_peak,
+            "pf_timing": row.gt_pf_timing,
+        }
     return {
         "start_s": row.start_s,
         "duration_s": row.duration_s,
         "gt": gt,
-        "estimate": {"df_peak": row.est_df_peak, "df_timing": row.est_df_timing, "pf_peak": row.est_pf_peak, "pf_timing": row.est_pf_timing},
+        "estimate": {
+            "df_peak": row.est_df_peak,
+            "df_timing": row.est_df_timing,
+            "pf_peak": row.est_pf_peak,
+            "pf_timing": row.est_pf_timing,
+        },
     }
 
 
@@ -92,7 +102,9 @@ def normative(speed_mps: float, height_m: float | None = None) -> dict[str, Any]
     from estimator.normative import normative_band
 
     leg = LEG_LENGTH_PER_HEIGHT * height_m if height_m else None
-    pct, mean, sd = normative_band(NORMATIVE_QUANTITY, speed_mps, leg) if leg else normative_band(NORMATIVE_QUANTITY, speed_mps)
+    pct, mean, sd = (
+        normative_band(NORMATIVE_QUANTITY, speed_mps, leg) if leg else normative_band(NORMATIVE_QUANTITY, speed_mps)
+    )
     return {"speed_mps": speed_mps, "pct": pct.tolist(), "mean": mean.tolist(), "sd": sd.tolist()}
 
 
@@ -163,8 +175,12 @@ def session_report(db: OrmSession, session: Session) -> dict[str, Any]:
     first, last = np.flatnonzero(ok)[[0, -1]]
     span = slice(first, last + 1)
     report = peak_error_report(
-        rec[channels.TIME][span], np.nan_to_num(gt[span]), np.nan_to_num(estimate[span]), np.nan_to_num(stance[span]),
-        valid=valid[span], delivered=np.nan_to_num(delivered[span]),
+        rec[channels.TIME][span],
+        np.nan_to_num(gt[span]),
+        np.nan_to_num(estimate[span]),
+        np.nan_to_num(stance[span]),
+        valid=valid[span],
+        delivered=np.nan_to_num(delivered[span]),
     )
     report["session_id"] = session.id
     report["ground_truth"] = gt_source
@@ -224,6 +240,10 @@ class ExportPlan:
     ground_truth: str
     gt_valid: np.ndarray | None = None  # the upload's gt_valid flags, when its file had them
 
+    def __post_init__(self) -> None:
+        if (self.moment_nm_per_kg is None) != (self.stance is None):
+            raise ValueError("an export plan takes an upload's moment_nm_per_kg and stance together, or neither")
+
     @property
     def columns(self) -> tuple[str, ...]:
         """The export's columns: ``gt_valid`` is added where the validity is known."""
@@ -244,7 +264,9 @@ def export_plan(db: OrmSession, session: Session, include_unknown: bool = False)
         rows = slice(int(known[0]), int(known[-1]) + 1) if len(known) and not include_unknown else slice(0, n)
         return ExportPlan(speed, moment, stance, rows, upload.source, upload.gt_valid)
     if session.source in GROUND_TRUTH_SOURCES or include_unknown:
-        return ExportPlan(speed, None, None, slice(0, n), "recorded" if session.source in GROUND_TRUTH_SOURCES else "unknown")
+        return ExportPlan(
+            speed, None, None, slice(0, n), "recorded" if session.source in GROUND_TRUTH_SOURCES else "unknown"
+        )
     raise ReviewError(
         f"session {session.id} ({session.source}) has no ground truth, which the trial format requires: "
         f"upload a lab trial with POST /api/sessions/{session.id}/ground-truth, or export with "
@@ -266,12 +288,12 @@ def export_block(block: np.ndarray, first_row: int, plan: ExportPlan) -> np.ndar
             out[:, j] = block[:, index[_RECORDED_AS[name]]]
     col = {name: j for j, name in enumerate(columns)}
     rows = np.arange(first_row, first_row + len(block))
-    if plan.moment_nm_per_kg is None:
-        out[:, col[channels.MOMENT]] = block[:, index["ground_truth_nm_per_kg"]]
-        out[:, col[channels.STANCE]] = block[:, index["stance"]]
-    else:
+    if plan.moment_nm_per_kg is not None and plan.stance is not None:
         out[:, col[channels.MOMENT]] = plan.moment_nm_per_kg[rows]
         out[:, col[channels.STANCE]] = plan.stance[rows]
+    else:
+        out[:, col[channels.MOMENT]] = block[:, index["ground_truth_nm_per_kg"]]
+        out[:, col[channels.STANCE]] = block[:, index["stance"]]
     if plan.gt_valid is not None:
         out[:, col[channels.GT_VALID]] = plan.gt_valid[rows]
     speed = out[:, col[channels.SPEED]]
@@ -435,8 +457,11 @@ def add_ground_truth(
     lab = read_lab_trial(content, filename, max_bytes)
     lab_valid = lab[channels.GT_VALID].to_numpy() if channels.GT_VALID in lab.columns else None
     alignment = align_ground_truth(
-        rec[ALIGN_CHANNEL], lab[ALIGN_CHANNEL].to_numpy(), lab[channels.MOMENT].to_numpy(),
-        lab[channels.STANCE].to_numpy(), lab_valid,
+        rec[ALIGN_CHANNEL],
+        lab[ALIGN_CHANNEL].to_numpy(),
+        lab[channels.MOMENT].to_numpy(),
+        lab[channels.STANCE].to_numpy(),
+        lab_valid,
     )
     if alignment.correlation < MIN_ALIGN_CORRELATION:
         raise ReviewError(
@@ -483,8 +508,10 @@ def sign_off_of(db: OrmSession, session_id: int) -> SessionSignOff | None:
 
 def session_documentation(db: OrmSession, session_id: int) -> Documentation:
     return Documentation(
-        documentation_rows(db, SessionNote, session_id), documentation_rows(db, SessionRating, session_id),
-        documentation_rows(db, AdverseEvent, session_id), sign_off_of(db, session_id),
+        documentation_rows(db, SessionNote, session_id),
+        documentation_rows(db, SessionRating, session_id),
+        documentation_rows(db, AdverseEvent, session_id),
+        sign_off_of(db, session_id),
     )
 
 
@@ -564,15 +591,21 @@ class _Words:
 # checks that none is missing). Each gets (who, at, w.old, w.new, because, event).
 _SENTENCES: dict[str, Callable[[_Words], str]] = {
     "gain": lambda w: f"{w.who} changed the gain from {_percent(w.old)} to {_percent(w.new)} of body mass at {w.at}",
-    "gain_rejected": lambda w:
-        f"The loop refused {w.who}'s gain change from {_percent(w.old)} to {_percent(w.new)} of body mass at {w.at}{w.because}",
-    "create": lambda w: f"{w.who} created the session (participant {_json_field(w.new, 'participant')}, model "
-        f"{_json_field(w.new, 'model_id')}, source {_json_field(w.new, 'source')}) at {w.at}",
+    "gain_rejected": lambda w: (
+        f"The loop refused {w.who}'s gain change from {_percent(w.old)} to {_percent(w.new)} of body mass at {w.at}{w.because}"
+    ),
+    "create": lambda w: (
+        f"{w.who} created the session (participant {_json_field(w.new, 'participant')}, model "
+        f"{_json_field(w.new, 'model_id')}, source {_json_field(w.new, 'source')}) at {w.at}"
+    ),
     "assistance_settings": lambda w: f"Assistance settings at start: {_settings_text(w.new)}",
     "start": lambda w: f"{w.who} started the session at {w.at}",
     "stop": lambda w: f"{w.who} stopped the session at {w.at}",
-    "estop": lambda w: f"{w.who} pressed the e-stop at {w.at}{w.because}" if w.username
-        else f"The server e-stopped the session at {w.at}{w.because}",
+    "estop": lambda w: (
+        f"{w.who} pressed the e-stop at {w.at}{w.because}"
+        if w.username
+        else f"The server e-stopped the session at {w.at}{w.because}"
+    ),
     "rearm": lambda w: f"{w.who} re-armed the assistance at {w.at}",
     "pause": lambda w: f"{w.who} paused the assistance at {w.at}",
     "resume": lambda w: f"{w.who} resumed the assistance at {w.at}",
@@ -582,27 +615,33 @@ _SENTENCES: dict[str, Callable[[_Words], str]] = {
     "interrupted": lambda w: f"The session was interrupted at {w.at}{w.because}",
     "loop_exited": lambda w: f"The control loop stopped unexpectedly at {w.at}{w.because}",
     "telemetry_gap": lambda w: f"Telemetry was lost before {w.at}{w.because}",
-    "assist_scale": lambda w:
+    "assist_scale": lambda w: (
         f"The assistance was {'lowered' if _float(w.new) < _float(w.old) else 'raised'} from {_scale(w.old)} to {_scale(w.new)} "
-        f"of the gain at {w.at}{w.because}",
-    "ground_truth_upload": lambda w:
-        f"{w.who} uploaded the lab ground truth {w.new} at {w.at}{' (' + w.message + ')' if w.message else ''}",
+        f"of the gain at {w.at}{w.because}"
+    ),
+    "ground_truth_upload": lambda w: (
+        f"{w.who} uploaded the lab ground truth {w.new} at {w.at}{' (' + w.message + ')' if w.message else ''}"
+    ),
     "note_add": lambda w: f"{w.who} added a note at {w.at}",
     "addendum_add": lambda w: f"{w.who} added an addendum at {w.at}",
     "rating_add": lambda w: f"{w.who} recorded a comfort/exertion rating ({_json_field(w.new, 'point')}) at {w.at}",
-    "adverse_event_add": lambda w: f"{w.who} reported a {_json_field(w.new, 'severity')} adverse event "
-                                                               f"({str(_json_field(w.new, 'category')).replace('_', '-')}) at {w.at}",
+    "adverse_event_add": lambda w: (
+        f"{w.who} reported a {_json_field(w.new, 'severity')} adverse event "
+        f"({str(_json_field(w.new, 'category')).replace('_', '-')}) at {w.at}"
+    ),
     "sign_off": lambda w: f"{w.who} signed the session off at {w.at}",
-    "participant_create": lambda w:
-        f"{w.who} created participant {_json_field(w.new, 'code')} at {w.at}",
-    "participant_update": lambda w:
-        f"{w.who} changed {_changed_fields(w.new)} of {w.message or 'a participant'} at {w.at}",
+    "participant_create": lambda w: f"{w.who} created participant {_json_field(w.new, 'code')} at {w.at}",
+    "participant_update": lambda w: (
+        f"{w.who} changed {_changed_fields(w.new)} of {w.message or 'a participant'} at {w.at}"
+    ),
     "participant_delete": lambda w: f"{w.who} deleted participant {w.old} at {w.at}",
-    "calibration_start": lambda w:
-        f"{w.who} started calibration job {_json_field(w.new, 'job')} for participant {_json_field(w.new, 'participant')} at {w.at}",
+    "calibration_start": lambda w: (
+        f"{w.who} started calibration job {_json_field(w.new, 'job')} for participant {_json_field(w.new, 'participant')} at {w.at}"
+    ),
     "calibration_cancel": lambda w: f"{w.who} asked to cancel calibration job {_json_field(w.new, 'job')} at {w.at}",
-    "calibration_done": lambda w:
-        f"Calibration job {_json_field(w.new, 'job')} made the personal model {_json_field(w.new, 'model_id')} at {w.at}",
+    "calibration_done": lambda w: (
+        f"Calibration job {_json_field(w.new, 'job')} made the personal model {_json_field(w.new, 'model_id')} at {w.at}"
+    ),
     "calibration_failed": lambda w: f"Calibration job {_json_field(w.new, 'job')} failed at {w.at}{w.because}",
     "calibration_cancelled": lambda w: f"Calibration job {_json_field(w.new, 'job')} was cancelled at {w.at}",
     "login_lockout": lambda w: f"Sign-in was locked at {w.at} after {w.message or 'repeated failed logins'}",
@@ -650,13 +689,22 @@ def clinical_context(db: OrmSession, session: Session, report: dict[str, Any]) -
         ("Date", f"{when:%Y-%m-%d %H:%M} UTC"),
         ("Clinician", creator.username if creator is not None else "—"),
         ("Body mass", f"{session.body_mass_kg:.1f} kg"),
-        ("Gain (% body mass)", f"target {session.gain_fraction * 100:.0f} %, applied "
-                               + ("—" if applied is None else f"{applied * 100:.0f} %")),
+        (
+            "Gain (% body mass)",
+            f"target {session.gain_fraction * 100:.0f} %, applied "
+            + ("—" if applied is None else f"{applied * 100:.0f} %"),
+        ),
         ("Model", session.model_id),
-        ("Source", session.source + (f" at {session_speed_mps(session):.2f} m/s" if "speed_mps" in session.source_options else "")),
+        (
+            "Source",
+            session.source
+            + (f" at {session_speed_mps(session):.2f} m/s" if "speed_mps" in session.source_options else ""),
+        ),
         ("Session", f"{session.id} ({session.status})"),
     ]
-    faults = db.scalars(select(Event).where(Event.session_id == session.id, Event.kind == "fault").order_by(Event.at, Event.id))
+    faults = db.scalars(
+        select(Event).where(Event.session_id == session.id, Event.kind == "fault").order_by(Event.at, Event.id)
+    )
     sign_off = doc.sign_off
     return ClinicalContext(
         header=header,
@@ -664,8 +712,14 @@ def clinical_context(db: OrmSession, session: Session, report: dict[str, Any]) -
         faults=[event_text(f) for f in faults],
         ratings=[
             f"{r.point} {_stamp(r.at, r.session_time_s)}: "
-            + ", ".join(x for x in (None if r.comfort_0_to_10 is None else f"comfort {r.comfort_0_to_10}/10",
-                                    None if r.borg_rpe_6_to_20 is None else f"Borg RPE {r.borg_rpe_6_to_20} (6-20)") if x)
+            + ", ".join(
+                x
+                for x in (
+                    None if r.comfort_0_to_10 is None else f"comfort {r.comfort_0_to_10}/10",
+                    None if r.borg_rpe_6_to_20 is None else f"Borg RPE {r.borg_rpe_6_to_20} (6-20)",
+                )
+                if x
+            )
             + f" — {r.author}"
             for r in doc.ratings
         ],
@@ -673,10 +727,13 @@ def clinical_context(db: OrmSession, session: Session, report: dict[str, Any]) -
             f"{a.severity} {a.category.replace('_', '-')} {_stamp(a.at, a.session_time_s)}: {a.description} — {a.author}"
             for a in doc.adverse_events
         ],
-        notes=[f"{_stamp(n.at, n.session_time_s)} {n.author}{' (addendum)' if n.kind == 'addendum' else ''}: {n.text}"
-               for n in doc.notes],
-        sign_off=None if sign_off is None else
-        f"Signed off by {sign_off.signed_by} at {sign_off.signed_at:%Y-%m-%d %H:%M} UTC"
+        notes=[
+            f"{_stamp(n.at, n.session_time_s)} {n.author}{' (addendum)' if n.kind == 'addendum' else ''}: {n.text}"
+            for n in doc.notes
+        ],
+        sign_off=None
+        if sign_off is None
+        else f"Signed off by {sign_off.signed_by} at {sign_off.signed_at:%Y-%m-%d %H:%M} UTC"
         + (f": {sign_off.statement}" if sign_off.statement else ""),
     )
 
@@ -700,19 +757,38 @@ class TrendMeasure:
 
 
 TREND_MEASURES: dict[str, TrendMeasure] = {
-    "speed_mps": TrendMeasure("Walking speed", "m/s", 0.10,
-                              "0.10 m/s: substantial meaningful change in gait speed (Perera et al. 2006; stroke: Bohannon & Glenney 2014)"),
-    "cadence_steps_per_min": TrendMeasure("Cadence", "steps/min", 6.0, "working threshold (no published MCID): ~5 % of a 120 steps/min cadence"),
-    "stride_time_s_mean": TrendMeasure("Stride time", "s", 0.10, "working threshold (no published MCID): ~8 % of a 1.3 s stride"),
-    "stride_time_cv_pct": TrendMeasure("Stride-time variability (CV)", "%", 1.0, "working threshold (no published MCID)"),
+    "speed_mps": TrendMeasure(
+        "Walking speed",
+        "m/s",
+        0.10,
+        "0.10 m/s: substantial meaningful change in gait speed (Perera et al. 2006; stroke: Bohannon & Glenney 2014)",
+    ),
+    "cadence_steps_per_min": TrendMeasure(
+        "Cadence", "steps/min", 6.0, "working threshold (no published MCID): ~5 % of a 120 steps/min cadence"
+    ),
+    "stride_time_s_mean": TrendMeasure(
+        "Stride time", "s", 0.10, "working threshold (no published MCID): ~8 % of a 1.3 s stride"
+    ),
+    "stride_time_cv_pct": TrendMeasure(
+        "Stride-time variability (CV)", "%", 1.0, "working threshold (no published MCID)"
+    ),
     "stance_pct_mean": TrendMeasure("Stance", "% of stride", 3.0, "working threshold (no published MCID)"),
     "walking_time_s": TrendMeasure("Walking time", "s", 60.0, "working threshold: one minute of walking"),
-    "pf_timing_error_mean": TrendMeasure("Plantarflexion peak timing error", "% gait cycle", 2.0,
-                                         "working threshold: the assistance timing resolution that matters (~2 % gait cycle)"),
-    "df_timing_error_mean": TrendMeasure("Dorsiflexion peak timing error", "% gait cycle", 2.0, "working threshold (as PF timing)"),
-    "pf_magnitude_error_mean": TrendMeasure("Plantarflexion peak magnitude error", "Nm/kg", 0.10,
-                                            "working threshold: ~7 % of a 1.4 Nm/kg healthy peak"),
-    "est_pf_peak_mean": TrendMeasure("Estimated plantarflexion peak", "Nm/kg", 0.10, "working threshold (as the magnitude error)"),
+    "pf_timing_error_mean": TrendMeasure(
+        "Plantarflexion peak timing error",
+        "% gait cycle",
+        2.0,
+        "working threshold: the assistance timing resolution that matters (~2 % gait cycle)",
+    ),
+    "df_timing_error_mean": TrendMeasure(
+        "Dorsiflexion peak timing error", "% gait cycle", 2.0, "working threshold (as PF timing)"
+    ),
+    "pf_magnitude_error_mean": TrendMeasure(
+        "Plantarflexion peak magnitude error", "Nm/kg", 0.10, "working threshold: ~7 % of a 1.4 Nm/kg healthy peak"
+    ),
+    "est_pf_peak_mean": TrendMeasure(
+        "Estimated plantarflexion peak", "Nm/kg", 0.10, "working threshold (as the magnitude error)"
+    ),
 }
 
 
@@ -731,7 +807,12 @@ def trend_axes(points: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 _TREND_WALK_FIELDS: tuple[str, ...] = (
-    "speed_mps", "cadence_steps_per_min", "n_steps", "walking_time_s", "stride_time_s_mean", "stride_time_cv_pct",
+    "speed_mps",
+    "cadence_steps_per_min",
+    "n_steps",
+    "walking_time_s",
+    "stride_time_s_mean",
+    "stride_time_cv_pct",
     "stance_pct_mean",
 )
 _TREND_TIME_FIELDS: tuple[str, ...] = ("assisted_time_s", "paused_time_s", "faulted_time_s")
@@ -759,8 +840,15 @@ def participant_trends(db: OrmSession, participant_id: int) -> list[dict[str, An
     )
     rows = db.execute(
         select(
-            Session, stats.c.n, stats.c.est_pf, stats.c.est_df, stats.c.gt_pf, stats.c.dur,
-            stats.c.pf_err, stats.c.pf_t_err, stats.c.df_t_err,
+            Session,
+            stats.c.n,
+            stats.c.est_pf,
+            stats.c.est_df,
+            stats.c.gt_pf,
+            stats.c.dur,
+            stats.c.pf_err,
+            stats.c.pf_t_err,
+            stats.c.df_t_err,
         )
         .outerjoin(stats, stats.c.session_id == Session.id)
         .where(Session.participant_id == participant_id)
@@ -775,21 +863,23 @@ def participant_trends(db: OrmSession, participant_id: int) -> list[dict[str, An
         rec = load_recording(db, session.id)
         measures = recording_gait_measures(rec, session) if rec.n_samples else None
         walk = measures["walk"] if measures else {}
-        out.append({
-            "session_id": session.id,
-            "at": session.started_at or session.created_at,
-            "started_at": session.started_at,
-            "status": session.status,
-            "gain_fraction": session.gain_fraction,
-            "n_strides": int(n or 0),
-            "est_pf_peak_mean": mean(est_pf),
-            "est_df_peak_mean": mean(est_df),
-            "gt_pf_peak_mean": mean(gt_pf),
-            "stride_duration_s_mean": mean(dur),
-            "pf_magnitude_error_mean": mean(pf_err),
-            "pf_timing_error_mean": mean(pf_t_err),
-            "df_timing_error_mean": mean(df_t_err),
-            **{k: walk.get(k) for k in _TREND_WALK_FIELDS},
-            **{k: (measures or {}).get(k) for k in _TREND_TIME_FIELDS},
-        })
+        out.append(
+            {
+                "session_id": session.id,
+                "at": session.started_at or session.created_at,
+                "started_at": session.started_at,
+                "status": session.status,
+                "gain_fraction": session.gain_fraction,
+                "n_strides": int(n or 0),
+                "est_pf_peak_mean": mean(est_pf),
+                "est_df_peak_mean": mean(est_df),
+                "gt_pf_peak_mean": mean(gt_pf),
+                "stride_duration_s_mean": mean(dur),
+                "pf_magnitude_error_mean": mean(pf_err),
+                "pf_timing_error_mean": mean(pf_t_err),
+                "df_timing_error_mean": mean(df_t_err),
+                **{k: walk.get(k) for k in _TREND_WALK_FIELDS},
+                **{k: (measures or {}).get(k) for k in _TREND_TIME_FIELDS},
+            }
+        )
     return out

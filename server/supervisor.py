@@ -124,7 +124,8 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
         "measured_nm": json_floats(batch.measured_nm, 3),
         "p_stance": json_floats(batch.p_stance, 3),
         "stance": json_floats(batch.stance, 0),
-        "confidence": json_floats(batch.confidence, 3) if getattr(batch, "confidence", None) is not None
+        "confidence": json_floats(batch.confidence, 3)
+        if getattr(batch, "confidence", None) is not None
         else [None] * len(batch.time_s),
         "gain": {"target": float(batch.gain_target), "applied": round(float(batch.gain_applied), 4)},
         "assist": assist_status(batch),
@@ -140,16 +141,17 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
             "dropped_batches": int(batch.dropped_batches),
         },
         "strides": [
-            {**stride_dict(s.start_s, s.duration_s, s.gt, s.estimate), "delivered": s.delivered.to_dict() if s.delivered else None}
+            {
+                **stride_dict(s.start_s, s.duration_s, s.gt, s.estimate),
+                "delivered": s.delivered.to_dict() if s.delivered else None,
+            }
             for s in batch.strides
         ],
         "faults": [
             {"time_s": float(f.time_s), "wall_time_utc": str(f.wall_time_utc), "code": f.code, "message": f.message}
             for f in batch.faults
         ],
-        "orientation_deg": {
-            seg: json_floats(rpy, 2) for seg, rpy in (batch.orientation_deg or {}).items()
-        },
+        "orientation_deg": {seg: json_floats(rpy, 2) for seg, rpy in (batch.orientation_deg or {}).items()},
     }
 
 
@@ -161,7 +163,12 @@ def assist_status(batch: Any) -> dict[str, Any]:
         "scale": round(float(getattr(batch, "assist_scale", 1.0)), 3),
         "lowered": float(getattr(batch, "assist_scale", 1.0)) < 1.0,
         "changes": [
-            {"time_s": float(c.time_s), "old_scale": float(c.old_scale), "new_scale": float(c.new_scale), "reason": c.reason}
+            {
+                "time_s": float(c.time_s),
+                "old_scale": float(c.old_scale),
+                "new_scale": float(c.new_scale),
+                "reason": c.reason,
+            }
             for c in changes
         ],
     }
@@ -217,14 +224,26 @@ class Supervisor:
             ids = list(db.scalars(select(Session.id).where(Session.status == "running")))
             if ids:
                 db.execute(
-                    update(Session).where(Session.id.in_(ids)).values(
-                        status="interrupted", state="faulted", stopped_at=now, controller_id=None)
+                    update(Session)
+                    .where(Session.id.in_(ids))
+                    .values(status="interrupted", state="faulted", stopped_at=now, controller_id=None)
                 )
                 db.execute(
-                    update(Bout).where(Bout.session_id.in_(ids), Bout.ended_at.is_(None)).values(ended_at=now, end_reason="server_lost")
+                    update(Bout)
+                    .where(Bout.session_id.in_(ids), Bout.ended_at.is_(None))
+                    .values(ended_at=now, end_reason="server_lost")
                 )
                 for sid in ids:
-                    audit(db, sid, "interrupted", None, "running", "interrupted", "server restarted; the loop lost its server heartbeat", kind="lifecycle")
+                    audit(
+                        db,
+                        sid,
+                        "interrupted",
+                        None,
+                        "running",
+                        "interrupted",
+                        "server restarted; the loop lost its server heartbeat",
+                        kind="lifecycle",
+                    )
         return len(ids)
 
     # ----- lifecycle ---------------------------------------------------------------------------
@@ -257,8 +276,10 @@ class Supervisor:
             swing_df_floor_nm=participant.swing_df_floor_nm,
         )
         assistance = {
-            "assistance_profile": config.assistance_profile, "swing_df_floor_nm": config.swing_df_floor_nm,
-            "lower_gain_when_unsure": config.lower_gain_when_unsure, "unsure_strides": config.unsure_strides,
+            "assistance_profile": config.assistance_profile,
+            "swing_df_floor_nm": config.swing_df_floor_nm,
+            "lower_gain_when_unsure": config.lower_gain_when_unsure,
+            "unsure_strides": config.unsure_strides,
         }
         loop = asyncio.get_running_loop()
         try:
@@ -278,10 +299,21 @@ class Supervisor:
             bout = Bout(session_id=session.id, started_at=now)
             db.add(bout)
             db.flush()
-            db.execute(update(Session).where(Session.id == session.id).values(status="running", state=ack.state, started_at=now))
+            db.execute(
+                update(Session)
+                .where(Session.id == session.id)
+                .values(status="running", state=ack.state, started_at=now)
+            )
             audit(db, session.id, "start", user.username, "created", "running", ack.message)
-            audit(db, session.id, "assistance_settings", user.username, None, assistance,
-                  "the participant's assistance settings this session runs with")
+            audit(
+                db,
+                session.id,
+                "assistance_settings",
+                user.username,
+                None,
+                assistance,
+                "the participant's assistance settings this session runs with",
+            )
             return bout.id
 
         try:
@@ -332,7 +364,11 @@ class Supervisor:
         return ack
 
     async def stop(
-        self, session_id: int, reason: str, status: str = "stopped", event: EndEvent | None = None,
+        self,
+        session_id: int,
+        reason: str,
+        status: str = "stopped",
+        event: EndEvent | None = None,
         state: str | None = None,
     ) -> str | None:
         """End a live session (idempotent): stop the loop, record to the last sample, close the bout,
@@ -344,16 +380,24 @@ class Supervisor:
             return None
         if live.stop_task is None:
             live.stopping = True
-            live.stop_task = asyncio.create_task(self._stop(live, reason, status, event, state), name=f"stop-{session_id}")
+            live.stop_task = asyncio.create_task(
+                self._stop(live, reason, status, event, state), name=f"stop-{session_id}"
+            )
         return await asyncio.shield(live.stop_task)
 
-    async def _stop(self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: str | None) -> str:
+    async def _stop(
+        self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: str | None
+    ) -> str:
         from hardware.runtime import Stop
 
         loop = asyncio.get_running_loop()
         stopped = False
         # A loop that died before this stop (and before the pump noticed) still gets its cause recorded.
-        died = None if live.process.alive or (event is not None and event.action == "loop_exited") else live.process.exit_description()
+        died = (
+            None
+            if live.process.alive or (event is not None and event.action == "loop_exited")
+            else live.process.exit_description()
+        )
         try:
             if live.process.alive:
                 stopped = (await send_command(live.process, Stop(), COMMAND_TIMEOUT_S)).ok
@@ -372,22 +416,38 @@ class Supervisor:
         def record_end(db: OrmSession) -> None:
             now = datetime.now(UTC)
             db.execute(
-                update(Session).where(Session.id == live.session_id).values(
-                    status=status, state=final_state, stopped_at=now, controller_id=None)
+                update(Session)
+                .where(Session.id == live.session_id)
+                .values(status=status, state=final_state, stopped_at=now, controller_id=None)
             )
             db.execute(
-                update(Bout).where(Bout.id == live.bout_id).values(
-                    ended_at=now, end_reason=reason, samples=live.recorder.samples_recorded
-                )
+                update(Bout)
+                .where(Bout.id == live.bout_id)
+                .values(ended_at=now, end_reason=reason, samples=live.recorder.samples_recorded)
             )
             if live.recorder.batches_missing:
-                audit(db, live.session_id, "telemetry_gap", None,
-                      message=f"{live.recorder.batches_missing} telemetry batches never reached the server "
-                              "(the loop dropped them while the server was behind)", kind="fault")
+                audit(
+                    db,
+                    live.session_id,
+                    "telemetry_gap",
+                    None,
+                    message=f"{live.recorder.batches_missing} telemetry batches never reached the server "
+                    "(the loop dropped them while the server was behind)",
+                    kind="fault",
+                )
             if died is not None:
-                audit(db, live.session_id, "loop_exited", None, message=f"loop process ended unexpectedly ({died})", kind="fault")
+                audit(
+                    db,
+                    live.session_id,
+                    "loop_exited",
+                    None,
+                    message=f"loop process ended unexpectedly ({died})",
+                    kind="fault",
+                )
             if event is not None:
-                audit(db, live.session_id, event.action, event.username, "running", status, event.message, kind=event.kind)
+                audit(
+                    db, live.session_id, event.action, event.username, "running", status, event.message, kind=event.kind
+                )
 
         try:
             await self._record_end(live, record_end)
@@ -418,8 +478,12 @@ class Supervisor:
     async def shutdown(self) -> None:
         """Server shutting down: stop every loop; their sessions become ``interrupted``."""
         for session_id in list(self.live):
-            await self.stop(session_id, "server_shutdown", status="interrupted",
-                            event=EndEvent("lifecycle", "interrupted", "the server shut down while the session ran"))
+            await self.stop(
+                session_id,
+                "server_shutdown",
+                status="interrupted",
+                event=EndEvent("lifecycle", "interrupted", "the server shut down while the session ran"),
+            )
         if self._db_thread is not None:
             self._db_thread.shutdown(wait=True)
             self._db_thread = None
@@ -460,11 +524,17 @@ class Supervisor:
         message = f"dashboard_lost: {who} sent no heartbeat for more than {timeout:g} s while armed"
 
         def settle() -> None:
-            ack = live.process.wait_ack(cmd_id, "EStop", ESTOP_TIMEOUT_S) if cmd_id else live.process.no_ack(0, "EStop", 0.0)
+            ack = (
+                live.process.wait_ack(cmd_id, "EStop", ESTOP_TIMEOUT_S)
+                if cmd_id
+                else live.process.no_ack(0, "EStop", 0.0)
+            )
             live.state = ack.state
             with self.database.session() as db:
                 audit(db, live.session_id, "estop", None, ARMED, ack.state, message, kind="fault")
-            live.hub.publish_control({"type": "ack", "command": "EStop", "ok": ack.ok, "message": "dashboard_lost", "by": "server"})
+            live.hub.publish_control(
+                {"type": "ack", "command": "EStop", "ok": ack.ok, "message": "dashboard_lost", "by": "server"}
+            )
 
         self.db_thread.submit(settle)
 

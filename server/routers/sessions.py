@@ -7,10 +7,10 @@ import asyncio
 import time
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
-from sqlalchemy import or_, select, update
+from sqlalchemy import CursorResult, or_, select, update
 from sqlalchemy.orm import Session as OrmSession
 
 from server.auth import Role
@@ -85,12 +85,15 @@ def take_control(db: OrmSession, session: Session, user: User, supervisor: Super
     """Acquire the control lease if it is free or already ours; 409 if another operator holds it.
 
     Without ``supervisor`` (on the lifecycle thread) the caller tells it afterwards, on the event loop."""
-    result = db.execute(
+    acquire = (
         update(Session)
         .where(Session.id == session.id, or_(Session.controller_id.is_(None), Session.controller_id == user.id))
         .values(controller_id=user.id)
         .execution_options(synchronize_session=False)
     )
+    # An UPDATE without RETURNING yields a CursorResult (with its rowcount), which the signature of
+    # Session.execute does not say (sqlalchemy/sqlalchemy#9185).
+    result = cast("CursorResult[Any]", db.execute(acquire))
     if result.rowcount != 1:
         db.refresh(session)
         holder = session.controller.username if session.controller else "another operator"
@@ -119,7 +122,9 @@ class _LocalAck:
 
 
 @router.post("", response_model=SessionOut, status_code=status.HTTP_201_CREATED)
-def create_session(body: SessionCreate, db: DbSession, user: Operator, settings: SettingsDep, supervisor: SupervisorDep) -> SessionOut:
+def create_session(
+    body: SessionCreate, db: DbSession, user: Operator, settings: SettingsDep, supervisor: SupervisorDep
+) -> SessionOut:
     participant = db.get(Participant, body.participant_id)
     if participant is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"participant {body.participant_id} not found")
@@ -130,7 +135,9 @@ def create_session(body: SessionCreate, db: DbSession, user: Operator, settings:
         options["path"] = str(replay_path(settings, options.get("path")))
     model = resolve_model(db, settings.models_dir, body.model_id, participant.id)
     if model is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"model {body.model_id or '(default)'} not found; see GET /api/models")
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"model {body.model_id or '(default)'} not found; see GET /api/models"
+        )
     session = Session(
         participant_id=participant.id,
         model_id=model.model_id,
@@ -144,9 +151,20 @@ def create_session(body: SessionCreate, db: DbSession, user: Operator, settings:
     )
     db.add(session)
     db.flush()
-    audit(db, session.id, "create", user.username, None,
-          {"participant": participant.code, "model_id": model.model_id, "source": body.source,
-           "gain_fraction": session.gain_fraction, "max_torque_nm": session.max_torque_nm})
+    audit(
+        db,
+        session.id,
+        "create",
+        user.username,
+        None,
+        {
+            "participant": participant.code,
+            "model_id": model.model_id,
+            "source": body.source,
+            "gain_fraction": session.gain_fraction,
+            "max_torque_nm": session.max_torque_nm,
+        },
+    )
     db.refresh(session)
     return session_out(session, supervisor)
 
@@ -159,8 +177,12 @@ def list_sessions(
     participant_id: int | None = Query(None, ge=1, le=ROW_ID_MAX),
     status_: SessionStatus | None = Query(None, alias="status"),
     limit: int = Query(200, ge=1, le=1000),
-    created_from: datetime | None = Query(None, description="only sessions created at or after this ISO 8601 date-time (UTC if no zone)"),
-    created_to: datetime | None = Query(None, description="only sessions created before this ISO 8601 date-time (UTC if no zone)"),
+    created_from: datetime | None = Query(
+        None, description="only sessions created at or after this ISO 8601 date-time (UTC if no zone)"
+    ),
+    created_to: datetime | None = Query(
+        None, description="only sessions created before this ISO 8601 date-time (UTC if no zone)"
+    ),
 ) -> list[SessionOut]:
     query = select(Session).order_by(Session.id.desc()).limit(limit)
     if participant_id is not None:
@@ -199,9 +221,13 @@ def release_control(db: DbSession, user: Operator, supervisor: SupervisorDep, se
     session = get_session(db, session_id)
     if session.controller_id is None:
         return session_out(session, supervisor)
+    holder = session.controller.username if session.controller is not None else None
     if session.controller_id != user.id and Role(user.role) is not Role.admin:
-        raise HTTPException(status.HTTP_403_FORBIDDEN, f"control is held by {session.controller.username}; only they or an admin may release it")
-    audit(db, session.id, "control_release", user.username, session.controller.username, None)
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN,
+            f"control is held by {holder or 'another operator'}; only they or an admin may release it",
+        )
+    audit(db, session.id, "control_release", user.username, holder, None)
     session.controller_id = None
     db.commit()
     db.refresh(session)
@@ -316,7 +342,9 @@ async def estop(request: Request, user: EStopUser, supervisor: SupervisorDep, se
     live = supervisor.live.get(session_id)
     if live is None:
         session = await supervisor.run_db(lambda db: session_out(get_session(db, session_id), supervisor))
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running; no torque to stop")
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}, not running; no torque to stop"
+        )
     old_state = live.state
     ack = await supervisor.estop(session_id, EStop(reason=f"{ESTOP_DEFAULT_REASON} ({user.username})"))
     body, truncated = await _read_body(request, ESTOP_BODY_MAX_BYTES, ESTOP_BODY_WAIT_S)
@@ -357,7 +385,9 @@ async def _loop_command(user: User, supervisor: Supervisor, session_id: int, cmd
     out = await _session_out(supervisor, session_id, (action, user.username, old_state, ack.state, ack.message))
     name = type(cmd).__name__
     if not ack.ok:
-        supervisor.hub(session_id).publish_control({"type": "ack", "command": name, "ok": False, "message": ack.message, "by": user.username})
+        supervisor.hub(session_id).publish_control(
+            {"type": "ack", "command": name, "ok": False, "message": ack.message, "by": user.username}
+        )
         raise HTTPException(status.HTTP_409_CONFLICT, f"{name.lower()} refused: {ack.message}")
     return _ack_out(name, ack, user, out, supervisor)
 
@@ -380,7 +410,9 @@ async def resume(user: Operator, supervisor: SupervisorDep, session_id: RowId) -
 
 
 @router.put("/{session_id}/gain", response_model=AckOut)
-async def set_gain(body: GainRequest, user: Operator, settings: SettingsDep, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+async def set_gain(
+    body: GainRequest, user: Operator, settings: SettingsDep, supervisor: SupervisorDep, session_id: RowId
+) -> AckOut:
     """Change the assistance gain; the loop ramps to it. Audited with old and new value."""
     from hardware.runtime import SetGain
 
@@ -404,7 +436,9 @@ async def set_gain(body: GainRequest, user: Operator, settings: SettingsDep, sup
         except SessionError as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         if not ack.ok:
-            await _session_out(supervisor, session_id, ("gain_rejected", user.username, old, body.gain_fraction, ack.message))
+            await _session_out(
+                supervisor, session_id, ("gain_rejected", user.username, old, body.gain_fraction, ack.message)
+            )
             raise HTTPException(status.HTTP_409_CONFLICT, f"loop rejected the gain: {ack.message}")
     else:
         ack = _LocalAck(f"gain set to {body.gain_fraction:g} for when the session starts", session.state)

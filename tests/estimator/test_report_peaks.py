@@ -1,4 +1,4 @@
-"""The the peak-error report of docs/data-format.md report on known synthetic strides: exact errors, exclusions, JSON and the CLI."""
+"""The peak-error report on known synthetic strides: exact errors, exclusions, JSON and the CLI."""
 
 from __future__ import annotations
 

@@ -166,15 +166,14 @@ def new_tablet_page(
     )
     watch = PageWatch()
 
-    def record(route: object) -> None:
-        host = urlsplit(route.request.url).hostname or ""
-        watch.hosts.add(host)
-        if host in LOCAL_HOSTS:
-            route.continue_()
-        else:
-            route.abort()
+    # Requests are recorded from events, not intercepted with context.route: a Python route handler
+    # only runs while the test is inside a Playwright call, so a page request sent while the test
+    # waits in plain Python would sit unsent (that once held a Stop for 60 s). check_watch() fails
+    # the test on any host outside LOCAL_HOSTS.
+    def record(request: object) -> None:
+        watch.hosts.add(urlsplit(request.url).hostname or "")
 
-    context.route("**/*", record)
+    context.on("request", record)
     page = context.new_page()
 
     def on_console(msg: object) -> None:

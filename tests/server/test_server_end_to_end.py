@@ -231,7 +231,7 @@ def test_report_pdf(walk: Walk) -> None:
 
 
 def test_export_csv_is_a_valid_trial_file(walk: Walk, tmp_path: Path) -> None:
-    """The export passes DATA's strict reader and gives strides in the the peak-error report of docs/data-format.md report."""
+    """The export passes DATA's strict reader and gives strides in the peak-error report (docs/data-format.md) report."""
     from estimator import channels
     from estimator.report import report_from_trial
     from estimator.trial import read_trial

@@ -41,8 +41,11 @@ def test_stop_ends_every_cycle_with_lease_traffic_beside_it(api: Api) -> None:
     c, op = api.client, api.auth("op1")
     p = api.participant("PS-STOP", gain_fraction=0.1)
     for cycle in range(2):
-        sid = c.post("/api/sessions", json={"participant_id": p["id"], "source": "simulated", "source_options": {"seed": cycle}},
-                     headers=op).json()["id"]
+        sid = c.post(
+            "/api/sessions",
+            json={"participant_id": p["id"], "source": "simulated", "source_options": {"seed": cycle}},
+            headers=op,
+        ).json()["id"]
         assert c.post(f"/api/sessions/{sid}/start", headers=op).status_code == 200
         assert c.post(f"/api/sessions/{sid}/rearm", headers=op).json()["state"] == "armed"
         assert c.post(f"/api/sessions/{sid}/pause", headers=op).status_code == 200
@@ -69,4 +72,4 @@ def test_stop_ends_every_cycle_with_lease_traffic_beside_it(api: Api) -> None:
         r = c.post(f"/api/sessions/{sid}/control", headers=op)
         assert r.status_code == 409 and r.json()["detail"] == f"session {sid} is stopped: nothing to control", r.text
         events = [e["action"] for e in c.get(f"/api/sessions/{sid}/events", headers=op).json()]
-        assert "stop" in events and "control_acquire" not in events[events.index("stop"):], events
+        assert "stop" in events and "control_acquire" not in events[events.index("stop") :], events

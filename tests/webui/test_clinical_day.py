@@ -101,7 +101,12 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
     tap = TelemetryTap()
     tap.attach(page)
     sent: list[str] = []  # API requests as sent (a response may never come)
-    page.on("request", lambda r: "/api/" in r.url and "health" not in r.url and sent.append(f"{r.method} {r.url.split('/api/', 1)[1]}"))
+    page.on(
+        "request",
+        lambda r: (
+            "/api/" in r.url and "health" not in r.url and sent.append(f"{r.method} {r.url.split('/api/', 1)[1]}")
+        ),
+    )
     sizes: dict[str, list[str]] = {}
     problems: list[str] = []
     try:
@@ -173,7 +178,9 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         with api_client(live_server, OPERATOR) as api:
             stop_asked = time.monotonic()
             status = wait_for_status(page, api, session_id, {"stopped"}, timeout_s=60.0)["status"]
-        assert status == "stopped", f"{status} {time.monotonic() - stop_asked:.0f} s after Stop; page: {page.text_content('#live-error')!r}; sent {sent[-6:]}; answered {[r for r in tap.responses if 'health' not in r][-6:]}"
+        assert status == "stopped", (
+            f"{status} {time.monotonic() - stop_asked:.0f} s after Stop; page: {page.text_content('#live-error')!r}; sent {sent[-6:]}; answered {[r for r in tap.responses if 'health' not in r][-6:]}"
+        )
         page.wait_for_timeout(1500)
         if not page.is_hidden("#take-control"):
             problems.append("live view: 'Take control' offered on a finished session")
@@ -199,7 +206,9 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         if raw := [t for t in sentences if "{" in t or not t.strip().endswith(".")]:
             problems.append(f"review: audit events not told as sentences: {raw}")
         entries = page.locator("#doc-entries li").all_text_contents()
-        assert any("no pain reported" in e for e in entries) and any("comfort 8/10" in e and "Borg RPE 13" in e for e in entries), entries
+        assert any("no pain reported" in e for e in entries) and any(
+            "comfort 8/10" in e and "Borg RPE 13" in e for e in entries
+        ), entries
 
         # Document after the session: an adverse event, the sign-off, then an addendum only.
         page.select_option("#doc-ae-category", "near_fall")
@@ -212,7 +221,11 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.wait_for_selector("#confirm[open]")
         page.tap("#confirm-ok")
         page.wait_for_selector("#doc-signed:has-text('Signed off by olivia')")
-        assert page.is_hidden("#doc-rating-form") and page.is_hidden("#doc-ae-form") and page.is_hidden("#doc-signoff-form")
+        assert (
+            page.is_hidden("#doc-rating-form")
+            and page.is_hidden("#doc-ae-form")
+            and page.is_hidden("#doc-signoff-form")
+        )
         page.fill("#doc-note-text", "The participant called: no soreness the next day.")
         page.tap("#doc-note-add")
         page.wait_for_selector("#doc-entries li:has-text('Addendum: The participant called')")
