@@ -115,7 +115,8 @@ class Estimator(Protocol):
     """The streaming estimator; one that also has ``has_confidence`` True is stepped with
     ``step_with_confidence`` (:class:`estimator.streaming.StreamingEstimator`)."""
 
-    warmed_up: bool
+    @property
+    def warmed_up(self) -> bool: ...
 
     def step(self, features_raw: np.ndarray) -> tuple[float, float]: ...
 
@@ -407,16 +408,14 @@ class ControlLoop:
         status = self.link.status()
         encoder_deg = self._encoder_deg(status)
         usable = (
-            sample is not None
-            and self.safety.check_sample(sample, t0)
-            and self.safety.check_encoder(encoder_deg, t0)
+            sample is not None and self.safety.check_sample(sample, t0) and self.safety.check_encoder(encoder_deg, t0)
         )
         if sample is not None and self.device is not None:
             self.device.set_encoder_angle_deg(sample.encoder_deg)
         # 2.-4. features, estimate, filter
         features = np.full(len(channels.MODEL_CHANNELS), math.nan)
         estimate = p_stance = filtered = confidence = math.nan
-        if usable:
+        if usable and sample is not None:
             values = sample.as_columns()
             values[channels.ENCODER] = encoder_deg
             features = model_features(values)
@@ -500,17 +499,17 @@ class ControlLoop:
         last_s = status.timestamp_s if status is not None else -math.inf
         age_s = now - max(last_s, self._started_s)
         if self._arming_since_s is not None:
-            self._check_arming(status, age_s, now)
+            self._check_arming(status, self._arming_since_s, age_s, now)
             return
         if self.safety.latched:
             return  # the MCU was e-stopped by us; its bits are checked again by the arm sequence
         bits = [b for b in MCU_FAULT_SIGNALS if status is not None and status.signals[b]]
         self.safety.check_mcu_status(age_s, bits, now)
 
-    def _check_arming(self, status: DecodedFrame | None, age_s: float, now: float) -> None:
+    def _check_arming(self, status: DecodedFrame | None, arming_since_s: float, age_s: float, now: float) -> None:
         confirmed = (
             status is not None
-            and status.timestamp_s >= self._arming_since_s
+            and status.timestamp_s >= arming_since_s
             and status.signals["mcu_state"] == McuState.ARMED
             and not any(status.signals[b] for b in MCU_FAULT_SIGNALS)
         )
@@ -520,7 +519,7 @@ class ControlLoop:
                 self.state = ARMED
                 self._pending_ack = Ack(self._arming_by, True, "armed", self.state)
                 return
-        elif now - self._arming_since_s > ARM_CONFIRM_TIMEOUT_S:
+        elif now - arming_since_s > ARM_CONFIRM_TIMEOUT_S:
             self._arming_since_s = None
             self.safety.fault(safety.MCU_FAULT, "the MCU did not confirm the arm sequence", now)
         else:
@@ -567,10 +566,13 @@ class ControlLoop:
                 pass  # the MCU's own command timeout zeroes the torque
 
     def _host_state(self) -> HostState:
-        states = {STOPPED: HostState.STOPPED, DISARMED: HostState.DISARMED, PAUSED: HostState.DISARMED, ARMED: HostState.ARMED}
-        return states.get(
-            self.state, HostState.FAULTED
-        )
+        states = {
+            STOPPED: HostState.STOPPED,
+            DISARMED: HostState.DISARMED,
+            PAUSED: HostState.DISARMED,
+            ARMED: HostState.ARMED,
+        }
+        return states.get(self.state, HostState.FAULTED)
 
     def _advance_world(self) -> None:
         if self.device is not None:

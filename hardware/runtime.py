@@ -228,7 +228,9 @@ _SERIES = (
 )  # fmt: skip
 
 
-def telemetry_batch(seq: int, records: list[TickRecord], loop: ControlLoop, health: LoopHealth, dropped: int) -> Telemetry:
+def telemetry_batch(
+    seq: int, records: list[TickRecord], loop: ControlLoop, health: LoopHealth, dropped: int
+) -> Telemetry:
     """One Telemetry from the ticks since the last one (empty while stopped: state and health only)."""
     series = {name: np.array([getattr(r, name) for r in records], dtype=np.float32) for name in _SERIES}
     features = np.stack([r.features for r in records]) if records else np.empty((0, len(channels.MODEL_CHANNELS)))
@@ -298,7 +300,10 @@ def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
 def _build_source(config: LoopConfig, mcu: SimulatedMcu | None) -> SensorSource:
     options = {k: v for k, v in config.source_options.items() if k != "exit_record_dir"}
     if config.source == "simulated":
-        return SimulatedSource.from_options(options, assist_torque_nm=lambda: mcu.measured_torque_nm)
+        if mcu is None:
+            raise ValueError("the simulated source walks against the simulated MCU, and none was built")
+        exo = mcu
+        return SimulatedSource.from_options(options, assist_torque_nm=lambda: exo.measured_torque_nm)
     if config.source == "replay":
         return ReplaySource(
             options["path"], loop=bool(options.get("loop", True)), cohort=str(options.get("cohort", "post_stroke"))
@@ -315,8 +320,8 @@ def build_rig(
 ) -> LoopRig:
     """Assemble the loop of ``config``. ``estimator``/``source``/``clock`` override for tests."""
     realtime = config.realtime if realtime is None else realtime
-    estimator = estimator or _load_estimator(config.model_path)
-    check_model_supports(config, estimator)  # before any bus is opened
+    model: Estimator = estimator if estimator is not None else _load_estimator(config.model_path)
+    check_model_supports(config, model)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
     codec = CanCodec()
     simulated_world = config.source in ("simulated", "replay")
@@ -337,12 +342,14 @@ def build_rig(
         mcu_bus = open_bus("virtual", channel)
         buses.append(mcu_bus)
         mcu = SimulatedMcu(mcu_bus, codec, seed=int(config.source_options.get("seed", 0)))
-    tap = BusTap(codec, clock=clock.now)
+    tap: BusTap | None = None
+    tap_bus: can.BusABC | None = None
     try:
         tap_bus = open_bus(interface, channel)
     except can.CanInitializationError:
-        tap, tap_bus = None, None
-    if tap_bus is not None:
+        pass  # an interface that cannot be opened twice: no independent tap
+    else:
+        tap = BusTap(codec, clock=clock.now)
         buses.append(tap_bus)
         if realtime:  # an independent observer of the wire
             notifiers.append(can.Notifier(tap_bus, [tap], timeout=0.1))
@@ -352,7 +359,7 @@ def build_rig(
     )
     loop = ControlLoop(
         source=source or _build_source(config, mcu),
-        estimator=estimator,
+        estimator=model,
         commander=commander,
         link=link,
         clock=clock,
@@ -401,7 +408,9 @@ def enable_realtime_priority() -> str:
             got = f"nice {LOOP_NICENESS}"
         except (AttributeError, PermissionError, OSError) as nice_exc:
             got = "normal"
-            log.info("loop process %d: no SCHED_FIFO (%s), no nice %d (%s)", os.getpid(), fifo_exc, LOOP_NICENESS, nice_exc)
+            log.info(
+                "loop process %d: no SCHED_FIFO (%s), no nice %d (%s)", os.getpid(), fifo_exc, LOOP_NICENESS, nice_exc
+            )
     log.info("loop process %d scheduling: %s", os.getpid(), got)
     return got
 
@@ -445,7 +454,7 @@ class _LoopChild:
         while self.running:
             self.loop_beat.value = self.monotonic.now()
             record = self.loop.tick(scheduled)
-            if not self.config.realtime:
+            if isinstance(self.loop.clock, SimulatedClock):  # built so when not realtime: time moves by ticks
                 self.loop.clock.advance(PERIOD_S)
             self._publish(record)
             ack = self.loop.take_ack()

@@ -88,7 +88,7 @@ def test_floor_fraction_and_bad_settings() -> None:
         ({"threshold": 0.0}, "threshold"), ({"threshold": math.nan}, "threshold"), ({"lowered_scale": 1.0}, "lowered scale"),
     ):  # fmt: skip
         with pytest.raises(ValueError, match=match):
-            ConfidenceGain(**kwargs)  # type: ignore[arg-type]
+            ConfidenceGain(**kwargs)
     with pytest.raises(ValueError, match="gain scale"):
         GainRamp(0.2).set_scale(1.5)
 
@@ -174,7 +174,7 @@ def test_loop_lowers_the_gain_when_the_sensors_are_rotated(model_with_confidence
     assert (block[:, SIGNAL_COLUMNS.index("assist_scale")] == 1.0).all()
 
 
-def test_records_carry_nan_confidence_for_a_model_without_statistics(sim_rig) -> None:  # type: ignore[no-untyped-def]
+def test_records_carry_nan_confidence_for_a_model_without_statistics(sim_rig) -> None:
     records: list[TickRecord] = sim_rig.start_armed(80)
     assert all(math.isnan(r.confidence) for r in records)
     frame = telemetry_frame(1, telemetry_batch(0, records[-4:], sim_rig.loop, sim_rig.loop.health(), 0))

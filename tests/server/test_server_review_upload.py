@@ -26,6 +26,7 @@ from estimator.report import peak_error_report, report_from_trial
 from estimator.trial import format_csv, read_trial
 from server.db.models import Bout, Session
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
+from server.review import ExportPlan
 from tests.helpers.estimator import synthetic_trial
 from tests.helpers.server import Api
 
@@ -237,3 +238,12 @@ def test_hostile_files_are_4xx(recorded: Recorded, content: bytes, message: str)
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert message in detail and "lab.csv" in detail and "/tmp" not in detail
+
+
+def test_an_export_plan_takes_an_uploaded_moment_only_with_its_stance() -> None:
+    truth = np.zeros(4)
+    with pytest.raises(ValueError, match="moment_nm_per_kg and stance together"):
+        ExportPlan(1.2, truth, None, slice(0, 4), "uploaded:lab.csv")
+    with pytest.raises(ValueError, match="moment_nm_per_kg and stance together"):
+        ExportPlan(1.2, None, truth, slice(0, 4), "uploaded:lab.csv")
+    assert ExportPlan(1.2, truth, truth, slice(0, 4), "uploaded:lab.csv").stance is truth
