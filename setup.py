@@ -24,7 +24,9 @@ WEBUI = ROOT / "webui"
 
 def _dashboard_assets() -> ModuleType:
     """server/dashboard_assets.py (standard library only), loaded without importing the server package."""
-    spec = importlib.util.spec_from_file_location("_exostride_dashboard_assets", ROOT / "server" / "dashboard_assets.py")
+    spec = importlib.util.spec_from_file_location(
+        "_exostride_dashboard_assets", ROOT / "server" / "dashboard_assets.py"
+    )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up there
@@ -35,8 +37,10 @@ def _dashboard_assets() -> ModuleType:
 def _npm_ci() -> None:
     npm = shutil.which("npm")
     if npm is None:
-        raise SystemExit("building exostride needs npm (Node.js) to install the dashboard's libraries: "
-                         "install Node.js, or run `npm ci` in webui/ first")
+        raise SystemExit(
+            "building exostride needs npm (Node.js) to install the dashboard's libraries: "
+            "install Node.js, or run `npm ci` in webui/ first"
+        )
     print("webui/node_modules is absent: running `npm ci --omit=dev` in webui/")
     subprocess.run([npm, "ci", "--omit=dev", "--no-audit", "--no-fund", "--loglevel=error"], cwd=WEBUI, check=True)
 
@@ -57,7 +61,9 @@ class BuildPyWithDashboardAssets(build_py):
             for name in library.files:
                 source = WEBUI / library.npm_dist / name
                 if not source.is_file():
-                    raise SystemExit(f"{source} is missing after `npm ci`: check webui/package.json lists {library.name}")
+                    raise SystemExit(
+                        f"{source} is missing after `npm ci`: check webui/package.json lists {library.name}"
+                    )
                 self.copy_file(str(source), str(target / name))
 
 

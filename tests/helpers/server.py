@@ -41,7 +41,9 @@ def reset_postgres(url: str) -> None:
 def backend_params() -> list[object]:
     """The database backends to run on: SQLite always, PostgreSQL when EXOSTRIDE_TEST_PG_URL is set."""
     params: list[object] = ["sqlite"]
-    params.append(pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set")))
+    params.append(
+        pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set"))
+    )
     return params
 
 
@@ -110,8 +112,12 @@ def register_test_model(settings: Settings, model_id: str = "test-model") -> str
     torch.manual_seed(0)
     config = TCNConfig(n_channels=8)
     ModelArtifact(
-        kind=config.kind, hyperparameters=config.to_dict(), channels=channels.MODEL_CHANNELS,
-        standardizer=Standardizer(mean=np.zeros(16), std=np.ones(16)), weights=state_to_numpy(build_model(config)),
-        fingerprint="0" * 64, model_id=model_id,
+        kind=config.kind,
+        hyperparameters=config.to_dict(),
+        channels=channels.MODEL_CHANNELS,
+        standardizer=Standardizer(mean=np.zeros(16), std=np.ones(16)),
+        weights=state_to_numpy(build_model(config)),
+        fingerprint="0" * 64,
+        model_id=model_id,
     ).save(settings.models_dir / f"{model_id}.npz")
     return model_id
