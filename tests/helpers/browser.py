@@ -177,7 +177,9 @@ def new_tablet_page(
     # waits in plain Python would sit unsent (that once held a Stop for 60 s). check_watch() fails
     # the test on any host outside LOCAL_HOSTS.
     def record(request: object) -> None:
-        watch.hosts.add(urlsplit(request.url).hostname or "")
+        url = urlsplit(request.url)
+        if url.scheme in ("http", "https", "ws", "wss"):  # data: and blob: URLs never leave the page
+            watch.hosts.add(url.hostname or "")
 
     context.on("request", record)
     page = context.new_page()
