@@ -27,7 +27,7 @@ FLUSH_SAMPLES = round(FLUSH_INTERVAL_S / channels.SAMPLE_PERIOD_S)
 
 STATE_CODES: dict[str, int] = {"disarmed": 0, "armed": 1, "faulted": 2, "stopped": 3, "paused": 4}
 
-# Columns of a recorded sample, in storage order: the raw sensor row of each tick (SPEC §3 names),
+# Columns of a recorded sample, in storage order: the raw sensor row of each tick (the names of docs/data-format.md),
 # then the loop's signals. Each chunk stores its own column list, so older layouts still load.
 SENSOR_COLUMNS: tuple[str, ...] = (channels.TIME, channels.SPEED, *channels.IMU_COLUMNS, channels.ENCODER, channels.GRF)
 LOOP_COLUMNS: tuple[str, ...] = (

@@ -57,7 +57,7 @@ def _peaks_dict(peaks: Any) -> dict[str, float] | None:
 
 
 def stride_dict(start_s: float, duration_s: float, gt: Any, estimate: Any) -> dict[str, Any]:
-    """A stride as in SPEC §8 ``strides[...]``."""
+    """A stride as in the peak-error report's ``strides[...]`` (docs/data-format.md)."""
     return {
         "start_s": round(float(start_s), 3),
         "duration_s": round(float(duration_s), 3),

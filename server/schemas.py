@@ -48,7 +48,7 @@ class UserOut(BaseModel):
 
 
 class ParticipantFields(Strict):
-    """Shared bounds (SPEC §7); the gain and torque caps of the server's settings apply on top."""
+    """Shared bounds (docs/api.md); the gain and torque caps of the server's settings apply on top."""
 
     body_mass_kg: float = Field(ge=20.0, le=250.0, allow_inf_nan=False)
     height_m: float | None = Field(default=None, ge=0.5, le=2.5, allow_inf_nan=False)

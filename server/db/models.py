@@ -179,7 +179,7 @@ class SignalChunk(Base):
 
 
 class Stride(Base):
-    """One live-segmented stride with its DF/PF peaks (SPEC §8) for the estimate and, if known, ground truth."""
+    """One live-segmented stride with its DF/PF peaks (the peak-error report, docs/data-format.md) for the estimate and, if known, ground truth."""
 
     __tablename__ = "strides"
 

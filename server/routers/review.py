@@ -42,7 +42,7 @@ def _report(db: DbSession, session_id: int) -> dict[str, Any]:
 
 @router.get("/{session_id}/report")
 def report(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> dict[str, Any]:
-    """The peak-error report (SPEC §8) on the recorded data, with the normative band."""
+    """The peak-error report (docs/data-format.md) on the recorded data, with the normative band."""
     return _report(db, session_id)
 
 
@@ -88,7 +88,7 @@ def export_csv(
     session_id: int = SessionId,
     include_unknown: bool = Query(False, description="export a session without ground truth, its cells empty"),
 ) -> StreamingResponse:
-    """The recording as a SPEC §3 trial file (+ ``estimate_nm_per_kg``), streamed chunk by chunk;
+    """The recording as a trial file (docs/data-format.md) (+ ``estimate_nm_per_kg``), streamed chunk by chunk;
     409 when the session has no ground truth (see docs/api.md)."""
     try:
         plan = export_plan(db, get_session(db, session_id), include_unknown)
