@@ -85,9 +85,15 @@ def take_control(db: OrmSession, session: Session, user: User, supervisor: Super
     """Acquire the control lease if it is free or already ours; 409 if another operator holds it.
 
     Without ``supervisor`` (on the lifecycle thread) the caller tells it afterwards, on the event loop."""
+    # The status condition makes "not ended" and "take the lease" one atomic step: a lease request
+    # that races a stop either lands before the stop is recorded or is refused.
     acquire = (
         update(Session)
-        .where(Session.id == session.id, or_(Session.controller_id.is_(None), Session.controller_id == user.id))
+        .where(
+            Session.id == session.id,
+            Session.status.notin_(ENDED_STATUSES),
+            or_(Session.controller_id.is_(None), Session.controller_id == user.id),
+        )
         .values(controller_id=user.id)
         .execution_options(synchronize_session=False)
     )
@@ -96,6 +102,10 @@ def take_control(db: OrmSession, session: Session, user: User, supervisor: Super
     result = cast("CursorResult[Any]", db.execute(acquire))
     if result.rowcount != 1:
         db.refresh(session)
+        if session.status in ENDED_STATUSES:
+            raise HTTPException(
+                status.HTTP_409_CONFLICT, f"session {session.id} is {session.status}: nothing to control"
+            )
         holder = session.controller.username if session.controller else "another operator"
         raise HTTPException(status.HTTP_409_CONFLICT, f"control of session {session.id} is held by {holder}")
     if session.controller_id != user.id:
@@ -208,8 +218,9 @@ def read_session(db: DbSession, user: CurrentUser, supervisor: SupervisorDep, se
 def acquire_control(db: DbSession, user: Operator, supervisor: SupervisorDep, session_id: RowId) -> SessionOut:
     """Take the control lease; 409 once the session has ended (nothing is left to control)."""
     session = get_session(db, session_id)
-    if session.status in ENDED_STATUSES:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is {session.status}: nothing to control")
+    live = supervisor.live.get(session_id)
+    if live is not None and live.stopping:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is stopping: nothing to control")
     take_control(db, session, user, supervisor)
     return session_out(session, supervisor)
 
@@ -355,24 +366,18 @@ async def estop(request: Request, user: EStopUser, supervisor: SupervisorDep, se
 
 @router.post("/{session_id}/rearm", response_model=AckOut)
 async def rearm(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
+    """Re-arm after a fault or e-stop; a refusal is a not-ok ack, not an error."""
     from hardware.runtime import Rearm
 
-    session = await _take_control(supervisor, session_id, user)
-    live = supervisor.live.get(session_id)
-    if live is None or live.stopping:
-        raise _not_running(session_id, session.status)
-    old_state = live.state
-    try:
-        ack = await supervisor.command(session_id, Rearm())
-    except SessionError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
-    out = await _session_out(supervisor, session_id, ("rearm", user.username, old_state, ack.state, ack.message))
-    return _ack_out("Rearm", ack, user, out, supervisor)
+    return await _loop_command(user, supervisor, session_id, Rearm(), "rearm", refusal_is_conflict=False)
 
 
-async def _loop_command(user: User, supervisor: Supervisor, session_id: int, cmd: Any, action: str) -> AckOut:
+async def _loop_command(
+    user: User, supervisor: Supervisor, session_id: int, cmd: Any, action: str, *, refusal_is_conflict: bool = True
+) -> AckOut:
     """Take control, send ``cmd`` to the live loop, audit ``action`` with the state change; 409 when
-    the session is not running or the loop refuses (the answer says why)."""
+    the session is not running, or when the loop refuses and ``refusal_is_conflict`` (otherwise the
+    refusal comes back as a not-ok ack)."""
     session = await _take_control(supervisor, session_id, user)
     live = supervisor.live.get(session_id)
     if live is None or live.stopping:
@@ -384,7 +389,7 @@ async def _loop_command(user: User, supervisor: Supervisor, session_id: int, cmd
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     out = await _session_out(supervisor, session_id, (action, user.username, old_state, ack.state, ack.message))
     name = type(cmd).__name__
-    if not ack.ok:
+    if refusal_is_conflict and not ack.ok:
         supervisor.hub(session_id).publish_control(
             {"type": "ack", "command": name, "ok": False, "message": ack.message, "by": user.username}
         )

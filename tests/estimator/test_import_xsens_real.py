@@ -123,13 +123,9 @@ def _moments_csv(tmp_path: Path, n: int) -> Path:
     return path
 
 
-@pytest.mark.parametrize("name", sorted(READABLE))
-def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name: str) -> None:
-    """``exostride import xsens`` wants one export per segment; the same real file stands in for all three."""
-    _, rate_hz, n = READABLE[name]
-    src = REAL / name
-    out = tmp_path / "ds"
-    argv = [
+def _import_argv(src: Path, moments: Path, out: Path, *extra: str) -> list[str]:
+    """``exostride import xsens`` with ``src`` standing in for all three segments, then ``extra``."""
+    return [
         "import",
         "xsens",
         str(src),
@@ -140,11 +136,10 @@ def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name:
         "--thigh",
         str(src),
         "--moments",
-        str(_moments_csv(tmp_path, n)),
+        str(moments),
         "--out",
         str(out),
-        "--trial-id",
-        "still",
+        *extra,
         "--participant-id",
         "X01",
         "--cohort",
@@ -156,6 +151,15 @@ def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name:
         "--speed-mps",
         "1.0",
     ]
+
+
+@pytest.mark.parametrize("name", sorted(READABLE))
+def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name: str) -> None:
+    """``exostride import xsens`` wants one export per segment; the same real file stands in for all three."""
+    _, rate_hz, n = READABLE[name]
+    src = REAL / name
+    out = tmp_path / "ds"
+    argv = _import_argv(src, _moments_csv(tmp_path, n), out, "--trial-id", "still")
     if rate_hz is not None:
         argv += ["--imu-rate-hz", str(rate_hz)]
     assert exostride(argv) == 0, capsys.readouterr().err
@@ -173,32 +177,6 @@ def test_real_export_imports_as_all_three_segments(tmp_path: Path, capsys, name:
 
 def test_acceleration_only_export_fails_the_import(tmp_path: Path, capsys) -> None:
     src = REAL / ACC_ONLY
-    argv = [
-        "import",
-        "xsens",
-        str(src),
-        "--foot",
-        str(src),
-        "--shank",
-        str(src),
-        "--thigh",
-        str(src),
-        "--moments",
-        str(_moments_csv(tmp_path, 5)),
-        "--out",
-        str(tmp_path / "ds"),
-        "--imu-rate-hz",
-        "100",
-        "--participant-id",
-        "X01",
-        "--cohort",
-        "unimpaired",
-        "--mass-kg",
-        "70",
-        "--height-m",
-        "1.7",
-        "--speed-mps",
-        "1.0",
-    ]
+    argv = _import_argv(src, _moments_csv(tmp_path, 5), tmp_path / "ds", "--imu-rate-hz", "100")
     assert exostride(argv) == 2
     assert "no orientation" in capsys.readouterr().err

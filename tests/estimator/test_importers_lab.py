@@ -255,15 +255,14 @@ def test_xsens_cli_folder_and_bad_exports(tmp_path: Path, make_trial, capsys) ->
     assert "no file named like '*thigh*" in capsys.readouterr().err
 
 
-def test_csv_cli_round_trip(tmp_path: Path, make_trial, capsys) -> None:
-    src = tmp_path / "t200.csv"
-    make_trial(duration_s=2.0, rate_hz=200.0).to_csv(src, index=False)
-    argv = [
+def _csv_import_argv(src: Path, out: Path, *extra: str) -> list[str]:
+    """``exostride import csv`` of ``src`` as one unimpaired participant U01, then ``extra``."""
+    return [
         "import",
         "csv",
         str(src),
         "--out",
-        str(tmp_path / "ds"),
+        str(out),
         "--participant-id",
         "U01",
         "--cohort",
@@ -274,8 +273,14 @@ def test_csv_cli_round_trip(tmp_path: Path, make_trial, capsys) -> None:
         "1.8",
         "--speed-mps",
         "1.2",
-        "--gzip",
+        *extra,
     ]
+
+
+def test_csv_cli_round_trip(tmp_path: Path, make_trial, capsys) -> None:
+    src = tmp_path / "t200.csv"
+    make_trial(duration_s=2.0, rate_hz=200.0).to_csv(src, index=False)
+    argv = _csv_import_argv(src, tmp_path / "ds", "--gzip")
     assert exostride(argv) == 0
     assert "t200.csv 200 Hz" in capsys.readouterr().out
     assert Dataset(tmp_path / "ds").trial_paths("U01")[0].name == "t200.csv.gz"
@@ -384,23 +389,7 @@ def test_source_rate_of_rounded_time_stamps(tmp_path: Path, make_trial, capsys, 
     trial = make_trial(duration_s=3.0, rate_hz=rate_hz)
     trial[channels.TIME] = trial[channels.TIME].round(decimals)
     trial.to_csv(src, index=False)
-    argv = [
-        "import",
-        "csv",
-        str(src),
-        "--out",
-        str(tmp_path / "ds"),
-        "--participant-id",
-        "U01",
-        "--cohort",
-        "unimpaired",
-        "--mass-kg",
-        "70",
-        "--height-m",
-        "1.8",
-        "--speed-mps",
-        "1.2",
-    ]
+    argv = _csv_import_argv(src, tmp_path / "ds")
     assert exostride(argv) == 0, capsys.readouterr().err
     assert f"fast.csv {rate_hz:.4g} Hz" in capsys.readouterr().out
 

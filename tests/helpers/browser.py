@@ -29,6 +29,9 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 TABLET_VIEWPORT = {"width": 1180, "height": 820}
+TABLET_PORTRAIT_VIEWPORT = {"width": 820, "height": 1180}
+# The two ways a clinician holds the tablet; the clinical pages are checked in both.
+TABLET_ORIENTATIONS = {"landscape": TABLET_VIEWPORT, "portrait": TABLET_PORTRAIT_VIEWPORT}
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
 OPERATOR = ("olivia", "operator", "olivia-pass-1234")
 VIEWER = ("victor", "viewer", "victor-pass-1234")

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
@@ -15,8 +18,10 @@ from sqlalchemy import text
 from server.app import create_app
 from server.auth import Role, hash_password, issue_token
 from server.db.engine import Database, make_engine
-from server.db.models import User
+from server.db.models import Bout, User
+from server.db.models import Session as SessionRow
 from server.migrate import upgrade
+from server.recording import SIGNAL_COLUMNS, SessionRecorder
 from server.settings import Settings
 
 PASSWORD = "correct-horse-battery"
@@ -121,3 +126,52 @@ def register_test_model(settings: Settings, model_id: str = "test-model") -> str
         model_id=model_id,
     ).save(settings.models_dir / f"{model_id}.npz")
     return model_id
+
+
+def wait_until(check: Callable[[], bool], timeout_s: float = 20.0) -> None:
+    """Poll ``check`` until it holds; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not check():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def record_stopped_session(
+    database: Database,
+    participant_id: int,
+    walk: pd.DataFrame,
+    loop: dict[str, np.ndarray],
+    *,
+    source: str = "simulated",
+    speed_mps: float = 1.0,
+    **session_fields: object,
+) -> int:
+    """A stopped session recorded straight into the database (no loop process): each recorded column
+    is the walk's where it has one, else ``loop``'s, else unknown (NaN). Returns the session id."""
+    with database.session() as db:
+        s = SessionRow(
+            participant_id=participant_id,
+            model_id="test-model",
+            model_path="/m.npz",
+            source=source,
+            source_options={"speed_mps": speed_mps},
+            gain_fraction=0.2,
+            max_torque_nm=20,
+            body_mass_kg=70,
+            status="stopped",
+            **session_fields,
+        )
+        db.add(s)
+        db.flush()
+        bout = Bout(session_id=s.id)
+        db.add(bout)
+        db.flush()
+        sid, bout_id = s.id, bout.id
+    n = len(walk)
+    block = np.column_stack(
+        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
+    )
+    recorder = SessionRecorder(database, sid, bout_id)
+    for first in range(0, n, 50):
+        recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
+    return sid

@@ -19,9 +19,8 @@ from estimator.trial import read_trial
 from hardware.sim.cohort import plan_cohort, simulate_trial
 from server.calibration import calibration_cpus
 from server.db.engine import Database
-from server.db.models import Bout, Event, Session
-from server.recording import SIGNAL_COLUMNS, SessionRecorder
-from tests.helpers.server import Api, make_settings, open_api, register_test_model
+from server.db.models import Event
+from tests.helpers.server import Api, make_settings, open_api, record_stopped_session, register_test_model
 
 BOUT_S = 12.0
 TINY_JOB = {"epochs": 1, "batch_size": 16, "lr": 1e-3}
@@ -58,24 +57,6 @@ def simulated_walks(out: Path, n: int, bout_s: float = BOUT_S) -> list[pd.DataFr
 
 def record_session(database: Database, participant_id: int, walk: pd.DataFrame, source: str = "simulated") -> int:
     """A stopped session whose recording holds the walk; ``simulated`` records its ground truth too."""
-    with database.session() as db:
-        s = Session(
-            participant_id=participant_id,
-            model_id="test-model",
-            model_path="/m.npz",
-            source=source,
-            source_options={"speed_mps": 0.6},
-            gain_fraction=0.2,
-            max_torque_nm=20,
-            body_mass_kg=70,
-            status="stopped",
-        )
-        db.add(s)
-        db.flush()
-        bout = Bout(session_id=s.id)
-        db.add(bout)
-        db.flush()
-        sid, bout_id = s.id, bout.id
     n = len(walk)
     truth = source == "simulated"
     loop = {
@@ -89,13 +70,7 @@ def record_session(database: Database, participant_id: int, walk: pd.DataFrame, 
         "gain_applied": np.full(n, 0.2),
         "state_code": np.ones(n),
     }
-    block = np.column_stack(
-        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
-    )
-    recorder = SessionRecorder(database, sid, bout_id)
-    for first in range(0, n, 100):
-        recorder.write(block[first : first + 100].astype(np.float32), first // 100, [], [])
-    return sid
+    return record_stopped_session(database, participant_id, walk, loop, source=source, speed_mps=0.6)
 
 
 def wait_for(api: Api, pid: int, job: str, timeout_s: float = 240.0) -> dict:

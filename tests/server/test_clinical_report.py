@@ -19,10 +19,9 @@ from sqlalchemy import select, update
 
 from estimator import channels
 from estimator.delivery import delivered_estimate
-from server.db.models import Bout, Session, User
-from server.recording import SIGNAL_COLUMNS, SessionRecorder
+from server.db.models import Session, User
 from tests.helpers.estimator import synthetic_trial
-from tests.helpers.server import Api
+from tests.helpers.server import Api, record_stopped_session
 
 STRIDE_S = 1.2
 SPEED_MPS = 0.62
@@ -44,28 +43,6 @@ def record_session(
 ) -> int:
     """A stopped simulated session whose recording holds a synthetic walk with its ground truth."""
     walk = synthetic_trial(duration_s=duration_s, stride_s=stride_s, seed=3, speed_mps=speed_mps)
-    database = api.client.app.state.db
-    with database.session() as db:
-        s = Session(
-            participant_id=participant_id,
-            model_id="test-model",
-            model_path="/m.npz",
-            source="simulated",
-            source_options={"speed_mps": speed_mps},
-            gain_fraction=0.2,
-            max_torque_nm=20,
-            body_mass_kg=70,
-            status="stopped",
-            started_at=started_at,
-            created_at=started_at,
-            created_by_id=db.scalar(select(User.id).where(User.username == "op1")),
-        )
-        db.add(s)
-        db.flush()
-        bout = Bout(session_id=s.id)
-        db.add(bout)
-        db.flush()
-        sid, bout_id = s.id, bout.id
     n = len(walk)
     estimate = np.roll(walk[channels.MOMENT].to_numpy(), 2) * 0.9
     t = walk[channels.TIME].to_numpy()
@@ -81,13 +58,19 @@ def record_session(
         "gain_applied": np.full(n, 0.18),
         "state_code": state,
     }
-    block = np.column_stack(
-        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
+    database = api.client.app.state.db
+    with database.session() as db:
+        created_by_id = db.scalar(select(User.id).where(User.username == "op1"))
+    return record_stopped_session(
+        database,
+        participant_id,
+        walk,
+        loop,
+        speed_mps=speed_mps,
+        started_at=started_at,
+        created_at=started_at,
+        created_by_id=created_by_id,
     )
-    recorder = SessionRecorder(database, sid, bout_id)
-    for first in range(0, n, 50):
-        recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
-    return sid
 
 
 @pytest.fixture

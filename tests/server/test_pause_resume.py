@@ -5,11 +5,11 @@ Resume arms again; refusals say why."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
-from tests.helpers.server import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api, wait_until
 
 DASHBOARD_TIMEOUT_S = 1.0
 
@@ -23,13 +23,6 @@ def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
         limits={"dashboard_heartbeat_timeout_s": DASHBOARD_TIMEOUT_S},
     )
     yield from open_api(settings)
-
-
-def _wait(check: Callable[[], bool], timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not check():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.05)
 
 
 def _state(api: Api, sid: int) -> str:
@@ -53,7 +46,7 @@ def test_pause_then_resume(api: Api) -> None:
 
     r = c.post(f"/api/sessions/{sid}/pause", headers=op)
     assert r.status_code == 200 and r.json()["command"] == "Pause" and r.json()["ok"], r.text
-    _wait(lambda: _state(api, sid) == "paused")
+    wait_until(lambda: _state(api, sid) == "paused")
     # Paused is zero torque and disarmed: the watchdog leaves it alone even with no controller.
     assert c.delete(f"/api/sessions/{sid}/control", headers=op).status_code == 200
     time.sleep(DASHBOARD_TIMEOUT_S + 1.0)

@@ -24,11 +24,9 @@ from estimator import channels
 from estimator.delivery import delivered_estimate
 from estimator.report import peak_error_report, report_from_trial
 from estimator.trial import format_csv, read_trial
-from server.db.models import Bout, Session
-from server.recording import SIGNAL_COLUMNS, SessionRecorder
 from server.review import ExportPlan
 from tests.helpers.estimator import synthetic_trial
-from tests.helpers.server import Api
+from tests.helpers.server import Api, record_stopped_session
 
 SHIFT_S = 1.5
 OFF_PLATES_S = (12.0, 16.0)  # lab time where the participant walked off the force plates
@@ -51,25 +49,6 @@ def _walk() -> pd.DataFrame:
 def _record(api: Api, walk: pd.DataFrame) -> int:
     """A stopped hardware session whose recording holds the walk's inputs but no ground truth."""
     p = api.participant("PS-REVIEW")
-    database = api.client.app.state.db
-    with database.session() as db:
-        s = Session(
-            participant_id=p["id"],
-            model_id="test-model",
-            model_path="/m.npz",
-            source="hardware",
-            source_options={"speed_mps": 1.0},
-            gain_fraction=0.2,
-            max_torque_nm=20,
-            body_mass_kg=70,
-            status="stopped",
-        )
-        db.add(s)
-        db.flush()
-        bout = Bout(session_id=s.id)
-        db.add(bout)
-        db.flush()
-        sid, bout_id = s.id, bout.id
     n = len(walk)
     estimate = walk[channels.ESTIMATE].to_numpy()
     loop = {
@@ -83,14 +62,7 @@ def _record(api: Api, walk: pd.DataFrame) -> int:
         "gain_applied": np.full(n, 0.2),
         "state_code": np.ones(n),
     }
-    # Any other recorded column (a later layout's) stays unknown.
-    block = np.column_stack(
-        [walk[c].to_numpy() if c in walk.columns else loop.get(c, np.full(n, np.nan)) for c in SIGNAL_COLUMNS]
-    )
-    recorder = SessionRecorder(database, sid, bout_id)
-    for first in range(0, n, 50):
-        recorder.write(block[first : first + 50].astype(np.float32), first // 50, [], [])
-    return sid
+    return record_stopped_session(api.client.app.state.db, p["id"], walk, loop, source="hardware")
 
 
 @pytest.fixture

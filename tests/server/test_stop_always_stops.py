@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
-from tests.helpers.server import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api, wait_until
 
 STOP_WITHIN_S = 10.0  # generous for a shared 2-core machine; a healthy stop takes well under 1 s
 
@@ -19,13 +19,6 @@ STOP_WITHIN_S = 10.0  # generous for a shared 2-core machine; a healthy stop tak
 def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     settings = make_settings(tmp_path_factory.mktemp("stop"), realtime=False, loop_heartbeat_timeout_s=2.0)
     yield from open_api(settings)
-
-
-def _wait(check: Callable[[], bool], timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not check():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.05)
 
 
 def _lease_traffic(api: Api, sid: int, stop: threading.Event, codes: list[int]) -> None:
@@ -49,7 +42,7 @@ def test_stop_ends_every_cycle_with_lease_traffic_beside_it(api: Api) -> None:
         assert c.post(f"/api/sessions/{sid}/start", headers=op).status_code == 200
         assert c.post(f"/api/sessions/{sid}/rearm", headers=op).json()["state"] == "armed"
         assert c.post(f"/api/sessions/{sid}/pause", headers=op).status_code == 200
-        _wait(lambda sid=sid: c.get(f"/api/sessions/{sid}", headers=op).json()["state"] == "paused")
+        wait_until(lambda sid=sid: c.get(f"/api/sessions/{sid}", headers=op).json()["state"] == "paused")
         assert c.post(f"/api/sessions/{sid}/resume", headers=op).json()["state"] == "armed"
 
         stop_lease, codes = threading.Event(), []

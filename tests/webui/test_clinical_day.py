@@ -15,6 +15,7 @@ from playwright.sync_api import expect
 
 from tests.helpers.browser import (
     OPERATOR,
+    TABLET_ORIENTATIONS,
     api_client,
     check_watch,
     new_tablet_page,
@@ -24,7 +25,6 @@ from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-VIEWPORTS = {"landscape": {"width": 1180, "height": 820}, "portrait": {"width": 820, "height": 1180}}
 MIN_TARGET_PX = 44
 MIN_TEXT_PX = 16
 WALK_S = 14.0  # from arming to stop: about ten strides at the simulated speed
@@ -94,9 +94,9 @@ def wait_for_status(page: object, api: object, session_id: int, done: set[str], 
         page.wait_for_timeout(200)
 
 
-@pytest.mark.parametrize("orientation", list(VIEWPORTS))
+@pytest.mark.parametrize("orientation", list(TABLET_ORIENTATIONS))
 def test_the_clinicians_whole_day(orientation: str, browser: object, live_server: object, screenshots) -> None:
-    viewport = VIEWPORTS[orientation]
+    viewport = TABLET_ORIENTATIONS[orientation]
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport)
     tap = TelemetryTap()
     tap.attach(page)

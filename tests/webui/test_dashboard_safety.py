@@ -18,6 +18,7 @@ import pytest
 
 from tests.helpers.browser import (
     OPERATOR,
+    TABLET_PORTRAIT_VIEWPORT,
     TABLET_VIEWPORT,
     VIEWER,
     NetworkSwitch,
@@ -34,7 +35,7 @@ pytestmark = pytest.mark.browser
 GAIN_FRACTION = 0.20
 VIEWPORTS = {
     "tablet": TABLET_VIEWPORT,
-    "portrait": {"width": 820, "height": 1180},
+    "portrait": TABLET_PORTRAIT_VIEWPORT,
     "phone": {"width": 390, "height": 844},
     "small-phone": {"width": 360, "height": 740},
 }

@@ -15,6 +15,7 @@ import pytest
 
 from tests.helpers.browser import (
     OPERATOR,
+    TABLET_ORIENTATIONS,
     api_client,
     check_watch,
     new_tablet_page,
@@ -24,7 +25,6 @@ from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-VIEWPORTS = {"landscape": {"width": 1180, "height": 820}, "portrait": {"width": 820, "height": 1180}}
 KEY_NUMBERS = ["#key-pf-est", "#key-pf-gt", "#key-df-est", "#key-df-gt", "#key-gain-target", "#key-gain-applied",
                "#key-cadence", "#key-walking-time"]  # fmt: skip
 
@@ -68,7 +68,7 @@ def _seconds(clock_text: str) -> float:
     return float(sum(p * 60**i for i, p in enumerate(reversed(parts))))
 
 
-@pytest.fixture(params=list(VIEWPORTS))
+@pytest.fixture(params=list(TABLET_ORIENTATIONS))
 def live_page(
     request: pytest.FixtureRequest, browser: object, live_server: object
 ) -> Iterator[tuple[object, TelemetryTap, int]]:
@@ -91,7 +91,7 @@ def live_page(
         session.raise_for_status()
         sid = session.json()["id"]
         api.post(f"/api/sessions/{sid}/start").raise_for_status()
-    context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=VIEWPORTS[name])
+    context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=TABLET_ORIENTATIONS[name])
     tap = TelemetryTap()
     tap.attach(page)
     sign_in_as(page, OPERATOR)
