@@ -70,3 +70,16 @@ def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     engine.dispose()
+
+
+def test_revision_ids_fit_alembic_version_column() -> None:
+    """Alembic stores the head in ``alembic_version.version_num``, a VARCHAR(32): a longer id upgrades
+    on SQLite (which ignores the length) and fails on PostgreSQL."""
+    from alembic.config import Config
+    from alembic.script import ScriptDirectory
+
+    root = Path(__file__).resolve().parents[1]
+    config = Config(str(root / "alembic.ini"))
+    config.set_main_option("script_location", str(root / "migrations"))
+    ids = [script.revision for script in ScriptDirectory.from_config(config).walk_revisions()]
+    assert ids and all(len(revision) <= 32 for revision in ids), ids

@@ -1,6 +1,6 @@
 """ground_truths.gt_valid: the uploaded lab file's ground-truth validity flags
 
-Revision ID: 0002_ground_truth_valid
+Revision ID: 0002
 Revises: 0001
 Create Date: 2026-12-15 20:40:00
 """
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0002_ground_truth_valid"
+revision: str = "0002"
 down_revision: str | None = "0001"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None

@@ -1,7 +1,7 @@
 """session documentation: notes, patient ratings, adverse events and the clinician's sign-off
 
-Revision ID: 0003_session_documentation
-Revises: 0002_ground_truth_valid
+Revision ID: 0003
+Revises: 0002
 Create Date: 2026-12-15 21:00:00
 """
 
@@ -15,8 +15,8 @@ from sqlalchemy.schema import SchemaItem
 
 import server.db.models
 
-revision: str = "0003_session_documentation"
-down_revision: str | None = "0002_ground_truth_valid"
+revision: str = "0003"
+down_revision: str | None = "0002"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -1,7 +1,7 @@
 """participants: assistance settings ("lower assistance when unsure", assistance profile, swing DF floor)
 
-Revision ID: 0004_participant_assistance
-Revises: 0003_session_documentation
+Revision ID: 0004
+Revises: 0003
 Create Date: 2026-12-15 21:10:00
 """
 
@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0004_participant_assistance"
-down_revision: str | None = "0003_session_documentation"
+revision: str = "0004"
+down_revision: str | None = "0003"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -1,7 +1,7 @@
 """participants: comfortable walking speed (m/s), as in the data format's participants.csv
 
-Revision ID: 0005_participant_comfortable_speed
-Revises: 0004_participant_assistance
+Revision ID: 0005
+Revises: 0004
 Create Date: 2026-12-15 21:20:00
 """
 
@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "0005_participant_comfortable_speed"
-down_revision: str | None = "0004_participant_assistance"
+revision: str = "0005"
+down_revision: str | None = "0004"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
