@@ -1,6 +1,6 @@
 """`exostride bench loop`: the real-time loop process on the simulated participant (docs/benchmarks.md).
 
-A :class:`hardware.runtime.LoopProcess` runs in real time (armed, torque flowing) for ``--seconds``
+A :class:`hardware.loop_handle.LoopProcess` runs in real time (armed, torque flowing) for ``--seconds``
 while this process plays the server: heartbeats at 20 Hz, drains telemetry, and issues an e-stop
 every ``--estop-every`` seconds through the command channel, re-arming in between. E-stop latency
 runs from the moment the command is sent to the first zero-torque TorqueCommand frame seen by a
@@ -23,7 +23,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from hardware.runtime import EStop, LoopConfig, LoopProcess, Rearm, Start, Stop, Telemetry
+from hardware.channel import EStop, LoopConfig, Rearm, SourceName, Start, Stop, Telemetry
+from hardware.loop_handle import LoopProcess
 
 HEARTBEAT_PERIOD_S = 0.05
 BENCH_PASSWORD = "bench-operator-pass"
@@ -57,7 +58,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
 
 def _timer_jitter_child(seconds: float, out: Any) -> None:
     from hardware.loop import PERIOD_S, MonotonicClock
-    from hardware.runtime import enable_realtime_priority
+    from hardware.realtime_priority import enable_realtime_priority
 
     enable_realtime_priority()
     late: list[float] = []
@@ -86,7 +87,7 @@ def measure_loop(seconds: float, estop_every_s: float = 2.0, model_path: str = "
     """Run the loop process for ``seconds`` of real time and return the docs/benchmarks.md measures."""
     config = LoopConfig(
         session_id=0, body_mass_kg=70.0, gain_fraction=0.3, max_torque_nm=30.0, model_path=model_path,
-        source="simulated", source_options={"seed": 0}, realtime=True,
+        source=SourceName.SIMULATED, source_options={"seed": 0}, realtime=True,
     )  # fmt: skip
     loop = LoopProcess.spawn(config)
     batches: list[Telemetry] = []

@@ -15,7 +15,7 @@ shapes it with the TCN2OUT stance probability:
   arming, and falls with the gain when the operator or the confidence lowers it.
 
 All of the commander's clamps (participant maximum, device limit) apply after the profile. Models
-without a stance head are refused at session start (``hardware.runtime.check_model_supports``).
+without a stance head are refused at session start (``hardware.rig.check_model_supports``).
 """
 
 from __future__ import annotations

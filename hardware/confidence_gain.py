@@ -13,31 +13,20 @@ gain ramp (:class:`hardware.torque_command.GainRamp`, ``GAIN_RAMP_PER_S``), so n
 Unknown (NaN) confidence: a stride with no known confidence counts as low (with statistics the value
 is NaN only in the 0.56 s warm-up after a reset, which never fills a whole stride). A model without
 confidence statistics would make every stride unknown, so the loop refuses to enable this setting for
-one (see ``hardware.runtime.check_model_supports``). The scale is kept across Start and Rearm (which
+one (see ``hardware.rig.check_model_supports``). The scale is kept across Start and Rearm (which
 reset only the per-stride counts): a lowered scale is only restored by good strides.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from estimator.confidence import LOW_CONFIDENCE
-from hardware.stride_monitor import StrideEvent
+from hardware.channel import DEFAULT_UNSURE_STRIDES, ScaleChange, StrideEvent
 
-DEFAULT_STRIDES: int = 3
+DEFAULT_STRIDES: int = DEFAULT_UNSURE_STRIDES
 MAX_STRIDES: int = 20
 LOWERED_SCALE: float = 0.0
-
-
-@dataclass(frozen=True)
-class ScaleChange:
-    """One change of the confidence scale, for the audit trail (who: the system)."""
-
-    time_s: float
-    old_scale: float
-    new_scale: float
-    reason: str
 
 
 def validate_strides(strides: int) -> int:

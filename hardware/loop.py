@@ -25,7 +25,6 @@ import numpy as np
 
 from estimator import channels
 from estimator.features import model_features
-from hardware import safety
 from hardware.can.codec import (
     MCU_FAULT_SIGNALS,
     DecodedFrame,
@@ -34,10 +33,28 @@ from hardware.can.codec import (
     McuState,
 )
 from hardware.can.host_link import HostLink
-from hardware.confidence_gain import ConfidenceGain, ScaleChange
-from hardware.safety import FaultRecord, SafetySupervisor
+from hardware.channel import (
+    Ack,
+    Command,
+    EStop,
+    FaultCode,
+    FaultRecord,
+    LoopHealth,
+    LoopState,
+    Pause,
+    Rearm,
+    Resume,
+    ScaleChange,
+    SetGain,
+    Shutdown,
+    Start,
+    Stop,
+    StrideEvent,
+)
+from hardware.confidence_gain import ConfidenceGain
+from hardware.safety import SafetySupervisor
 from hardware.sources.base import SensorSample, SensorSource, SourceExhausted
-from hardware.stride_monitor import StrideEvent, StrideMonitor
+from hardware.stride_monitor import StrideMonitor
 from hardware.torque_command import (
     AssistFilter,
     TorqueCommander,
@@ -49,65 +66,11 @@ HEARTBEAT_EVERY_TICKS: int = 5  # 20 Hz host heartbeat
 ARM_CONFIRM_TIMEOUT_S: float = 0.1
 TIMING_WINDOW: int = 6000  # timing statistics over the last 60 s
 
-STOPPED, DISARMED, ARMED, FAULTED = "stopped", "disarmed", "armed", "faulted"
-# Paused by the operator: torque ramped to zero, MCU disarmed, no fault; Resume re-arms.
-PAUSED = "paused"
 # E-stop reasons the server sends that have their own fault code; any other reason is "estop".
-_ESTOP_FAULT_CODES: dict[str, str] = {"dashboard_lost": safety.DASHBOARD_LOST, "server_lost": safety.SERVER_LOST}
-
-
-# -- operator commands and their acknowledgement (the channel's vocabulary) ----------------------
-@dataclass(frozen=True)
-class Start:
-    """Begin streaming and estimating, disarmed (zero torque)."""
-
-
-@dataclass(frozen=True)
-class Stop:
-    """Zero torque, disarm the MCU and stop streaming."""
-
-
-@dataclass(frozen=True)
-class SetGain:
-    gain_fraction: float
-
-
-@dataclass(frozen=True)
-class EStop:
-    reason: str = "operator"
-
-
-@dataclass(frozen=True)
-class Rearm:
-    """Clear latched faults and arm (acknowledged once the MCU confirms the arm sequence)."""
-
-
-@dataclass(frozen=True)
-class Pause:
-    """Ramp the applied gain to zero with the usual ramp, then disarm the MCU: no fault (state
-    ``paused``). The operator's gain target is kept for :class:`Resume`."""
-
-
-@dataclass(frozen=True)
-class Resume:
-    """From ``paused``: arm again through the :class:`Rearm` path (acknowledged once the MCU confirms)
-    and ramp back to the operator's target; during the ramp down, cancel it."""
-
-
-@dataclass(frozen=True)
-class Shutdown:
-    """Zero torque, disarm and end the loop process."""
-
-
-Command = Start | Stop | SetGain | EStop | Rearm | Pause | Resume | Shutdown
-
-
-@dataclass(frozen=True)
-class Ack:
-    command: str
-    ok: bool
-    message: str
-    state: str
+_ESTOP_FAULT_CODES: dict[str, FaultCode] = {
+    "dashboard_lost": FaultCode.DASHBOARD_LOST,
+    "server_lost": FaultCode.SERVER_LOST,
+}
 
 
 # -- collaborators ------------------------------------------------------------------------------
@@ -196,21 +159,6 @@ class TickRecord:
 
 
 @dataclass
-class LoopHealth:
-    """Timing and error statistics over the last 60 s (p99 in µs); e-stop latency from the bus tap."""
-
-    period_jitter_us_p99: float = 0.0
-    compute_us_p99: float = 0.0
-    deadline_misses: int = 0
-    can_errors: int = 0
-    overruns: int = 0
-    ticks: int = 0
-    skipped_ticks: int = 0
-    estop_latency_ms_p99: float = math.nan
-    estops_measured: int = 0
-
-
-@dataclass
 class TimingStats:
     """Per-tick start lateness (jitter) and compute time, and deadline misses."""
 
@@ -258,7 +206,7 @@ class ControlLoop:
         self.filter = AssistFilter()
         self.strides = StrideMonitor()
         self.timing = TimingStats()
-        self.state = STOPPED
+        self.state: LoopState = LoopState.STOPPED
         self.exhausted = False
         self._started_s = 0.0
         self._arming_since_s: float | None = None
@@ -274,21 +222,21 @@ class ControlLoop:
         name = type(command).__name__
         now = self.clock.now()
         if isinstance(command, Start):
-            if self.state != STOPPED:
+            if self.state != LoopState.STOPPED:
                 return Ack(name, False, f"already started ({self.state})", self.state)
             self._reset_signal_chain()
             self.link.listener.clear()
             self.link.clear_errors()
             self._started_s = now
-            self.state = FAULTED if self.safety.latched else DISARMED
+            self.state = LoopState.FAULTED if self.safety.latched else LoopState.DISARMED
             self._safe_send(self.link.send_disarm, now)
             return Ack(name, True, f"streaming, {self.state} (torque zero until Rearm)", self.state)
         if isinstance(command, Stop | Shutdown):
             self._end_pause()
-            if self.state != STOPPED:
+            if self.state != LoopState.STOPPED:
                 self._zero_now(now)
                 self._safe_send(self.link.send_disarm, now)
-            self.state = STOPPED
+            self.state = LoopState.STOPPED
             self._arming_since_s = None
             return Ack(name, True, "stopped, torque zero", self.state)
         if isinstance(command, SetGain):
@@ -313,11 +261,11 @@ class ControlLoop:
 
     def estop(self, reason: str, requested_s: float) -> None:
         """Latch an e-stop and put zero torque and an EStop frame on the bus immediately."""
-        code = _ESTOP_FAULT_CODES.get(reason, safety.ESTOP)
+        code = _ESTOP_FAULT_CODES.get(reason, FaultCode.ESTOP)
         self.safety.fault(code, f"e-stop: {reason}", self.clock.now())
         if self.on_estop_sent is not None:
             self.on_estop_sent(requested_s)
-        if self.state != STOPPED:
+        if self.state != LoopState.STOPPED:
             self._enter_fault(self.clock.now())
 
     def take_ack(self) -> Ack | None:
@@ -328,7 +276,7 @@ class ControlLoop:
     @property
     def pausing(self) -> bool:
         """Armed, with the applied gain ramping to zero towards ``paused``."""
-        return self.state == ARMED and self._pause_target is not None
+        return self.state == LoopState.ARMED and self._pause_target is not None
 
     @property
     def gain_target(self) -> float:
@@ -336,9 +284,11 @@ class ControlLoop:
         return self.commander.gain.target if self._pause_target is None else self._pause_target
 
     def _pause(self) -> Ack:
-        if self.state == PAUSED or self.pausing:
-            return Ack("Pause", True, "already paused" if self.state == PAUSED else "already pausing", self.state)
-        if self.state != ARMED:
+        if self.state == LoopState.PAUSED or self.pausing:
+            return Ack(
+                "Pause", True, "already paused" if self.state == LoopState.PAUSED else "already pausing", self.state
+            )
+        if self.state != LoopState.ARMED:
             return Ack("Pause", False, f"nothing to pause: assistance is {self.state}", self.state)
         self._pause_target = self.commander.gain.target
         self.commander.gain.set_target(0.0)
@@ -348,7 +298,7 @@ class ControlLoop:
         if self.pausing:  # still ramping down: ramp back up, nothing to re-arm
             self._end_pause()
             return Ack("Resume", True, "resumed: the gain ramps back to the target", self.state)
-        if self.state != PAUSED:
+        if self.state != LoopState.PAUSED:
             return Ack("Resume", False, f"not paused: assistance is {self.state}", self.state)
         # Streaming went on while paused (a bad sample there faults), so the signal chain is warm.
         return self._rearm(now, by="Resume", reset_chain=False)
@@ -361,14 +311,14 @@ class ControlLoop:
 
     def _enter_pause(self, now: float) -> None:
         """The ramp reached zero: disarm the MCU, no fault."""
-        self.state = PAUSED
+        self.state = LoopState.PAUSED
         self._zero_now(now)
         self._safe_send(self.link.send_disarm, now)
 
     def _rearm(self, now: float, by: str = "Rearm", reset_chain: bool = True) -> Ack | None:
-        if self.state == STOPPED:
+        if self.state == LoopState.STOPPED:
             return Ack(by, False, "not started: send Start first", self.state)
-        if self.state == ARMED:
+        if self.state == LoopState.ARMED:
             return Ack(by, True, "already armed", self.state)
         if self.exhausted:
             return Ack(by, False, "the source has ended (end of the replayed trial): nothing to arm", self.state)
@@ -379,7 +329,7 @@ class ControlLoop:
             self._reset_signal_chain()
         else:
             self.commander.gain.zero()
-        self.state = DISARMED
+        self.state = LoopState.DISARMED
         self._arming_by = by
         self._arming_since_s = now
         self._safe_send(lambda: self.link.send_arm_sequence(random.getrandbits(16)), now)
@@ -399,7 +349,7 @@ class ControlLoop:
         t0 = self.clock.now()
         lateness_s = t0 - scheduled_s
         self.link.receive()
-        if self.state == STOPPED or self.exhausted:
+        if self.state == LoopState.STOPPED or self.exhausted:
             self._advance_world()
             return None
         self._ticks += 1
@@ -426,9 +376,9 @@ class ControlLoop:
         self._check_link(status, t0)
         self.safety.check_timing(self.clock.now() - t0, lateness_s, t0)
         # 5.-7. command, clamps, CAN
-        if self.safety.latched and self.state != FAULTED:
+        if self.safety.latched and self.state != LoopState.FAULTED:
             self._enter_fault(t0)
-        enabled = self.state == ARMED and usable and self.estimator.warmed_up
+        enabled = self.state == LoopState.ARMED and usable and self.estimator.warmed_up
         command_nm = self.commander.command_nm(filtered, PERIOD_S, enabled, p_stance)
         self._send_command(command_nm, enabled, t0)
         if self.pausing and self.commander.gain.applied <= 0.0:
@@ -470,9 +420,9 @@ class ControlLoop:
             return self.source.read()
         except SourceExhausted:
             self.exhausted = True
-            self.safety.fault(safety.SOURCE_ENDED, "the replayed trial ended", now)
+            self.safety.fault(FaultCode.SOURCE_ENDED, "the replayed trial ended", now)
         except Exception as exc:  # a driver error must fault, never kill the loop
-            self.safety.fault(safety.SENSOR_ERROR, f"sensor read failed: {exc}", now)
+            self.safety.fault(FaultCode.SENSOR_ERROR, f"sensor read failed: {exc}", now)
         return None
 
     @staticmethod
@@ -489,13 +439,13 @@ class ControlLoop:
             torque, p_stance = self.estimator.step(features)
             return torque, p_stance, math.nan
         except (ValueError, FloatingPointError) as exc:
-            self.safety.fault(safety.ESTIMATE_NAN, f"estimator failed: {exc}", now)
+            self.safety.fault(FaultCode.ESTIMATE_NAN, f"estimator failed: {exc}", now)
             return math.nan, math.nan, math.nan
 
     def _check_link(self, status: DecodedFrame | None, now: float) -> None:
         bus_error = self.link.bus_error()
         if bus_error is not None:
-            self.safety.fault(safety.CAN_BUS_ERROR, bus_error, now)
+            self.safety.fault(FaultCode.CAN_BUS_ERROR, bus_error, now)
         last_s = status.timestamp_s if status is not None else -math.inf
         age_s = now - max(last_s, self._started_s)
         if self._arming_since_s is not None:
@@ -516,17 +466,17 @@ class ControlLoop:
         if confirmed:
             self._arming_since_s = None
             if not self.safety.latched:
-                self.state = ARMED
+                self.state = LoopState.ARMED
                 self._pending_ack = Ack(self._arming_by, True, "armed", self.state)
                 return
         elif now - arming_since_s > ARM_CONFIRM_TIMEOUT_S:
             self._arming_since_s = None
-            self.safety.fault(safety.MCU_FAULT, "the MCU did not confirm the arm sequence", now)
+            self.safety.fault(FaultCode.MCU_FAULT, "the MCU did not confirm the arm sequence", now)
         else:
             self.safety.check_mcu_status(age_s, [], now)
         if self.safety.latched:
             self._arming_since_s = None
-            self._pending_ack = Ack(self._arming_by, False, self._fault_summary(), FAULTED)
+            self._pending_ack = Ack(self._arming_by, False, self._fault_summary(), LoopState.FAULTED)
 
     def _fault_summary(self) -> str:
         return "; ".join(f"{r.code}: {r.message}" for r in self.safety.active)
@@ -534,17 +484,17 @@ class ControlLoop:
     def _enter_fault(self, now: float) -> None:
         """Zero torque at once and e-stop the MCU too (defence in depth)."""
         self._end_pause()
-        self.state = FAULTED
+        self.state = LoopState.FAULTED
         self._zero_now(now)
         self._safe_send(lambda: self.link.send_estop(self._estop_reason()), now)
 
     def _estop_reason(self) -> EStopReason:
         codes = {r.code for r in self.safety.active}
-        if safety.DASHBOARD_LOST in codes:
+        if FaultCode.DASHBOARD_LOST in codes:
             return EStopReason.DASHBOARD_LOST
-        if safety.SERVER_LOST in codes:
+        if FaultCode.SERVER_LOST in codes:
             return EStopReason.SERVER_LOST
-        return EStopReason.OPERATOR if safety.ESTOP in codes else EStopReason.SAFETY_FAULT
+        return EStopReason.OPERATOR if FaultCode.ESTOP in codes else EStopReason.SAFETY_FAULT
 
     def _zero_now(self, now: float) -> None:
         self.commander.gain.zero()
@@ -559,7 +509,7 @@ class ControlLoop:
         try:
             send()
         except (can.CanError, cantools.database.EncodeError) as exc:
-            self.safety.fault(safety.CAN_SEND_FAILED, f"CAN send failed: {exc}", now)
+            self.safety.fault(FaultCode.CAN_SEND_FAILED, f"CAN send failed: {exc}", now)
             try:  # one immediate retry with zero torque: a transient failure (TX buffer full) may pass
                 self.link.send_torque(0.0, assist=False)
             except can.CanError:
@@ -567,10 +517,10 @@ class ControlLoop:
 
     def _host_state(self) -> HostState:
         states = {
-            STOPPED: HostState.STOPPED,
-            DISARMED: HostState.DISARMED,
-            PAUSED: HostState.DISARMED,
-            ARMED: HostState.ARMED,
+            LoopState.STOPPED: HostState.STOPPED,
+            LoopState.DISARMED: HostState.DISARMED,
+            LoopState.PAUSED: HostState.DISARMED,
+            LoopState.ARMED: HostState.ARMED,
         }
         return states.get(self.state, HostState.FAULTED)
 
@@ -585,7 +535,7 @@ class ControlLoop:
             compute_us_p99=self.timing.p99_us(self.timing.compute_s),
             deadline_misses=self.timing.deadline_misses,
             can_errors=self.link.send_failures + self.link.listener.error_frames + self.link.listener.bad_frames,
-            overruns=sum(1 for r in self.safety.history if r.code == safety.LOOP_OVERRUN),
+            overruns=sum(1 for r in self.safety.history if r.code == FaultCode.LOOP_OVERRUN),
             ticks=self.timing.ticks,
         )
 

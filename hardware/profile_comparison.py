@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from hardware.assistance_profile import PROFILES, STANCE_AWARE
-from hardware.loop import PERIOD_S, Rearm, Start, TickRecord
-from hardware.runtime import LoopConfig, build_rig
+from hardware.channel import LoopConfig, Rearm, SourceName, Start
+from hardware.loop import PERIOD_S, TickRecord
+from hardware.rig import build_rig, validate_config
 from hardware.torque_command import GAIN_RAMP_PER_S
 
 SETTLE_S: float = 1.0  # after the ramp reaches its target
@@ -55,10 +56,10 @@ def run_profile(
 ) -> dict[str, Any]:
     config = LoopConfig(
         session_id=0, body_mass_kg=70.0, gain_fraction=gain_fraction, max_torque_nm=35.0, model_path=model_path,
-        source="simulated", source_options={"seed": seed}, realtime=False, assistance_profile=profile,
+        source=SourceName.SIMULATED, source_options={"seed": seed}, realtime=False, assistance_profile=profile,
         swing_df_floor_nm=swing_df_floor_nm if profile == STANCE_AWARE else None,
     )  # fmt: skip
-    config.validate()
+    validate_config(config)
     rig = build_rig(config, realtime=False)
     try:
         loop = rig.loop

@@ -14,30 +14,10 @@ from datetime import UTC, datetime
 import numpy as np
 
 from estimator import channels
+from hardware.channel import FaultCode, FaultRecord
 from hardware.sources.base import SensorSample
 
-# Fault codes, as recorded and shown to the operator.
-SENSOR_STALE = "sensor_stale"
-SENSOR_NAN = "sensor_nan"
-SENSOR_OUT_OF_RANGE = "sensor_out_of_range"
-SENSOR_ERROR = "sensor_error"
-SOURCE_ENDED = "source_ended"  # a finite source (a replayed trial) ran out: the session is complete
-ESTIMATE_NAN = "estimate_nan"
-ESTIMATE_OUT_OF_RANGE = "estimate_out_of_range"
-LOOP_OVERRUN = "loop_overrun"
-CAN_SEND_FAILED = "can_send_failed"
-CAN_BUS_ERROR = "can_bus_error"
-MCU_TIMEOUT = "mcu_timeout"
-MCU_FAULT = "mcu_fault"
-SERVER_LOST = "server_lost"
-DASHBOARD_LOST = "dashboard_lost"
-ESTOP = "estop"
-
-FAULT_CODES: tuple[str, ...] = (
-    SENSOR_STALE, SENSOR_NAN, SENSOR_OUT_OF_RANGE, SENSOR_ERROR, SOURCE_ENDED, ESTIMATE_NAN, ESTIMATE_OUT_OF_RANGE,
-    LOOP_OVERRUN, CAN_SEND_FAILED, CAN_BUS_ERROR, MCU_TIMEOUT, MCU_FAULT, SERVER_LOST, DASHBOARD_LOST,
-    ESTOP,
-)  # fmt: skip
+FAULT_CODES: frozenset[FaultCode] = frozenset(FaultCode)
 
 _IMU_LOW = np.array([channels.PHYSICAL_RANGES[c][0] for c in channels.IMU_COLUMNS])
 _IMU_HIGH = np.array([channels.PHYSICAL_RANGES[c][1] for c in channels.IMU_COLUMNS])
@@ -45,16 +25,6 @@ _IMU_HIGH = np.array([channels.PHYSICAL_RANGES[c][1] for c in channels.IMU_COLUM
 
 def utc_now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
-@dataclass(frozen=True)
-class FaultRecord:
-    """One detected fault: loop-clock time, UTC wall time, code and a human-readable message."""
-
-    time_s: float
-    wall_time_utc: str
-    code: str
-    message: str
 
 
 # The longest the host may leave the MCU's set-point unrefreshed: under its 50 ms command timeout.
@@ -102,7 +72,7 @@ class SafetySupervisor:
     def active(self) -> list[FaultRecord]:
         return list(self._active.values())
 
-    def fault(self, code: str, message: str, now_s: float) -> bool:
+    def fault(self, code: FaultCode, message: str, now_s: float) -> bool:
         """Latch ``code``; returns True if it is new in this latch episode."""
         if code not in FAULT_CODES:
             raise ValueError(f"unknown fault code {code!r}")
@@ -134,18 +104,18 @@ class SafetySupervisor:
         elif self._last_new_sample_at_s is not None:
             age_s = now_s - self._last_new_sample_at_s
             if age_s >= self.limits.sensor_stale_s - 1e-9:
-                self.fault(SENSOR_STALE, f"no new sensor sample for {age_s * 1e3:.0f} ms", now_s)
+                self.fault(FaultCode.SENSOR_STALE, f"no new sensor sample for {age_s * 1e3:.0f} ms", now_s)
                 return False
         imu = sample.imu27
         finite = np.isfinite(imu)
         if not finite.all():
             bad = [channels.IMU_COLUMNS[i] for i in np.flatnonzero(~finite)]
-            self.fault(SENSOR_NAN, f"non-finite sensor value in {', '.join(bad[:3])}", now_s)
+            self.fault(FaultCode.SENSOR_NAN, f"non-finite sensor value in {', '.join(bad[:3])}", now_s)
             return False
         out = (imu < _IMU_LOW) | (imu > _IMU_HIGH)
         if out.any():
             i = int(np.flatnonzero(out)[0])
-            self.fault(SENSOR_OUT_OF_RANGE, f"{channels.IMU_COLUMNS[i]} = {imu[i]:.4g} out of range", now_s)
+            self.fault(FaultCode.SENSOR_OUT_OF_RANGE, f"{channels.IMU_COLUMNS[i]} = {imu[i]:.4g} out of range", now_s)
             return False
         return True
 
@@ -153,17 +123,17 @@ class SafetySupervisor:
         """NaN means no encoder (the feature builder uses its proxy); a value must be in range."""
         low, high = self.limits.encoder_range_deg
         if math.isfinite(angle_deg) and not low <= angle_deg <= high:
-            self.fault(SENSOR_OUT_OF_RANGE, f"encoder angle {angle_deg:.1f} deg out of range", now_s)
+            self.fault(FaultCode.SENSOR_OUT_OF_RANGE, f"encoder angle {angle_deg:.1f} deg out of range", now_s)
             return False
         return True
 
     def check_estimate(self, estimate_nm_per_kg: float, now_s: float) -> bool:
         if not math.isfinite(estimate_nm_per_kg):
-            self.fault(ESTIMATE_NAN, "the estimator returned a non-finite torque", now_s)
+            self.fault(FaultCode.ESTIMATE_NAN, "the estimator returned a non-finite torque", now_s)
             return False
         low, high = self.limits.estimate_range_nm_per_kg
         if not low <= estimate_nm_per_kg <= high:
-            self.fault(ESTIMATE_OUT_OF_RANGE, f"estimate {estimate_nm_per_kg:.3g} Nm/kg out of range", now_s)
+            self.fault(FaultCode.ESTIMATE_OUT_OF_RANGE, f"estimate {estimate_nm_per_kg:.3g} Nm/kg out of range", now_s)
             return False
         return True
 
@@ -173,7 +143,7 @@ class SafetySupervisor:
         lateness is a deadline miss, counted in the loop's health but not a fault."""
         if compute_s > self.limits.max_compute_s or lateness_s >= self.limits.max_lateness_s:
             self.fault(
-                LOOP_OVERRUN,
+                FaultCode.LOOP_OVERRUN,
                 f"tick overran: compute {compute_s * 1e3:.1f} ms, started {lateness_s * 1e3:.1f} ms late",
                 now_s,
             )
@@ -182,9 +152,9 @@ class SafetySupervisor:
 
     def check_mcu_status(self, status_age_s: float, fault_bits: list[str], now_s: float) -> bool:
         if status_age_s > self.limits.mcu_status_timeout_s:
-            self.fault(MCU_TIMEOUT, f"no MCU status for {status_age_s * 1e3:.0f} ms", now_s)
+            self.fault(FaultCode.MCU_TIMEOUT, f"no MCU status for {status_age_s * 1e3:.0f} ms", now_s)
             return False
         if fault_bits:
-            self.fault(MCU_FAULT, f"MCU reports {', '.join(fault_bits)}", now_s)
+            self.fault(FaultCode.MCU_FAULT, f"MCU reports {', '.join(fault_bits)}", now_s)
             return False
         return True

@@ -13,26 +13,14 @@ timing is judged by.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.gait_cycle import MAX_STRIDE_S, MIN_STRIDE_S, StridePeaks, stride_peaks
+from estimator.gait_cycle import MAX_STRIDE_S, MIN_STRIDE_S, stride_peaks
+from hardware.channel import StrideEvent
 
 STANCE_ON: float = 0.6
 STANCE_OFF: float = 0.4
-
-
-@dataclass(frozen=True)
-class StrideEvent:
-    """One completed stride: peaks of the ground truth (None when unknown), of the raw estimate and
-    of the delivered (filtered) estimate (None when the loop gave none for part of the stride)."""
-
-    start_s: float
-    duration_s: float
-    gt: StridePeaks | None
-    estimate: StridePeaks
-    delivered: StridePeaks | None = None
 
 
 class StanceHysteresis:

@@ -37,7 +37,7 @@ from server.deps import CurrentUser
 if TYPE_CHECKING:
     import viser
 
-    from hardware.runtime import Telemetry
+    from hardware.channel import Telemetry
 
 log = logging.getLogger(__name__)
 

@@ -37,7 +37,8 @@ from server.recording import SessionRecorder, audit
 from server.settings import Settings
 
 if TYPE_CHECKING:
-    from hardware.runtime import Ack, LoopProcess
+    from hardware.channel import Ack
+    from hardware.loop_handle import LoopProcess
 
 log = logging.getLogger(__name__)
 
@@ -187,7 +188,7 @@ class Supervisor:
         # Called with (session_id, Telemetry) for every batch, after recording and fan-out; e.g. the
         # 3D leg view's ``LEG_VIEW.show_telemetry``. Observers must return at once (no I/O).
         self.observers: list[Callable[[int, Any], None]] = []
-        # Loop processes that lose this server write their exit record here (hardware.runtime).
+        # Loop processes that lose this server write their exit record here (hardware.loop_process).
         self.exit_record_dir = settings.data_dir / "loop-exits"
 
     # ----- bookkeeping -------------------------------------------------------------------------
@@ -249,12 +250,11 @@ class Supervisor:
     # ----- lifecycle ---------------------------------------------------------------------------
 
     async def start(self, session: Session, user: User) -> Ack:
-        from hardware.runtime import LoopConfig, LoopProcess, Start
+        from hardware.channel import LoopConfig, SourceName, Start
+        from hardware.loop_handle import LoopProcess
 
         if session.id in self.live or session.status != "created":
             raise SessionError(f"session {session.id} is {session.status}; only a created session can start")
-        options = dict(session.source_options)
-        options["exit_record_dir"] = str(self.exit_record_dir)
         participant = session.participant  # its assistance settings as they are at the start
         config = LoopConfig(
             session_id=session.id,
@@ -262,8 +262,9 @@ class Supervisor:
             gain_fraction=session.gain_fraction,
             max_torque_nm=min(session.max_torque_nm, self.settings.limits.device_max_torque_nm),
             model_path=session.model_path,
-            source=session.source,
-            source_options=options,
+            source=SourceName(session.source),
+            source_options=dict(session.source_options),
+            exit_record_dir=str(self.exit_record_dir),
             can_interface=self.settings.can_interface,
             can_channel=self.settings.can_channel,
             realtime=self.settings.realtime,
@@ -341,7 +342,7 @@ class Supervisor:
 
     async def command(self, session_id: int, cmd: Any) -> Ack:
         """Send a command to a live session's loop and return its acknowledgement."""
-        from hardware.runtime import Rearm, Resume
+        from hardware.channel import Rearm, Resume
 
         live = self.live.get(session_id)
         if live is None or live.stopping:
@@ -388,7 +389,7 @@ class Supervisor:
     async def _stop(
         self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: str | None
     ) -> str:
-        from hardware.runtime import Stop
+        from hardware.channel import Stop
 
         loop = asyncio.get_running_loop()
         stopped = False
@@ -509,7 +510,7 @@ class Supervisor:
 
         It watches the ramp down of a Pause (still armed, torque still applied) but not ``paused``:
         there the torque is zero and the MCU disarmed, as when disarmed; Resume restarts its clock."""
-        from hardware.runtime import EStop
+        from hardware.channel import EStop
 
         if live.stopping or live.state != ARMED or live.watchdog_fired:
             return

@@ -348,7 +348,7 @@ async def estop(request: Request, user: EStopUser, supervisor: SupervisorDep, se
     content type, or none, is accepted; it only gives the reason recorded, see
     :func:`server.schemas.estop_reason`), before any database access, audit or broadcast, so the
     latency from this call to the zero-torque frame is one pipe message (see docs/api.md)."""
-    from hardware.runtime import EStop
+    from hardware.channel import EStop
 
     live = supervisor.live.get(session_id)
     if live is None:
@@ -367,7 +367,7 @@ async def estop(request: Request, user: EStopUser, supervisor: SupervisorDep, se
 @router.post("/{session_id}/rearm", response_model=AckOut)
 async def rearm(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     """Re-arm after a fault or e-stop; a refusal is a not-ok ack, not an error."""
-    from hardware.runtime import Rearm
+    from hardware.channel import Rearm
 
     return await _loop_command(user, supervisor, session_id, Rearm(), "rearm", refusal_is_conflict=False)
 
@@ -401,7 +401,7 @@ async def _loop_command(
 async def pause(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     """Pause assistance: the applied gain ramps to zero at the usual rate, then the exo is disarmed
     (state ``paused``, no fault). The gain target is kept for resume."""
-    from hardware.runtime import Pause
+    from hardware.channel import Pause
 
     return await _loop_command(user, supervisor, session_id, Pause(), "pause")
 
@@ -409,7 +409,7 @@ async def pause(user: Operator, supervisor: SupervisorDep, session_id: RowId) ->
 @router.post("/{session_id}/resume", response_model=AckOut)
 async def resume(user: Operator, supervisor: SupervisorDep, session_id: RowId) -> AckOut:
     """Resume a paused session: re-arm through the arm sequence and ramp back to the gain target."""
-    from hardware.runtime import Resume
+    from hardware.channel import Resume
 
     return await _loop_command(user, supervisor, session_id, Resume(), "resume")
 
@@ -419,7 +419,7 @@ async def set_gain(
     body: GainRequest, user: Operator, settings: SettingsDep, supervisor: SupervisorDep, session_id: RowId
 ) -> AckOut:
     """Change the assistance gain; the loop ramps to it. Audited with old and new value."""
-    from hardware.runtime import SetGain
+    from hardware.channel import SetGain
 
     limit = settings.limits.gain_fraction_max
     if body.gain_fraction > limit:

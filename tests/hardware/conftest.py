@@ -9,7 +9,7 @@ import pytest
 
 from hardware.can.codec import CanCodec
 from hardware.loop import SimulatedClock
-from hardware.runtime import build_rig
+from hardware.rig import build_rig
 from tests.helpers.hardware import BusRecorder, ScriptedEstimator, SimRig, SyntheticSource, make_config
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from hardware.assistance_profile import FADE_S, StanceAwareProfile, validate_profile
-from hardware.loop import Rearm, Start
+from hardware.channel import Rearm, Start
 from hardware.profile_comparison import compare_profiles
-from hardware.runtime import build_rig
+from hardware.rig import build_rig, validate_config
 from hardware.stride_monitor import StanceHysteresis
 from hardware.torque_command import GainRamp, TorqueCommander, TorqueLimits
 from tests.helpers.hardware import ScriptedEstimator, SyntheticSource, make_config
@@ -72,7 +72,7 @@ def test_bad_settings_are_refused_with_clear_errors() -> None:
         with pytest.raises(ValueError, match=match):
             validate_profile(profile, floor)
     with pytest.raises(ValueError, match="assistance_profile must be one of"):
-        make_config(assistance_profile="spline").validate()
+        validate_config(make_config(assistance_profile="spline"))
 
 
 class Tcn1outEstimator(ScriptedEstimator):

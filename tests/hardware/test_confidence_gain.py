@@ -16,12 +16,13 @@ from estimator.artifact import default_model_path, load_artifact
 from estimator.augment import rotate_segment
 from estimator.confidence import fit_confidence
 from estimator.gait_cycle import StridePeaks
+from hardware.channel import Rearm, Start, StrideEvent
 from hardware.confidence_gain import ConfidenceGain
-from hardware.loop import Rearm, Start, TickRecord
-from hardware.runtime import build_rig, telemetry_batch
+from hardware.loop import TickRecord
+from hardware.loop_process import telemetry_batch
+from hardware.rig import build_rig, validate_config
 from hardware.sources.base import SensorSample, SensorSource
 from hardware.sources.simulated import SimulatedSource
-from hardware.stride_monitor import StrideEvent
 from hardware.torque_command import GAIN_RAMP_PER_S, GainRamp
 from server.recording import SIGNAL_COLUMNS, telemetry_block
 from server.supervisor import telemetry_frame
@@ -188,4 +189,4 @@ def test_enabling_without_confidence_statistics_is_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match="lower_gain_when_unsure needs a model with confidence statistics"):
         build_rig(make_config(lower_gain_when_unsure=True, model_path=str(path)), realtime=False)
     with pytest.raises(ValueError, match="unsure_strides"):
-        make_config(unsure_strides=0).validate()
+        validate_config(make_config(unsure_strides=0))

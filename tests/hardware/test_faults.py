@@ -21,7 +21,7 @@ import can
 import pytest
 
 from hardware import safety
-from hardware.loop import EStop, Rearm, SetGain
+from hardware.channel import EStop, FaultCode, Rearm, SetGain
 from hardware.mcu_sim import McuConfig
 from tests.helpers.hardware import SimRig
 
@@ -86,44 +86,44 @@ def _noop(r: SimRig) -> None:
 
 
 FAULTS: dict[str, Fault] = {
-    "imu_stale": Fault(safety.SENSOR_STALE, *_source("stale"), detection_delay_s=0.0),
-    "imu_nan": Fault(safety.SENSOR_NAN, *_source("nan")),
-    "imu_out_of_range": Fault(safety.SENSOR_OUT_OF_RANGE, *_source("out_of_range")),
-    "sensor_read_error": Fault(safety.SENSOR_ERROR, *_source("error")),
+    "imu_stale": Fault(FaultCode.SENSOR_STALE, *_source("stale"), detection_delay_s=0.0),
+    "imu_nan": Fault(FaultCode.SENSOR_NAN, *_source("nan")),
+    "imu_out_of_range": Fault(FaultCode.SENSOR_OUT_OF_RANGE, *_source("out_of_range")),
+    "sensor_read_error": Fault(FaultCode.SENSOR_ERROR, *_source("error")),
     "estimator_nan": Fault(
-        safety.ESTIMATE_NAN,
+        FaultCode.ESTIMATE_NAN,
         lambda r: setattr(r.estimator, "emit", math.nan),
         lambda r: setattr(r.estimator, "emit", None),
     ),
     "estimator_out_of_range": Fault(
-        safety.ESTIMATE_OUT_OF_RANGE,
+        FaultCode.ESTIMATE_OUT_OF_RANGE,
         lambda r: setattr(r.estimator, "emit", 25.0),
         lambda r: setattr(r.estimator, "emit", None),
     ),
-    "loop_overrun": Fault(safety.LOOP_OVERRUN, _overrun, _noop),
+    "loop_overrun": Fault(FaultCode.LOOP_OVERRUN, _overrun, _noop),
     "scheduling_stall": Fault(
-        safety.LOOP_OVERRUN, lambda r: r.clock.advance(STALL_S), _noop, detection_delay_s=STALL_S
+        FaultCode.LOOP_OVERRUN, lambda r: r.clock.advance(STALL_S), _noop, detection_delay_s=STALL_S
     ),
-    "can_send_failure": Fault(safety.CAN_SEND_FAILED, _flaky, _noop),
+    "can_send_failure": Fault(FaultCode.CAN_SEND_FAILED, _flaky, _noop),
     "can_bus_error": Fault(
-        safety.CAN_BUS_ERROR, lambda r: r.loop.link.listener.on_error(can.CanOperationError("bus-off")), _noop
+        FaultCode.CAN_BUS_ERROR, lambda r: r.loop.link.listener.on_error(can.CanOperationError("bus-off")), _noop
     ),
     "mcu_silence": Fault(
-        safety.MCU_TIMEOUT, lambda r: setattr(r.rig.mcu, "hung", True), lambda r: setattr(r.rig.mcu, "hung", False)
+        FaultCode.MCU_TIMEOUT, lambda r: setattr(r.rig.mcu, "hung", True), lambda r: setattr(r.rig.mcu, "hung", False)
     ),
     "mcu_fault_bit": Fault(
-        safety.MCU_FAULT,
+        FaultCode.MCU_FAULT,
         lambda r: setattr(r.rig.mcu, "load_cell_bias_nm", 60.0),
         lambda r: setattr(r.rig.mcu, "load_cell_bias_nm", 0.0),
     ),
     "host_heartbeat_loss_at_mcu": Fault(
-        safety.MCU_FAULT,
+        FaultCode.MCU_FAULT,
         _mcu_heartbeat_loss,
         lambda r: setattr(r.loop.link, "heartbeat_enabled", True),
         detection_delay_s=McuConfig().heartbeat_timeout_s,
     ),
-    "estop": Fault(safety.ESTOP, lambda r: r.loop.handle(EStop("operator")), _noop),
-    "dashboard_lost": Fault(safety.DASHBOARD_LOST, lambda r: r.loop.handle(EStop("dashboard_lost")), _noop),
+    "estop": Fault(FaultCode.ESTOP, lambda r: r.loop.handle(EStop("operator")), _noop),
+    "dashboard_lost": Fault(FaultCode.DASHBOARD_LOST, lambda r: r.loop.handle(EStop("dashboard_lost")), _noop),
 }
 
 
@@ -206,14 +206,14 @@ def test_a_failed_send_uses_no_counter_value(sim_rig: SimRig) -> None:
 
 def test_supervisor_records_each_code_once_per_latch_episode() -> None:
     supervisor = safety.SafetySupervisor()
-    assert supervisor.fault(safety.ESTOP, "operator", 1.0)
-    assert not supervisor.fault(safety.ESTOP, "again", 1.1)
-    assert supervisor.fault(safety.MCU_TIMEOUT, "silent", 1.2)
-    assert [r.code for r in supervisor.take_new()] == [safety.ESTOP, safety.MCU_TIMEOUT]
+    assert supervisor.fault(FaultCode.ESTOP, "operator", 1.0)
+    assert not supervisor.fault(FaultCode.ESTOP, "again", 1.1)
+    assert supervisor.fault(FaultCode.MCU_TIMEOUT, "silent", 1.2)
+    assert [r.code for r in supervisor.take_new()] == [FaultCode.ESTOP, FaultCode.MCU_TIMEOUT]
     assert supervisor.take_new() == []
     cleared = supervisor.rearm()
-    assert {r.code for r in cleared} == {safety.ESTOP, safety.MCU_TIMEOUT} and not supervisor.latched
-    assert supervisor.fault(safety.ESTOP, "second episode", 2.0)
+    assert {r.code for r in cleared} == {FaultCode.ESTOP, FaultCode.MCU_TIMEOUT} and not supervisor.latched
+    assert supervisor.fault(FaultCode.ESTOP, "second episode", 2.0)
     assert [r.time_s for r in supervisor.history] == [1.0, 1.2, 2.0]
     with pytest.raises(ValueError, match="unknown fault code"):
         supervisor.fault("gremlins", "?", 3.0)
@@ -229,7 +229,7 @@ def test_a_command_beyond_the_dbc_range_is_refused_on_the_wire(sim_rig: SimRig) 
     sim_rig.loop.handle(SetGain(1.0))
     sim_rig.estimator.emit = 0.9  # 1.0 x 70 kg x 0.9 = 63 Nm > 50 Nm DBC maximum
     sim_rig.run(40)
-    assert safety.CAN_SEND_FAILED in {r.code for r in sim_rig.loop.safety.history}
+    assert FaultCode.CAN_SEND_FAILED in {r.code for r in sim_rig.loop.safety.history}
     assert max(abs(f.signals["torque_cmd_nm"]) for f in sim_rig.recorder.torque()) <= 50.0
     assert sim_rig.recorder.torque()[-1].signals["torque_cmd_nm"] == 0.0
 
@@ -259,7 +259,7 @@ def test_a_non_finite_set_point_is_a_latched_fault_with_zero_torque(sim_rig: Sim
     sim_rig.run(3)
     sim_rig.loop.commander.command_nm = real_command
     sim_rig.run(20)
-    record = next(r for r in sim_rig.loop.safety.history if r.code == safety.CAN_SEND_FAILED)
+    record = next(r for r in sim_rig.loop.safety.history if r.code == FaultCode.CAN_SEND_FAILED)
     assert "finite" in record.message and record.time_s <= t_inject + 0.01 + 1e-9
     assert sim_rig.loop.state == "faulted"
     t_zero = sim_rig.recorder.first_zero_torque_after(t_inject)

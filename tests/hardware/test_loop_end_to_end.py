@@ -6,8 +6,8 @@ import numpy as np
 from scipy import signal
 
 from estimator import channels
-from hardware.loop import Rearm, SetGain, Start
-from hardware.runtime import build_rig
+from hardware.channel import Rearm, SetGain, Start
+from hardware.rig import build_rig
 from hardware.torque_command import DEVICE_LIMIT_NM, GAIN_RAMP_PER_S
 from tests.helpers.hardware import BODY_MASS_KG, SimRig, make_config
 

@@ -9,16 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from hardware.runtime import (
-    EStop,
-    LoopConfig,
-    LoopProcess,
-    Rearm,
-    SetGain,
-    Start,
-    Telemetry,
-    exit_record,
-)
+from hardware.channel import EStop, LoopConfig, Rearm, SetGain, Start, Telemetry
+from hardware.loop_handle import LoopProcess
+from hardware.loop_process import exit_record
 from tests.helpers.hardware import make_config
 
 
@@ -36,7 +29,7 @@ def _drain(loop: LoopProcess, seconds: float, heartbeat: bool = True) -> list[Te
 def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
     # The widest overrun thresholds the limits allow: this test is about the channel, not timing.
     config = make_config(
-        session_id=7, realtime=True, source_options={"exit_record_dir": str(tmp_path), "seed": 3},
+        session_id=7, realtime=True, source_options={"seed": 3}, exit_record_dir=str(tmp_path),
         max_lateness_s=0.045, max_compute_s=0.045,
     )  # fmt: skip
     loop = LoopProcess.spawn(config)
@@ -100,7 +93,7 @@ def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
     loop = LoopProcess.spawn(
-        make_config(session_id=8, realtime=True, source_options={"exit_record_dir": str(tmp_path)})
+        make_config(session_id=8, realtime=True, exit_record_dir=str(tmp_path))
     )
     try:
         assert loop.send(Start()).ok
@@ -117,7 +110,7 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
     finally:
         loop.close()
     terminated = LoopProcess.spawn(
-        make_config(session_id=10, realtime=True, source_options={"exit_record_dir": str(tmp_path)})
+        make_config(session_id=10, realtime=True, exit_record_dir=str(tmp_path))
     )
     try:
         assert terminated.send(Start()).ok
@@ -183,7 +176,7 @@ def test_an_estop_is_not_held_up_by_a_pending_ack() -> None:
     import multiprocessing as mp
     import threading
 
-    from hardware.runtime import Ack
+    from hardware.channel import Ack
 
     server_end, loop_end = mp.Pipe(duplex=True)
     beat = mp.Value("d", time.monotonic(), lock=False)

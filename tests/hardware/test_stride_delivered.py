@@ -65,7 +65,7 @@ def test_no_delivered_peaks_without_a_delivered_value_for_the_whole_stride() -> 
 
 
 def test_loop_reports_delivered_peaks_in_the_live_frame(sim_rig: SimRig) -> None:
-    from hardware.runtime import telemetry_batch
+    from hardware.loop_process import telemetry_batch
     from server.supervisor import telemetry_frame
 
     records = sim_rig.start_armed(400)

@@ -13,8 +13,9 @@ import numpy as np
 
 from estimator import channels
 from hardware.can.codec import CanCodec, DecodedFrame
-from hardware.loop import ControlLoop, Rearm, SimulatedClock, Start, TickRecord
-from hardware.runtime import LoopConfig, LoopRig
+from hardware.channel import LoopConfig, Rearm, Start
+from hardware.loop import ControlLoop, SimulatedClock, TickRecord
+from hardware.rig import LoopRig
 from hardware.sources.base import SensorSample, SensorSource
 
 BODY_MASS_KG = 70.0

@@ -15,7 +15,7 @@ from sqlalchemy import select
 
 from estimator import channels
 from estimator.gait_cycle import StridePeaks
-from hardware.runtime import FaultRecord, LoopHealth, StrideEvent, Telemetry
+from hardware.channel import FaultRecord, LoopHealth, StrideEvent, Telemetry
 from server.db.engine import Database
 from server.db.models import Bout, Event, Participant, Session, Stride
 from server.recording import SIGNAL_COLUMNS, SessionRecorder, load_recording, recorded_samples

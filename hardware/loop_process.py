@@ -1,0 +1,332 @@
+"""The loop process: ticks at 100 Hz, serves the server's commands between ticks, watches the server.
+
+:class:`hardware.loop_handle.LoopProcess` starts it with multiprocessing "spawn", isolated from the
+server's event loop and GIL; :func:`hardware.rig.build_rig` assembles what it runs. The types that
+cross the boundary are in :mod:`hardware.channel`; docs/loop-channel.md describes the protocol.
+
+The channel
+-----------
+* Commands go over a duplex Pipe and each gets an :class:`~hardware.channel.Ack`. The loop thread
+  waits for commands *between* ticks (``Connection.poll`` instead of sleeping), so an e-stop reaches
+  the bus within a fraction of a millisecond, not at the next tick.
+* Telemetry is batched (``telemetry_batch`` ticks per :class:`~hardware.channel.Telemetry`) into a
+  bounded queue; when the server does not drain it, a real-time loop drops batches (never blocking)
+  and counts them; a simulated-clock loop waits, since its time stands still meanwhile.
+* Heartbeats both ways: the server stamps a shared CLOCK_MONOTONIC value (≥ 10 Hz); the loop stamps
+  its own each tick.
+
+When the server dies
+--------------------
+Heartbeat older than ``server_heartbeat_timeout_s``, the command pipe closes, the parent process is
+gone, or SIGTERM (which multiprocessing sends to this daemonic child when the server exits without
+closing it): the loop faults ``server_lost``, commands zero torque and sends EStop on the bus, then
+stops commanding (so a real MCU also hits its command timeout), writes ``loop-exit-<session>.json``
+into ``LoopConfig.exit_record_dir`` (if set) and exits.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import os
+import queue
+import signal
+import time
+from collections.abc import Mapping
+from dataclasses import asdict
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimator import channels
+from hardware.channel import Ack, LoopConfig, LoopHealth, LoopState, Shutdown, Telemetry
+from hardware.loop import PERIOD_S, ControlLoop, MonotonicClock, SimulatedClock, TickRecord
+from hardware.realtime_priority import enable_realtime_priority
+from hardware.rig import build_rig
+
+SERVER_LOST_DRAIN_S: float = 0.2
+STOPPED_TELEMETRY_TICKS: int = 25  # 4 Hz state/health updates while stopped
+COMMAND_WAIT_MARGIN_S: float = 0.0015
+BACKPRESSURE_POLL_S: float = 0.02
+
+
+_SERIES = (
+    "time_s", "estimate_nm_per_kg", "filtered_nm_per_kg", "ground_truth_nm_per_kg", "command_nm",
+    "measured_nm", "p_stance", "stance", "encoder_deg", "speed_mps", "vertical_grf_n", "confidence",
+)  # fmt: skip
+
+
+def telemetry_batch(
+    seq: int, records: list[TickRecord], loop: ControlLoop, health: LoopHealth, dropped: int
+) -> Telemetry:
+    """One Telemetry from the ticks since the last one (empty while stopped: state and health only)."""
+    series = {name: np.array([getattr(r, name) for r in records], dtype=np.float32) for name in _SERIES}
+    features = np.stack([r.features for r in records]) if records else np.empty((0, len(channels.MODEL_CHANNELS)))
+    imu27 = np.stack([r.imu27 for r in records]) if records else np.empty((0, len(channels.IMU_COLUMNS)))
+    return Telemetry(
+        seq=seq,
+        **series,
+        features=features.astype(np.float32),
+        imu27=imu27.astype(np.float32),
+        gain_target=loop.gain_target,
+        gain_applied=loop.commander.gain.applied,
+        state=loop.state,
+        strides=[r.stride for r in records if r.stride is not None],
+        health=health,
+        faults=loop.new_faults(),
+        orientation_deg=records[-1].orientation_deg if records else {},
+        dropped_batches=dropped,
+        source_ended=loop.exhausted,
+        assist_scale=loop.assist_scale,
+        lower_gain_when_unsure=loop.confidence_gain is not None,
+        scale_changes=loop.new_scale_changes(),
+        pausing=loop.pausing,
+    )
+
+
+class LoopChild:
+    """Runs in the loop process: ticks, serves commands between ticks, watches the server."""
+
+    def __init__(self, config: LoopConfig, conn: Connection, telemetry: Any, server_beat: Any, loop_beat: Any) -> None:
+        self.config = config
+        self.conn = conn
+        self.telemetry = telemetry
+        self.server_beat = server_beat
+        self.loop_beat = loop_beat
+        self.parent_pid = os.getppid()
+        # multiprocessing terminates daemonic children at the server's exit: leave the safe way
+        signal.signal(signal.SIGTERM, self._on_sigterm)
+        self.rig = build_rig(config)
+        self.loop = self.rig.loop
+        gc.freeze()  # everything built so far never needs scanning: keeps collector pauses short
+        # Real-time precedence only once the rig is built: loading the model and the simulated world
+        # at SCHED_FIFO would starve the server (and its heartbeat thread) on a 2-core machine.
+        # A faster-than-real-time (simulated-clock) loop is a batch job: no precedence.
+        self.scheduling = enable_realtime_priority() if config.realtime else "normal"
+        self.monotonic = MonotonicClock()
+        self.pending_ack_id: int | None = None
+        self.seq = 0
+        self.dropped = 0
+        self.batch: list[TickRecord] = []
+        self.batch_phase: tuple[LoopState, bool] = (LoopState.STOPPED, False)  # (state, pausing) of the batch's ticks
+        self.ticks_since_publish = 0
+        self.skipped_ticks = 0
+        self.health: LoopHealth | None = None
+        self.health_at_s = 0.0
+        self.running = True
+        self.server_lost_reason: str | None = None
+
+    def run(self) -> None:
+        self.server_beat.value = self.monotonic.now()
+        self.conn.send(("ready", self.scheduling))
+        scheduled = self.loop.clock.now()
+        while self.running:
+            self.loop_beat.value = self.monotonic.now()
+            record = self.loop.tick(scheduled)
+            if isinstance(self.loop.clock, SimulatedClock):  # built so when not realtime: time moves by ticks
+                self.loop.clock.advance(PERIOD_S)
+            self._publish(record)
+            ack = self.loop.take_ack()
+            if ack is not None and self.pending_ack_id is not None:
+                self._reply(self.pending_ack_id, ack)
+                self.pending_ack_id = None
+            self._watch_server()
+            if self.server_lost_reason is not None:
+                self._server_lost()
+                return
+            scheduled += PERIOD_S
+            now = self.loop.clock.now()
+            if now > scheduled + PERIOD_S:  # fell more than a tick behind: skip the missed ticks
+                skip = math.floor((now - scheduled) / PERIOD_S)
+                scheduled += skip * PERIOD_S
+                self.skipped_ticks += skip
+            self._serve_until(scheduled)
+
+    def _serve_until(self, deadline_s: float) -> None:
+        """Handle commands until shortly before the next tick, then sleep and spin to it.
+
+        ``Connection.poll`` rounds its timeout up to whole milliseconds, so it stops waiting
+        ``COMMAND_WAIT_MARGIN_S`` early and the clock's fine sleep-and-spin does the rest."""
+        clock = self.loop.clock
+        while self.running and self.server_lost_reason is None:
+            remaining = deadline_s - clock.now() - COMMAND_WAIT_MARGIN_S if self.config.realtime else 0.0
+            try:
+                ready = self.conn.poll(max(remaining, 0.0))
+            except (EOFError, OSError):
+                self.server_lost_reason = "command channel closed"
+                return
+            if ready:
+                self._serve_one()
+                continue
+            if remaining <= 0:
+                break
+        if self.config.realtime:
+            clock.wait_until(deadline_s)
+
+    def _serve_one(self) -> None:
+        try:
+            cmd_id, command, sent_s = self.conn.recv()
+        except (EOFError, OSError):
+            self.server_lost_reason = "command channel closed"
+            return
+        ack = self.loop.handle(command, requested_s=sent_s)
+        if ack is None:
+            self.pending_ack_id = cmd_id
+        else:
+            self._reply(cmd_id, ack)
+        if isinstance(command, Shutdown):
+            self.running = False
+
+    def _reply(self, cmd_id: int, ack: Ack) -> None:
+        try:
+            self.conn.send((cmd_id, ack))
+        except (BrokenPipeError, OSError):
+            self.server_lost_reason = "command channel closed"
+
+    def _publish(self, record: TickRecord | None) -> None:
+        """Batch ticks; while stopped, publish an empty batch every STOPPED_TELEMETRY_TICKS. A change
+        of state (or the start or end of a pause's ramp down) ends the batch before the tick that
+        saw it, so that a batch's ``state`` holds for every one of its ticks (zero torque in every
+        tick of a ``paused`` or ``faulted`` batch)."""
+        self.ticks_since_publish += 1
+        phase = (self.loop.state, self.loop.pausing)
+        if record is not None and self.batch and phase != self.batch_phase:
+            self._send_batch(self.batch_phase)
+        if record is not None:
+            if not self.batch:
+                self.batch_phase = phase
+            self.batch.append(record)
+        full = len(self.batch) >= self.config.telemetry_batch
+        idle = record is None and self.ticks_since_publish >= STOPPED_TELEMETRY_TICKS
+        if not (full or idle or (record is None and self.batch)):
+            return
+        self._send_batch()
+
+    def _send_batch(self, phase: tuple[LoopState, bool] | None = None) -> None:
+        """Queue the batch (``phase``: the state its ticks had, when the loop's has moved on)."""
+        self.ticks_since_publish = 0
+        batch = telemetry_batch(self.seq, self.batch, self.loop, self._health(), self.dropped)
+        if phase is not None:
+            batch.state, batch.pausing = phase
+        self.seq += 1
+        self.batch = []
+        if not self.config.realtime:
+            self._put_waiting(batch)
+            return
+        try:
+            self.telemetry.put_nowait(batch)
+        except queue.Full:
+            self.dropped += 1
+
+    def _put_waiting(self, batch: Telemetry) -> None:
+        """Queue a batch of a simulated-clock loop, waiting for the server while the queue is full.
+
+        Simulated time stands still while it waits, so nothing is late and nothing need be lost (a
+        real-time loop drops instead). Commands are served meanwhile, and a lost server ends the wait."""
+        while True:
+            try:
+                self.telemetry.put(batch, timeout=BACKPRESSURE_POLL_S)
+                return
+            except queue.Full:
+                self._watch_server()
+                if self.server_lost_reason is not None:
+                    self.dropped += 1
+                    return
+                self._serve_waiting_commands()
+
+    def _serve_waiting_commands(self) -> None:
+        try:
+            while self.server_lost_reason is None and self.conn.poll(0.0):
+                self._serve_one()
+        except (EOFError, OSError):
+            self.server_lost_reason = "command channel closed"
+
+    def _health(self) -> LoopHealth:
+        """Loop statistics, recomputed once per second or after an e-stop (percentiles over 60 s)."""
+        now = self.monotonic.now()
+        tap = self.rig.tap
+        new_estop = tap is not None and self.health is not None and len(tap.latencies_s) != self.health.estops_measured
+        if self.health is None or new_estop or now - self.health_at_s >= 1.0 or self.loop.state == LoopState.STOPPED:
+            health = self.loop.health()
+            health.skipped_ticks = self.skipped_ticks
+            if self.rig.tap is not None and self.rig.tap.latencies_s:
+                latencies = np.asarray(self.rig.tap.latencies_s)
+                health.estop_latency_ms_p99 = float(np.percentile(latencies, 99) * 1e3)
+                health.estops_measured = len(latencies)
+            self.health, self.health_at_s = health, now
+        return self.health
+
+    def _on_sigterm(self, signum: int, frame: object) -> None:
+        self.server_lost_reason = "terminated (SIGTERM)"
+
+    def _watch_server(self) -> None:
+        if self.server_lost_reason is not None:
+            return
+        age_s = self.monotonic.now() - self.server_beat.value
+        if age_s > self.config.server_heartbeat_timeout_s:
+            self.server_lost_reason = f"no server heartbeat for {age_s * 1e3:.0f} ms"
+        elif os.getppid() != self.parent_pid:
+            self.server_lost_reason = "the server process exited"
+
+    def _server_lost(self) -> None:
+        """Fault, zero torque and e-stop on the bus, then go silent so the MCU times out too."""
+        fault_s = self.loop.clock.now()
+        self.loop.estop("server_lost", fault_s)
+        mcu = self.rig.mcu
+        for _ in range(round(SERVER_LOST_DRAIN_S / PERIOD_S)):  # silence on the bus; the exo runs on
+            if mcu is not None:
+                mcu.advance(PERIOD_S)
+            if self.config.realtime:
+                time.sleep(PERIOD_S)
+        tap = self.rig.tap
+        if tap is not None and self.rig.tap_bus is not None and not self.config.realtime:
+            tap.pump(self.rig.tap_bus)
+        self._write_exit_record(fault_s, tap.first_zero_after(fault_s) if tap is not None else None)
+
+    def _write_exit_record(self, fault_s: float, zero_s: float | None) -> None:
+        directory = self.config.exit_record_dir
+        if not directory:
+            return
+        mcu = self.rig.mcu
+        record = {
+            "session_id": self.config.session_id,
+            "reason": self.server_lost_reason,
+            "fault_time_s": fault_s,
+            "zero_torque_frame_after_s": None if zero_s is None else zero_s - fault_s,
+            "state": self.loop.state,
+            "faults": [asdict(r) for r in self.loop.safety.history],
+            "mcu": None
+            if mcu is None
+            else {"state": mcu.state.name.lower(), "faults": sorted(mcu.faults), "torque_nm": mcu.actual_torque_nm},
+        }
+        path = Path(directory) / f"loop-exit-{self.config.session_id}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record, indent=2))
+        tmp.replace(path)
+
+    def close(self) -> None:
+        self.rig.close()
+
+
+def child_main(config: LoopConfig, conn: Connection, telemetry: Any, server_beat: Any, loop_beat: Any) -> None:
+    try:
+        child = LoopChild(config, conn, telemetry, server_beat, loop_beat)
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    try:
+        child.run()
+    finally:
+        child.close()
+        telemetry.cancel_join_thread()  # never hang on a server that stopped draining
+        telemetry.close()
+
+
+def exit_record(directory: str | Path, session_id: int) -> Mapping[str, Any] | None:
+    """The exit record a loop wrote when it lost its server, if any."""
+    path = Path(directory) / f"loop-exit-{session_id}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
