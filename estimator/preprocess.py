@@ -235,14 +235,34 @@ def lowpass_moment(
     rate_hz: float = channels.SAMPLE_RATE_HZ,
     cutoff_hz: float = MOMENT_CUTOFF_HZ,
     order: int = MOMENT_FILTER_ORDER,
+    valid: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The paper's ground-truth filter: Butterworth low-pass applied forward and backward (zero phase)."""
+    """The paper's ground-truth filter: Butterworth low-pass applied forward and backward (zero phase).
+
+    With ``valid`` (a ``gt_valid`` mask), each run of valid samples is filtered on its own, so that an
+    untrustworthy moment (two feet on one plate, a foot off the plates) never leaks into its valid
+    neighbours through the filter's response; invalid samples are filtered as a whole (never scored)."""
     moment = np.asarray(moment, dtype=np.float64)
     sos = butter(order, cutoff_hz, fs=rate_hz, output="sos")
-    padlen = min(3 * (2 * len(sos) + 1), moment.size - 1)
+    out = _zero_phase(sos, moment)
+    if valid is None or valid.all():
+        return out
+    for start, stop in valid_runs(valid):
+        out[start:stop] = _zero_phase(sos, moment[start:stop]) if stop - start >= 2 else moment[start:stop]
+    return out
+
+
+def _zero_phase(sos: np.ndarray, values: np.ndarray) -> np.ndarray:
+    padlen = min(3 * (2 * len(sos) + 1), values.size - 1)
     if padlen < 1:
-        raise ValueError(f"lowpass_moment needs at least 2 samples, got {moment.size}")
-    return sosfiltfilt(sos, moment, padlen=padlen)
+        raise ValueError(f"lowpass_moment needs at least 2 samples, got {values.size}")
+    return sosfiltfilt(sos, values, padlen=padlen)
+
+
+def valid_runs(valid: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each run of True in ``valid``."""
+    edges = np.diff(np.concatenate(([0], np.asarray(valid, dtype=np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True))
 
 
 def select_channels(df: pd.DataFrame, names: Sequence[str]) -> np.ndarray:
@@ -289,16 +309,19 @@ def prepare_trial(df: pd.DataFrame, participant: Participant, trial_id: str = ""
     frame = to_poststroke_frames(df, participant.cohort)
     moment = frame[channels.MOMENT].to_numpy(dtype=np.float64)
     assist = frame[channels.ASSIST].to_numpy(dtype=np.float64) if channels.ASSIST in frame.columns else 0.0
+    gt_valid = channels.gt_valid_mask(frame)
     return PreparedTrial(
         x_model=select_channels(frame, channels.MODEL_CHANNELS),
         x_imu27=select_channels(frame, channels.ALL_IMU_CHANNELS),
-        y_nm_per_kg=lowpass_moment(moment).astype(np.float32),
+        y_nm_per_kg=lowpass_moment(moment, valid=gt_valid).astype(np.float32),
         stance=frame[channels.STANCE].to_numpy(dtype=np.float32),
         time_s=frame[channels.TIME].to_numpy(dtype=np.float64),
         participant_id=participant.participant_id,
         trial_id=trial_id,
-        gt_valid=channels.gt_valid_mask(frame),
-        y_biological_nm_per_kg=lowpass_moment(moment - assist / participant.body_mass_kg).astype(np.float32),
+        gt_valid=gt_valid,
+        y_biological_nm_per_kg=lowpass_moment(moment - assist / participant.body_mass_kg, valid=gt_valid).astype(
+            np.float32
+        ),
     )
 
 

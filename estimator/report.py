@@ -176,15 +176,16 @@ def report_from_trial(df: pd.DataFrame, lowpass_ground_truth: bool = True, sourc
             f"{source}: no {channels.ESTIMATE} column; the report compares an estimate with the ground truth"
         )
     truth = df[channels.MOMENT].to_numpy(dtype=np.float64)
+    valid = channels.gt_valid_mask(df)
     if lowpass_ground_truth:
-        truth = lowpass_moment(truth)
+        truth = lowpass_moment(truth, valid=valid)
     estimate = df[channels.ESTIMATE].to_numpy(dtype=np.float64)
     return peak_error_report(
         df[channels.TIME].to_numpy(),
         truth,
         estimate,
         df[channels.STANCE].to_numpy(),
-        valid=channels.gt_valid_mask(df),
+        valid=valid,
         delivered=delivered_estimate(estimate),
     )
 

@@ -18,6 +18,7 @@ from estimator.preprocess import (
     prepare_trial,
     resample_to_rate,
     rotate_unimpaired_to_poststroke,
+    valid_runs,
 )
 from estimator.trial import TrialFormatError, validate_trial
 
@@ -183,6 +184,26 @@ def test_lowpass_is_zero_phase_and_removes_noise() -> None:
     assert np.abs(filtered - pulse)[50:-50].max() < 0.05
     slow = np.sin(2 * np.pi * 1.0 * t)
     np.testing.assert_allclose(lowpass_moment(slow)[50:-50], slow[50:-50], atol=1e-3)
+
+
+def test_lowpass_keeps_an_invalid_moment_out_of_its_valid_neighbours() -> None:
+    """Two feet on one plate give a garbage moment there; filtering across it would smear it into
+    the valid stance beside it. With the gt_valid mask each valid run is filtered on its own."""
+    t = np.arange(600) / 100.0
+    moment = np.sin(2 * np.pi * 0.9 * t)
+    valid = np.ones(t.size, dtype=bool)
+    valid[300:330] = False
+    corrupted = moment.copy()
+    corrupted[300:330] = 25.0  # a wrong plate assignment: a large, wrong moment
+    masked = lowpass_moment(corrupted, valid=valid)
+    clean = lowpass_moment(moment, valid=valid)
+    np.testing.assert_array_equal(masked[valid], clean[valid])
+    np.testing.assert_allclose(masked[valid], moment[valid], atol=0.02)
+    smeared = lowpass_moment(corrupted)  # the old way: the spike leaks several samples into valid stance
+    assert np.abs(smeared[295:300] - moment[295:300]).max() > 1.0
+    np.testing.assert_array_equal(lowpass_moment(moment, valid=np.ones(t.size, dtype=bool)), lowpass_moment(moment))
+    assert valid_runs(valid) == [(0, 300), (330, 600)]
+    assert valid_runs(np.zeros(4, dtype=bool)) == []
 
 
 def test_standardizer_uses_training_statistics_only() -> None:
