@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from multiprocessing.queues import Queue
 from typing import Any
 
 from hardware.channel import EStop, LoopConfig, Rearm, SourceName, Start, Stop, Telemetry
@@ -56,7 +57,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     return args
 
 
-def _timer_jitter_child(seconds: float, out: Any) -> None:
+def _timer_jitter_child(seconds: float, out: Queue[float]) -> None:
     from hardware.loop import PERIOD_S, MonotonicClock
     from hardware.realtime_priority import enable_realtime_priority
 

@@ -75,13 +75,24 @@ _ESTOP_FAULT_CODES: dict[str, FaultCode] = {
 
 # -- collaborators ------------------------------------------------------------------------------
 class Estimator(Protocol):
-    """The streaming estimator; one that also has ``has_confidence`` True is stepped with
-    ``step_with_confidence`` (:class:`estimator.streaming.StreamingEstimator`)."""
+    """The streaming estimator (:class:`estimator.streaming.StreamingEstimator`); one with
+    ``has_confidence`` True is stepped with ``step_with_confidence``."""
+
+    @property
+    def kind(self) -> str: ...  # the model kind: "tcn2out" has a stance head
+
+    @property
+    def model_id(self) -> str: ...
+
+    @property
+    def has_confidence(self) -> bool: ...
 
     @property
     def warmed_up(self) -> bool: ...
 
     def step(self, features_raw: np.ndarray) -> tuple[float, float]: ...
+
+    def step_with_confidence(self, features_raw: np.ndarray) -> tuple[float, float, float]: ...
 
     def reset(self) -> None: ...
 
@@ -195,7 +206,7 @@ class ControlLoop:
     ) -> None:
         self.source = source
         self.estimator = estimator
-        self._with_confidence = bool(getattr(estimator, "has_confidence", False))
+        self._with_confidence = estimator.has_confidence
         self.confidence_gain = confidence_gain
         self.commander = commander
         self.link = link
@@ -435,7 +446,7 @@ class ControlLoop:
         """(torque, p_stance, confidence); the confidence is NaN for a model without statistics."""
         try:
             if self._with_confidence:
-                return self.estimator.step_with_confidence(features)  # type: ignore[attr-defined]
+                return self.estimator.step_with_confidence(features)
             torque, p_stance = self.estimator.step(features)
             return torque, p_stance, math.nan
         except (ValueError, FloatingPointError) as exc:

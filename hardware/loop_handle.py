@@ -13,11 +13,12 @@ import queue
 import signal
 import threading
 import time
+from ctypes import c_double
 from multiprocessing.connection import Connection
-from typing import Any
+from multiprocessing.queues import Queue
 
 from hardware.channel import Ack, Command, LoopConfig, LoopState, Shutdown, Telemetry
-from hardware.loop_process import child_main, exit_record
+from hardware.loop_process import ExitRecord, child_main
 from hardware.rig import validate_config
 
 log = logging.getLogger(__name__)
@@ -31,8 +32,15 @@ ACK_POLL_S: float = 0.02
 class LoopProcess:
     """The server's handle on one loop process (see the module docstring for failure behaviour)."""
 
-    def __init__(self, process: mp.process.BaseProcess, conn: Connection, telemetry: Any, server_beat: Any,
-                 loop_beat: Any, config: LoopConfig) -> None:  # fmt: skip
+    def __init__(
+        self,
+        process: mp.process.BaseProcess,
+        conn: Connection,
+        telemetry: Queue[Telemetry],
+        server_beat: c_double,
+        loop_beat: c_double,
+        config: LoopConfig,
+    ) -> None:
         self._process = process
         self._conn = conn
         self._telemetry = telemetry
@@ -53,9 +61,10 @@ class LoopProcess:
         validate_config(config)
         ctx = mp.get_context("spawn")
         parent_conn, child_conn = ctx.Pipe(duplex=True)
-        telemetry = ctx.Queue(maxsize=TELEMETRY_QUEUE_BATCHES)
-        server_beat = ctx.Value("d", time.monotonic(), lock=False)
-        loop_beat = ctx.Value("d", 0.0, lock=False)
+        telemetry: Queue[Telemetry] = ctx.Queue(maxsize=TELEMETRY_QUEUE_BATCHES)
+        # CLOCK_MONOTONIC stamps in shared memory, written by one side each, read without a lock
+        server_beat = ctx.RawValue(c_double, time.monotonic())
+        loop_beat = ctx.RawValue(c_double, 0.0)
         process = ctx.Process(
             target=child_main,
             args=(config, child_conn, telemetry, server_beat, loop_beat),
@@ -70,7 +79,11 @@ class LoopProcess:
             if not process.is_alive() or time.monotonic() > deadline:
                 process.kill()
                 raise RuntimeError(f"loop process for session {config.session_id} failed to start")
-        kind, detail = parent_conn.recv()
+        try:
+            kind, detail = parent_conn.recv()
+        except (EOFError, OSError):  # it died before a word: killed, or crashed outside Python
+            process.join(2.0)
+            kind, detail = "error", f"exited with code {process.exitcode}"
         loop_beat.value = time.monotonic()
         if kind != "ready":
             process.join(2.0)
@@ -196,9 +209,9 @@ class LoopProcess:
         else:
             text = f"exited with code {code}"
         directory = self.config.exit_record_dir
-        record = exit_record(directory, self.config.session_id) if directory else None
-        if record is not None and record.get("reason"):
-            text += f"; it lost its server: {record['reason']}"
+        record = ExitRecord.read(directory, self.config.session_id) if directory else None
+        if record is not None and record.reason:
+            text += f"; it lost its server: {record.reason}"
         return text
 
     def close(self, timeout_s: float = 3.0) -> None:

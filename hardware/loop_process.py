@@ -11,7 +11,8 @@ The channel
   the bus within a fraction of a millisecond, not at the next tick.
 * Telemetry is batched (``telemetry_batch`` ticks per :class:`~hardware.channel.Telemetry`) into a
   bounded queue; when the server does not drain it, a real-time loop drops batches (never blocking)
-  and counts them; a simulated-clock loop waits, since its time stands still meanwhile.
+  and counts them; a simulated-clock loop waits, since its time stands still meanwhile (serving
+  commands and stamping its heartbeat, so it is not taken for hung).
 * Heartbeats both ways: the server stamps a shared CLOCK_MONOTONIC value (≥ 10 Hz); the loop stamps
   its own each tick.
 
@@ -21,7 +22,7 @@ Heartbeat older than ``server_heartbeat_timeout_s``, the command pipe closes, th
 gone, or SIGTERM (which multiprocessing sends to this daemonic child when the server exits without
 closing it): the loop faults ``server_lost``, commands zero torque and sends EStop on the bus, then
 stops commanding (so a real MCU also hits its command timeout), writes ``loop-exit-<session>.json``
-into ``LoopConfig.exit_record_dir`` (if set) and exits.
+into ``LoopConfig.exit_record_dir`` (if set; :class:`ExitRecord`) and exits.
 """
 
 from __future__ import annotations
@@ -33,16 +34,16 @@ import os
 import queue
 import signal
 import time
-from collections.abc import Mapping
-from dataclasses import asdict
+from ctypes import c_double
+from dataclasses import asdict, dataclass
 from multiprocessing.connection import Connection
+from multiprocessing.queues import Queue
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from estimator import channels
-from hardware.channel import Ack, LoopConfig, LoopHealth, LoopState, Shutdown, Telemetry
+from hardware.channel import Ack, FaultCode, FaultRecord, LoopConfig, LoopHealth, LoopState, Shutdown, Telemetry
 from hardware.loop import PERIOD_S, ControlLoop, MonotonicClock, SimulatedClock, TickRecord
 from hardware.realtime_priority import enable_realtime_priority
 from hardware.rig import build_rig
@@ -87,10 +88,81 @@ def telemetry_batch(
     )
 
 
-class LoopChild:
-    """Runs in the loop process: ticks, serves commands between ticks, watches the server."""
+@dataclass(frozen=True)
+class McuAtExit:
+    """The simulated MCU as the loop left it (``state``: its McuState in lower case)."""
 
-    def __init__(self, config: LoopConfig, conn: Connection, telemetry: Any, server_beat: Any, loop_beat: Any) -> None:
+    state: str
+    faults: list[str]
+    torque_nm: float
+
+
+@dataclass(frozen=True)
+class ExitRecord:
+    """What a loop that lost its server leaves in ``loop-exit-<session>.json``: why, when it
+    faulted (loop clock, s), how long after that the bus tap saw the first zero-torque frame (s;
+    None: no tap or no frame), its state and fault history, and the simulated MCU (None: hardware)."""
+
+    session_id: int
+    reason: str
+    fault_time_s: float
+    zero_torque_frame_after_s: float | None
+    state: LoopState
+    faults: list[FaultRecord]
+    mcu: McuAtExit | None
+
+    @staticmethod
+    def path(directory: str | Path, session_id: int) -> Path:
+        return Path(directory) / f"loop-exit-{session_id}.json"
+
+    def write(self, directory: str | Path) -> Path:
+        """Write the record atomically (a reader never sees half of it)."""
+        path = self.path(directory, self.session_id)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(asdict(self), indent=2))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def read(cls, directory: str | Path, session_id: int) -> ExitRecord | None:
+        """The record the loop of ``session_id`` wrote when it lost its server, if any."""
+        path = cls.path(directory, session_id)
+        if not path.is_file():
+            return None
+        data = json.loads(path.read_text())
+        mcu = data["mcu"]
+        zero_s = data["zero_torque_frame_after_s"]
+        return cls(
+            session_id=int(data["session_id"]),
+            reason=str(data["reason"]),
+            fault_time_s=float(data["fault_time_s"]),
+            zero_torque_frame_after_s=None if zero_s is None else float(zero_s),
+            state=LoopState(data["state"]),
+            faults=[
+                FaultRecord(float(f["time_s"]), str(f["wall_time_utc"]), FaultCode(f["code"]), str(f["message"]))
+                for f in data["faults"]
+            ],
+            mcu=None
+            if mcu is None
+            else McuAtExit(str(mcu["state"]), [str(f) for f in mcu["faults"]], float(mcu["torque_nm"])),
+        )
+
+
+class LoopChild:
+    """Runs in the loop process: ticks, serves commands between ticks, watches the server.
+
+    ``server_beat``/``loop_beat``: CLOCK_MONOTONIC stamps in shared memory, the server's and this
+    loop's; ``telemetry``: the bounded queue the batches go into."""
+
+    def __init__(
+        self,
+        config: LoopConfig,
+        conn: Connection,
+        telemetry: Queue[Telemetry],
+        server_beat: c_double,
+        loop_beat: c_double,
+    ) -> None:
         self.config = config
         self.conn = conn
         self.telemetry = telemetry
@@ -135,7 +207,7 @@ class LoopChild:
                 self.pending_ack_id = None
             self._watch_server()
             if self.server_lost_reason is not None:
-                self._server_lost()
+                self._server_lost(self.server_lost_reason)
                 return
             scheduled += PERIOD_S
             now = self.loop.clock.now()
@@ -225,17 +297,22 @@ class LoopChild:
         """Queue a batch of a simulated-clock loop, waiting for the server while the queue is full.
 
         Simulated time stands still while it waits, so nothing is late and nothing need be lost (a
-        real-time loop drops instead). Commands are served meanwhile, and a lost server ends the wait."""
+        real-time loop drops instead). Meanwhile commands are served and the loop's heartbeat is
+        stamped (waiting on the server is not hanging); a lost server or a Shutdown ends the wait,
+        and the batch is dropped and counted."""
         while True:
             try:
                 self.telemetry.put(batch, timeout=BACKPRESSURE_POLL_S)
                 return
             except queue.Full:
-                self._watch_server()
-                if self.server_lost_reason is not None:
-                    self.dropped += 1
-                    return
+                pass
+            self.loop_beat.value = self.monotonic.now()
+            self._watch_server()
+            if self.server_lost_reason is None:
                 self._serve_waiting_commands()
+            if self.server_lost_reason is not None or not self.running:
+                self.dropped += 1
+                return
 
     def _serve_waiting_commands(self) -> None:
         try:
@@ -271,7 +348,7 @@ class LoopChild:
         elif os.getppid() != self.parent_pid:
             self.server_lost_reason = "the server process exited"
 
-    def _server_lost(self) -> None:
+    def _server_lost(self, reason: str) -> None:
         """Fault, zero torque and e-stop on the bus, then go silent so the MCU times out too."""
         fault_s = self.loop.clock.now()
         self.loop.estop("server_lost", fault_s)
@@ -284,35 +361,29 @@ class LoopChild:
         tap = self.rig.tap
         if tap is not None and self.rig.tap_bus is not None and not self.config.realtime:
             tap.pump(self.rig.tap_bus)
-        self._write_exit_record(fault_s, tap.first_zero_after(fault_s) if tap is not None else None)
+        if self.config.exit_record_dir:
+            zero_s = tap.first_zero_after(fault_s) if tap is not None else None
+            self._exit_record(reason, fault_s, zero_s).write(self.config.exit_record_dir)
 
-    def _write_exit_record(self, fault_s: float, zero_s: float | None) -> None:
-        directory = self.config.exit_record_dir
-        if not directory:
-            return
+    def _exit_record(self, reason: str, fault_s: float, zero_s: float | None) -> ExitRecord:
         mcu = self.rig.mcu
-        record = {
-            "session_id": self.config.session_id,
-            "reason": self.server_lost_reason,
-            "fault_time_s": fault_s,
-            "zero_torque_frame_after_s": None if zero_s is None else zero_s - fault_s,
-            "state": self.loop.state,
-            "faults": [asdict(r) for r in self.loop.safety.history],
-            "mcu": None
-            if mcu is None
-            else {"state": mcu.state.name.lower(), "faults": sorted(mcu.faults), "torque_nm": mcu.actual_torque_nm},
-        }
-        path = Path(directory) / f"loop-exit-{self.config.session_id}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(record, indent=2))
-        tmp.replace(path)
+        return ExitRecord(
+            session_id=self.config.session_id,
+            reason=reason,
+            fault_time_s=fault_s,
+            zero_torque_frame_after_s=None if zero_s is None else zero_s - fault_s,
+            state=self.loop.state,
+            faults=list(self.loop.safety.history),
+            mcu=None if mcu is None else McuAtExit(mcu.state.name.lower(), sorted(mcu.faults), mcu.actual_torque_nm),
+        )
 
     def close(self) -> None:
         self.rig.close()
 
 
-def child_main(config: LoopConfig, conn: Connection, telemetry: Any, server_beat: Any, loop_beat: Any) -> None:
+def child_main(
+    config: LoopConfig, conn: Connection, telemetry: Queue[Telemetry], server_beat: c_double, loop_beat: c_double
+) -> None:
     try:
         child = LoopChild(config, conn, telemetry, server_beat, loop_beat)
     except Exception as exc:
@@ -324,9 +395,3 @@ def child_main(config: LoopConfig, conn: Connection, telemetry: Any, server_beat
         child.close()
         telemetry.cancel_join_thread()  # never hang on a server that stopped draining
         telemetry.close()
-
-
-def exit_record(directory: str | Path, session_id: int) -> Mapping[str, Any] | None:
-    """The exit record a loop wrote when it lost its server, if any."""
-    path = Path(directory) / f"loop-exit-{session_id}.json"
-    return json.loads(path.read_text()) if path.is_file() else None

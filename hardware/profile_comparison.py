@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import Any
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from hardware.assistance_profile import PROFILES, STANCE_AWARE
 from hardware.channel import LoopConfig, Rearm, SourceName, Start
 from hardware.loop import PERIOD_S, TickRecord
 from hardware.rig import build_rig, validate_config
+from hardware.sources.simulated import SimulatedSource
 from hardware.torque_command import GAIN_RAMP_PER_S
 
 SETTLE_S: float = 1.0  # after the ramp reaches its target
@@ -53,7 +53,7 @@ def phase_peaks(records: list[TickRecord]) -> dict[str, float]:
 
 def run_profile(
     profile: str, duration_s: float, seed: int, gain_fraction: float, swing_df_floor_nm: float | None, model_path: str
-) -> dict[str, Any]:
+) -> dict[str, object]:
     config = LoopConfig(
         session_id=0, body_mass_kg=70.0, gain_fraction=gain_fraction, max_torque_nm=35.0, model_path=model_path,
         source=SourceName.SIMULATED, source_options={"seed": seed}, realtime=False, assistance_profile=profile,
@@ -63,7 +63,9 @@ def run_profile(
     rig = build_rig(config, realtime=False)
     try:
         loop = rig.loop
-        loop.commander.body_mass_kg = rig.loop.source.walker.profile.body_mass_kg  # type: ignore[attr-defined]
+        if not isinstance(loop.source, SimulatedSource):
+            raise TypeError(f"a simulated source was configured, {type(loop.source).__name__} was built")
+        loop.commander.body_mass_kg = loop.source.walker.profile.body_mass_kg
         loop.handle(Start())
         loop.handle(Rearm())
         settle_ticks = round((gain_fraction / GAIN_RAMP_PER_S + SETTLE_S) * 100)
@@ -82,7 +84,7 @@ def compare_profiles(
     gain_fraction: float = 0.3,
     swing_df_floor_nm: float | None = None,
     model_path: str = "",
-) -> dict[str, Any]:
+) -> dict[str, object]:
     """Both profiles on the same participant; ``duration_s`` of assisted walking each."""
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be > 0, got {duration_s!r}")

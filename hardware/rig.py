@@ -67,13 +67,13 @@ def _load_estimator(model_path: str) -> StreamingEstimator:
 def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
     """Refuse settings the model cannot serve: the stance-aware profile needs a stance head (TCN2OUT),
     "lower assistance when unsure" needs confidence statistics (else the confidence is always unknown)."""
-    model = getattr(estimator, "model_id", "") or "the model"
-    if config.assistance_profile == STANCE_AWARE and getattr(estimator, "kind", None) != "tcn2out":
+    model = estimator.model_id or "the model"
+    if config.assistance_profile == STANCE_AWARE and estimator.kind != "tcn2out":
         raise ValueError(
             f"assistance_profile {STANCE_AWARE!r} needs a model with a stance head (tcn2out); "
-            f"{model} is {getattr(estimator, 'kind', 'of unknown kind')}: choose 'proportional' or a tcn2out model"
+            f"{model} is {estimator.kind}: choose 'proportional' or a tcn2out model"
         )
-    if config.lower_gain_when_unsure and not getattr(estimator, "has_confidence", False):
+    if config.lower_gain_when_unsure and not estimator.has_confidence:
         raise ValueError(
             f"lower_gain_when_unsure needs a model with confidence statistics; {model} has none "
             "(attach them with `exostride attach-confidence`, or turn the setting off)"

@@ -5,16 +5,18 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Iterator
-from typing import Annotated, Any
+from typing import Annotated
 
 import anyio
 from fastapi import Depends, HTTPException, Path, Request, status
 from sqlalchemy.orm import Session as OrmSession
+from starlette.datastructures import State
 from starlette.requests import HTTPConnection
 
 from server.auth import COOKIE_NAME, Role, token_digest, user_for_token
 from server.db.engine import Database
 from server.db.models import User
+from server.sessions.service import SessionService
 from server.settings import Settings
 from server.supervisor import Supervisor
 
@@ -30,6 +32,11 @@ async def get_database(request: Request) -> Database:
 
 async def get_supervisor(request: Request) -> Supervisor:
     return request.app.state.supervisor
+
+
+async def get_session_service(supervisor: Annotated[Supervisor, Depends(get_supervisor)]) -> SessionService:
+    """The session service over the app's supervisor (stateless: a new one per request is free)."""
+    return SessionService(supervisor)
 
 
 def get_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[OrmSession]:
@@ -92,7 +99,7 @@ def _lookup_token(database: Database, token: str) -> User | None:
 LOOKUPS_AT_ONCE = 4
 
 
-def lookup_limiter(state: Any) -> anyio.CapacityLimiter:
+def lookup_limiter(state: State) -> anyio.CapacityLimiter:
     """The app's limiter of concurrent token lookups (made in its event loop, at first use)."""
     limiter = getattr(state, "lookup_limiter", None)
     if limiter is None:
@@ -161,4 +168,5 @@ Operator = Annotated[User, Depends(require_role(Role.operator))]
 Admin = Annotated[User, Depends(require_role(Role.admin))]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SupervisorDep = Annotated[Supervisor, Depends(get_supervisor)]
+SessionServiceDep = Annotated[SessionService, Depends(get_session_service)]
 DatabaseDep = Annotated[Database, Depends(get_database)]

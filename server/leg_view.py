@@ -31,13 +31,12 @@ from fastapi.responses import Response
 from scipy.spatial.transform import Rotation
 from starlette.concurrency import run_in_threadpool
 
+from hardware.channel import Telemetry
 from server.auth import COOKIE_NAME, user_for_token
 from server.deps import CurrentUser
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # viser is optional at run time (see LegView.start)
     import viser
-
-    from hardware.channel import Telemetry
 
 log = logging.getLogger(__name__)
 

@@ -20,7 +20,6 @@ import time
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -48,7 +47,7 @@ def _running_loop() -> asyncio.AbstractEventLoop | None:
         return None
 
 
-def encode(frame: dict[str, Any]) -> str:
+def encode(frame: dict[str, object]) -> str:
     return json.dumps(frame, separators=(",", ":"), allow_nan=False)
 
 
@@ -136,7 +135,7 @@ class LiveHub:
         self.clients.discard(client)
         self.broadcast_presence()
 
-    def publish_telemetry(self, frame: dict[str, Any]) -> str:
+    def publish_telemetry(self, frame: dict[str, object]) -> str:
         """Encode once and queue to every client; returns the encoded frame."""
         text = encode(frame)
         for client in tuple(self.clients):
@@ -144,12 +143,12 @@ class LiveHub:
         self.frames_sent += 1
         return text
 
-    def publish_control(self, frame: dict[str, Any]) -> None:
+    def publish_control(self, frame: dict[str, object]) -> None:
         text = encode(frame)
         for client in tuple(self.clients):
             client.push_control(text)
 
-    def presence(self) -> dict[str, Any]:
+    def presence(self) -> dict[str, object]:
         viewers = sorted({(c.username, c.role) for c in self.clients if not c.closed}, key=lambda v: v[0])
         return {
             "type": "presence",

@@ -8,24 +8,33 @@ SIGKILL loses at most the uncommitted half second (≤ 1 s).
 
 from __future__ import annotations
 
-import json
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session as OrmSession
 
 from estimator import channels
+from hardware.channel import FaultRecord, LoopState, ScaleChange, StrideEvent, Telemetry
 from server.db.engine import Database
 from server.db.models import Event, SignalChunk, Stride
+
+# The audit writer lives in the session service; other modules still import it from here.
+from server.sessions.audit import audit
 
 FLUSH_INTERVAL_S = 0.5
 FLUSH_SAMPLES = round(FLUSH_INTERVAL_S / channels.SAMPLE_PERIOD_S)
 
-STATE_CODES: dict[str, int] = {"disarmed": 0, "armed": 1, "faulted": 2, "stopped": 3, "paused": 4}
+# The ``state_code`` column: recordings on disk depend on these numbers, so they never change.
+STATE_CODES: dict[LoopState, int] = {
+    LoopState.DISARMED: 0,
+    LoopState.ARMED: 1,
+    LoopState.FAULTED: 2,
+    LoopState.STOPPED: 3,
+    LoopState.PAUSED: 4,
+}
 
 # Columns of a recorded sample, in storage order: the raw sensor row of each tick (the names of docs/data-format.md),
 # then the loop's signals. Each chunk stores its own column list, so older layouts still load.
@@ -62,7 +71,7 @@ def unpack_block(data: bytes, n_columns: int) -> np.ndarray:
     return np.frombuffer(zlib.decompress(data), dtype="<f4").reshape(-1, n_columns)
 
 
-def telemetry_block(batch: Any) -> np.ndarray:
+def telemetry_block(batch: Telemetry) -> np.ndarray:
     """One telemetry batch as an (n, len(SIGNAL_COLUMNS)) float32 block."""
     n = len(batch.time_s)
     block = np.empty((n, len(SIGNAL_COLUMNS)), dtype=np.float32)
@@ -73,15 +82,14 @@ def telemetry_block(batch: Any) -> np.ndarray:
     )
     for column, name in _TELEMETRY_SERIES.items():
         block[:, _COLUMN_INDEX[column]] = getattr(batch, name)
-    confidence = getattr(batch, "confidence", None)
-    block[:, _COLUMN_INDEX["confidence"]] = np.nan if confidence is None else confidence
-    block[:, -3] = getattr(batch, "assist_scale", 1.0)
+    block[:, _COLUMN_INDEX["confidence"]] = np.nan if batch.confidence is None else batch.confidence
+    block[:, -3] = batch.assist_scale
     block[:, -2] = batch.gain_applied
     block[:, -1] = STATE_CODES.get(batch.state, -1)
     return block
 
 
-def stride_row(session_id: int, stride: Any) -> Stride:
+def stride_row(session_id: int, stride: StrideEvent) -> Stride:
     est, gt = stride.estimate, stride.gt
     return Stride(
         session_id=session_id,
@@ -98,7 +106,7 @@ def stride_row(session_id: int, stride: Any) -> Stride:
     )
 
 
-def scale_change_event(db: OrmSession, session_id: int, change: Any) -> Event:
+def scale_change_event(db: OrmSession, session_id: int, change: ScaleChange) -> Event:
     """The audit event of a confidence-scale change of the gain (who: the system)."""
     return audit(
         db,
@@ -111,7 +119,7 @@ def scale_change_event(db: OrmSession, session_id: int, change: Any) -> Event:
     )
 
 
-def fault_event(session_id: int, fault: Any) -> Event:
+def fault_event(session_id: int, fault: FaultRecord) -> Event:
     return Event(
         session_id=session_id,
         kind="fault",
@@ -128,9 +136,9 @@ class SessionRecorder:
         self.session_id = session_id
         self.bout_id = bout_id
         self._blocks: list[np.ndarray] = []
-        self._strides: list[Any] = []
-        self._faults: list[Any] = []
-        self._scale_changes: list[Any] = []
+        self._strides: list[StrideEvent] = []
+        self._faults: list[FaultRecord] = []
+        self._scale_changes: list[ScaleChange] = []
         self._first_seq: int | None = None
         self.samples_recorded = 0
         self.samples_buffered = 0
@@ -138,7 +146,7 @@ class SessionRecorder:
         self.batches_missing = 0
         self._last_time_s = 0.0
 
-    def add(self, batch: Any) -> None:
+    def add(self, batch: Telemetry) -> None:
         if self.last_seq is not None and batch.seq > self.last_seq + 1:
             self.batches_missing += batch.seq - self.last_seq - 1
         self.last_seq = batch.seq
@@ -150,7 +158,7 @@ class SessionRecorder:
             self.samples_buffered += len(block)
         self._strides.extend(batch.strides)
         self._faults.extend(batch.faults)
-        self._scale_changes.extend(getattr(batch, "scale_changes", ()))
+        self._scale_changes.extend(batch.scale_changes)
 
     def due(self) -> bool:
         """Half a second of ticks buffered (counted, not read off the time column, which is NaN on
@@ -159,7 +167,7 @@ class SessionRecorder:
             return bool(self._strides or self._faults or self._scale_changes)
         return self.samples_buffered >= FLUSH_SAMPLES
 
-    def take(self) -> tuple[np.ndarray | None, int, list[Any], list[Any], list[Any]]:
+    def take(self) -> tuple[np.ndarray | None, int, list[StrideEvent], list[FaultRecord], list[ScaleChange]]:
         """Hand the buffer to a flush (event-loop side, so adding never races with writing)."""
         block = np.concatenate(self._blocks) if self._blocks else None
         first_seq = self._first_seq or 0
@@ -172,9 +180,9 @@ class SessionRecorder:
         self,
         block: np.ndarray | None,
         first_seq: int,
-        strides: Sequence[Any],
-        faults: Sequence[Any],
-        scale_changes: Sequence[Any] = (),
+        strides: Sequence[StrideEvent],
+        faults: Sequence[FaultRecord],
+        scale_changes: Sequence[ScaleChange] = (),
     ) -> None:
         """Commit one chunk with its strides, faults and confidence-scale changes in a single transaction."""
         with self.database.session() as db:
@@ -254,31 +262,3 @@ def recorded_samples(db: OrmSession, session_id: int) -> int:
     # An aggregate always yields exactly one row; coalesce makes it 0 for a session without chunks.
     total = select(func.coalesce(func.sum(SignalChunk.n_samples), 0)).where(SignalChunk.session_id == session_id)
     return int(db.execute(total).scalar_one())
-
-
-def audit(
-    db: OrmSession,
-    session_id: int | None,
-    action: str,
-    username: str | None,
-    old: Any = None,
-    new: Any = None,
-    message: str = "",
-    kind: str = "audit",
-) -> Event:
-    """Add an audit event (who, when, what, old, new)."""
-
-    def text(v: Any) -> str | None:
-        return None if v is None else v if isinstance(v, str) else json.dumps(v)
-
-    event = Event(
-        session_id=session_id,
-        kind=kind,
-        action=action,
-        username=username,
-        old_value=text(old),
-        new_value=text(new),
-        message=message,
-    )
-    db.add(event)
-    return event

@@ -5,13 +5,16 @@ from __future__ import annotations
 import json
 import re
 from datetime import datetime
-from typing import Any, Literal
+from typing import Literal
 from urllib.parse import parse_qs
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from estimator.dataset import SPEED_RANGE_MPS
+from hardware.assistance_profile import STANCE_AWARE as STANCE_AWARE  # for the routers
 from hardware.assistance_profile import SWING_DF_FLOOR_MAX_NM
+from hardware.channel import FaultCode as FaultCode  # for the routers
+from hardware.channel import LoopState, SourceName
 from hardware.confidence_gain import DEFAULT_STRIDES, MAX_STRIDES
 from server.auth import USERNAME_PATTERN, Role
 
@@ -19,8 +22,9 @@ from server.auth import USERNAME_PATTERN, Role
 PARTICIPANT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$"
 
 PareticSide = Literal["left", "right", "none"]
-AssistanceProfile = Literal["proportional", "stance_aware"]
-SourceName = Literal["simulated", "replay", "hardware"]
+AssistanceProfile = Literal["proportional", "stance_aware"]  # hardware.assistance_profile.PROFILES
+# The loop's vocabularies are the channel's StrEnums (hardware.channel): ``SourceName`` for a
+# session's source, ``LoopState`` for its state; on the wire each is its bare word.
 # created → running → stopped (operator), completed (a replayed trial ran out) or interrupted (the
 # loop process died, or the server shut down or restarted while it ran).
 SessionStatus = Literal["created", "running", "stopped", "completed", "interrupted"]
@@ -113,14 +117,14 @@ class ModelOut(BaseModel):
     kind: str
     fingerprint: str
     created_utc: str
-    metrics: dict[str, Any]
+    metrics: dict[str, object]
     is_default: bool
 
 
 class SessionCreate(Strict):
     participant_id: int = Field(ge=1)
     model_id: str | None = Field(default=None, max_length=128)
-    source: SourceName = "simulated"
+    source: SourceName = SourceName.SIMULATED
     # simulated: {"speed_mps": 0.65, "seed": 0}; replay: {"path": "trial.csv"}; hardware: driver options.
     source_options: dict[str, str | int | float | bool] = Field(default_factory=dict, max_length=16)
 
@@ -131,7 +135,7 @@ class SessionOut(BaseModel):
     model_id: str
     source: SourceName
     status: SessionStatus
-    state: str
+    state: LoopState
     gain_fraction: float
     created_at: datetime
     started_at: datetime | None
@@ -148,7 +152,7 @@ class EStopRequest(BaseModel):
 
     model_config = ConfigDict(extra="ignore")
 
-    reason: Any = None
+    reason: object = None
 
 
 ESTOP_DEFAULT_REASON = "operator"
@@ -222,7 +226,7 @@ class AckOut(BaseModel):
     command: str
     ok: bool
     message: str
-    state: str
+    state: LoopState
     by: str
     session: SessionOut
 
@@ -253,7 +257,7 @@ class GroundTruthOut(BaseModel):
     lag_s: float
     correlation: float
     n_samples: int
-    report: dict[str, Any]
+    report: dict[str, object]
 
 
 class TrendPoint(BaseModel):

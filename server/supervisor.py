@@ -12,7 +12,9 @@ A session ends honestly in every case (see docs/api.md, "Session statuses"): an 
 (``stopped``), a replayed trial that ran out (``completed``), a loop process that died or a server
 shutdown (``interrupted``). Every end goes through :meth:`Supervisor.stop`: stop the loop, record to
 the last sample, close the bout, write the end event, reap the process. Lifecycle database writes
-run on one worker thread, in order, never on the event loop.
+(:mod:`server.sessions.lifecycle`) run on one worker thread, in order, never on the event loop.
+The session routes reach it through :class:`server.sessions.service.SessionService`; the typed
+commands (``estop``, ``rearm``, ``pause``, ``resume``, ``set_gain``) build the channel's messages here.
 """
 
 from __future__ import annotations
@@ -20,25 +22,39 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TypeVar
 
-from sqlalchemy import select, update
 from sqlalchemy.orm import Session as OrmSession
 
+from hardware.channel import (
+    Ack,
+    Command,
+    EStop,
+    LoopConfig,
+    LoopState,
+    Pause,
+    Rearm,
+    Resume,
+    SetGain,
+    SourceName,
+    Start,
+    Stop,
+    Telemetry,
+)
+from hardware.loop_handle import LoopProcess
 from server.db.engine import Database
-from server.db.models import Bout, Session, User
+from server.db.models import Session, User
 from server.heartbeat import LoopHeartbeat
 from server.live import LiveHub, json_floats
-from server.recording import SessionRecorder, audit
+from server.recording import SessionRecorder
+from server.review import stride_dict
+from server.sessions import lifecycle
+from server.sessions.audit import audit
+from server.sessions.lifecycle import EndEvent, SessionEnd, SessionError
 from server.settings import Settings
-
-if TYPE_CHECKING:
-    from hardware.channel import Ack
-    from hardware.loop_handle import LoopProcess
 
 log = logging.getLogger(__name__)
 
@@ -48,12 +64,11 @@ POLL_TIMEOUT_S = 0.02
 COMMAND_TIMEOUT_S = 2.0
 ESTOP_TIMEOUT_S = 0.2
 ACK_POLL_S = 0.001  # how often the event loop looks for a command's Ack (a non-blocking pipe poll)
-ARMED = "armed"
 END_WRITE_ATTEMPTS = 3  # recording a session's end: tries before giving up (the route then answers 500)
 END_WRITE_RETRY_S = 0.5
 
 
-async def send_command(process: LoopProcess, cmd: Any, timeout_s: float) -> Ack:
+async def send_command(process: LoopProcess, cmd: Command, timeout_s: float) -> Ack:
     """Write ``cmd`` to the loop's pipe at once, from the event loop (no thread hop, no queue behind
     other commands), then await its Ack without blocking the event loop."""
     cmd_id = process.submit(cmd)
@@ -68,20 +83,6 @@ async def send_command(process: LoopProcess, cmd: Any, timeout_s: float) -> Ack:
     return process.no_ack(cmd_id, type(cmd).__name__, timeout_s)
 
 
-class SessionError(Exception):
-    """A request the session cannot honour in its current state (mapped to HTTP 409)."""
-
-
-@dataclass(frozen=True)
-class EndEvent:
-    """The event that records how a session ended (written with the final status)."""
-
-    kind: str  # "audit" (an operator's stop), "lifecycle" or "fault"
-    action: str
-    message: str
-    username: str | None = None
-
-
 @dataclass
 class LiveSession:
     """A running session: its loop process, heartbeat thread, recorder and viewers."""
@@ -94,7 +95,7 @@ class LiveSession:
     bout_id: int
     writer: ThreadPoolExecutor
     poller: ThreadPoolExecutor
-    state: str = "disarmed"
+    state: LoopState = LoopState.DISARMED
     gain_target: float = 0.0
     gain_applied: float = 0.0
     # Controller watchdog (monotonic times): the controller's last dashboard heartbeat, when the
@@ -105,13 +106,11 @@ class LiveSession:
     task: asyncio.Task[None] | None = None
     stopping: bool = False
     stop_task: asyncio.Task[str] | None = None
-    background: set[asyncio.Task[Any]] = field(default_factory=set)
+    background: set[asyncio.Task[str | None]] = field(default_factory=set)
 
 
-def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
+def telemetry_frame(session_id: int, batch: Telemetry) -> dict[str, object]:
     """The WebSocket telemetry frame of one batch (see docs/api.md)."""
-    from server.review import stride_dict
-
     health = batch.health
     return {
         "type": "telemetry",
@@ -125,13 +124,11 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
         "measured_nm": json_floats(batch.measured_nm, 3),
         "p_stance": json_floats(batch.p_stance, 3),
         "stance": json_floats(batch.stance, 0),
-        "confidence": json_floats(batch.confidence, 3)
-        if getattr(batch, "confidence", None) is not None
-        else [None] * len(batch.time_s),
+        "confidence": json_floats(batch.confidence, 3) if batch.confidence is not None else [None] * len(batch.time_s),
         "gain": {"target": float(batch.gain_target), "applied": round(float(batch.gain_applied), 4)},
         "assist": assist_status(batch),
         "state": batch.state,
-        "pausing": bool(getattr(batch, "pausing", False)),
+        "pausing": bool(batch.pausing),
         "health": {
             "period_jitter_us_p99": float(health.period_jitter_us_p99),
             "compute_us_p99": float(health.compute_us_p99),
@@ -156,13 +153,12 @@ def telemetry_frame(session_id: int, batch: Any) -> dict[str, Any]:
     }
 
 
-def assist_status(batch: Any) -> dict[str, Any]:
+def assist_status(batch: Telemetry) -> dict[str, object]:
     """'Lower assistance when unsure' in a frame: whether it is on, the scale, and its changes."""
-    changes = getattr(batch, "scale_changes", [])
     return {
-        "lower_gain_when_unsure": bool(getattr(batch, "lower_gain_when_unsure", False)),
-        "scale": round(float(getattr(batch, "assist_scale", 1.0)), 3),
-        "lowered": float(getattr(batch, "assist_scale", 1.0)) < 1.0,
+        "lower_gain_when_unsure": bool(batch.lower_gain_when_unsure),
+        "scale": round(float(batch.assist_scale), 3),
+        "lowered": float(batch.assist_scale) < 1.0,
         "changes": [
             {
                 "time_s": float(c.time_s),
@@ -170,7 +166,7 @@ def assist_status(batch: Any) -> dict[str, Any]:
                 "new_scale": float(c.new_scale),
                 "reason": c.reason,
             }
-            for c in changes
+            for c in batch.scale_changes
         ],
     }
 
@@ -187,7 +183,7 @@ class Supervisor:
         self._db_thread: ThreadPoolExecutor | None = None
         # Called with (session_id, Telemetry) for every batch, after recording and fan-out; e.g. the
         # 3D leg view's ``LEG_VIEW.show_telemetry``. Observers must return at once (no I/O).
-        self.observers: list[Callable[[int, Any], None]] = []
+        self.observers: list[Callable[[int, Telemetry], None]] = []
         # Loop processes that lose this server write their exit record here (hardware.loop_process).
         self.exit_record_dir = settings.data_dir / "loop-exits"
 
@@ -219,40 +215,15 @@ class Supervisor:
         return await asyncio.get_running_loop().run_in_executor(self.db_thread, job)
 
     def mark_interrupted(self) -> int:
-        """At start-up: sessions left running by a dead server become ``interrupted``; data is kept."""
-        now = datetime.now(UTC)
+        """At start-up (before any session runs): sessions left running by a dead server become
+        ``interrupted``; data is kept."""
         with self.database.session() as db:
-            ids = list(db.scalars(select(Session.id).where(Session.status == "running")))
-            if ids:
-                db.execute(
-                    update(Session)
-                    .where(Session.id.in_(ids))
-                    .values(status="interrupted", state="faulted", stopped_at=now, controller_id=None)
-                )
-                db.execute(
-                    update(Bout)
-                    .where(Bout.session_id.in_(ids), Bout.ended_at.is_(None))
-                    .values(ended_at=now, end_reason="server_lost")
-                )
-                for sid in ids:
-                    audit(
-                        db,
-                        sid,
-                        "interrupted",
-                        None,
-                        "running",
-                        "interrupted",
-                        "server restarted; the loop lost its server heartbeat",
-                        kind="lifecycle",
-                    )
-        return len(ids)
+            return lifecycle.mark_interrupted(db)
 
     # ----- lifecycle ---------------------------------------------------------------------------
 
     async def start(self, session: Session, user: User) -> Ack:
-        from hardware.channel import LoopConfig, SourceName, Start
-        from hardware.loop_handle import LoopProcess
-
+        """Spawn the session's loop, start it (disarmed) and record created → running."""
         if session.id in self.live or session.status != "created":
             raise SessionError(f"session {session.id} is {session.status}; only a created session can start")
         participant = session.participant  # its assistance settings as they are at the start
@@ -296,26 +267,7 @@ class Supervisor:
             raise SessionError(f"loop refused to start: {ack.message}")
 
         def record_start(db: OrmSession) -> int:
-            now = datetime.now(UTC)
-            bout = Bout(session_id=session.id, started_at=now)
-            db.add(bout)
-            db.flush()
-            db.execute(
-                update(Session)
-                .where(Session.id == session.id)
-                .values(status="running", state=ack.state, started_at=now)
-            )
-            audit(db, session.id, "start", user.username, "created", "running", ack.message)
-            audit(
-                db,
-                session.id,
-                "assistance_settings",
-                user.username,
-                None,
-                assistance,
-                "the participant's assistance settings this session runs with",
-            )
-            return bout.id
+            return lifecycle.record_start(db, session.id, user.username, ack.state, ack.message, assistance)
 
         try:
             bout_id = await self.run_db(record_start)
@@ -340,10 +292,24 @@ class Supervisor:
         live.task = asyncio.create_task(self._pump(live), name=f"pump-{session.id}")
         return ack
 
-    async def command(self, session_id: int, cmd: Any) -> Ack:
-        """Send a command to a live session's loop and return its acknowledgement."""
-        from hardware.channel import Rearm, Resume
+    async def rearm(self, session_id: int) -> Ack:
+        """Clear latched faults and arm (acknowledged once the MCU confirms the arm sequence)."""
+        return await self.command(session_id, Rearm())
 
+    async def pause(self, session_id: int) -> Ack:
+        """Ramp the applied gain to zero, then disarm: state ``paused``, no fault."""
+        return await self.command(session_id, Pause())
+
+    async def resume(self, session_id: int) -> Ack:
+        """From ``paused``: arm again and ramp back to the gain target."""
+        return await self.command(session_id, Resume())
+
+    async def set_gain(self, session_id: int, gain_fraction: float) -> Ack:
+        """A new gain target; the loop ramps to it."""
+        return await self.command(session_id, SetGain(gain_fraction=gain_fraction))
+
+    async def command(self, session_id: int, cmd: Command) -> Ack:
+        """Send a command to a live session's loop and return its acknowledgement."""
         live = self.live.get(session_id)
         if live is None or live.stopping:
             raise SessionError(f"session {session_id} is not running")
@@ -353,14 +319,14 @@ class Supervisor:
         live.state = ack.state
         return ack
 
-    async def estop(self, session_id: int, cmd: Any) -> Ack:
+    async def estop(self, session_id: int, reason: str) -> Ack:
         """Send an e-stop: it is on the loop's pipe before this first awaits (see :func:`send_command`);
         the loop serves it between ticks. A loop that does not answer within ``ESTOP_TIMEOUT_S``
         is dead or hung; the MCU's command timeout zeroes the actuator."""
         live = self.live.get(session_id)
         if live is None:
             raise SessionError(f"session {session_id} is not running")
-        ack = await send_command(live.process, cmd, ESTOP_TIMEOUT_S)
+        ack = await send_command(live.process, EStop(reason=reason), ESTOP_TIMEOUT_S)
         live.state = ack.state
         return ack
 
@@ -370,7 +336,7 @@ class Supervisor:
         reason: str,
         status: str = "stopped",
         event: EndEvent | None = None,
-        state: str | None = None,
+        state: LoopState | None = None,
     ) -> str | None:
         """End a live session (idempotent): stop the loop, record to the last sample, close the bout,
         write ``event`` with the final ``status``, reap the process. A second call, or one racing
@@ -387,10 +353,8 @@ class Supervisor:
         return await asyncio.shield(live.stop_task)
 
     async def _stop(
-        self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: str | None
+        self, live: LiveSession, reason: str, status: str, event: EndEvent | None, state: LoopState | None
     ) -> str:
-        from hardware.channel import Stop
-
         loop = asyncio.get_running_loop()
         stopped = False
         # A loop that died before this stop (and before the pump noticed) still gets its cause recorded.
@@ -412,46 +376,20 @@ class Supervisor:
         finally:
             live.heartbeat.stop()
         # The loop acknowledged Stop: torque zero, disarmed. Otherwise it died: report a fault.
-        final_state = state or ("stopped" if stopped else "faulted")
-
-        def record_end(db: OrmSession) -> None:
-            now = datetime.now(UTC)
-            db.execute(
-                update(Session)
-                .where(Session.id == live.session_id)
-                .values(status=status, state=final_state, stopped_at=now, controller_id=None)
-            )
-            db.execute(
-                update(Bout)
-                .where(Bout.id == live.bout_id)
-                .values(ended_at=now, end_reason=reason, samples=live.recorder.samples_recorded)
-            )
-            if live.recorder.batches_missing:
-                audit(
-                    db,
-                    live.session_id,
-                    "telemetry_gap",
-                    None,
-                    message=f"{live.recorder.batches_missing} telemetry batches never reached the server "
-                    "(the loop dropped them while the server was behind)",
-                    kind="fault",
-                )
-            if died is not None:
-                audit(
-                    db,
-                    live.session_id,
-                    "loop_exited",
-                    None,
-                    message=f"loop process ended unexpectedly ({died})",
-                    kind="fault",
-                )
-            if event is not None:
-                audit(
-                    db, live.session_id, event.action, event.username, "running", status, event.message, kind=event.kind
-                )
-
+        final_state = state or (LoopState.STOPPED if stopped else LoopState.FAULTED)
+        end = SessionEnd(
+            session_id=live.session_id,
+            bout_id=live.bout_id,
+            status=status,
+            state=final_state,
+            reason=reason,
+            samples=live.recorder.samples_recorded,
+            batches_missing=live.recorder.batches_missing,
+            died=died,
+            event=event,
+        )
         try:
-            await self._record_end(live, record_end)
+            await self._record_end(live, end)
         finally:
             live.state = final_state
             live.writer.shutdown(wait=False)
@@ -463,12 +401,12 @@ class Supervisor:
             live.hub.set_controller(None)
         return status
 
-    async def _record_end(self, live: LiveSession, record_end: Callable[[OrmSession], None]) -> None:
+    async def _record_end(self, live: LiveSession, end: SessionEnd) -> None:
         """Write the end; retried, since a session left ``running`` after its loop is gone would
         never end (the loop is closed, nothing else ends it)."""
         for attempt in range(1, END_WRITE_ATTEMPTS + 1):
             try:
-                await self.run_db(record_end)
+                await self.run_db(lambda db: lifecycle.record_end(db, end))
                 return
             except Exception:
                 if attempt == END_WRITE_ATTEMPTS:
@@ -510,9 +448,7 @@ class Supervisor:
 
         It watches the ramp down of a Pause (still armed, torque still applied) but not ``paused``:
         there the torque is zero and the MCU disarmed, as when disarmed; Resume restarts its clock."""
-        from hardware.channel import EStop
-
-        if live.stopping or live.state != ARMED or live.watchdog_fired:
+        if live.stopping or live.state != LoopState.ARMED or live.watchdog_fired:
             return
         timeout = self.settings.limits.dashboard_heartbeat_timeout_s
         last = max(live.controller_heartbeat_at or -float("inf"), live.armed_at or -float("inf"))
@@ -532,7 +468,7 @@ class Supervisor:
             )
             live.state = ack.state
             with self.database.session() as db:
-                audit(db, live.session_id, "estop", None, ARMED, ack.state, message, kind="fault")
+                audit(db, live.session_id, "estop", None, LoopState.ARMED, ack.state, message, kind="fault")
             live.hub.publish_control(
                 {"type": "ack", "command": "EStop", "ok": ack.ok, "message": "dashboard_lost", "by": "server"}
             )
@@ -554,7 +490,7 @@ class Supervisor:
                     batches = []
                 for batch in batches:
                     self._deliver(live, batch)
-                    ended = ended or bool(getattr(batch, "source_ended", False))
+                    ended = ended or batch.source_ended
                 if live.recorder.due() or ended:
                     await self._flush(live)
                 # Stopping: the loop has acknowledged Stop, so what it sends now is idle state frames.
@@ -571,15 +507,17 @@ class Supervisor:
         else:
             message = failure or f"loop process ended unexpectedly ({process.exit_description()})"
             end = EndEvent("fault", "loop_exited", message)
-            self._in_background(live, self.stop(live.session_id, "loop_exited", "interrupted", end, state="faulted"))
+            self._in_background(
+                live, self.stop(live.session_id, "loop_exited", "interrupted", end, state=LoopState.FAULTED)
+            )
 
     @staticmethod
-    def _in_background(live: LiveSession, work: Any) -> None:
+    def _in_background(live: LiveSession, work: Coroutine[object, object, str | None]) -> None:
         task = asyncio.get_running_loop().create_task(work)
         live.background.add(task)  # keep a reference until it is done
         task.add_done_callback(live.background.discard)
 
-    def _deliver(self, live: LiveSession, batch: Any) -> None:
+    def _deliver(self, live: LiveSession, batch: Telemetry) -> None:
         live.state = batch.state
         live.gain_target = float(batch.gain_target)
         live.gain_applied = float(batch.gain_applied)
@@ -605,7 +543,7 @@ class Supervisor:
             batches = await loop.run_in_executor(live.poller, live.process.poll, 0.05)
             for batch in batches:
                 self._deliver(live, batch)
-            if not batches or any(b.state == "stopped" for b in batches):
+            if not batches or any(b.state == LoopState.STOPPED for b in batches):
                 break
         else:  # a dead loop's last batches may still sit in the queue
             for batch in await loop.run_in_executor(live.poller, live.process.poll, 0.0):

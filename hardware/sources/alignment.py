@@ -10,7 +10,6 @@ complete samples superseded before anyone read them (the reader was slower than 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
@@ -21,12 +20,14 @@ class SampleAligner:
             raise ValueError(f"streams must be distinct names, got {list(streams)}")
         self.streams = tuple(streams)
         self.max_pending = max_pending
-        self._pending: dict[int, dict[str, tuple[np.ndarray, Any]]] = {}
+        self._pending: dict[int, dict[str, tuple[np.ndarray, int | None]]] = {}
         self._last_emitted: int | None = None
         self.missing = 0
         self.skipped = 0
 
-    def push(self, stream: str, index: int, values: np.ndarray, stamp: Any = None) -> None:
+    def push(self, stream: str, index: int, values: np.ndarray, stamp: int | None = None) -> None:
+        """Add one stream's sample at ``index``; ``stamp`` (the sensor's own time stamp, e.g. Xsens
+        SampleTimeFine ticks) is handed back with it by :meth:`pop_latest`."""
         if stream not in self.streams:
             raise KeyError(f"unknown stream {stream!r}; expected one of {self.streams}")
         if self._last_emitted is not None and index <= self._last_emitted:
@@ -37,7 +38,7 @@ class SampleAligner:
             del self._pending[oldest]
             self.missing += 1
 
-    def pop_latest(self) -> tuple[int, dict[str, np.ndarray], dict[str, Any]] | None:
+    def pop_latest(self) -> tuple[int, dict[str, np.ndarray], dict[str, int | None]] | None:
         """The newest complete sample, or None; older pending indices are dropped and counted."""
         complete = [i for i, got in self._pending.items() if len(got) == len(self.streams)]
         if not complete:

@@ -23,7 +23,7 @@ import struct
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -233,10 +233,23 @@ def _next_valid_frame(buf: bytearray, start: int) -> int | None:
     return None
 
 
+class SerialPort(Protocol):
+    """What the driver uses of a pyserial ``Serial`` (opened with ``timeout=0``: reads never block)."""
+
+    @property
+    def in_waiting(self) -> int: ...
+
+    def read(self, size: int = 1) -> bytes: ...
+
+    def write(self, data: bytes, /) -> int | None: ...
+
+    def close(self) -> None: ...
+
+
 class XsensImu:
     """One MTi on a serial port (a pyserial ``Serial`` or anything with ``read``/``in_waiting``)."""
 
-    def __init__(self, port: Any, segment: str) -> None:
+    def __init__(self, port: SerialPort, segment: str) -> None:
         if segment not in channels.SEGMENTS:
             raise ValueError(f"segment must be one of {channels.SEGMENTS}, got {segment!r}")
         self.port = port

@@ -6,17 +6,17 @@ from fastapi import APIRouter, HTTPException, status
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
-from hardware.assistance_profile import STANCE_AWARE
 from server.db.models import Participant, Session
 from server.deps import CurrentUser, DbSession, Operator, RowId, SettingsDep
-from server.recording import audit
 from server.review import participant_trends, trend_axes
 from server.schemas import (
+    STANCE_AWARE,
     ParticipantCreate,
     ParticipantOut,
     ParticipantUpdate,
     TrendsOut,
 )
+from server.sessions.audit import audit
 from server.settings import Settings
 
 router = APIRouter(prefix="/api/participants", tags=["participants"])

@@ -11,7 +11,7 @@ import pytest
 
 from hardware.channel import EStop, LoopConfig, Rearm, SetGain, Start, Telemetry
 from hardware.loop_handle import LoopProcess
-from hardware.loop_process import exit_record
+from hardware.loop_process import ExitRecord
 from tests.helpers.hardware import make_config
 
 
@@ -80,21 +80,19 @@ def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
         assert not loop.alive
         ack = loop.send(Start())
         assert not ack.ok and "not running" in ack.message
-        record = exit_record(tmp_path, 7)
-        assert record is not None and "heartbeat" in record["reason"]
-        assert record["faults"][-1]["code"] == "server_lost"
-        assert record["zero_torque_frame_after_s"] is not None
-        assert record["zero_torque_frame_after_s"] <= 0.030
-        assert record["mcu"]["state"] == "estopped" and abs(record["mcu"]["torque_nm"]) < 0.5
+        record = ExitRecord.read(tmp_path, 7)
+        assert record is not None and "heartbeat" in record.reason
+        assert record.faults[-1].code == "server_lost"
+        assert record.zero_torque_frame_after_s is not None
+        assert record.zero_torque_frame_after_s <= 0.030
+        assert record.mcu is not None and record.mcu.state == "estopped" and abs(record.mcu.torque_nm) < 0.5
     finally:
         loop.close()
 
 
 @pytest.mark.slow
 def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
-    loop = LoopProcess.spawn(
-        make_config(session_id=8, realtime=True, exit_record_dir=str(tmp_path))
-    )
+    loop = LoopProcess.spawn(make_config(session_id=8, realtime=True, exit_record_dir=str(tmp_path)))
     try:
         assert loop.send(Start()).ok
         loop._conn.close()  # the server's end of the command channel dies
@@ -102,24 +100,22 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
         while loop.alive and time.monotonic() - t0 < 5.0:
             time.sleep(0.02)
         assert not loop.alive
-        record = exit_record(tmp_path, 8)
-        assert record is not None and record["reason"] == "command channel closed"
+        record = ExitRecord.read(tmp_path, 8)
+        assert record is not None and record.reason == "command channel closed"
         assert loop.exit_description() == "exited with code 0; it lost its server: command channel closed"
-        assert record["faults"][-1]["code"] == "server_lost"
-        assert record["zero_torque_frame_after_s"] is not None and record["zero_torque_frame_after_s"] <= 0.030
+        assert record.faults[-1].code == "server_lost"
+        assert record.zero_torque_frame_after_s is not None and record.zero_torque_frame_after_s <= 0.030
     finally:
         loop.close()
-    terminated = LoopProcess.spawn(
-        make_config(session_id=10, realtime=True, exit_record_dir=str(tmp_path))
-    )
+    terminated = LoopProcess.spawn(make_config(session_id=10, realtime=True, exit_record_dir=str(tmp_path)))
     try:
         assert terminated.send(Start()).ok
         terminated._process.terminate()  # what multiprocessing does to daemonic children at exit
         terminated._process.join(5.0)
-        record = exit_record(tmp_path, 10)
-        assert record is not None and "SIGTERM" in record["reason"]
-        assert record["faults"][-1]["code"] == "server_lost"
-        assert record["zero_torque_frame_after_s"] is not None and record["zero_torque_frame_after_s"] <= 0.030
+        record = ExitRecord.read(tmp_path, 10)
+        assert record is not None and "SIGTERM" in record.reason
+        assert record.faults[-1].code == "server_lost"
+        assert record.zero_torque_frame_after_s is not None and record.zero_torque_frame_after_s <= 0.030
     finally:
         terminated.close()
     victim = LoopProcess.spawn(make_config(session_id=9, realtime=True))

@@ -61,6 +61,9 @@ class ScriptedEstimator:
     """Stand-in for MODEL's StreamingEstimator: a known torque signal, NaN on demand."""
 
     receptive_field = 57
+    kind = "scripted"  # no stance head: the stance-aware profile is refused (subclasses say "tcn2out")
+    model_id = ""
+    has_confidence = False
 
     def __init__(self) -> None:
         self.n = 0
@@ -80,6 +83,9 @@ class ScriptedEstimator:
             return self.emit, math.nan
         t = self.n * channels.SAMPLE_PERIOD_S
         return 0.6 + 0.4 * math.sin(2 * math.pi * 1.3 * t), 0.5 + 0.5 * math.sin(2 * math.pi * t)
+
+    def step_with_confidence(self, features_raw: np.ndarray) -> tuple[float, float, float]:
+        return (*self.step(features_raw), math.nan)
 
 
 @dataclass
