@@ -33,6 +33,7 @@ from server.routers import (
     participants,
     review,
     sessions,
+    vocabulary,
 )
 from server.settings import Settings
 from server.supervisor import Supervisor
@@ -100,6 +101,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     for module in (auth, participants, calibration, models, sessions, review, documentation, live, leg_view):
         app.include_router(module.router)
+    app.include_router(vocabulary.router)
     supervisor.observers.append(lambda _sid, batch: leg_view.LEG_VIEW.show_telemetry(batch))
 
     # Only what the dashboard loads: index, its own folders, the npm libraries (never node_modules itself).

@@ -33,7 +33,7 @@ from server.login_throttle import LoginThrottle, retry_after_header, too_many_de
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 LOGIN_PATH = "/api/auth/login"
-PUBLIC_API_PATHS = frozenset({"/api/health", LOGIN_PATH})
+PUBLIC_API_PATHS = frozenset({"/api/health", "/api/vocabulary", LOGIN_PATH})
 UPLOAD_PATH = re.compile(r"/api/sessions/[^/]+/ground-truth")
 # An e-stop only takes torque away: it is never refused for its origin (docs/api.md).
 ESTOP_PATH = re.compile(r"/api/sessions/[^/]+/estop")

@@ -13,7 +13,7 @@ from server.db.engine import Database
 from server.db.models import AuthToken
 from tests.helpers.server import PASSWORD, Api
 
-PUBLIC = {("GET", "/api/health"), ("POST", "/api/auth/login")}
+PUBLIC = {("GET", "/api/health"), ("GET", "/api/vocabulary"), ("POST", "/api/auth/login")}
 # Routes a viewer may not call (operator or above).
 OPERATOR_ROUTES = {
     ("POST", "/api/participants"),

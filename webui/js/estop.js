@@ -4,6 +4,7 @@
 import { get } from "./api.js";
 import { dismissDialog } from "./dialog.js";
 import { showToast } from "./toast.js";
+import { SessionStatus } from "./vocabulary.js";
 
 let liveSessionId = null;
 let runningIds = [];
@@ -18,7 +19,7 @@ export function setLiveSession(id) {
 async function refreshRunning() {
   try {
     const sessions = await get("/api/sessions");
-    runningIds = (sessions || []).filter((s) => s.status === "running").map((s) => s.id);
+    runningIds = (sessions || []).filter((s) => s.status === SessionStatus.RUNNING).map((s) => s.id);
   } catch {
     /* the connection indicator reports the failure */
   }

@@ -2,24 +2,7 @@
 // "Sensor signal lost — torque stopped"), with the engineering figures (timing percentiles,
 // deadline misses, CAN errors, the faults' own messages) behind a "Technical details" disclosure.
 import { h, fmt } from "../dom.js";
-
-// Latched fault codes (hardware/safety.py) → what stopped the torque, in the clinic's words.
-const FAULT_WORDS = [
-  [/^sensor_/, "Sensor signal lost"],
-  [/^source_ended$/, "Recorded trial ended"],
-  [/^estimate_/, "Torque estimate unreliable"],
-  [/^estop$/, "E-stop pressed"],
-  [/^dashboard_lost$/, "Tablet connection lost"],
-  [/^server_lost$/, "Controller lost the server"],
-  [/^loop_overrun$/, "Controller ran late"],
-  [/^(can_|mcu_)/, "Exo communication problem"],
-];
-
-/** What stopped the torque, for a latched fault code. */
-export function faultWords(code) {
-  const hit = FAULT_WORDS.find(([pattern]) => pattern.test(code || ""));
-  return hit ? hit[1] : "Safety stop";
-}
+import { LoopState, faultHeadline } from "../vocabulary.js";
 
 /**
  * The strip's sentence and level ("ok" | "warn" | "bad") for the live view's state: `state` the
@@ -29,18 +12,18 @@ export function faultWords(code) {
 export function healthStatus({ state, pausing = false, live, ended, latched = [], lateRecently = false }) {
   if (ended) return { text: "Session ended — no assistance", level: "ok" };
   if (!live) return { text: "No live data — the exo's present state is unknown here", level: "bad" };
-  if (state === "faulted") {
+  if (state === LoopState.FAULTED) {
     const newest = latched[latched.length - 1];
-    return { text: `${faultWords(newest?.code)} — torque stopped`, level: "bad" };
+    return { text: `${faultHeadline(newest?.code)} — torque stopped`, level: "bad" };
   }
-  if (state === "armed" && pausing) return { text: "Pausing — assistance ramping down to zero", level: "warn" };
-  if (state === "armed") {
+  if (state === LoopState.ARMED && pausing) return { text: "Pausing — assistance ramping down to zero", level: "warn" };
+  if (state === LoopState.ARMED) {
     return lateRecently
       ? { text: "Assistance running; the controller was briefly late", level: "warn" }
       : { text: "Assistance running normally", level: "ok" };
   }
-  if (state === "paused") return { text: "Assistance paused — zero torque", level: "warn" };
-  if (state === "disarmed") return { text: "Assistance off — zero torque until armed", level: "ok" };
+  if (state === LoopState.PAUSED) return { text: "Assistance paused — zero torque", level: "warn" };
+  if (state === LoopState.DISARMED) return { text: "Assistance off — zero torque until armed", level: "ok" };
   return { text: "Not streaming", level: "warn" };
 }
 

@@ -4,6 +4,7 @@
 import { get } from "../api.js";
 import { h, fmtTime, fmt } from "../dom.js";
 import { toPercent } from "../assistance.js";
+import { SessionStatus } from "../vocabulary.js";
 
 const LIST_LIMIT = 1000; // the API's maximum page
 
@@ -85,7 +86,7 @@ export async function mount(container, params) {
             "td",
             { class: "row" },
             h("a", { class: "btn", href: `#/review/${s.id}`, "aria-label": `Open the report of session ${s.id}` }, "Report"),
-            s.status === "running" ? h("a", { class: "btn", href: `#/live/${s.id}` }, "Live") : null,
+            s.status === SessionStatus.RUNNING ? h("a", { class: "btn", href: `#/live/${s.id}` }, "Live") : null,
           ),
         ),
       ),

@@ -7,6 +7,7 @@ import { h, fmt, fmtTime } from "../dom.js";
 import { toPercent } from "../assistance.js";
 import { currentUser, canControl } from "../session_user.js";
 import { documentationPanel } from "../documentation_panel.js";
+import { SessionStatus } from "../vocabulary.js";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 
@@ -373,7 +374,7 @@ export async function mount(container, params) {
     h("section", { class: "card wide", "aria-labelledby": "ev-title" }, h("h2", { id: "ev-title" }, `Events and audit trail (${events.length})`), eventsTable(events)),
   );
   const documentation = documentationPanel({
-    sessionId: id, canWrite: canControl(currentUser()), full: true, sessionEnded: () => session.status !== "running" && session.status !== "created",
+    sessionId: id, canWrite: canControl(currentUser()), full: true, sessionEnded: () => session.status !== SessionStatus.RUNNING && session.status !== SessionStatus.CREATED,
   });
   documentation.element.classList.add("wide");
   grid.append(documentation.element);

@@ -5,12 +5,7 @@ import { h, fmt } from "../dom.js";
 import { confirmAction } from "../dialog.js";
 import { commandScale, peakCommand, toPercent } from "../assistance.js";
 import { canControl } from "../session_user.js";
-
-const SOURCES = [
-  ["simulated", "Simulated participant", "A simulated walker and exo on a virtual CAN bus."],
-  ["replay", "Replay a trial file", "Streams a recorded trial file from the server's disk."],
-  ["hardware", "Hardware", "The real exo on the configured CAN bus and the Xsens IMUs."],
-];
+import { SOURCES, SourceName, sourceHint } from "../vocabulary.js";
 
 const modelId = (m) => m.model_id ?? m.id;
 
@@ -70,18 +65,17 @@ export async function mount(container, params) {
   const sourceGroup = h(
     "div",
     { class: "segmented", role: "radiogroup", "aria-labelledby": "l-source" },
-    ...SOURCES.map(([value, label]) =>
-      h("label", {}, h("input", { type: "radio", name: "source", value, id: `f-source-${value}`, checked: value === "simulated" }), h("span", {}, label)),
+    ...SOURCES.map(({ value, label }) =>
+      h("label", {}, h("input", { type: "radio", name: "source", value, id: `f-source-${value}`, checked: value === SourceName.SIMULATED }), h("span", {}, label)),
     ),
   );
-  const sourceHint = h("div", { class: "hint", id: "source-hint" });
+  const hintLine = h("div", { class: "hint", id: "source-hint" });
   const summary = h("div", { class: "preview", id: "setup-summary" });
   const source = () => container.querySelector('[name="source"]:checked').value;
 
   const refresh = () => {
-    const [, , hint] = SOURCES.find(([v]) => v === source());
-    sourceHint.textContent = hint;
-    replayField.hidden = source() !== "replay";
+    hintLine.textContent = sourceHint(source());
+    replayField.hidden = source() !== SourceName.REPLAY;
     const p = participants.find((x) => String(x.id) === participantSelect.value);
     if (!p) {
       calibrateLink.hidden = true;
@@ -108,7 +102,7 @@ export async function mount(container, params) {
       { class: "form-grid" },
       h("div", { class: "field" }, h("label", { for: "f-participant" }, "Participant"), participantSelect),
       h("div", { class: "field" }, h("label", { for: "f-model" }, "Estimator model"), modelSelect, h("div", { class: "row" }, useDefault, calibrateLink)),
-      h("div", { class: "field", style: "grid-column: 1 / -1" }, h("span", { class: "label", id: "l-source" }, "Source"), sourceGroup, sourceHint),
+      h("div", { class: "field", style: "grid-column: 1 / -1" }, h("span", { class: "label", id: "l-source" }, "Source"), sourceGroup, hintLine),
       replayField,
       h("div", { style: "grid-column: 1 / -1" }, summary),
     ),
@@ -124,7 +118,7 @@ export async function mount(container, params) {
       error.textContent = "Choose a participant first.";
       return;
     }
-    if (source() === "replay" && !replayPath.value.trim()) {
+    if (source() === SourceName.REPLAY && !replayPath.value.trim()) {
       error.textContent = "Give the trial file to replay.";
       return;
     }
@@ -141,7 +135,7 @@ export async function mount(container, params) {
     start.disabled = true;
     try {
       const body = { participant_id: p.id, model_id: modelSelect.value || undefined, source: source() };
-      if (source() === "replay") body.source_options = { path: replayPath.value.trim() };
+      if (source() === SourceName.REPLAY) body.source_options = { path: replayPath.value.trim() };
       const session = await post("/api/sessions", body);
       await post(`/api/sessions/${session.id}/start`);
       location.hash = `#/live/${session.id}`;
