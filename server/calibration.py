@@ -41,8 +41,8 @@ from estimator.trial import TrialFormatError, read_trial
 from server.db.engine import Database
 from server.db.models import Participant, Session
 from server.model_registry import personal_dir, resolve_model, sync_models
-from server.recording import audit
 from server.review import ReviewError, export_plan, iter_export_csv, session_speed_mps
+from server.sessions.audit import audit
 from server.settings import Settings
 
 log = logging.getLogger(__name__)

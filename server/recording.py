@@ -20,8 +20,6 @@ from estimator import channels
 from hardware.channel import FaultRecord, LoopState, ScaleChange, StrideEvent, Telemetry
 from server.db.engine import Database
 from server.db.models import Event, SignalChunk, Stride
-
-# The audit writer lives in the session service; other modules still import it from here.
 from server.sessions.audit import audit
 
 FLUSH_INTERVAL_S = 0.5

@@ -27,8 +27,8 @@ from server.deps import (
     request_token,
 )
 from server.login_throttle import LoginThrottle, retry_after_header, too_many_detail
-from server.recording import audit
 from server.schemas import LoginRequest, TokenResponse, UserOut
+from server.sessions.audit import audit
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 log = logging.getLogger(__name__)

@@ -17,7 +17,6 @@ from server.db.models import (
     SessionSignOff,
 )
 from server.deps import CurrentUser, DbSession, Operator, RowId
-from server.recording import audit
 from server.review import documentation_rows, session_documentation, sign_off_of
 from server.routers.sessions import get_session
 from server.schemas_documentation import (
@@ -31,6 +30,7 @@ from server.schemas_documentation import (
     SignOffCreate,
     SignOffOut,
 )
+from server.sessions.audit import audit
 
 router = APIRouter(prefix="/api/sessions", tags=["documentation"])
 

@@ -13,7 +13,6 @@ from sqlalchemy import select
 
 from server.db.models import Event
 from server.deps import CurrentUser, DatabaseDep, DbSession, Operator, SettingsDep
-from server.recording import audit
 from server.review import (
     ReviewError,
     UploadTooLargeError,
@@ -26,6 +25,7 @@ from server.review import (
 )
 from server.routers.sessions import get_session
 from server.schemas import EventOut, GroundTruthOut
+from server.sessions.audit import audit
 
 router = APIRouter(prefix="/api/sessions", tags=["review"])
 

@@ -10,8 +10,8 @@ import hashlib
 from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel
 
-from server.schemas import FaultCode, LoopState, SourceName
 from server import vocabulary as words
+from server.schemas import FaultCode, LoopState, SourceName
 
 router = APIRouter(prefix="/api", tags=["vocabulary"])
 

@@ -13,9 +13,9 @@ import pytest
 
 from server.calibration import FINISHED
 from server.db.models import Event
-from server.recording import audit
 from server.review import EVENT_ACTIONS, event_text
 from server.schemas_documentation import NoteKind
+from server.sessions.audit import audit
 
 SERVER = Path(__file__).resolve().parents[2] / "server"
 # `audit(db, <session>, "<action>"` and `EndEvent("<kind>", "<action>"`, literal or f-string.
