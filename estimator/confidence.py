@@ -29,6 +29,7 @@ The statistics are fitted offline (:func:`fit_confidence`, torch allowed); the r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -55,6 +56,10 @@ REPORTED_QUANTILES: tuple[float, ...] = (0.5, 0.9, 0.95, 0.99)
 # The fixed large-error threshold of the separation measure, beside the 75th percentile.
 LARGE_ERROR_NM_PER_KG: float = 0.2
 LARGE_ERROR_PERCENTILE: float = 75.0
+# A stride whose RMSE exceeds this is not usable (14 % of the default model's clean simulated held-out
+# strides are, estimator/confidence_study.py); fixed on simulated data, before looking at real walking.
+BAD_STRIDE_RMSE_NM_PER_KG: float = 0.15
+MIN_STRIDE_SAMPLES: int = 20
 
 
 def smoothing_alpha(smoothing_s: float = SMOOTHING_S, rate_hz: float = channels.SAMPLE_RATE_HZ) -> float:
@@ -301,6 +306,47 @@ def fit_confidence(
         total += f.sum(axis=0)
         outer += f.T @ f
         n += len(f)
+    draft = _draft_stats(representation, total, outer, n, max_components, smoothing_s)
+    smoothed = [
+        smooth_distances(
+            draft.rms_distances(representation_features(artifact, x, representation, model)[first:]), smoothing_s
+        )
+        for x in trials
+    ]
+    return _mapped(draft, smoothed, zero_factor, n, source)
+
+
+def fit_feature_stats(
+    representation: str,
+    features: Sequence[np.ndarray],
+    source: str = "",
+    *,
+    smoothing_s: float = SMOOTHING_S,
+    zero_factor: float = ZERO_FACTOR,
+    max_components: int = MAX_COMPONENTS,
+) -> ConfidenceStats:
+    """:func:`fit_confidence` on representation vectors already formed: one (T, dim) array per trial, warmed up.
+
+    For studies of other representations (``estimator.confidence_study``); ``representation`` only labels them.
+    """
+    if zero_factor <= 1.0:
+        raise ValueError(f"zero_factor must be > 1, got {zero_factor}")
+    parts = [np.asarray(f, dtype=np.float64) for f in features if len(f)]
+    if not parts:
+        raise ValueError("no representation vectors to fit")
+    cat = np.concatenate(parts)
+    draft = _draft_stats(representation, cat.sum(axis=0), cat.T @ cat, len(cat), max_components, smoothing_s)
+    smoothed = [smooth_distances(draft.rms_distances(f), smoothing_s) for f in parts]
+    return _mapped(draft, smoothed, zero_factor, len(cat), source)
+
+
+def _draft_stats(
+    representation: str, total: np.ndarray, outer: np.ndarray, n: int, max_components: int, smoothing_s: float
+) -> ConfidenceStats:
+    """The PPCA model of ``n`` vectors from their sum and sum of outer products (mapping not yet set)."""
+    if max_components < 1:
+        raise ValueError(f"max_components must be >= 1, got {max_components}")
+    dim = len(total)
     k = min(max_components, dim)
     if n < 2 * k:
         raise ValueError(f"{n} warmed-up training samples are too few for {k} principal directions (need {2 * k})")
@@ -312,28 +358,22 @@ def fit_confidence(
     eigval = np.maximum(eigval, floor)
     rest_var = float(eigval[k:].mean()) if k < dim else float(eigval[-1])
     weights = 1.0 / eigval[:k] - 1.0 / rest_var
-    draft = ConfidenceStats(representation, mean, eigvec[:, :k].T, weights, 1.0 / rest_var, 1.0, 2.0, smoothing_s)
-    smoothed = np.concatenate(
-        [
-            smooth_distances(
-                draft.rms_distances(representation_features(artifact, x, representation, model)[first:]), smoothing_s
-            )
-            for x in trials
-        ]
-    )
-    full_at = float(np.quantile(smoothed, FULL_QUANTILE))
-    return ConfidenceStats(
-        representation,
-        mean,
-        draft.components,
-        weights,
-        draft.rest_inv_var,
-        full_at,
-        zero_factor * full_at,
-        smoothing_s,
-        {f"q{round(q * 100)}": float(np.quantile(smoothed, q)) for q in REPORTED_QUANTILES},
-        n,
-        source,
+    return ConfidenceStats(representation, mean, eigvec[:, :k].T, weights, 1.0 / rest_var, 1.0, 2.0, smoothing_s)
+
+
+def _mapped(
+    draft: ConfidenceStats, smoothed: Sequence[np.ndarray], zero_factor: float, n: int, source: str
+) -> ConfidenceStats:
+    """``draft`` with the mapping set from the training trials' smoothed distances."""
+    cat = np.concatenate(list(smoothed))
+    full_at = float(np.quantile(cat, FULL_QUANTILE))
+    return dataclasses.replace(
+        draft,
+        full_at=full_at,
+        zero_at=zero_factor * full_at,
+        quantiles={f"q{round(q * 100)}": float(np.quantile(cat, q)) for q in REPORTED_QUANTILES},
+        n_samples=n,
+        source=source,
     )
 
 
@@ -348,8 +388,6 @@ def attach_confidence(
     A model that lists its training trials uses those of them found in ``data_dir`` (an error if none
     is); an older model uses every trial of ``cohorts`` (all when None): pass its training data.
     """
-    import dataclasses
-
     from estimator.training import load_trials
 
     if artifact.kind not in ("tcn1out", "tcn2out"):
@@ -384,11 +422,98 @@ def auroc(scores: np.ndarray, positive: np.ndarray) -> float | None:
     return float(u) / (pos.sum() * (~pos).sum())
 
 
+def stride_units(stance: np.ndarray, scored: np.ndarray, start_at: int = 0) -> list[np.ndarray]:
+    """Sample indices of each stride (heel strike to heel strike of ``stance``, the partial ones at the
+    ends included) restricted to ``scored`` samples; strides starting before ``start_at`` or with fewer
+    than :data:`MIN_STRIDE_SAMPLES` scored samples are left out."""
+    strikes = np.flatnonzero((np.asarray(stance)[1:] > 0.5) & ~(np.asarray(stance)[:-1] > 0.5)) + 1
+    bounds = [0, *strikes.tolist(), len(stance)]
+    units = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        idx = np.arange(a, b)[np.asarray(scored, dtype=bool)[a:b]]
+        if a >= start_at and len(idx) >= MIN_STRIDE_SAMPLES:
+            units.append(idx)
+    return units
+
+
+@dataclass
+class StrideSummary:
+    """Per-trial pieces of the separation measures: scored samples and whole strides."""
+
+    confidence: np.ndarray  # per scored sample
+    abs_error_nm_per_kg: np.ndarray  # per scored sample
+    normalized_error: np.ndarray  # |error| / the truth's range within its stride, NaN outside a stride
+    stride_confidence: np.ndarray  # mean confidence of each stride
+    stride_rmse_nm_per_kg: np.ndarray
+
+
+def summarize_trial(
+    confidence: np.ndarray,
+    estimate_nm_per_kg: np.ndarray,
+    truth_nm_per_kg: np.ndarray,
+    stance: np.ndarray,
+    scored: np.ndarray,
+    start_at: int = 0,
+) -> StrideSummary:
+    """One trial's :class:`StrideSummary` (strides by the ground truth's ``stance``, see :func:`stride_units`)."""
+    err = np.abs(np.asarray(estimate_nm_per_kg) - np.asarray(truth_nm_per_kg))
+    truth = np.asarray(truth_nm_per_kg)
+    c = np.asarray(confidence, dtype=np.float64)
+    ok = np.asarray(scored, dtype=bool)
+    norm = np.full(len(err), np.nan)
+    stride_conf, stride_rmse = [], []
+    for idx in stride_units(stance, ok, start_at):
+        norm[idx] = err[idx] / max(float(np.ptp(truth[idx])), 1e-6)
+        stride_conf.append(float(np.mean(c[idx])))
+        stride_rmse.append(float(np.sqrt(np.mean(err[idx] ** 2))))
+    return StrideSummary(c[ok], err[ok], norm[ok], np.asarray(stride_conf), np.asarray(stride_rmse))
+
+
+def stride_separation(parts: Sequence[StrideSummary]) -> dict[str, Any]:
+    """:func:`confidence_separation` of pooled trials plus the stride-level measures.
+
+    ``auroc_norm_p75``: AUROC of (1 − confidence) for |error| / stride range above its 75th percentile
+    (large errors that are not merely large moments); ``stride_auroc``: AUROC of (1 − mean stride
+    confidence) for stride RMSE above :data:`BAD_STRIDE_RMSE_NM_PER_KG`; ``stride_spearman``: Spearman ρ
+    of (1 − mean stride confidence) and stride RMSE; ``flagged_bad`` / ``flagged_good``: the fraction of
+    bad / usable strides with a mean confidence below :data:`LOW_CONFIDENCE`.
+    """
+    from scipy.stats import spearmanr
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts]) if parts else np.empty(0)
+
+    conf, norm = cat("confidence"), cat("normalized_error")
+    out = confidence_separation(conf, cat("abs_error_nm_per_kg"))
+    known = np.isfinite(conf) & np.isfinite(norm)
+    out["auroc_norm_p75"] = (
+        auroc(1.0 - conf[known], norm[known] > np.percentile(norm[known], LARGE_ERROR_PERCENTILE))
+        if known.any()
+        else None
+    )
+    sc, sr = cat("stride_confidence"), cat("stride_rmse_nm_per_kg")
+    keep = np.isfinite(sc)
+    sc, sr = sc[keep], sr[keep]
+    bad = sr > BAD_STRIDE_RMSE_NM_PER_KG
+    out.update(
+        n_strides=int(sc.size),
+        bad_strides=int(bad.sum()),
+        bad_stride_rmse_nm_per_kg=BAD_STRIDE_RMSE_NM_PER_KG,
+        stride_auroc=auroc(1.0 - sc, bad) if sc.size else None,
+        stride_spearman=float(spearmanr(1.0 - sc, sr).statistic) if sc.size > 2 and np.ptp(sc) > 0 else None,
+        flagged_bad=float(np.mean(sc[bad] < LOW_CONFIDENCE)) if bad.any() else None,
+        flagged_good=float(np.mean(sc[~bad] < LOW_CONFIDENCE)) if (~bad).any() else None,
+    )
+    return out
+
+
 def confidence_separation(confidence: np.ndarray, abs_error_nm_per_kg: np.ndarray) -> dict[str, Any]:
     """How well low confidence marks large errors, on samples with a known confidence.
 
     Large error: |error| above the 75th percentile of these samples (``auroc_p75``), or above
     :data:`LARGE_ERROR_NM_PER_KG` (``auroc_0p2``). AUROC of (1 − confidence): 0.5 is chance, 1 perfect.
+    The per-sample error grows with the moment, so these reward a confidence that is low in swing;
+    :func:`stride_separation` adds the measures that do not.
     """
     c = np.asarray(confidence, dtype=np.float64)
     e = np.asarray(abs_error_nm_per_kg, dtype=np.float64)

@@ -30,6 +30,7 @@ from estimator.baselines import (
     PhaseTemplate,
     baseline_estimates,
 )
+from estimator.confidence import StrideSummary, stride_separation, summarize_trial
 from estimator.delivery import delivered_estimate
 from estimator.metrics import summarize_folds, torque_metrics
 
@@ -230,7 +231,7 @@ def evaluate_model(
     rows: list[dict[str, Any]] = []
     per_participant: dict[str, dict[str, tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]]] = {}
     fallback_speeds_mps: list[float] = []
-    confidence_parts: list[tuple[np.ndarray, np.ndarray]] = []
+    confidence_parts: list[StrideSummary] = []
     for t in trials:
         engine.reset()
         torque, p_stance, confidence = engine.run_with_confidence(t.inputs(input_set))
@@ -255,7 +256,7 @@ def evaluate_model(
             parts.append(part)
             reports.append(report)
         rows.append(row)
-        confidence_parts.append((confidence[scored], np.abs(torque - truth)[scored]))
+        confidence_parts.append(summarize_trial(confidence, torque, truth, stance, scored))
     participants = {
         pid: {m: _score(*by_method[m], m == "model" and artifact.kind == "tcn2out") for m in METHODS}
         for pid, by_method in sorted(per_participant.items())
@@ -299,18 +300,15 @@ def evaluate_model(
     )
 
 
-def _confidence_report(engine: Any, parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
-    """Separation of large and small model errors by the run-time confidence, pooled over scored samples."""
-    from estimator.confidence import confidence_separation
-
+def _confidence_report(engine: Any, parts: Sequence[StrideSummary]) -> dict[str, Any]:
+    """Separation of large and small model errors by the run-time confidence: pooled scored samples
+    (the per-sample measures) and whole strides (:func:`estimator.confidence.stride_separation`)."""
     if not engine.has_confidence:
         return {
             "available": False,
             "message": "the model carries no confidence statistics (exostride model attach-confidence)",
         }
-    conf = np.concatenate([c for c, _ in parts]) if parts else np.empty(0)
-    err = np.concatenate([e for _, e in parts]) if parts else np.empty(0)
-    return {"representation": engine.confidence_representation, **confidence_separation(conf, err)}
+    return {"representation": engine.confidence_representation, **stride_separation(parts)}
 
 
 def _verdict(summary: Mapping[str, Mapping[str, Mapping[str, float]]]) -> dict[str, Any]:
@@ -389,6 +387,12 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
                 f"{100 * c['flagged_fraction']:.1f} %; AUROC of 1 − confidence for |error| > p75 ({c['error_p75_nm_per_kg']:.3f} "
                 f"Nm/kg) {num(c['auroc_p75'])}, > 0.2 Nm/kg {num(c['auroc_0p2'])}; RMSE flagged {num(c['rmse_flagged'])} "
                 f"vs confident {num(c['rmse_confident'])} Nm/kg"
+            ),
+            (
+                f"  per stride ({c['n_strides']} strides, {c['bad_strides']} with RMSE > {c['bad_stride_rmse_nm_per_kg']} "
+                f"Nm/kg): AUROC {num(c['stride_auroc'])}, Spearman ρ {num(c['stride_spearman'], 2)}, flagged bad "
+                f"{num(c['flagged_bad'], 2)} / usable {num(c['flagged_good'], 2)}; AUROC for |error| / stride range "
+                f"> p75 {num(c['auroc_norm_p75'])}"
             ),
         ]
     elif c:
