@@ -67,6 +67,7 @@ def _import_c3d(args: argparse.Namespace) -> int:
             participant_id=args.participant_id,
             body_mass_kg=args.mass_kg,
             height_m=args.height_m,
+            subject_name=args.subject,
             subjects_csv=args.subjects,
             encoder=not args.no_encoder,
             compress=args.gzip,
@@ -195,7 +196,12 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         "--subjects",
         type=Path,
         metavar="CSV",
-        help="per-file subject data: columns file, and any of participant_id, body_mass_kg, height_m",
+        help="per-file subject data: columns file, and any of participant_id, body_mass_kg, height_m, subject",
+    )
+    lab.add_argument(
+        "--subject",
+        metavar="NAME",
+        help="the Nexus subject whose labels to read (NAME:LFEO, ...) when a file holds several",
     )
     lab.add_argument(
         "--no-encoder",

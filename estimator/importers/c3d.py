@@ -19,6 +19,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any, Literal
 
+import ezc3d
 import numpy as np
 import pandas as pd
 from scipy.interpolate import CubicSpline
@@ -33,7 +34,7 @@ from estimator.dataset import (
     upsert_participant,
 )
 from estimator.importers.common import ImportFormatError, ImportResult, gt_valid_on_grid
-from estimator.preprocess import align_streams, resample_block
+from estimator.preprocess import align_streams, resample_block, valid_runs
 from estimator.trial import validate_trial, write_trial
 
 Side = Literal["left", "right"]
@@ -75,6 +76,34 @@ SPEED_CUTOFF_HZ: float = 0.5
 # Foot-flat (for levelling the foot): this fraction of stance samples with the lowest foot angular speed.
 FOOT_FLAT_FRACTION: float = 0.2
 MM_PER_M: float = 1000.0
+# Length units of POINT:UNITS (and of the plate geometry ezc3d reports in them), in mm.
+LENGTH_UNITS_MM: dict[str, float] = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0}
+# POINT groups that list the labels which are not positions (PiG's angles, forces, moments, …):
+# those are not scaled by POINT:UNITS. Files without the lists fall back to the label's ending.
+NON_POSITION_GROUPS: tuple[str, ...] = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
+NON_POSITION_ENDING = re.compile(r"(Angles?|Force|GRF|Moment|Power)$")
+# POINT:MOMENT_UNITS (spaces, dots and '·' dropped, lower case) → N·m. PiG writes its moments
+# normalised by body mass (N·mm/kg) under the unit "Nmm"; a "/kg" ending says so explicitly.
+MOMENT_UNITS_NM: dict[str, float] = {"nmm": 1e-3, "ncm": 1e-2, "nm": 1.0}
+DEFAULT_MOMENT_UNIT: str = "Nmm"
+# A walking ankle moment peaks at 1-2 N·m/kg (running: up to about 3): a larger normalised peak
+# means the moment is not normalised by mass, or its unit is wrong.
+MAX_ANKLE_MOMENT_NM_PER_KG: float = 4.0
+# Gait-event labels (lower case) that start and end stance; Nexus writes "Foot Strike"/"Foot Off".
+STRIKE_LABELS: frozenset[str] = frozenset({"foot strike", "heel strike", "foot contact", "initial contact"})
+OFF_LABELS: frozenset[str] = frozenset({"foot off", "toe off"})
+# Where subject data may be, in this order: groups, then parameter names (lower case, without
+# spaces or underscores; a "<subject>:" prefix is allowed).
+SUBJECT_GROUPS: tuple[str, ...] = ("PROCESSING", "SUBJECTS", "SUBJECT")
+MASS_PARAMETERS: tuple[str, ...] = ("bodymass", "mass", "weight")
+HEIGHT_PARAMETERS: tuple[str, ...] = ("height", "bodyheight")
+# Force-platform types ezc3d turns into forces (1: Fx Fy Fz COP Tz, 2: F M, 3: Kistler 8 channels,
+# 4: F M through the calibration matrix).
+PLATE_TYPES: tuple[int, ...] = (1, 2, 3, 4)
+
+
+# ezc3d's parameters: group → name → {"value": …}, untyped nested dicts.
+C3dParameters = Mapping[str, Any]
 
 
 @dataclass(frozen=True)
@@ -87,7 +116,11 @@ class ForcePlate:
 
 @dataclass(frozen=True)
 class C3dRecording:
-    """What the importer needs from one PiG c3d file, at the point rate, in lab coordinates (mm)."""
+    """What the importer needs from one PiG c3d file, at the point rate, in lab coordinates (mm).
+
+    ``moment_to_nm`` turns the PiG moments (in ``moment_unit``) into N·m, or N·m/kg; ``moment_per_kg``
+    is True where the unit says "/kg", None where it does not say (PiG normalises anyway).
+    """
 
     path: Path
     rate_hz: float
@@ -97,68 +130,226 @@ class C3dRecording:
     plates: list[ForcePlate]
     body_mass_kg: float | None
     height_m: float | None
+    moment_unit: str = DEFAULT_MOMENT_UNIT
+    moment_to_nm: float = 1.0 / MM_PER_M
+    moment_per_kg: bool | None = None
+    subject: str | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def n_samples(self) -> int:
         return next(iter(self.points.values())).shape[0]
 
 
-def _parameter(parameters: Mapping[str, Any], group: str, name: str) -> Any:
+def _parameter(parameters: C3dParameters, group: str, name: str) -> Any:
     try:
         return parameters[group][name]["value"]
     except (KeyError, TypeError):
         return None
 
 
-def _positive_scalar(value: object | None) -> float | None:
+def _positive_scalar(value: object | None, index: int = 0) -> float | None:
     try:
-        number = float(np.asarray(value, dtype=np.float64).ravel()[0])
+        number = float(np.asarray(value, dtype=np.float64).ravel()[index])
     except (TypeError, ValueError, IndexError):
         return None
     return number if math.isfinite(number) and number > 0 else None
 
 
-def read_c3d(path: str | Path) -> C3dRecording:
-    """Read points, gait events, force plates and subject data of a c3d file with ezc3d."""
-    import ezc3d
+def _strings(value: object | None) -> list[str]:
+    return [str(v).strip() for v in (value if isinstance(value, list | tuple) else [])]
 
+
+def read_c3d(path: str | Path, subject: str | None = None) -> C3dRecording:
+    """Read points, gait events, force plates and subject data of a c3d file with ezc3d.
+
+    Labels lose their subject prefix (``Subject01:LFEO`` → ``LFEO``); with several subjects in
+    the file, ``subject`` picks one. Positions come out in mm whatever ``POINT:UNITS`` says.
+    """
     path = Path(path)
-    try:
-        c3d = ezc3d.c3d(str(path), extract_forceplat_data=True)
-    except Exception as exc:  # ezc3d raises plain RuntimeError/IOError with its own text
-        raise ImportFormatError(f"{path}: not a readable c3d file: {exc}") from exc
+    c3d = _open_c3d(path)
     parameters = c3d["parameters"]
     rate_hz = _positive_scalar(_parameter(parameters, "POINT", "RATE"))
     if rate_hz is None:
         raise ImportFormatError(f"{path}: POINT:RATE is missing or not positive")
-    labels = list(_parameter(parameters, "POINT", "LABELS") or [])
+    labels = _strings(_parameter(parameters, "POINT", "LABELS"))
     for extra in ("LABELS2", "LABELS3"):
-        labels += list(_parameter(parameters, "POINT", extra) or [])
+        labels += _strings(_parameter(parameters, "POINT", extra))
     data = c3d["data"]["points"]
     n = data.shape[2]
     if n < 2:
         raise ImportFormatError(f"{path}: holds {n} point frame(s); a trial needs at least 2")
+    notes: list[str] = []
+    prefix = _subject_prefix(labels, parameters, subject, path)
+    if prefix:
+        notes.append(f"labels of subject {prefix[:-1]!r} (prefix {prefix!r} removed)")
+    name = prefix[:-1] if prefix else _single_subject_name(parameters)
+    to_mm = _point_length_mm(parameters, path)
+    if to_mm != 1.0:
+        notes.append(f"positions in {_unit(parameters, 'POINT', 'UNITS')} (POINT:UNITS), converted to mm")
+    non_positions = _non_position_labels(parameters, prefix)
     residuals = c3d["data"]["meta_points"]["residuals"][0]
     points: dict[str, np.ndarray] = {}
     for i, label in enumerate(labels[: data.shape[1]]):
+        if ":" in label and not label.startswith(prefix or "\0"):
+            continue  # another subject's point
+        own = label[len(prefix) :] if prefix and label.startswith(prefix) else label
+        if own in points and not label.startswith(prefix or "\0"):
+            continue  # an unprefixed point does not replace the subject's
         xyz = data[:3, i, :].T.astype(np.float64)
         xyz[residuals[i] < 0] = np.nan
-        points[label.strip()] = xyz
+        is_position = own not in non_positions and not NON_POSITION_ENDING.search(own)
+        points[own] = xyz * to_mm if is_position and to_mm != 1.0 else xyz
     first_frame = int(c3d["header"]["points"]["first_frame"])
-    events = _read_events(parameters, rate_hz, first_frame, path)
-    plates = _read_plates(c3d, parameters, rate_hz, n, path)
-    mass = _positive_scalar(_parameter(parameters, "PROCESSING", "Bodymass"))
-    height_mm = _positive_scalar(_parameter(parameters, "PROCESSING", "Height"))
-    height_m = None if height_mm is None else height_mm / MM_PER_M if height_mm > 10.0 else height_mm
-    return C3dRecording(path, rate_hz, first_frame, points, events, plates, mass, height_m)
+    events = _read_events(parameters, rate_hz, first_frame, path, name if prefix else None)
+    plates, plate_notes = _read_plates(c3d, parameters, rate_hz, n, path)
+    moment_unit, moment_to_nm, per_kg, moment_notes = _moment_unit(parameters, path)
+    mass, mass_source = _subject_value(parameters, MASS_PARAMETERS, name)
+    height, height_source = _subject_value(parameters, HEIGHT_PARAMETERS, name)
+    for source in (mass_source, height_source):
+        if source and source != "PROCESSING:Bodymass" and source != "PROCESSING:Height":
+            notes.append(f"subject data from {source}")
+    return C3dRecording(
+        path,
+        rate_hz,
+        first_frame,
+        points,
+        events,
+        plates,
+        mass,
+        None if height is None else height_to_m(height),
+        moment_unit,
+        moment_to_nm,
+        per_kg,
+        name,
+        (*notes, *plate_notes, *moment_notes),
+    )
+
+
+def _open_c3d(path: Path) -> ezc3d.c3d:
+    """The ezc3d file with its force-platform data; a plate type ezc3d cannot read is named."""
+    try:
+        return ezc3d.c3d(str(path), extract_forceplat_data=True)
+    except Exception as exc:  # ezc3d raises plain RuntimeError/IOError with its own text
+        try:
+            bare = ezc3d.c3d(str(path))
+        except Exception:
+            raise ImportFormatError(f"{path}: not a readable c3d file: {exc}") from exc
+        types = _parameter(bare["parameters"], "FORCE_PLATFORM", "TYPE")
+        types = np.asarray([] if types is None else types, dtype=int).ravel()
+        unsupported = sorted({int(t) for t in types} - set(PLATE_TYPES))
+        what = f"type(s) {', '.join(map(str, unsupported))}" if unsupported else f"types {types.tolist()}"
+        raise ImportFormatError(
+            f"{path}: the force plates cannot be read (FORCE_PLATFORM:TYPE {what}; ezc3d reads types "
+            f"{', '.join(map(str, PLATE_TYPES))}): {exc}"
+        ) from exc
+
+
+def _single_subject_name(parameters: C3dParameters) -> str | None:
+    names = [n for n in _strings(_parameter(parameters, "SUBJECTS", "NAMES")) if n]
+    return names[0] if len(names) == 1 else None
+
+
+def _subject_prefix(labels: Sequence[str], parameters: C3dParameters, subject: str | None, path: Path) -> str:
+    """The label prefix (``Name:``) of the subject to import; '' where the labels carry none."""
+    prefixes = sorted({label.split(":", 1)[0] for label in labels if ":" in label})
+    names = [n for n in _strings(_parameter(parameters, "SUBJECTS", "NAMES")) if n]
+    if subject is not None:
+        if subject in prefixes:
+            return f"{subject}:"
+        if not prefixes and (not names or subject in names):
+            return ""
+        raise ImportFormatError(
+            f"{path}: no subject {subject!r}; the file has {', '.join(prefixes or names) or 'no subject names'}"
+        )
+    if len(prefixes) > 1:
+        raise ImportFormatError(
+            f"{path}: the labels belong to {len(prefixes)} subjects ({', '.join(prefixes)}); choose one "
+            "with --subject NAME (or a 'subject' column in --subjects)"
+        )
+    return f"{prefixes[0]}:" if prefixes else ""
+
+
+def _unit(parameters: C3dParameters, group: str, name: str) -> str | None:
+    units = _strings(_parameter(parameters, group, name))
+    return units[0] if units and units[0] else None
+
+
+def _point_length_mm(parameters: C3dParameters, path: Path) -> float:
+    """mm per unit of POINT:UNITS (absent: mm, the c3d default)."""
+    unit = _unit(parameters, "POINT", "UNITS") or "mm"
+    if unit.lower() not in LENGTH_UNITS_MM:
+        raise ImportFormatError(
+            f"{path}: POINT:UNITS {unit!r} is not a length unit this importer knows ({', '.join(LENGTH_UNITS_MM)})"
+        )
+    return LENGTH_UNITS_MM[unit.lower()]
+
+
+def _non_position_labels(parameters: C3dParameters, prefix: str) -> set[str]:
+    """Labels (prefix removed) that POINT's type groups list as angles, forces, moments, …"""
+    groups = set(NON_POSITION_GROUPS) | {g.upper() for g in _strings(_parameter(parameters, "POINT", "TYPE_GROUPS"))}
+    labels = {label for group in groups for label in _strings(_parameter(parameters, "POINT", group))}
+    return {label[len(prefix) :] if prefix and label.startswith(prefix) else label for label in labels}
+
+
+def _moment_unit(parameters: C3dParameters, path: Path) -> tuple[str, float, bool | None, list[str]]:
+    """POINT:MOMENT_UNITS, N·m per that unit, whether it says "/kg", and a note where it is assumed."""
+    unit = _unit(parameters, "POINT", "MOMENT_UNITS")
+    notes = [] if unit else [f"POINT:MOMENT_UNITS is absent: moments taken in {DEFAULT_MOMENT_UNIT} (PiG's unit)"]
+    key = re.sub(r"[\s.·*]", "", unit or DEFAULT_MOMENT_UNIT).lower()
+    per_kg = key.endswith("/kg") or None
+    key = key.removesuffix("/kg")
+    if key not in MOMENT_UNITS_NM:
+        raise ImportFormatError(
+            f"{path}: POINT:MOMENT_UNITS {unit!r} is not a moment unit this importer knows (Nmm, Ncm, Nm, with or without /kg)"
+        )
+    return unit or DEFAULT_MOMENT_UNIT, MOMENT_UNITS_NM[key], per_kg, notes
+
+
+def _subject_value(
+    parameters: C3dParameters, names: Sequence[str], subject: str | None
+) -> tuple[float | None, str | None]:
+    """The first positive value of a subject parameter (``names``, in ``SUBJECT_GROUPS``), and where it was.
+
+    A ``<subject>:`` prefixed name counts for that subject only; a list (one value per subject,
+    e.g. in ``SUBJECTS``) gives the subject's entry by ``SUBJECTS:NAMES``.
+    """
+    subject_names = [n for n in _strings(_parameter(parameters, "SUBJECTS", "NAMES")) if n]
+    index = subject_names.index(subject) if subject in subject_names else 0
+    for group in SUBJECT_GROUPS:
+        entries = parameters.get(group) or {}
+        for wanted in names:
+            for key in entries:
+                owner, _, base = key.rpartition(":")
+                if owner and owner != subject:
+                    continue
+                if re.sub(r"[\s_]", "", base).lower() != wanted:
+                    continue
+                value = entries[key].get("value") if isinstance(entries[key], Mapping) else None
+                size = np.asarray(value).size if isinstance(value, np.ndarray | list) else 0
+                number = _positive_scalar(value, index if size == len(subject_names) > 1 else 0)
+                if number is not None:
+                    return number, f"{group}:{key}"
+    return None, None
+
+
+def height_to_m(height: float) -> float:
+    """A subject height in m from mm (PiG), cm or m, told apart by size."""
+    if height > 300.0:
+        return height / MM_PER_M
+    return height / 100.0 if height > 3.0 else height
 
 
 def _read_events(
-    parameters: Mapping[str, Any], rate_hz: float, first_frame: int, path: Path
+    parameters: C3dParameters, rate_hz: float, first_frame: int, path: Path, subject: str | None = None
 ) -> dict[str, list[tuple[int, str]]]:
-    """EVENT:TIMES (row 1: seconds from the capture's frame 0) per context, as sample indices."""
-    labels = list(_parameter(parameters, "EVENT", "LABELS") or [])
-    contexts = list(_parameter(parameters, "EVENT", "CONTEXTS") or [])
+    """EVENT:TIMES (row 1: seconds from the capture's frame 0) per context, as sample indices.
+
+    Contexts and labels match in any case; "Heel Strike"/"Foot Contact" count as Foot Strike and
+    "Toe Off" as Foot Off. Where EVENT:SUBJECTS names several subjects, ``subject``'s are kept.
+    """
+    labels = _strings(_parameter(parameters, "EVENT", "LABELS"))
+    contexts = _strings(_parameter(parameters, "EVENT", "CONTEXTS"))
     times = _parameter(parameters, "EVENT", "TIMES")
     out: dict[str, list[tuple[int, str]]] = {side: [] for side in SIDES}
     if not labels or times is None:
@@ -167,34 +358,44 @@ def _read_events(
     seconds = seconds[1] + 60.0 * seconds[0] if seconds.ndim == 2 else seconds.ravel()
     if len(contexts) != len(labels) or seconds.size < len(labels):
         raise ImportFormatError(f"{path}: EVENT:LABELS, CONTEXTS and TIMES have different lengths")
+    owners = _strings(_parameter(parameters, "EVENT", "SUBJECTS"))
+    several = len({o for o in owners if o}) > 1 and len(owners) == len(labels)
+    if several and subject not in owners:
+        raise ImportFormatError(
+            f"{path}: the events belong to subjects {', '.join(sorted(set(owners)))}; choose one with --subject NAME (or a 'subject' column in --subjects)"
+        )
     # EVENT:TIMES may hold more (unused) slots than there are labels.
-    for label, context, t_s in zip(labels, contexts, seconds[: len(labels)], strict=True):
-        label, context = label.strip(), context.strip()
-        side = next((s for s, c in EVENT_CONTEXT.items() if c.lower() == context.lower()), None)
-        if side is None or label not in ("Foot Strike", "Foot Off"):
+    for k, (label, context, t_s) in enumerate(zip(labels, contexts, seconds[: len(labels)], strict=True)):
+        if several and owners[k] not in (subject, ""):
             continue
-        out[side].append((round(t_s * rate_hz) - first_frame, label))
+        side = next((s for s, c in EVENT_CONTEXT.items() if c.lower() == context.lower()), None)
+        kind = "Foot Strike" if label.lower() in STRIKE_LABELS else "Foot Off" if label.lower() in OFF_LABELS else None
+        if side is None or kind is None:
+            continue
+        out[side].append((round(t_s * rate_hz) - first_frame, kind))
     for side in SIDES:
         out[side].sort()
     return out
 
 
-def _read_plates(c3d: Mapping, parameters: Mapping[str, Any], rate_hz: float, n: int, path: Path) -> list[ForcePlate]:
+def _read_plates(
+    c3d: Mapping, parameters: C3dParameters, rate_hz: float, n: int, path: Path
+) -> tuple[list[ForcePlate], list[str]]:
     """ezc3d's force-platform data (global frame), the vertical force anti-aliased to the point rate."""
     used = _positive_scalar(_parameter(parameters, "FORCE_PLATFORM", "USED"))
     platforms = c3d["data"].get("platform", [])
     if not used or not platforms:
-        return []
+        return [], []
     analog_rate_hz = _positive_scalar(_parameter(parameters, "ANALOG", "RATE"))
     if analog_rate_hz is None:
         raise ImportFormatError(f"{path}: ANALOG:RATE is missing; the force plates cannot be timed")
     grid = np.arange(n) / rate_hz
-    plates = []
-    for platform in platforms:
+    plates, notes = [], []
+    for k, platform in enumerate(platforms):
         force = np.asarray(platform["force"], dtype=np.float64)
         unit = str(platform.get("unit_force", "N")).strip()
         if unit not in ("N", ""):
-            raise ImportFormatError(f"{path}: force plate unit {unit!r}; expected N")
+            raise ImportFormatError(f"{path}: force plate {k + 1} unit {unit!r}; expected N")
         fz = np.nan_to_num(force[2])
         t = np.arange(fz.size) / analog_rate_hz
         if fz.size < 2 or t[-1] < grid[-1] - 1.0 / analog_rate_hz:
@@ -203,19 +404,21 @@ def _read_plates(c3d: Mapping, parameters: Mapping[str, Any], rate_hz: float, n:
             vertical = fz[:n]
         else:
             vertical = resample_block(t, fz[:, None], grid, rate_hz)[:, 0]
+        # A plate whose z axis points down gives the load on the plate, not the reaction on the foot.
+        if vertical.min() < -channels.STANCE_GRF_THRESHOLD_N and -vertical.min() > vertical.max():
+            vertical = -vertical
+            notes.append(f"force plate {k + 1}: vertical force negative (load on the plate); sign flipped")
+        if not (vertical > channels.STANCE_GRF_THRESHOLD_N).any():
+            notes.append(f"force plate {k + 1}: no load in the trial")
+        position_unit = str(platform.get("unit_position", "mm")).strip() or "mm"
+        if position_unit.lower() not in LENGTH_UNITS_MM:
+            raise ImportFormatError(f"{path}: force plate {k + 1} positions in {position_unit!r}; not a length unit")
         corners = np.asarray(platform["corners"], dtype=np.float64).T
-        scale = 1000.0 if str(platform.get("unit_position", "mm")).strip() == "m" else 1.0
-        plates.append(ForcePlate(corners * scale, vertical))
-    return plates
+        plates.append(ForcePlate(corners * LENGTH_UNITS_MM[position_unit.lower()], vertical))
+    return plates, notes
 
 
 # --- gaps ------------------------------------------------------------------------------------------
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) of the runs of True in a boolean vector."""
-    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
 def fill_short_gaps(values: np.ndarray, max_gap: int) -> np.ndarray:
@@ -227,14 +430,14 @@ def fill_short_gaps(values: np.ndarray, max_gap: int) -> np.ndarray:
     if present.size < 4 or not missing.any():
         return values
     spline = CubicSpline(present, flat[present], axis=0)
-    for start, stop in _runs(missing):
+    for start, stop in valid_runs(missing):
         if start > 0 and stop < len(missing) and stop - start <= max_gap:
             flat[start:stop] = spline(np.arange(start, stop))
     return flat.reshape(values.shape)
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int]:
-    runs = _runs(mask)
+    runs = valid_runs(mask)
     return max(runs, key=lambda r: r[1] - r[0]) if runs else (0, 0)
 
 
@@ -311,26 +514,35 @@ def foot_contacts(
 def stance_from_events(events: Sequence[tuple[int, str]], n: int, source: str) -> tuple[np.ndarray, np.ndarray]:
     """Stance flag (1 from Foot Strike to Foot Off) and where it is known (between the first and last event).
 
+    Events outside ``[0, n)`` (before or after a cropped trial) still set the state they start.
     Before the first event the leg is taken in the state that event ends, after the last in the
     state it starts; those samples are marked unknown.
     """
     stance = np.zeros(n)
     known = np.zeros(n, dtype=bool)
-    inside = [(i, label) for i, label in events if 0 <= i < n]
     for (i, a), (j, b) in pairwise(events):
         if a == b:
             raise ImportFormatError(
                 f"{source}: two '{a}' events in a row (samples {i} and {j}); the events must alternate"
             )
-    if not inside:
+    if not events:
         return stance, known
-    first, last = inside[0], inside[-1]
-    stance[: first[0]] = 1.0 if first[1] == "Foot Off" else 0.0
-    for (i, label), (j, _) in pairwise(inside):
-        stance[i:j] = 1.0 if label == "Foot Strike" else 0.0
-    stance[last[0] :] = 1.0 if last[1] == "Foot Strike" else 0.0
-    known[first[0] : last[0] + 1] = True
+    first, last = events[0], events[-1]
+
+    def at(i: int) -> int:
+        return min(max(i, 0), n)
+
+    stance[: at(first[0])] = 1.0 if first[1] == "Foot Off" else 0.0
+    for (i, label), (j, _) in pairwise(events):
+        stance[at(i) : at(j)] = 1.0 if label == "Foot Strike" else 0.0
+    stance[at(last[0]) :] = 1.0 if last[1] == "Foot Strike" else 0.0
+    known[at(first[0]) : at(last[0] + 1)] = True
     return stance, known
+
+
+def events_in_trial(events: Sequence[tuple[int, str]], n: int) -> list[tuple[int, str]]:
+    """A leg's events if at least one lies in ``[0, n)``; none otherwise (stance then comes from the plates)."""
+    return list(events) if any(0 <= i < n for i, _ in events) else []
 
 
 def _dilate(mask: np.ndarray, samples: int) -> np.ndarray:
@@ -344,11 +556,13 @@ def _dilate(mask: np.ndarray, samples: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SubjectData:
-    """Who walked: body mass and height, and the mass PiG normalised its moments by (if known)."""
+    """Who walked: body mass and height, the mass PiG normalised its moments by (if known), and the
+    factor that turns the file's moments into N·m/kg of this body mass."""
 
     body_mass_kg: float
     height_m: float
     pig_mass_kg: float
+    moment_to_nm_per_kg: float
 
 
 @dataclass
@@ -410,6 +624,8 @@ def pig_normalising_mass_kg(rec: C3dRecording) -> float | None:
             loaded = plate.vertical_force_n[ok] > channels.STANCE_GRF_THRESHOLD_N
             if ok.sum() >= 10 and loaded.mean() > 0.5:
                 masses.append(float(np.median(plate.vertical_force_n[ok][loaded] / grf[ok, 2][loaded])))
+    # A ratio near 1 kg means PiG's GRF is in N, not normalised: it tells no mass.
+    masses = [m for m in masses if BODY_MASS_RANGE_KG[0] <= m <= BODY_MASS_RANGE_KG[1]]
     return float(np.median(masses)) if masses else None
 
 
@@ -418,7 +634,7 @@ def plate_body_weight_kg(rec: C3dRecording) -> float | None:
     (single support, where the vertical GRF averages body weight), over g."""
     means = []
     for plate in rec.plates:
-        for start, stop in _runs(plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N):
+        for start, stop in valid_runs(plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N):
             if stop - start >= 20:
                 cut = (stop - start) // 5
                 means.append(float(plate.vertical_force_n[start + cut : stop - cut].mean()))
@@ -474,7 +690,7 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         return points_mm[crop] @ to_walk.T
 
     # Stance and ground-truth validity.
-    events = [(i - start, label) for i, label in rec.events[side]]
+    events = events_in_trial([(i - start, label) for i, label in rec.events[side]], n)
     plates = [ForcePlate(plate.corners_mm @ to_walk.T, plate.vertical_force_n[crop]) for plate in rec.plates]
     loaded = np.array([plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N for plate in plates])
     other = SIDES[1 - SIDES.index(side)]
@@ -497,7 +713,7 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
 
     def on_ground(s: Side) -> np.ndarray:
         """Where a foot may bear weight: stance by its events, else where its heel or toe is slow."""
-        side_events = [(i - start, label) for i, label in rec.events[s]]
+        side_events = events_in_trial([(i - start, label) for i, label in rec.events[s]], n)
         if side_events:
             return stance_from_events(side_events, n, source)[0] > 0
         q = SIDE_PREFIX[s]
@@ -515,7 +731,7 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         stance, known = stance_from_events(events, n, source)
     else:
         notes.append(
-            f"{side}: no gait events; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only"
+            f"{side}: no gait events{' in the trial' if rec.events[side] else ''}; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only"
         )
         known = np.zeros(n, dtype=bool)
     touches = contacts.touches & on_ground(side)
@@ -567,7 +783,7 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         encoder_deg = fill_short_gaps(ankle_angles[:, 0], max_gap)[crop]
     if not np.isfinite(moment_cropped).any():
         raise ImportFormatError(f"{source}: {p}AnkleMoment is empty throughout; the trial has no ground truth")
-    moment_nm_per_kg = fill_gaps_everywhere(moment_cropped) * subject.pig_mass_kg / subject.body_mass_kg / MM_PER_M
+    moment_nm_per_kg = fill_gaps_everywhere(moment_cropped) * subject.moment_to_nm_per_kg
     columns.update(
         {
             channels.SPEED: speed,
@@ -649,12 +865,12 @@ def _walking_speed_mps(pelvis_walk_mm: np.ndarray, rate_hz: float) -> np.ndarray
 
 def read_subjects_csv(path: Path) -> dict[str, dict[str, str]]:
     """A subject table: ``file`` (c3d name, with or without .c3d) and any of ``participant_id``,
-    ``body_mass_kg``, ``height_m``."""
+    ``body_mass_kg``, ``height_m``, ``subject`` (the file's subject name, where it holds several)."""
     with open(path, encoding="utf-8", newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows or "file" not in rows[0]:
         raise ImportFormatError(f"{path}: a subjects CSV needs a header with 'file' and body_mass_kg/height_m")
-    allowed = {"file", "participant_id", "body_mass_kg", "height_m"}
+    allowed = {"file", "participant_id", "body_mass_kg", "height_m", "subject"}
     unknown = sorted(set(rows[0]) - allowed)
     if unknown:
         raise ImportFormatError(
@@ -701,25 +917,46 @@ def subject_data(
             else ""
         )
         raise ImportFormatError(
-            f"{rec.path}: no body mass (PROCESSING:Bodymass is absent); give --body-mass-kg "
+            f"{rec.path}: no body mass (no PROCESSING:Bodymass or other mass parameter); give --body-mass-kg "
             f"(or a body_mass_kg column in --subjects){hint}"
         )
     height = height_m if height_m is not None else rec.height_m
     if height is None:
         raise ImportFormatError(
-            f"{rec.path}: no height (PROCESSING:Height is absent); give --height-m (or a height_m column in --subjects)"
+            f"{rec.path}: no height (no PROCESSING:Height or other height parameter); give --height-m (or a height_m column in --subjects)"
         )
     if not BODY_MASS_RANGE_KG[0] <= mass <= BODY_MASS_RANGE_KG[1]:
         raise ImportFormatError(
             f"{rec.path}: body mass {mass:g} kg is outside {BODY_MASS_RANGE_KG[0]:g}-{BODY_MASS_RANGE_KG[1]:g} kg"
         )
+    peak_nm = ankle_moment_peak(rec)
+    if peak_nm > MAX_ANKLE_MOMENT_NM_PER_KG:
+        if rec.moment_per_kg or peak_nm / mass > MAX_ANKLE_MOMENT_NM_PER_KG:
+            raise ImportFormatError(
+                f"{rec.path}: the PiG ankle moment peaks at {peak_nm:.3g} N·m{'/kg' if rec.moment_per_kg else ''} "
+                f"(POINT:MOMENT_UNITS {rec.moment_unit!r}), {peak_nm / mass:.3g} N·m/kg for {mass:g} kg; a walking "
+                f"ankle moment peaks at 1-2 N·m/kg, at most {MAX_ANKLE_MOMENT_NM_PER_KG:g}: check the unit"
+            )
+        notes.append(
+            f"moments not normalised by mass (peak {peak_nm:.0f} N·m, PiG's would be under "
+            f"{MAX_ANKLE_MOMENT_NM_PER_KG:g} N·m/kg): divided by the body mass {mass:g} kg"
+        )
+        return SubjectData(mass, height, mass, rec.moment_to_nm / mass), notes
     pig_mass = pig_normalising_mass_kg(rec)
     if pig_mass is None:
         pig_mass = mass
         notes.append("the mass PiG normalised by is unknown; taken as the body mass")
     elif not math.isclose(pig_mass, mass, rel_tol=0.01):
         notes.append(f"PiG normalised by {pig_mass:.1f} kg; moments rescaled to the body mass {mass:g} kg")
-    return SubjectData(mass, height, pig_mass), notes
+    return SubjectData(mass, height, pig_mass, pig_mass / mass * rec.moment_to_nm), notes
+
+
+def ankle_moment_peak(rec: C3dRecording) -> float:
+    """The sagittal PiG ankle moment's 99th percentile of magnitude over both legs, in N·m (or N·m/kg)."""
+    values = [rec.points[f"{p}AnkleMoment"][:, 0] for p in SIDE_PREFIX.values() if f"{p}AnkleMoment" in rec.points]
+    finite = np.abs(np.concatenate(values)) if values else np.zeros(0)
+    finite = finite[np.isfinite(finite)]
+    return float(np.percentile(finite, 99)) * rec.moment_to_nm if finite.size else 0.0
 
 
 def import_c3d(
@@ -731,15 +968,19 @@ def import_c3d(
     participant_id: str | None = None,
     body_mass_kg: float | None = None,
     height_m: float | None = None,
+    subject_name: str | None = None,
     encoder: bool = True,
     compress: bool = False,
 ) -> list[ImportResult]:
-    """Import one c3d file: one trial ``<stem>_<side>`` per leg, one participant (id from the stem)."""
+    """Import one c3d file: one trial ``<stem>_<side>`` per leg, one participant (id from the stem).
+
+    ``subject_name`` picks the subject of a file that holds several (labels ``NAME:LFEO``, …).
+    """
     if cohort not in channels.COHORTS:
         raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, not {cohort!r}")
     if cohort == "post_stroke" and len(sides) != 1:
         raise ValueError("a post_stroke import needs --side left or right (the paretic leg), not both")
-    rec = read_c3d(path)
+    rec = read_c3d(path, subject_name)
     pid = participant_id or participant_id_from_stem(path.stem)
     legs: list[tuple[Side, LegTrial, list[str]]] = []
     subject: SubjectData | None = None
@@ -752,13 +993,14 @@ def import_c3d(
         pid, cohort, subject.body_mass_kg, subject.height_m, sides[0] if cohort == "post_stroke" else "none", speed
     )
     results = []
-    for side, leg, subject_notes in legs:
+    for k, (side, leg, subject_notes) in enumerate(legs):
         trial_id = f"{participant_id_from_stem(path.stem)}_{side}"
         target = Path(out_dir) / pid / f"{trial_id}.csv{'.gz' if compress else ''}"
         validate_trial(leg.frame, source=f"trial imported from {path} ({side} leg)")
         write_trial(leg.frame, target)
         valid = leg.frame[channels.GT_VALID].to_numpy() == 1.0
         notes = [
+            *(rec.notes if k == 0 else ()),
             *subject_notes,
             *leg.notes,
             f"{side}: ground truth valid in {int(valid.sum())} of {len(valid)} samples",
@@ -777,6 +1019,7 @@ def import_c3d_source(
     participant_id: str | None = None,
     body_mass_kg: float | None = None,
     height_m: float | None = None,
+    subject_name: str | None = None,
     subjects_csv: Path | None = None,
     encoder: bool = True,
     compress: bool = False,
@@ -801,6 +1044,7 @@ def import_c3d_source(
             participant_id=row.get("participant_id") or participant_id,
             body_mass_kg=float(row["body_mass_kg"]) if row.get("body_mass_kg") else body_mass_kg,
             height_m=float(row["height_m"]) if row.get("height_m") else height_m,
+            subject_name=row.get("subject") or subject_name,
             encoder=encoder,
             compress=compress,
         )
