@@ -1,8 +1,10 @@
 """The live 3D leg view: thigh, shank and foot posed from the IMU orientations, with the ankle torque.
 
 viser serves the scene on loopback only (an ephemeral port); the dashboard server reverse-proxies
-its page and WebSocket under ``/viser/`` so that clinicians need no extra open port. The view only
-shows: the scene has no GUI controls, and nothing sent from the viewer reaches the exo.
+its page and WebSocket under ``/viser/`` so that clinicians need no extra open port. Both need a
+signed-in user: the page the session cookie (the dashboard's iframe) or a bearer header, the
+WebSocket those or a single-use ticket; never a token in the URL. The view only shows: the scene
+has no GUI controls, and nothing sent from the viewer reaches the exo.
 
 The session supervisor calls :meth:`LegView.update` with each telemetry batch; that call only stores
 the pose, and a background thread pushes it to viser at :data:`RENDER_RATE_HZ` while someone watches,
@@ -23,17 +25,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import anyio
 import httpx
 import numpy as np
 import websockets
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect, status
 from fastapi.responses import Response
 from scipy.spatial.transform import Rotation
-from starlette.concurrency import run_in_threadpool
 
 from hardware.channel import Telemetry
-from server.auth import COOKIE_NAME, user_for_token
-from server.deps import CurrentUser
+from server.auth import user_for_token
+from server.db.engine import Database
+from server.deps import CurrentUser, lookup_limiter, request_token
 
 if TYPE_CHECKING:  # viser is optional at run time (see LegView.start)
     import viser
@@ -296,7 +299,10 @@ def _upstream_port() -> int:
 
 @router.get("/viser/{path:path}", include_in_schema=False)
 async def viser_page(path: str, request: Request, user: CurrentUser) -> Response:
-    """The viser client page (and any asset), fetched from the loopback viser server."""
+    """The viser client page (and any asset), fetched from the loopback viser server.
+
+    Signed in like any page: the session cookie (the dashboard's iframe) or a bearer header, never a
+    token in the URL."""
     port = _upstream_port()
     page = path in _PAGE_PATHS
     # The page itself comes uncompressed, to be edited; assets pass through as viser encoded them.
@@ -320,18 +326,28 @@ async def viser_page(path: str, request: Request, user: CurrentUser) -> Response
     return Response(body, status_code=upstream.status_code, headers=kept)
 
 
-def _signed_in(websocket: WebSocket) -> bool:
-    token = websocket.query_params.get("token") or websocket.cookies.get(COOKIE_NAME)
+def _token_is_live(database: Database, token: str) -> bool:
+    with database.session() as db:
+        return user_for_token(db, token) is not None
+
+
+async def _socket_signed_in(websocket: WebSocket) -> bool:
+    """A single-use ``?ticket=`` (``POST /api/auth/ws-ticket``), else the session cookie or a bearer
+    header. A ``?token=`` in the URL is never read: a long-lived token there leaks into history and logs."""
+    state = websocket.app.state
+    ticket = websocket.query_params.get("ticket")
+    if ticket:
+        return state.ws_tickets.redeem(ticket) is not None
+    token = request_token(websocket)
     if not token:
         return False
-    with websocket.app.state.db.session() as db:
-        return user_for_token(db, token) is not None
+    return await anyio.to_thread.run_sync(_token_is_live, state.db, token, limiter=lookup_limiter(state))
 
 
 @router.websocket("/viser")
 async def viser_socket(websocket: WebSocket) -> None:
     """Relays the viser WebSocket (both directions, text and binary) to the loopback server."""
-    if not await run_in_threadpool(_signed_in, websocket):
+    if not await _socket_signed_in(websocket):
         await websocket.close(code=4401)
         return
     if not LEG_VIEW.available or LEG_VIEW.port is None:

@@ -26,7 +26,7 @@ from server.deps import (
     forget_sign_in,
     request_token,
 )
-from server.login_throttle import LoginThrottle, retry_after_header, too_many_detail
+from server.login_throttle import ACCOUNT_PREFIX, LoginThrottle, retry_after_header, too_many_detail
 from server.schemas import LoginRequest, TokenResponse, UserOut
 from server.sessions.audit import audit
 
@@ -48,16 +48,11 @@ def ticket_book(request: Request) -> TicketBook:
 
 
 def _audit_lockout(database: Database, username: str, keys: list[str], client: str) -> None:
+    detail = f"repeated failed logins for {username!r} from {client}"
+    if any(key.startswith(ACCOUNT_PREFIX) for key in keys):
+        detail += "; the account's ceiling across addresses is reached"
     with database.session() as db:
-        audit(
-            db,
-            None,
-            "login_lockout",
-            None,
-            None,
-            ", ".join(keys),
-            f"repeated failed logins for {username!r} from {client}",
-        )
+        audit(db, None, "login_lockout", None, None, ", ".join(keys), detail)
 
 
 def _too_many(wait_s: float) -> HTTPException:
@@ -72,7 +67,8 @@ def _too_many(wait_s: float) -> HTTPException:
 async def login(
     body: LoginRequest, request: Request, response: Response, database: DatabaseDep, settings: SettingsDep
 ) -> TokenResponse:
-    """Password sign-in; repeated failures per address and per account lock out with a growing delay."""
+    """Password sign-in; repeated failures lock out the address and the (account, address) pair with a
+    growing delay, and failures from many addresses lock the account (see server/login_throttle.py)."""
     throttle = login_throttle(request)
     client = request.client.host if request.client else None
     keys = throttle.keys(client, body.username)
@@ -123,6 +119,7 @@ def me(user: CurrentUser) -> UserOut:
 
 @router.post("/ws-ticket", response_model=WsTicketOut)
 async def ws_ticket(request: Request, user: CurrentUser) -> WsTicketOut:
-    """A single-use ticket for ``WS /api/sessions/{id}/live?ticket=…``, valid for a few seconds."""
+    """A single-use ticket for ``WS /api/sessions/{id}/live?ticket=…`` or ``WS /viser?ticket=…``,
+    valid for a few seconds."""
     book = ticket_book(request)
     return WsTicketOut(ticket=book.issue(user.username, user.role), expires_in_s=book.lifetime_s)
