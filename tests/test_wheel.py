@@ -14,6 +14,7 @@ import sys
 import sysconfig
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -49,7 +50,7 @@ NOT_SERVED = (
 )
 
 
-def _check_serves_dashboard(get: object) -> None:
+def _check_serves_dashboard(get: Callable[[str], httpx.Response]) -> None:
     for url, kind in DASHBOARD_URLS.items():
         response = get(url)
         assert response.status_code == 200, f"{url}: {response.status_code}"

@@ -140,5 +140,6 @@ def test_bad_configurations_are_named() -> None:
     with pytest.raises(ValueError, match="chunks have 16 channels"):
         augment_chunks(_chunks(), NAMES[:5], AugmentConfig(), np.random.default_rng(0))
     assert AugmentConfig.from_names("none") is None
-    assert AugmentConfig.from_names("rotation, warp").enabled == ("rotation", "warp")
-    assert "mirror" in AugmentConfig.from_names("all").enabled
+    some, every = AugmentConfig.from_names("rotation, warp"), AugmentConfig.from_names("all")
+    assert some is not None and some.enabled == ("rotation", "warp")
+    assert every is not None and "mirror" in every.enabled

@@ -22,14 +22,13 @@ from scipy.spatial.transform import Rotation
 
 from estimator import channels
 from estimator.importers import ImportFormatError, ImportResult
-from estimator.importers.c3d import import_c3d, import_c3d_source, stance_from_events
+from estimator.importers.c3d import SIDES, import_c3d, import_c3d_source, stance_from_events
 from estimator.trial import read_trial
 from server.cli import main as exostride
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "real" / "c3d"
 BTK = DATA / "btk_PiG_Motion-FlatFoot-One.c3d"
 BTK_MASS_KG = 66.5
-SIDES = ("left", "right")
 BTK_RATE_HZ, BTK_ANALOG_RATE_HZ = 100.0, 1000.0
 NON_POSITION_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS")
 IMU_COLUMNS = list(channels.IMU_COLUMNS)

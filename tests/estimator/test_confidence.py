@@ -131,8 +131,8 @@ def test_streaming_confidence_matches_the_offline_computation(artifacts: dict[st
     x = walking(seed=13) * np.linspace(1.0, 1.8, 2000)[:, None]  # drifts out of the training range
     stats = ConfidenceStats.from_dict(artifact.confidence)
     first = StreamingEstimator(artifact).receptive_field - 1
-    offline = stats.confidence_of(
-        smooth_distances(stats.rms_distances(representation_features(artifact, x, rep)[first:]))
+    offline = np.asarray(
+        stats.confidence_of(smooth_distances(stats.rms_distances(representation_features(artifact, x, rep)[first:])))
     )
     online = stream(artifact, x)[first:]
     assert offline.min() < 0.2 and offline.max() == 1.0  # covers the whole mapping

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -37,7 +39,7 @@ def test_constant_speed_walk_has_the_simulated_cadence_speed_and_counts() -> Non
     assert walk.walking_time_s == pytest.approx(sum(strides_s), abs=0.01 * len(strides_s))
     cv = 100 * np.std(strides_s, ddof=1) / np.mean(strides_s)
     assert walk.stride_time_cv_pct == pytest.approx(cv, abs=0.5)
-    assert 50.0 < walk.stance_pct_mean < 80.0
+    assert walk.stance_pct_mean is not None and 50.0 < walk.stance_pct_mean < 80.0
     assert m.assisted_time_s is None  # no loop state given
 
 
@@ -66,7 +68,8 @@ def test_a_pause_splits_bouts_and_loop_time_is_assisted_paused_or_faulted() -> N
     )
     assert len(m.bouts) == 2 and m.walk.n_strides == 2 * len(strides_s)
     assert [b.n_strides for b in m.bouts] == [len(strides_s)] * 2
-    assert m.bouts[1].start_s > m.bouts[0].end_s + pause
+    second_start_s, first_end_s = m.bouts[1].start_s, m.bouts[0].end_s
+    assert second_start_s is not None and first_end_s is not None and second_start_s > first_end_s + pause
     assert m.walk.speed_mps == pytest.approx(SPEED_MPS)  # standing is not walking
     assert m.faulted_time_s == pytest.approx(3.0)
     assert m.paused_time_s == pytest.approx(3.0)
@@ -90,7 +93,7 @@ def test_no_walking_gives_empty_measures() -> None:
         ({"pause_s": 1.0}, "pause_s must be"),
     ],
 )
-def test_bad_input_is_named(kwargs: dict[str, object], message: str) -> None:
-    args: dict[str, object] = {"time_s": np.arange(10) * 0.01, "stance": np.zeros(10), **kwargs}
+def test_bad_input_is_named(kwargs: dict[str, Any], message: str) -> None:
+    args: dict[str, Any] = {"time_s": np.arange(10) * 0.01, "stance": np.zeros(10), **kwargs}  # some bad on purpose
     with pytest.raises(ValueError, match=message):
-        gait_measures(**args)  # type: ignore[arg-type]
+        gait_measures(**args)

@@ -15,7 +15,7 @@ from estimator import channels, virtual_imu
 from estimator.dataset import Dataset, read_participants
 from estimator.gait_cycle import normalize_strides, segment_strides
 from estimator.importers import ImportFormatError
-from estimator.importers.c3d import import_c3d, import_c3d_source
+from estimator.importers.c3d import SIDES, Side, import_c3d, import_c3d_source
 from estimator.preprocess import to_poststroke_frames
 from estimator.trial import read_trial
 from server.cli import main as exostride
@@ -25,7 +25,6 @@ BTK = DATA / "btk_PiG_Motion-FlatFoot-One.c3d"
 OMCS = DATA / "omcs_exampleOverground.c3d"
 # omcs has no PROCESSING group; its PiG kinetics are normalised by 29.6 kg (plate force / PiG's GRF).
 OMCS_MASS_KG, OMCS_HEIGHT_M = 29.6, 1.10
-SIDES = ("left", "right")
 
 
 @pytest.fixture(scope="module")
@@ -365,7 +364,7 @@ def _at_200_hz(c3d: dict) -> None:
 
 
 @pytest.mark.parametrize("side", SIDES)
-def test_a_200_hz_capture_gives_the_same_trial(tmp_path: Path, trials: dict, side: str) -> None:
+def test_a_200_hz_capture_gives_the_same_trial(tmp_path: Path, trials: dict, side: Side) -> None:
     result = import_c3d(_modified(tmp_path, "at_200_hz.c3d", _at_200_hz), tmp_path / "out", sides=(side,))[0]
     assert any("resampled from 200 Hz" in note for note in result.notes)
     fast, base = read_trial(result.trial_path), trials[(BTK.stem, side)]

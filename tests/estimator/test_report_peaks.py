@@ -17,9 +17,11 @@ from server.cli import main as exostride
 STRIDE_N = 110  # 1.1 s strides at 100 Hz, stance for the first 66 samples
 
 
-def _known_strides(n_strides: int = 8):
+def _known_strides(n_strides: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Ground truth: DF -0.2 at sample 5, PF 1.5 at 55. Estimate: DF -0.3 at 7; PF 1.2 at 52 / 1.8 at 58 alternating."""
-    gt, est, stance = [], [], []
+    gt_strides: list[np.ndarray] = []
+    est_strides: list[np.ndarray] = []
+    stance_strides: list[np.ndarray] = []
     for k in range(n_strides):
         g = np.zeros(STRIDE_N)
         g[5], g[55] = -0.2, 1.5
@@ -29,11 +31,13 @@ def _known_strides(n_strides: int = 8):
             e[52] = 1.2
         else:
             e[58] = 1.8
-        gt.append(g)
-        est.append(e)
-        stance.append(np.r_[np.ones(66), np.zeros(STRIDE_N - 66)])
+        gt_strides.append(g)
+        est_strides.append(e)
+        stance_strides.append(np.r_[np.ones(66), np.zeros(STRIDE_N - 66)])
     # The recording opens in swing (a heel strike is a rising edge) and a final heel strike closes it.
-    gt, est, stance = (np.concatenate([[0.0], *parts, np.zeros(5)]) for parts in (gt, est, stance))
+    gt, est, stance = (
+        np.concatenate([[0.0], *parts, np.zeros(5)]) for parts in (gt_strides, est_strides, stance_strides)
+    )
     stance[-5:] = 1.0
     return np.arange(gt.size) / 100.0, gt, est, stance
 

@@ -6,6 +6,8 @@ import re
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.patches import Rectangle
 
 from estimator import channels
 from estimator.report import report_from_trial
@@ -20,6 +22,12 @@ def _report(make_trial):
     return df, report_from_trial(df)
 
 
+def _bar_heights(ax: Axes) -> list[float]:
+    """The heights of a bar chart's bars (every patch of the axes is a bar)."""
+    assert all(isinstance(bar, Rectangle) for bar in ax.patches)
+    return [bar.get_height() for bar in ax.patches if isinstance(bar, Rectangle)]
+
+
 def test_figures_show_curves_band_and_peak_bars(make_trial) -> None:
     _, report = _report(make_trial)
     pct = np.linspace(0, 100, 51)
@@ -30,9 +38,9 @@ def test_figures_show_curves_band_and_peak_bars(make_trial) -> None:
     assert np.allclose(ax.get_lines()[0].get_ydata(), report["gait_cycle"]["gt_mean"])
     assert len(ax.collections) == 3  # normative band and two ± SD bands
     magnitude, timing = peaks.axes[:2]
-    heights = [bar.get_height() for bar in magnitude.patches]
+    heights = _bar_heights(magnitude)
     assert heights == [report["peaks"]["df_magnitude_error"]["mean"], report["peaks"]["pf_magnitude_error"]["mean"]]
-    assert [bar.get_height() for bar in timing.patches][1] == report["peaks"]["pf_timing_error"]["mean"]
+    assert _bar_heights(timing)[1] == report["peaks"]["pf_timing_error"]["mean"]
     # The band also comes as the API's mapping.
     report_figures(report, normative_band={"pct": pct.tolist(), "mean": [0.0] * 51, "sd": [0.1] * 51})
 

@@ -23,6 +23,7 @@ def test_output_depends_on_exactly_the_last_57_samples(kind: str) -> None:
     x = torch.randn(1, 16, 120, requires_grad=True)
     torque, _ = model(x)
     torque[0, 100].backward()
+    assert x.grad is not None
     influence = x.grad.abs().sum(dim=1)[0]
     assert influence[101:].abs().max() == 0.0  # causal: nothing from the future
     assert influence[:44].abs().max() == 0.0  # nothing older than 57 samples

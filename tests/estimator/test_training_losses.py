@@ -61,6 +61,7 @@ def test_ema_balancing_matches_hand_computation() -> None:
     assert float(second.detach()) == pytest.approx(1.0 / 1.1 + 1.0 / 0.95)
     second.backward()
     # The EMA is detached: d loss / d L_k = 1 / EMA_k, no gradient through the EMA.
+    assert m1.grad is not None and m2.grad is not None and balancer.ema is not None
     assert float(m1.grad) == pytest.approx(1.0 / 1.1)
     assert float(m2.grad) == pytest.approx(1.0 / 0.95)
     assert [float(e) for e in balancer.ema] == pytest.approx([1.1, 0.95])

@@ -89,6 +89,7 @@ def test_biological_target_is_net_minus_assist_per_kg(make_trial) -> None:
     from estimator.preprocess import lowpass_moment
 
     expected = lowpass_moment(df[channels.MOMENT].to_numpy() - df[channels.ASSIST].to_numpy() / PS.body_mass_kg)
+    assert prepared.y_biological_nm_per_kg is not None
     np.testing.assert_allclose(prepared.y_biological_nm_per_kg, expected, atol=1e-6)
     assert np.abs(prepared.y_biological_nm_per_kg - prepared.y_nm_per_kg).max() > 0.05
     y_bio, _, _ = targets_of(prepared, "biological")

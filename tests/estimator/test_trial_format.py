@@ -128,7 +128,9 @@ def test_encoder_may_be_empty(tmp_path: Path, trial_df: pd.DataFrame) -> None:
 
 def test_non_monotonic_time(tmp_path: Path, trial_df: pd.DataFrame) -> None:
     df = trial_df.copy()
-    df.loc[20, channels.TIME] = df.loc[18, channels.TIME]
+    time_s = df[channels.TIME].to_numpy(copy=True)
+    time_s[20] = time_s[18]
+    df[channels.TIME] = time_s
     path = _write_raw(df, tmp_path / "bad.csv")
     with pytest.raises(TrialFormatError, match=r"data row 21 \(line 22\), column time_s: time is not monotonic"):
         read_trial(path)

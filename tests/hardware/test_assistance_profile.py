@@ -14,7 +14,7 @@ from hardware.profile_comparison import compare_profiles
 from hardware.rig import build_rig, validate_config
 from hardware.stride_monitor import StanceHysteresis
 from hardware.torque_command import GainRamp, TorqueCommander, TorqueLimits
-from tests.helpers.hardware import ScriptedEstimator, SyntheticSource, make_config
+from tests.helpers.hardware import ScriptedEstimator, SyntheticSource, immediate_ack, make_config
 
 FADE_TICKS = round(FADE_S / 0.01)
 
@@ -53,12 +53,13 @@ def test_dorsiflexion_floor_only_where_enabled_and_scaled_by_the_ramp() -> None:
 def test_clamps_apply_after_the_profile() -> None:
     gain = GainRamp(1.0)
     gain.applied = 1.0
-    commander = TorqueCommander(70.0, TorqueLimits(25.0), gain, StanceAwareProfile(swing_df_floor_nm=5.0))
+    profile = StanceAwareProfile(swing_df_floor_nm=5.0)
+    commander = TorqueCommander(70.0, TorqueLimits(25.0), gain, profile)
     for _ in range(FADE_TICKS):
         stance = commander.command_nm(1.0, 0.01, True, p_stance=0.9)
     assert stance == 25.0  # 70 Nm shaped, then clamped
     assert commander.command_nm(-1.0, 0.01, True, p_stance=0.1) == -25.0
-    assert commander.command_nm(1.0, 0.01, False, p_stance=0.9) == 0.0 and commander.profile.weight == 0.0
+    assert commander.command_nm(1.0, 0.01, False, p_stance=0.9) == 0.0 and profile.weight == 0.0
 
 
 def test_bad_settings_are_refused_with_clear_errors() -> None:
@@ -93,7 +94,7 @@ def test_loop_commands_no_plantarflexion_in_predicted_swing() -> None:
     config = make_config(assistance_profile="stance_aware", swing_df_floor_nm=1.5)
     rig = build_rig(config, realtime=False, estimator=Tcn2outEstimator(), source=SyntheticSource())
     try:
-        assert rig.loop.handle(Start()).ok and rig.loop.handle(Rearm()) is None
+        assert immediate_ack(rig.loop, Start()).ok and rig.loop.handle(Rearm()) is None
         records = rig.loop.run_simulated(700)
         assert rig.loop.state == "armed" and not rig.loop.safety.history
     finally:
@@ -113,8 +114,9 @@ def test_loop_commands_no_plantarflexion_in_predicted_swing() -> None:
 
 
 def test_stance_aware_removes_late_swing_plantarflexion_of_proportional() -> None:
-    result = compare_profiles(duration_s=6.0)
-    proportional, stance_aware = result["profiles"]
+    profiles = compare_profiles(duration_s=6.0)["profiles"]
+    assert isinstance(profiles, list)
+    proportional, stance_aware = profiles
     assert proportional["profile"] == "proportional" and stance_aware["profile"] == "stance_aware"
     # Late swing is judged on the walker's true stance: what is left is where the model still predicts
     # stance after the real toe-off (a limit of the profile, docs/safety.md), so it shrinks, not vanishes.

@@ -133,7 +133,8 @@ def test_notifier_delivers_to_the_listener(codec: CanCodec) -> None:
                 if listener.latest("HostHeartbeat") is not None:
                     break
                 time.sleep(0.01)
-            assert listener.latest("HostHeartbeat").signals["heartbeat_counter"] == 3
+            heartbeat = listener.latest("HostHeartbeat")
+            assert heartbeat is not None and heartbeat.signals["heartbeat_counter"] == 3
             assert notifier.exception is None
         finally:
             notifier.stop()

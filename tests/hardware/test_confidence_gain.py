@@ -26,7 +26,7 @@ from hardware.sources.simulated import SimulatedSource
 from hardware.torque_command import GAIN_RAMP_PER_S, GainRamp
 from server.recording import SIGNAL_COLUMNS, telemetry_block
 from server.supervisor import telemetry_frame
-from tests.helpers.hardware import make_config
+from tests.helpers.hardware import SimRig, immediate_ack, make_config
 
 PEAKS = StridePeaks(df_peak=-0.1, df_timing=10.0, pf_peak=1.2, pf_timing=50.0)
 STRIDE = StrideEvent(start_s=0.0, duration_s=1.0, gt=None, estimate=PEAKS)
@@ -111,6 +111,7 @@ class RotatedShank(SensorSource):
             return sample
         imu = sample.imu27.copy()
         angles, gyro = rotate_segment(imu[self.angle][None], imu[self.gyro][None], self.mounting)
+        assert angles is not None and gyro is not None
         imu[self.angle], imu[self.gyro] = angles[0], gyro[0]
         return dataclasses.replace(sample, imu27=imu)
 
@@ -141,7 +142,7 @@ def test_loop_lowers_the_gain_when_the_sensors_are_rotated(model_with_confidence
         loop = rig.loop
         source = RotatedShank(loop.source)
         loop.source = source
-        assert loop.handle(Start()).ok and loop.handle(Rearm()) is None
+        assert immediate_ack(loop, Start()).ok and loop.handle(Rearm()) is None
         before = loop.run_simulated(800)
         assert loop.state == "armed" and not loop.safety.history
         confidence = np.array([r.confidence for r in before])
@@ -168,18 +169,22 @@ def test_loop_lowers_the_gain_when_the_sensors_are_rotated(model_with_confidence
     # the confidence and the scale travel in telemetry, the live frame and the recording
     assert batch.confidence is not None and np.isfinite(batch.confidence).all()
     frame = telemetry_frame(1, batch)
-    assert len(frame["confidence"]) == 4 and frame["assist"]["lower_gain_when_unsure"] is True
-    assert frame["assist"]["scale"] == 1.0 and frame["assist"]["lowered"] is False
+    sent_confidence, assist = frame["confidence"], frame["assist"]
+    assert isinstance(sent_confidence, list) and isinstance(assist, dict)
+    assert len(sent_confidence) == 4 and assist["lower_gain_when_unsure"] is True
+    assert assist["scale"] == 1.0 and assist["lowered"] is False
     block = telemetry_block(batch)
     np.testing.assert_allclose(block[:, SIGNAL_COLUMNS.index("confidence")], batch.confidence)
     assert (block[:, SIGNAL_COLUMNS.index("assist_scale")] == 1.0).all()
 
 
-def test_records_carry_nan_confidence_for_a_model_without_statistics(sim_rig) -> None:
+def test_records_carry_nan_confidence_for_a_model_without_statistics(sim_rig: SimRig) -> None:
     records: list[TickRecord] = sim_rig.start_armed(80)
     assert all(math.isnan(r.confidence) for r in records)
     frame = telemetry_frame(1, telemetry_batch(0, records[-4:], sim_rig.loop, sim_rig.loop.health(), 0))
-    assert frame["confidence"] == [None] * 4 and frame["assist"]["lower_gain_when_unsure"] is False
+    assist = frame["assist"]
+    assert isinstance(assist, dict)
+    assert frame["confidence"] == [None] * 4 and assist["lower_gain_when_unsure"] is False
 
 
 def test_enabling_without_confidence_statistics_is_refused(tmp_path) -> None:

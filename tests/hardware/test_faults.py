@@ -12,10 +12,11 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import cast
 
 import can
 import pytest
@@ -27,13 +28,14 @@ from tests.helpers.hardware import SimRig
 
 LIMIT_S = 0.030
 STALL_S = 0.035  # the loop thread descheduled for 35 ms between two ticks
-MATRIX: dict[str, dict[str, float]] = {}
+MATRIX: dict[str, dict[str, str | float]] = {}
 
 
-class FlakyBus:
+class FlakyBus(can.BusABC):
     """Wraps the host bus; the next ``failures`` sends raise like a full TX buffer."""
 
     def __init__(self, bus: can.BusABC, failures: int) -> None:
+        super().__init__(channel=bus.channel_info)
         self._bus = bus
         self.failures = failures
 
@@ -43,13 +45,20 @@ class FlakyBus:
             raise can.CanOperationError("Transmit buffer full")
         self._bus.send(msg, timeout)
 
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._bus, name)
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self._bus.recv(timeout)
+
+
+def make_flaky(r: SimRig, failures: int) -> None:
+    """Put a :class:`FlakyBus` between the loop and its bus; the rig shuts it down with its own buses."""
+    flaky = FlakyBus(r.loop.link.bus, failures)
+    r.rig.buses.append(flaky)
+    r.loop.link.bus = flaky
 
 
 @dataclass(frozen=True)
 class Fault:
-    code: str
+    code: FaultCode
     inject: Callable[[SimRig], None]
     clear: Callable[[SimRig], None]
     detection_delay_s: float = 0.0  # how long the fault takes to become detectable by design
@@ -78,7 +87,14 @@ def _mcu_heartbeat_loss(r: SimRig) -> None:
 
 
 def _flaky(r: SimRig) -> None:
-    r.loop.link.bus = FlakyBus(r.loop.link.bus, failures=1)
+    make_flaky(r, failures=1)
+
+
+def _estop(reason: str) -> Callable[[SimRig], None]:
+    def inject(r: SimRig) -> None:
+        r.loop.handle(EStop(reason))
+
+    return inject
 
 
 def _noop(r: SimRig) -> None:
@@ -109,12 +125,12 @@ FAULTS: dict[str, Fault] = {
         FaultCode.CAN_BUS_ERROR, lambda r: r.loop.link.listener.on_error(can.CanOperationError("bus-off")), _noop
     ),
     "mcu_silence": Fault(
-        FaultCode.MCU_TIMEOUT, lambda r: setattr(r.rig.mcu, "hung", True), lambda r: setattr(r.rig.mcu, "hung", False)
+        FaultCode.MCU_TIMEOUT, lambda r: setattr(r.mcu, "hung", True), lambda r: setattr(r.mcu, "hung", False)
     ),
     "mcu_fault_bit": Fault(
         FaultCode.MCU_FAULT,
-        lambda r: setattr(r.rig.mcu, "load_cell_bias_nm", 60.0),
-        lambda r: setattr(r.rig.mcu, "load_cell_bias_nm", 0.0),
+        lambda r: setattr(r.mcu, "load_cell_bias_nm", 60.0),
+        lambda r: setattr(r.mcu, "load_cell_bias_nm", 0.0),
     ),
     "host_heartbeat_loss_at_mcu": Fault(
         FaultCode.MCU_FAULT,
@@ -122,13 +138,13 @@ FAULTS: dict[str, Fault] = {
         lambda r: setattr(r.loop.link, "heartbeat_enabled", True),
         detection_delay_s=McuConfig().heartbeat_timeout_s,
     ),
-    "estop": Fault(FaultCode.ESTOP, lambda r: r.loop.handle(EStop("operator")), _noop),
-    "dashboard_lost": Fault(FaultCode.DASHBOARD_LOST, lambda r: r.loop.handle(EStop("dashboard_lost")), _noop),
+    "estop": Fault(FaultCode.ESTOP, _estop("operator"), _noop),
+    "dashboard_lost": Fault(FaultCode.DASHBOARD_LOST, _estop("dashboard_lost"), _noop),
 }
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _write_matrix(artifacts_dir: Path) -> object:
+def _write_matrix(artifacts_dir: Path) -> Iterator[None]:
     yield
     path = artifacts_dir / "fault_matrix.json"
     previous = json.loads(path.read_text()) if path.is_file() else {}
@@ -176,12 +192,12 @@ def test_fault_zeroes_torque_latches_and_is_recorded(sim_rig: SimRig, name: str)
 def test_persistent_can_send_failure_mcu_times_out(sim_rig: SimRig) -> None:
     """No frame gets out at all: the MCU's command timeout zeroes the actuator on its own."""
     sim_rig.start_armed(120)
-    assert abs(sim_rig.rig.mcu.actual_torque_nm) > 1.0
-    sim_rig.loop.link.bus = FlakyBus(sim_rig.loop.link.bus, failures=10**9)
+    assert abs(sim_rig.mcu.actual_torque_nm) > 1.0
+    make_flaky(sim_rig, failures=10**9)
     sim_rig.run(10)
     assert sim_rig.loop.safety.latched
-    assert "fault_cmd_timeout" in sim_rig.rig.mcu.faults
-    assert abs(sim_rig.rig.mcu.actual_torque_nm) < 0.2
+    assert "fault_cmd_timeout" in sim_rig.mcu.faults
+    assert abs(sim_rig.mcu.actual_torque_nm) < 0.2
 
 
 def test_a_short_stall_is_a_deadline_miss_not_a_fault(sim_rig: SimRig) -> None:
@@ -196,12 +212,12 @@ def test_a_short_stall_is_a_deadline_miss_not_a_fault(sim_rig: SimRig) -> None:
 def test_a_failed_send_uses_no_counter_value(sim_rig: SimRig) -> None:
     """The frame that failed never reached the MCU, so the next one carries its counter value."""
     sim_rig.start_armed(80)
-    sim_rig.loop.link.bus = FlakyBus(sim_rig.loop.link.bus, failures=1)
+    make_flaky(sim_rig, failures=1)
     sim_rig.run(5)
     counters = [int(f.signals["torque_counter"]) for f in sim_rig.recorder.torque()]
     assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
-    assert "fault_bad_counter" not in sim_rig.rig.mcu.faults
-    assert sim_rig.rig.mcu.faults == {"fault_estop"}  # latched by the host's EStop frame, nothing else
+    assert "fault_bad_counter" not in sim_rig.mcu.faults
+    assert sim_rig.mcu.faults == {"fault_estop"}  # latched by the host's EStop frame, nothing else
 
 
 def test_supervisor_records_each_code_once_per_latch_episode() -> None:
@@ -216,7 +232,7 @@ def test_supervisor_records_each_code_once_per_latch_episode() -> None:
     assert supervisor.fault(FaultCode.ESTOP, "second episode", 2.0)
     assert [r.time_s for r in supervisor.history] == [1.0, 1.2, 2.0]
     with pytest.raises(ValueError, match="unknown fault code"):
-        supervisor.fault("gremlins", "?", 3.0)
+        supervisor.fault(cast(FaultCode, "gremlins"), "?", 3.0)  # a wrong code on purpose
 
 
 def test_a_command_beyond_the_dbc_range_is_refused_on_the_wire(sim_rig: SimRig) -> None:
@@ -253,11 +269,10 @@ def test_a_non_finite_set_point_is_a_latched_fault_with_zero_torque(sim_rig: Sim
     loop turns into a latched fault and a 0 Nm frame, never an uncaught exception in the tick."""
     sim_rig.start_armed(120)
     assert sim_rig.recorder.torque()[-1].signals["torque_cmd_nm"] != 0.0
-    real_command = sim_rig.loop.commander.command_nm
-    sim_rig.loop.commander.command_nm = lambda *_args: bad_nm
     t_inject = sim_rig.clock.now()
-    sim_rig.run(3)
-    sim_rig.loop.commander.command_nm = real_command
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(sim_rig.loop.commander, "command_nm", lambda *_args: bad_nm)
+        sim_rig.run(3)
     sim_rig.run(20)
     record = next(r for r in sim_rig.loop.safety.history if r.code == FaultCode.CAN_SEND_FAILED)
     assert "finite" in record.message and record.time_s <= t_inject + 0.01 + 1e-9

@@ -9,7 +9,7 @@ from estimator import channels
 from hardware.channel import Rearm, SetGain, Start
 from hardware.rig import build_rig
 from hardware.torque_command import DEVICE_LIMIT_NM, GAIN_RAMP_PER_S
-from tests.helpers.hardware import BODY_MASS_KG, SimRig, make_config
+from tests.helpers.hardware import BODY_MASS_KG, SimRig, immediate_ack, make_config
 
 
 def test_commands_equal_gain_times_mass_times_filtered_estimate(sim_rig: SimRig) -> None:
@@ -32,7 +32,7 @@ def test_commands_equal_gain_times_mass_times_filtered_estimate(sim_rig: SimRig)
 
 def test_gain_ramp_and_clamps_hold(sim_rig: SimRig) -> None:
     records = sim_rig.start_armed(60)
-    assert sim_rig.loop.handle(SetGain(1.0)).ok
+    assert immediate_ack(sim_rig.loop, SetGain(1.0)).ok
     applied = []
     records = sim_rig.run(700, before=lambda i: applied.append(sim_rig.loop.commander.gain.applied))
     steps = np.diff(applied)
@@ -77,9 +77,10 @@ def test_full_stack_walker_model_mcu_on_the_simulated_clock() -> None:
     rig = build_rig(make_config(model_path="", source_options={"seed": 4}), realtime=False)
     try:
         loop = rig.loop
-        assert loop.handle(Start()).ok and loop.handle(Rearm()) is None
+        assert immediate_ack(loop, Start()).ok and loop.handle(Rearm()) is None
         records = loop.run_simulated(400)
-        assert loop.take_ack().ok and loop.state == "armed", loop.safety.active
+        ack = loop.take_ack()
+        assert ack is not None and ack.ok and loop.state == "armed", loop.safety.active
         assert not loop.safety.history
         gt = np.array([r.ground_truth_nm_per_kg for r in records])
         assert np.isfinite(gt).all() and set(np.unique([r.stance for r in records])) == {0.0, 1.0}
@@ -97,7 +98,7 @@ def test_full_stack_walker_model_mcu_on_the_simulated_clock() -> None:
 
 def test_rearm_is_acknowledged_only_when_the_mcu_confirms(sim_rig: SimRig) -> None:
     sim_rig.loop.handle(Start())
-    sim_rig.rig.mcu.hung = True
+    sim_rig.mcu.hung = True
     assert sim_rig.loop.handle(Rearm()) is None
     sim_rig.run(15)
     ack = sim_rig.loop.take_ack()

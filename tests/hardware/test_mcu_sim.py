@@ -51,10 +51,10 @@ def bench(request: pytest.FixtureRequest) -> Iterator[Bench]:
     mcu_bus.shutdown()
 
 
-def test_status_at_100_hz_with_encoder(bench: Bench) -> None:
+def test_status_at_100_hz_with_encoder(bench: Bench, monkeypatch: pytest.MonkeyPatch) -> None:
     bench.mcu.set_encoder_angle_deg(12.5)
-    frames = []
-    bench.host.listener.on_message_received = frames.append  # count every frame
+    frames: list[can.Message] = []
+    monkeypatch.setattr(bench.host.listener, "on_message_received", frames.append)  # count every frame
     bench.mcu.advance(1.0)
     bench.host.receive()
     assert len(frames) == 100

@@ -9,7 +9,7 @@ import pytest
 from hardware.can.codec import McuState
 from hardware.channel import EStop, LoopState, Pause, Rearm, Resume, SetGain
 from hardware.torque_command import GAIN_RAMP_PER_S
-from tests.helpers.hardware import SimRig
+from tests.helpers.hardware import SimRig, immediate_ack
 
 TARGET = 0.3  # make_config's gain fraction
 RAMP_TICKS = round(TARGET / GAIN_RAMP_PER_S / 0.01)  # 0.3 at 0.1 /s: 3 s
@@ -42,7 +42,7 @@ def test_resume_rearms_and_ramps_back_to_the_target(sim_rig: SimRig) -> None:
     _armed_at_target(sim_rig)
     sim_rig.loop.handle(Pause())
     sim_rig.run(RAMP_TICKS + 10)
-    assert sim_rig.loop.handle(SetGain(0.2)).message.endswith("(applies on resume)")
+    assert immediate_ack(sim_rig.loop, SetGain(0.2)).message.endswith("(applies on resume)")
     assert sim_rig.loop.commander.gain.applied == 0.0 and sim_rig.loop.gain_target == 0.2
     assert sim_rig.loop.handle(Resume()) is None, "acknowledged once the MCU confirms the arm sequence"
     sim_rig.run(3)
@@ -68,10 +68,10 @@ def test_estop_while_paused_faults_and_rearm_restores_the_target(sim_rig: SimRig
     _armed_at_target(sim_rig)
     sim_rig.loop.handle(Pause())
     sim_rig.run(RAMP_TICKS + 10)
-    assert sim_rig.loop.handle(EStop("operator")).ok
+    assert immediate_ack(sim_rig.loop, EStop("operator")).ok
     sim_rig.run(2)
     assert sim_rig.loop.state == LoopState.FAULTED
-    assert sim_rig.rig.mcu is not None and sim_rig.rig.mcu.state is McuState.ESTOPPED
+    assert sim_rig.mcu.state is McuState.ESTOPPED
     resume = sim_rig.loop.handle(Resume())
     assert resume is not None and not resume.ok and "not paused" in resume.message
     assert sim_rig.loop.handle(Rearm()) is None
@@ -82,7 +82,7 @@ def test_estop_while_paused_faults_and_rearm_restores_the_target(sim_rig: SimRig
 def test_pause_and_resume_refused_when_there_is_nothing_to_pause(sim_rig: SimRig) -> None:
     from hardware.channel import Start
 
-    assert sim_rig.loop.handle(Start()).ok
+    assert immediate_ack(sim_rig.loop, Start()).ok
     pause = sim_rig.loop.handle(Pause())
     assert pause is not None and not pause.ok and pause.message == "nothing to pause: assistance is disarmed"
     resume = sim_rig.loop.handle(Resume())

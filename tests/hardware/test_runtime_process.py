@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import signal
+import threading
 import time
+from multiprocessing.process import BaseProcess
+from multiprocessing.queues import Queue
 from pathlib import Path
 
 import pytest
 
-from hardware.channel import EStop, LoopConfig, Rearm, SetGain, Start, Telemetry
+from hardware.channel import Ack, EStop, LoopConfig, LoopState, Rearm, SetGain, Start, Telemetry
 from hardware.loop_handle import LoopProcess
 from hardware.loop_process import ExitRecord
 from tests.helpers.hardware import make_config
@@ -122,6 +126,7 @@ def test_loop_death_and_closed_channel(tmp_path: Path) -> None:
     try:
         assert victim.send(Start()).ok
         victim.stall_s = 0.5
+        assert victim.pid is not None
         os.kill(victim.pid, signal.SIGSTOP)  # hung: the process exists but its loop does not tick
         time.sleep(victim.stall_s + 0.2)
         assert not victim.alive
@@ -155,28 +160,28 @@ def test_bad_configuration_is_refused_before_spawning(overrides: dict, message: 
         LoopProcess.spawn(config)
 
 
-class _RunningProcess:
-    """Stands in for the child process: alive, with a pid."""
+class _RunningProcess(BaseProcess):
+    """Stands in for the child process: alive, with a pid (never started)."""
 
-    pid = 1
-    exitcode = None
+    @property
+    def pid(self) -> int:
+        return 1
 
-    @staticmethod
-    def is_alive() -> bool:
+    @property
+    def exitcode(self) -> int | None:
+        return None
+
+    def is_alive(self) -> bool:
         return True
 
 
 def test_an_estop_is_not_held_up_by_a_pending_ack() -> None:
     """An e-stop goes on the pipe while another command still waits for its Ack, and out-of-order
     Acks reach their own waiters."""
-    import multiprocessing as mp
-    import threading
-
-    from hardware.channel import Ack
-
     server_end, loop_end = mp.Pipe(duplex=True)
+    telemetry: Queue[Telemetry] = mp.Queue()  # never read: this test is about commands and Acks
     beat = mp.Value("d", time.monotonic(), lock=False)
-    handle = LoopProcess(_RunningProcess(), server_end, None, beat, beat, make_config())
+    handle = LoopProcess(_RunningProcess(), server_end, telemetry, beat, beat, make_config())
     beating = threading.Event()
 
     def keep_beating() -> None:
@@ -196,8 +201,8 @@ def test_an_estop_is_not_held_up_by_a_pending_ack() -> None:
         got_id, command, sent_s = loop_end.recv()
         assert (got_id, command) == (estop_id, EStop("operator")) and sent_s >= t0
         assert time.monotonic() - t0 < 0.05
-        loop_end.send((estop_id, Ack("EStop", True, "e-stop latched", "faulted")))
-        loop_end.send((rearm_id, Ack("Rearm", False, "faulted", "faulted")))
+        loop_end.send((estop_id, Ack("EStop", True, "e-stop latched", LoopState.FAULTED)))
+        loop_end.send((rearm_id, Ack("Rearm", False, "faulted", LoopState.FAULTED)))
         estop_ack = handle.wait_ack(estop_id, "EStop", timeout_s=1.0)
         waiter.join(2.0)
         assert (estop_ack.command, estop_ack.ok) == ("EStop", True)
@@ -207,3 +212,4 @@ def test_an_estop_is_not_held_up_by_a_pending_ack() -> None:
         beating.set()
         server_end.close()
         loop_end.close()
+        telemetry.close()

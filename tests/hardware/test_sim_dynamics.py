@@ -3,20 +3,22 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from estimator import channels
 from estimator.gait_cycle import segment_strides
 from hardware.sim.assistance import PhaseBasedAssist
 from hardware.sim.foot_dynamics import FootSegment, ankle_moment_nm
-from hardware.sim.participant import sample_profile
+from hardware.sim.gait_pattern import StrideSpec
+from hardware.sim.participant import ParticipantProfile, sample_profile
 from hardware.sim.walker import SimulatedWalker, constant_speed
 
 G = 9.80665
 
 
 @pytest.fixture(scope="module")
-def stroke_profile():
+def stroke_profile() -> ParticipantProfile:
     return sample_profile("post_stroke", "P01", np.random.default_rng(4))
 
 
@@ -54,20 +56,22 @@ def test_bad_inverse_dynamics_inputs_are_rejected() -> None:
         ankle_moment_nm(ok, ok, ok, ok, np.zeros(3), -1.0, 0.01)
 
 
-def test_foot_segment_parameters_follow_de_leva_by_sex(stroke_profile) -> None:
+def test_foot_segment_parameters_follow_de_leva_by_sex(stroke_profile: ParticipantProfile) -> None:
     foot = FootSegment.of(stroke_profile)
     assert foot.mass_kg == pytest.approx(0.0129 * stroke_profile.body_mass_kg)  # female
     assert 0.04 < foot.com_ahead_of_ankle_m < 0.07 and 0.0003 < foot.inertia_kg_m2 < 0.01
     assert foot.clip_lever_m(np.array([-1.0, 1.0])).tolist() == [-foot.heel_behind_ankle_m, foot.toe_ahead_of_ankle_m]
 
 
-def _strides(walker: SimulatedWalker, frame) -> list[tuple[object, slice]]:
+def _strides(walker: SimulatedWalker, frame: pd.DataFrame) -> list[tuple[StrideSpec, slice]]:
     by_start = {round(s.start_s, 2): s for s in walker.strides}
     found, _ = segment_strides(frame[channels.TIME].to_numpy(), frame[channels.STANCE].to_numpy())
     return [(by_start[round(s.start_s, 2)], slice(s.start, s.end)) for s in found]
 
 
-def test_a_stride_with_more_push_off_shows_it_in_the_moment_and_in_the_ankle(stroke_profile) -> None:
+def test_a_stride_with_more_push_off_shows_it_in_the_moment_and_in_the_ankle(
+    stroke_profile: ParticipantProfile,
+) -> None:
     walker = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=5, exo_active=True, sensor_noise=False)
     frame = walker.run(120.0)
     moment = frame[channels.MOMENT].to_numpy()
@@ -87,7 +91,7 @@ def test_a_stride_with_more_push_off_shows_it_in_the_moment_and_in_the_ankle(str
     assert pf_peak.std() > 0.05
 
 
-def test_the_moment_follows_the_shank_stride_by_stride(stroke_profile) -> None:
+def test_the_moment_follows_the_shank_stride_by_stride(stroke_profile: ParticipantProfile) -> None:
     """Kinematics explain most of the stride-to-stride PF peak: a phase-only model cannot."""
     walker = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=6, exo_active=False, sensor_noise=False)
     frame = walker.run(120.0)
@@ -106,7 +110,7 @@ def test_the_moment_follows_the_shank_stride_by_stride(stroke_profile) -> None:
     assert explained > 0.6
 
 
-def test_exo_torque_plantarflexes_the_ankle_and_both_moments_change_with_it(stroke_profile) -> None:
+def test_exo_torque_plantarflexes_the_ankle_and_both_moments_change_with_it(stroke_profile: ParticipantProfile) -> None:
     ph = stroke_profile.phenotype
     mass = stroke_profile.body_mass_kg
     plain = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=3, exo_active=True, sensor_noise=False)
@@ -130,7 +134,9 @@ def test_exo_torque_plantarflexes_the_ankle_and_both_moments_change_with_it(stro
     np.testing.assert_allclose(biological_change, -ph.assist_takeover_fraction * torque_nm / mass, rtol=1e-9)
 
 
-def test_with_phase_based_assist_the_foot_gyro_still_follows_its_orientation(stroke_profile) -> None:
+def test_with_phase_based_assist_the_foot_gyro_still_follows_its_orientation(
+    stroke_profile: ParticipantProfile,
+) -> None:
     from scipy.spatial.transform import Rotation
 
     walker = SimulatedWalker(stroke_profile, constant_speed(0.65), seed=4, exo_active=True, sensor_noise=False)

@@ -47,7 +47,7 @@ def test_simulated_source_rejects_bad_options() -> None:
 
 
 def _trial(path: Path, n: int = 5) -> Path:
-    rows = {c: np.zeros(n) for c in channels.TRIAL_COLUMNS}
+    rows: dict[str, np.ndarray] = {c: np.zeros(n) for c in channels.TRIAL_COLUMNS}
     rows[channels.TIME] = np.arange(n) * 0.01
     rows[channels.SPEED] = np.full(n, 0.6)
     rows["shank_angle_y_deg"] = np.arange(n, dtype=float)

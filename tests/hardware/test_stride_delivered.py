@@ -84,9 +84,9 @@ def test_loop_reports_delivered_peaks_in_the_live_frame(sim_rig: SimRig) -> None
     batch = telemetry_batch(1, records, sim_rig.loop, sim_rig.loop.health(), 0)
     assert [b.delivered for b in batch.strides] == [s.delivered for s in strides]
     frame = json.loads(json.dumps(telemetry_frame(1, batch)))
-    first = frame["strides"][0]
-    assert set(first) >= {"start_s", "duration_s", "gt", "estimate", "delivered"}
-    assert first["delivered"]["pf_timing"] == pytest.approx(strides[0].delivered.pf_timing)
+    first, delivered = frame["strides"][0], strides[0].delivered
+    assert set(first) >= {"start_s", "duration_s", "gt", "estimate", "delivered"} and delivered is not None
+    assert first["delivered"]["pf_timing"] == pytest.approx(delivered.pf_timing)
     dashboard_rows_show_raw_and_delivered(frame["strides"])
 
 

@@ -13,9 +13,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 from urllib.parse import urlsplit
 
 import httpx
+from playwright.sync_api import Browser, BrowserContext, ConsoleMessage, Page, Request, ViewportSize
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -28,10 +30,10 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-TABLET_VIEWPORT = {"width": 1180, "height": 820}
-TABLET_PORTRAIT_VIEWPORT = {"width": 820, "height": 1180}
+TABLET_VIEWPORT: ViewportSize = {"width": 1180, "height": 820}
+TABLET_PORTRAIT_VIEWPORT: ViewportSize = {"width": 820, "height": 1180}
 # The two ways a clinician holds the tablet; the clinical pages are checked in both.
-TABLET_ORIENTATIONS = {"landscape": TABLET_VIEWPORT, "portrait": TABLET_PORTRAIT_VIEWPORT}
+TABLET_ORIENTATIONS: dict[str, ViewportSize] = {"landscape": TABLET_VIEWPORT, "portrait": TABLET_PORTRAIT_VIEWPORT}
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
 OPERATOR = ("olivia", "operator", "olivia-pass-1234")
 VIEWER = ("victor", "viewer", "victor-pass-1234")
@@ -165,9 +167,21 @@ class PageWatch:
         return left
 
 
+class OpenPage(Protocol):
+    """The ``open_page`` fixture: a tablet page in a fresh context, signed in as ``user`` if given."""
+
+    def __call__(self, user: tuple[str, str, str] | None = None) -> tuple[Page, PageWatch]: ...
+
+
+class Screenshots(Protocol):
+    """The ``screenshots`` fixture: saves a screenshot of ``page`` as ``name``.png and returns its path."""
+
+    def __call__(self, page: Page, name: str, docs: bool = False, full_page: bool = False) -> Path: ...
+
+
 def new_tablet_page(
-    browser: object, base_url: str, viewport: dict[str, int] | None = None
-) -> tuple[object, object, PageWatch]:
+    browser: Browser, base_url: str, viewport: ViewportSize | None = None
+) -> tuple[BrowserContext, Page, PageWatch]:
     """A fresh context (own cookies and storage) with touch, at tablet size unless ``viewport``
     says otherwise, and its watch."""
     context = browser.new_context(
@@ -179,7 +193,7 @@ def new_tablet_page(
     # only runs while the test is inside a Playwright call, so a page request sent while the test
     # waits in plain Python would sit unsent (that once held a Stop for 60 s). check_watch() fails
     # the test on any host outside LOCAL_HOSTS.
-    def record(request: object) -> None:
+    def record(request: Request) -> None:
         url = urlsplit(request.url)
         if url.scheme in ("http", "https", "ws", "wss"):  # data: and blob: URLs never leave the page
             watch.hosts.add(url.hostname or "")
@@ -187,7 +201,7 @@ def new_tablet_page(
     context.on("request", record)
     page = context.new_page()
 
-    def on_console(msg: object) -> None:
+    def on_console(msg: ConsoleMessage) -> None:
         if msg.type == "error":
             watch.errors.append(f"{msg.text} @ {msg.location.get('url', '')}")
 
@@ -207,7 +221,7 @@ def check_watch(watch: PageWatch) -> list[str]:
     return problems
 
 
-def sign_in_as(page: object, user: tuple[str, str, str]) -> None:
+def sign_in_as(page: Page, user: tuple[str, str, str]) -> None:
     """Sign ``user`` in through the dashboard's form and wait for the participant list."""
     name, _, password = user
     page.goto("/#/signin")
@@ -215,6 +229,20 @@ def sign_in_as(page: object, user: tuple[str, str, str]) -> None:
     page.fill("#password", password)
     page.tap("#signin-submit")
     page.wait_for_selector("#participants-table")
+
+
+def text_of(page: Page, selector: str) -> str:
+    """The text content of the element at ``selector`` (fails the test where it has none)."""
+    text = page.text_content(selector)
+    assert text is not None, f"{selector} has no text content"
+    return text
+
+
+def attribute_of(page: Page, selector: str, name: str) -> str:
+    """Attribute ``name`` of the element at ``selector`` (fails the test where it is missing)."""
+    value = page.get_attribute(selector, name)
+    assert value is not None, f"{selector} has no {name} attribute"
+    return value
 
 
 def write_small_png(source: Path, target: Path) -> None:

@@ -7,14 +7,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
 
 from estimator import channels
 from hardware.can.codec import CanCodec, DecodedFrame
-from hardware.channel import LoopConfig, Rearm, Start
+from hardware.channel import Ack, Command, LoopConfig, LoopHealth, LoopState, Rearm, Start, Telemetry
 from hardware.loop import ControlLoop, SimulatedClock, TickRecord
+from hardware.mcu_sim import SimulatedMcu
 from hardware.rig import LoopRig
 from hardware.sources.base import SensorSample, SensorSource
 
@@ -126,12 +128,18 @@ class SimRig:
     def loop(self) -> ControlLoop:
         return self.rig.loop
 
+    @property
+    def mcu(self) -> SimulatedMcu:
+        """The simulated MCU (a simulated rig always has one)."""
+        assert self.rig.mcu is not None
+        return self.rig.mcu
+
     def run(self, n: int, before: Callable[[int], None] | None = None) -> list[TickRecord]:
         return self.loop.run_simulated(n, before=before, after=self.recorder.pump)
 
     def start_armed(self, warm_ticks: int = 80) -> list[TickRecord]:
         """Start, re-arm (MCU handshake) and run until the estimator is warm and torque flows."""
-        assert self.loop.handle(Start()).ok
+        assert immediate_ack(self.loop, Start()).ok
         assert self.loop.handle(Rearm()) is None
         records = self.run(warm_ticks)
         ack = self.loop.take_ack()
@@ -139,11 +147,31 @@ class SimRig:
         return records
 
 
-def make_config(**overrides: object) -> LoopConfig:
-    """A simulated, non-real-time loop config for a 70 kg participant; ``overrides`` replace fields."""
-    values: dict[str, object] = dict(
+def immediate_ack(loop: ControlLoop, command: Command) -> Ack:
+    """The loop's Ack for ``command`` when it answers at once (fails the test where it defers the Ack)."""
+    ack = loop.handle(command)
+    assert ack is not None, f"{command} was not acknowledged at once"
+    return ack
+
+
+def make_telemetry(n: int = 4) -> Telemetry:
+    """A disarmed batch of ``n`` ticks at 100 Hz, every signal zero (``dataclasses.replace`` sets some)."""
+    zeros = np.zeros(n, np.float32)
+    return Telemetry(
+        seq=0, time_s=np.arange(n, dtype=np.float32) * channels.SAMPLE_PERIOD_S, estimate_nm_per_kg=zeros,
+        filtered_nm_per_kg=zeros, ground_truth_nm_per_kg=zeros, command_nm=zeros, measured_nm=zeros, p_stance=zeros,
+        stance=zeros, features=np.zeros((n, 16), np.float32), imu27=np.zeros((n, 27), np.float32), encoder_deg=zeros,
+        speed_mps=zeros, vertical_grf_n=zeros, gain_target=0.0, gain_applied=0.0, state=LoopState.DISARMED,
+        strides=[], health=LoopHealth(), faults=[], orientation_deg={},
+    )  # fmt: skip
+
+
+def make_config(**overrides: Any) -> LoopConfig:
+    """A simulated, non-real-time loop config for a 70 kg participant; ``overrides`` replace fields
+    (typed by LoopConfig itself, which the tests also feed wrong values on purpose)."""
+    values: dict[str, Any] = dict(
         session_id=1, body_mass_kg=BODY_MASS_KG, gain_fraction=0.3, max_torque_nm=35.0, model_path="",
         source="simulated", source_options={}, realtime=False,
     )  # fmt: skip
     values.update(overrides)
-    return LoopConfig(**values)  # type: ignore[arg-type]
+    return LoopConfig(**values)

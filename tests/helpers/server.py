@@ -8,21 +8,25 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
 from server.app import create_app
 from server.auth import Role, hash_password, issue_token
+from server.calibration import CalibrationService
 from server.db.engine import Database, make_engine
 from server.db.models import Bout, User
 from server.db.models import Session as SessionRow
 from server.migrate import upgrade
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
 from server.settings import Settings
+from server.supervisor import Supervisor
 
 PASSWORD = "correct-horse-battery"
 USERS: dict[str, Role] = {
@@ -32,6 +36,7 @@ USERS: dict[str, Role] = {
     "viewer1": Role.viewer,
 }
 PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
+T = TypeVar("T")
 
 
 def reset_postgres(url: str) -> None:
@@ -52,8 +57,9 @@ def backend_params() -> list[object]:
     return params
 
 
-def make_settings(tmp_path: Path, backend: str = "sqlite", **overrides: object) -> Settings:
-    """Settings on a fresh data dir under ``tmp_path`` with the database migrated to head."""
+def make_settings(tmp_path: Path, backend: str = "sqlite", **overrides: Any) -> Settings:
+    """Settings on a fresh data dir under ``tmp_path`` with the database migrated to head; ``overrides``
+    are Settings fields (typed and validated by Settings itself, which the tests also feed bad values)."""
     db_url = PG_URL if backend == "postgresql" else ""
     if backend == "postgresql":
         assert PG_URL
@@ -72,10 +78,35 @@ class Api:
     settings: Settings
     tokens: dict[str, str]
 
+    @property
+    def app(self) -> FastAPI:
+        """The app behind the client (TestClient types it as any ASGI callable)."""
+        assert isinstance(self.client.app, FastAPI)
+        return self.client.app
+
+    @property
+    def db(self) -> Database:
+        return self._state("db", Database)
+
+    @property
+    def supervisor(self) -> Supervisor:
+        return self._state("supervisor", Supervisor)
+
+    @property
+    def calibration(self) -> CalibrationService:
+        return self._state("calibration", CalibrationService)
+
+    def _state(self, name: str, kind: type[T]) -> T:
+        """``app.state.<name>``, checked to be a ``kind`` (Starlette's app state is untyped)."""
+        value = getattr(self.app.state, name)
+        assert isinstance(value, kind), f"app.state.{name} is a {type(value).__name__}"
+        return value
+
     def auth(self, username: str) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.tokens[username]}"}
 
-    def participant(self, code: str = "PS-001", **fields: object) -> dict[str, object]:
+    def participant(self, code: str = "PS-001", **fields: object) -> dict[str, Any]:
+        """Create a participant as op1; returns its JSON body."""
         body = {"code": code, "body_mass_kg": 70.0, "height_m": 1.7, "paretic_side": "left", **fields}
         r = self.client.post("/api/participants", json=body, headers=self.auth("op1"))
         assert r.status_code == 201, r.text

@@ -33,7 +33,7 @@ def walks(tmp_path_factory: pytest.TempPathFactory) -> list[pd.DataFrame]:
 
 
 def record(api: Api, participant_id: int, walk: pd.DataFrame, source: str = "simulated") -> int:
-    return record_session(api.client.app.state.db, participant_id, walk, source)
+    return record_session(api.db, participant_id, walk, source)
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def api(tmp_path: Path) -> Iterator[Api]:
     settings = make_settings(tmp_path)
     register_test_model(settings)
     for a in open_api(settings):
-        a.client.app.state.calibration.config = dict(TINY_JOB)
+        a.calibration.config = dict(TINY_JOB)
         yield a
 
 
@@ -128,14 +128,14 @@ def test_a_tiny_calibration_end_to_end(api: Api, walks) -> None:
     r = api.client.post("/api/sessions", json={"participant_id": a}, headers=api.auth("op1"))
     assert r.status_code == 201 and r.json()["model_id"] == default_id
 
-    with api.client.app.state.db.session() as db:
+    with api.db.session() as db:
         actions = [e.action for e in db.query(Event).filter(Event.action.like("calibration_%"))]
     assert actions == ["calibration_start", "calibration_done"]
 
 
 @pytest.mark.slow
 def test_cancel_stops_the_job_without_a_model(api: Api, walks) -> None:
-    api.client.app.state.calibration.config = {**TINY_JOB, "epochs": 200, "patience": 200}
+    api.calibration.config = {**TINY_JOB, "epochs": 200, "patience": 200}
     a = api.participant("PS-C")["id"]
     sessions = [record(api, a, w) for w in walks]
     job = api.client.post(
@@ -193,7 +193,7 @@ def test_bad_requests_are_refused_with_a_clear_message(api: Api, walks) -> None:
     assert r.status_code in (404, 422)
     r = api.client.get("/api/models?participant_id=424242", headers=api.auth("op1"))
     assert r.status_code == 404 and "participant 424242" in r.json()["detail"]
-    with api.client.app.state.db.session() as db:
+    with api.db.session() as db:
         assert db.query(Event).filter(Event.action.like("calibration_%")).count() == 0
     assert not (api.settings.data_dir / "calibrations").exists() or not any(
         (api.settings.data_dir / "calibrations").iterdir()
@@ -210,7 +210,7 @@ def test_calibration_cpus_keep_one_for_the_loop() -> None:
 
 
 def test_a_one_cpu_machine_refuses_while_a_session_is_armed(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
-    service = api.client.app.state.calibration
+    service = api.calibration
     monkeypatch.setattr(service, "_cpus", lambda: None)  # one CPU: nothing to pin the job away from the loop
     monkeypatch.setattr(service, "armed", lambda: True)
     a = api.participant("PS-F")["id"]

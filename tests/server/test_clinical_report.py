@@ -58,7 +58,7 @@ def record_session(
         "gain_applied": np.full(n, 0.18),
         "state_code": state,
     }
-    database = api.client.app.state.db
+    database = api.db
     with database.session() as db:
         created_by_id = db.scalar(select(User.id).where(User.username == "op1"))
     return record_stopped_session(
@@ -190,7 +190,7 @@ def test_trends_are_by_date_with_mcid_aware_ranges(api: Api) -> None:
     p = api.participant("PS-TREND")
     later = record_session(api, p["id"], datetime(2026, 12, 8, 9, 0, tzinfo=UTC), stride_s=1.3, speed_mps=0.60)
     earlier = record_session(api, p["id"], datetime(2026, 12, 1, 9, 0, tzinfo=UTC), stride_s=1.317, speed_mps=0.61)
-    with api.client.app.state.db.session() as db:  # a session never started is placed by its creation
+    with api.db.session() as db:  # a session never started is placed by its creation
         db.execute(update(Session).where(Session.id == earlier).values(started_at=None))
     trends = api.client.get(f"/api/participants/{p['id']}/trends", headers=api.auth("viewer1")).json()
     points = trends["sessions"]

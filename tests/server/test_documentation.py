@@ -20,7 +20,7 @@ def _session(api: Api, code: str = "PS-DOC") -> int:
 
 
 def _set_status(api: Api, sid: int, status: str) -> None:
-    with api.client.app.state.db.session() as db:
+    with api.db.session() as db:
         db.execute(update(Session).where(Session.id == sid).values(status=status))
 
 
@@ -166,7 +166,7 @@ def test_session_list_filters_by_participant_and_date(api: Api) -> None:
     c, op = api.client, api.auth("op1")
     first, second = _session(api, "PS-A"), _session(api, "PS-B")
     old = datetime(2026, 3, 1, 9, 30, tzinfo=UTC)
-    with c.app.state.db.session() as db:
+    with api.db.session() as db:
         db.execute(update(Session).where(Session.id == first).values(created_at=old))
 
     def ids(**q: str | int) -> list[int]:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import get_args
 
 import pytest
+from sqlalchemy.orm import Session as OrmSession
 
 from server.calibration import FINISHED
 from server.db.models import Event
@@ -78,13 +79,6 @@ SAMPLE_VALUES = {
 }
 
 
-class Added:
-    """Stands in for the database session ``audit`` adds its event to."""
-
-    def add(self, event: Event) -> None:
-        self.event = event
-
-
 @pytest.mark.parametrize("action", sorted(EVENT_ACTIONS))
 def test_each_sentence_reads_as_a_sentence(action: str) -> None:
     old, new = SAMPLE_VALUES.get(
@@ -103,7 +97,8 @@ def test_each_sentence_reads_as_a_sentence(action: str) -> None:
             },
         ),
     )
-    event = audit(Added(), 1, action, "op1", old, new, "why")  # stored as the server stores it
+    with OrmSession() as db:  # unbound: audit only adds the event to it
+        event = audit(db, 1, action, "op1", old, new, "why")  # stored as the server stores it
     event.at = datetime(2026, 1, 2, 12, 4, 31, tzinfo=UTC)
     text = event_text(event)
     assert (

@@ -165,7 +165,7 @@ ID_PARAM = re.compile(r"\{[a-z_]*id\}")
 @pytest.mark.parametrize("big", [2**31, 2**63, 2**64, 10**30])
 def test_ids_beyond_the_column_range_are_422(api: Api, big: int) -> None:
     """Before: ids >= 2^63 reached the database driver and answered 5xx."""
-    paths = api.client.app.openapi()["paths"]
+    paths = api.app.openapi()["paths"]
     checked = 0
     for path, ops in paths.items():
         if not ID_PARAM.search(path):

@@ -64,7 +64,7 @@ def test_a_ticket_opens_the_socket_once(api: Api) -> None:
     ticket = api.client.post("/api/auth/ws-ticket", headers=api.auth("viewer1")).json()["ticket"]
     assert _opens(api, f"/viser?ticket={ticket}", SAME_ORIGIN)
     assert _refused_code(api, f"/viser?ticket={ticket}", SAME_ORIGIN) == CLOSE_UNAUTHORIZED
-    stale = api.client.app.state.ws_tickets
+    stale = api.app.state.ws_tickets
     stale.lifetime_s = 0.0
     assert _refused_code(api, f"/viser?ticket={stale.issue('viewer1', 'viewer')}", SAME_ORIGIN) == CLOSE_UNAUTHORIZED
 

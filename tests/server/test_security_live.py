@@ -67,7 +67,7 @@ def test_a_ticket_opens_one_socket_once_and_tokens_in_the_url_do_not(api: Api) -
 
 def test_a_stale_ticket_is_refused(api: Api) -> None:
     sid = _session(api)
-    book = api.client.app.state.ws_tickets
+    book = api.app.state.ws_tickets
     book.lifetime_s = 0.0
     ticket = book.issue("viewer1", "viewer")
     with (

@@ -186,7 +186,7 @@ def test_the_password_is_checked_in_a_worker_thread(api: Api, monkeypatch: pytes
     seen: list[bool] = []
     original = auth.authenticate
 
-    def spy(db, username, password):  # type: ignore[no-untyped-def]
+    def spy(db, username, password):
         try:
             asyncio.get_running_loop()
             seen.append(True)

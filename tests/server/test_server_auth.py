@@ -33,7 +33,7 @@ OPERATOR_ROUTES = {
 
 
 def api_routes(api: Api) -> list[tuple[str, str]]:
-    paths = api.client.app.openapi()["paths"]
+    paths = api.app.openapi()["paths"]
     return sorted((m.upper(), p) for p, ops in paths.items() for m in ops if p.startswith("/api/"))
 
 

@@ -145,7 +145,9 @@ def test_sigkill_mid_session(data_dir: Path) -> None:
     # What survived the crash: committed chunks only.
     database = Database(Settings(data_dir=data_dir).db_url)
     with database.session() as db:
-        last_recorded_s = float(db.scalar(select(func.max(SignalChunk.t_end_s)).where(SignalChunk.session_id == sid)))
+        last_t_end_s = db.scalar(select(func.max(SignalChunk.t_end_s)).where(SignalChunk.session_id == sid))
+    assert last_t_end_s is not None, "no chunk was committed before the crash"
+    last_recorded_s = float(last_t_end_s)
     database.dispose()
     lost_s = last_seen_s - last_recorded_s
     print(f"crash: exit record {record}")

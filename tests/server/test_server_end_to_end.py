@@ -257,16 +257,20 @@ def test_export_csv_without_ground_truth_is_409(walk: Walk) -> None:
     from server.db.models import Session
 
     api, sid = walk.api, walk.session_id
-    with api.client.app.state.db.session() as db:
-        db.get(Session, sid).source = "hardware"
+    with api.db.session() as db:
+        session = db.get(Session, sid)
+        assert session is not None
+        session.source = "hardware"
     try:
         r = api.client.get(f"/api/sessions/{sid}/export.csv", headers=api.auth("viewer1"))
         assert r.status_code == 409 and "ground truth" in r.json()["detail"]
         r = api.client.get(f"/api/sessions/{sid}/export.csv?include_unknown=true", headers=api.auth("viewer1"))
         assert r.status_code == 200 and r.text.startswith("time_s,")
     finally:
-        with api.client.app.state.db.session() as db:
-            db.get(Session, sid).source = "simulated"
+        with api.db.session() as db:
+            session = db.get(Session, sid)
+            assert session is not None
+            session.source = "simulated"
 
 
 def _lab_trial(walk: Walk, tmp_path: Path, shift_s: float) -> Path:

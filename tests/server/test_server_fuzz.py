@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
+from schemathesis.core.result import Err
 
 from tests.helpers.server import Api, make_settings, open_api, register_test_model
 
@@ -60,7 +61,11 @@ def test_no_input_gives_a_server_error(fuzz_api: Api) -> None:
     fuzz_api.client.post("/api/sessions", json={"participant_id": p["id"]}, headers=fuzz_api.auth("op1"))
     schema = schemathesis.openapi.from_asgi("/openapi.json", fuzz_api.client.app)
     requests = 0
-    operations = [result.ok() for result in schema.get_all_operations()]
+    operations = []
+    for result in schema.get_all_operations():
+        if isinstance(result, Err):
+            raise result.err()  # the app's own schema must load in full
+        operations.append(result.ok())
     assert len(operations) >= 20
     for operation in operations:
         user = "viewer1" if operation.path.endswith("/start") else "op1"

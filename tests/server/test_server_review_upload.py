@@ -12,10 +12,11 @@ import io
 import struct
 import tracemalloc
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pandas as pd
 import pytest
@@ -41,7 +42,7 @@ class Recorded:
 
 def _walk() -> pd.DataFrame:
     strides = np.random.default_rng(1).uniform(0.95, 1.3, 60)  # irregular: one best alignment
-    df = synthetic_trial(duration_s=30.0, stride_s=strides, seed=2)
+    df = synthetic_trial(duration_s=30.0, stride_s=strides.tolist(), seed=2)
     df[channels.ESTIMATE] = 0.9 * df[channels.MOMENT] + 0.02
     return df
 
@@ -62,7 +63,7 @@ def _record(api: Api, walk: pd.DataFrame) -> int:
         "gain_applied": np.full(n, 0.2),
         "state_code": np.ones(n),
     }
-    return record_stopped_session(api.client.app.state.db, p["id"], walk, loop, source="hardware")
+    return record_stopped_session(api.db, p["id"], walk, loop, source="hardware")
 
 
 @pytest.fixture
@@ -80,7 +81,7 @@ def _lab_file(walk: pd.DataFrame, with_valid: bool) -> bytes:
     return format_csv(lab).encode()
 
 
-def _upload(r: Recorded, content: bytes, name: str = "lab.csv") -> object:
+def _upload(r: Recorded, content: bytes, name: str = "lab.csv") -> httpx.Response:
     return r.api.client.post(
         f"/api/sessions/{r.session_id}/ground-truth",
         files={"file": (name, content, "text/csv")},
@@ -169,7 +170,7 @@ def _bomb(expanded_mb: int) -> bytes:
     return gzip_header + head + repeat * (expanded_mb - 1) + end + struct.pack("<II", crc, size & 0xFFFFFFFF)
 
 
-def _traced_peak_bytes(upload: object) -> tuple[object, int]:
+def _traced_peak_bytes(upload: Callable[[], httpx.Response]) -> tuple[httpx.Response, int]:
     tracemalloc.start()
     try:
         response = upload()

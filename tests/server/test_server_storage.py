@@ -15,7 +15,7 @@ from sqlalchemy import select
 
 from estimator import channels
 from estimator.gait_cycle import StridePeaks
-from hardware.channel import FaultRecord, LoopHealth, StrideEvent, Telemetry
+from hardware.channel import FaultCode, FaultRecord, LoopHealth, LoopState, StrideEvent, Telemetry
 from server.db.engine import Database
 from server.db.models import Bout, Event, Participant, Session, Stride
 from server.recording import SIGNAL_COLUMNS, SessionRecorder, load_recording, recorded_samples
@@ -45,10 +45,10 @@ def batch(seq: int, n: int = 4, stride: bool = False, fault: bool = False) -> Te
         vertical_grf_n=f32(np.full(n, 400.0)),
         gain_target=0.2,
         gain_applied=0.1,
-        state="armed",
+        state=LoopState.ARMED,
         strides=[StrideEvent(start_s=float(t[0]), duration_s=1.1, gt=None, estimate=peaks)] if stride else [],
         health=LoopHealth(),
-        faults=[FaultRecord(float(t[0]), "2026-01-01T00:00:00Z", "sensor_stale", "stale")] if fault else [],
+        faults=[FaultRecord(float(t[0]), "2026-01-01T00:00:00Z", FaultCode.SENSOR_STALE, "stale")] if fault else [],
         orientation_deg={"shank": (1.0, 2.0, 3.0)},
     )
 
@@ -86,6 +86,7 @@ def test_recording_round_trip(database: tuple[Database, int]) -> None:
     db_, sid = database
     with db_.session() as db:
         bout_id = db.scalar(select(Bout.id))
+    assert bout_id is not None
     recorder = SessionRecorder(db_, sid, bout_id)
     for seq in range(40):
         recorder.add(batch(seq, stride=seq % 10 == 0, fault=seq == 5))

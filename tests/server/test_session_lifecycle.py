@@ -136,11 +136,11 @@ def test_a_replay_that_runs_out_completes_recorded_to_its_last_sample(api: Api) 
     _wait(lambda: _session(api, sid)["status"] != "running")
     session = _session(api, sid)
     assert (session["status"], session["state"], session["controller"]) == ("completed", "stopped", None)
-    assert sid not in api.client.app.state.supervisor.live
+    assert sid not in api.supervisor.live
     events = _events(api, sid)
     assert any(e["kind"] == "fault" and e["action"] == "source_ended" for e in events), events
     assert [e["action"] for e in events if e["kind"] == "lifecycle"] == ["completed"]
-    with api.client.app.state.db.session() as db:
+    with api.db.session() as db:
         bounds = db.execute(
             select(SignalChunk.t_start_s, SignalChunk.t_end_s).where(SignalChunk.session_id == sid)
         ).all()
@@ -157,7 +157,7 @@ def test_stop_stops_a_faulted_loop_and_a_second_stop_tells_the_truth(api: Api) -
     sid = _start(api)
     _arm(api, sid)
     assert api.client.post(f"/api/sessions/{sid}/estop", headers=api.auth("viewer1")).json()["state"] == "faulted"
-    process = api.client.app.state.supervisor.live[sid].process
+    process = api.supervisor.live[sid].process
     with ThreadPoolExecutor(2) as pool:  # two operators' taps at once: both wait for the one stop
         answers = list(pool.map(lambda _: _stop(api, sid), range(2)))
     assert [(a["message"], a["session"]["status"]) for a in answers] == [("stopped", "stopped")] * 2
@@ -171,7 +171,9 @@ def test_stop_stops_a_faulted_loop_and_a_second_stop_tells_the_truth(api: Api) -
 def test_a_killed_loop_leaves_a_consistent_session_and_a_readable_event(api: Api) -> None:
     sid = _start(api)
     _arm(api, sid)
-    os.kill(api.client.app.state.supervisor.live[sid].process.pid, signal.SIGKILL)
+    pid = api.supervisor.live[sid].process.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
     _wait(lambda: _session(api, sid)["status"] != "running")
     session = _session(api, sid)
     assert (session["status"], session["state"], session["controller"]) == ("interrupted", "faulted", None)
@@ -183,7 +185,7 @@ def test_a_killed_loop_leaves_a_consistent_session_and_a_readable_event(api: Api
 @pytest.mark.slow
 def test_the_heartbeat_does_not_depend_on_the_event_loop(api: Api) -> None:
     sid = _start(api)
-    live = api.client.app.state.supervisor.live[sid]
+    live = api.supervisor.live[sid]
     timeout_s = api.settings.loop_heartbeat_timeout_s
     # What a 10 MB body being parsed or a burst of scrypt logins does: the event loop runs nothing.
     live.heartbeat.event_loop.call_soon_threadsafe(time.sleep, 2 * timeout_s)
@@ -224,10 +226,11 @@ def test_the_heartbeat_stops_when_the_event_loop_is_gone_for_good() -> None:
     _wait(lambda: not heartbeat.running, timeout_s=5.0)
     assert stamps.count > 0 and "ran nothing for" in str(heartbeat.gave_up)
     stalled.close()
-    closed = LoopHeartbeat(_Stamps(), stalled, "hb-closed", period_s=0.01, event_loop_stall_s=0.2)
+    closed_stamps = _Stamps()
+    closed = LoopHeartbeat(closed_stamps, stalled, "hb-closed", period_s=0.01, event_loop_stall_s=0.2)
     closed.start()
     _wait(lambda: not closed.running, timeout_s=5.0)
-    assert closed.gave_up == "the server's event loop is closed" and closed.process.count == 0
+    assert closed.gave_up == "the server's event loop is closed" and closed_stamps.count == 0
     with pytest.raises(ValueError, match="period_s"):
         LoopHeartbeat(_Stamps(), stalled, "hb-bad", period_s=0.5, event_loop_stall_s=0.1)
 

@@ -4,6 +4,7 @@ keeps its HTTP status and message, and a change to a session that does not run n
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -22,7 +23,7 @@ def _created(api: Api, code: str) -> int:
     return int(r.json()["id"])
 
 
-def _events(api: Api, sid: int) -> list[dict[str, object]]:
+def _events(api: Api, sid: int) -> list[dict[str, Any]]:
     return api.client.get(f"/api/sessions/{sid}/events", headers=api.auth("viewer1")).json()
 
 

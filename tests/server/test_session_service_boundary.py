@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
-from typing import get_args
+from typing import cast, get_args
 
 import pytest
 
@@ -66,7 +66,8 @@ def test_every_loop_state_has_its_recorded_code() -> None:
         "stopped": 3,
         "paused": 4,
     }
-    assert STATE_CODES["armed"] == 1  # a StrEnum member is its string: plain words still look up
+    # A StrEnum member is its string: plain words still look up (the cast only says it is on purpose).
+    assert STATE_CODES[cast(LoopState, "armed")] == 1
 
 
 def test_the_api_vocabularies_are_the_channels() -> None:

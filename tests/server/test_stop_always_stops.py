@@ -42,10 +42,15 @@ def test_stop_ends_every_cycle_with_lease_traffic_beside_it(api: Api) -> None:
         assert c.post(f"/api/sessions/{sid}/start", headers=op).status_code == 200
         assert c.post(f"/api/sessions/{sid}/rearm", headers=op).json()["state"] == "armed"
         assert c.post(f"/api/sessions/{sid}/pause", headers=op).status_code == 200
-        wait_until(lambda sid=sid: c.get(f"/api/sessions/{sid}", headers=op).json()["state"] == "paused")
+
+        def paused(sid: int = sid) -> bool:
+            return c.get(f"/api/sessions/{sid}", headers=op).json()["state"] == "paused"
+
+        wait_until(paused)
         assert c.post(f"/api/sessions/{sid}/resume", headers=op).json()["state"] == "armed"
 
-        stop_lease, codes = threading.Event(), []
+        stop_lease = threading.Event()
+        codes: list[int] = []
         traffic = threading.Thread(target=_lease_traffic, args=(api, sid, stop_lease, codes), daemon=True)
         traffic.start()
         time.sleep(0.2)

@@ -42,7 +42,7 @@ def _loop(n: int) -> dict[str, np.ndarray]:
 
 @pytest.fixture
 def recorded(api: Api) -> Iterator[Participant]:
-    database: Database = api.client.app.state.db
+    database: Database = api.db
     p = api.participant("PS-TRENDS")
     ids = [record_stopped_session(database, int(p["id"]), _walk(20.0, s), _loop(2000)) for s in (1, 2)]
     yield Participant(database, int(p["id"]), ids)

@@ -8,11 +8,12 @@ import shlex
 import shutil
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
+from playwright.sync_api import Browser, BrowserContext, Page, sync_playwright
 
 from tests.helpers.browser import (
     CHROMIUM,
@@ -22,7 +23,9 @@ from tests.helpers.browser import (
     REPO_ROOT,
     VIEWER,
     LiveServer,
+    OpenPage,
     PageWatch,
+    Screenshots,
     check_watch,
     exostride_command,
     new_tablet_page,
@@ -109,10 +112,8 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
 
 
 @pytest.fixture(scope="session")
-def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Browser]:
     """Debian's chromium, headless; Playwright gives every launch a fresh temporary profile."""
-    from playwright.sync_api import sync_playwright
-
     with sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, timeout=60_000)
         yield chromium
@@ -120,11 +121,11 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
 
 
 @pytest.fixture
-def open_page(browser: object, live_server: LiveServer) -> Iterator[Callable[..., tuple[object, PageWatch]]]:
+def open_page(browser: Browser, live_server: LiveServer) -> Iterator[OpenPage]:
     """Factory of tablet pages, each in a fresh context, checked on teardown."""
-    opened: list[tuple[object, PageWatch]] = []
+    opened: list[tuple[BrowserContext, PageWatch]] = []
 
-    def make(user: tuple[str, str, str] | None = None) -> tuple[object, PageWatch]:
+    def make(user: tuple[str, str, str] | None = None) -> tuple[Page, PageWatch]:
         context, page, watch = new_tablet_page(browser, live_server.base_url)
         opened.append((context, watch))
         if user is not None:
@@ -132,7 +133,7 @@ def open_page(browser: object, live_server: LiveServer) -> Iterator[Callable[...
         return page, watch
 
     yield make
-    problems = []
+    problems: list[str] = []
     for context, watch in opened:
         problems += check_watch(watch)
         context.close()
@@ -140,13 +141,13 @@ def open_page(browser: object, live_server: LiveServer) -> Iterator[Callable[...
 
 
 @pytest.fixture(scope="session")
-def screenshots(artifacts_dir: Path) -> Callable[..., Path]:
+def screenshots(artifacts_dir: Path) -> Screenshots:
     """Saves a screenshot under test-artifacts/screenshots/; with EXOSTRIDE_UPDATE_DOC_IMAGES=1, pages
     marked ``docs=True`` also refresh their small copy in docs/images/ (so a test run leaves the tree clean)."""
     out = artifacts_dir / "screenshots"
     out.mkdir(parents=True, exist_ok=True)
 
-    def shoot(page: object, name: str, docs: bool = False, full_page: bool = False) -> Path:
+    def shoot(page: Page, name: str, docs: bool = False, full_page: bool = False) -> Path:
         path = out / f"{name}.png"
         page.screenshot(path=str(path), full_page=full_page)
         if docs and os.environ.get("EXOSTRIDE_UPDATE_DOC_IMAGES") == "1":

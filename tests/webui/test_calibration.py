@@ -3,16 +3,20 @@ held-out choice, progress, the before/after table, "use this model" and "revert 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from server.db.engine import Database
-from tests.helpers.browser import OPERATOR, api_client
+from tests.helpers.browser import OPERATOR, LiveServer, OpenPage, Screenshots, api_client, text_of
 from tests.server.test_calibration_api import record_session, simulated_walks
 
 pytestmark = pytest.mark.browser
 
 
-def test_calibration_panel_end_to_end(open_page, screenshots, live_server, tmp_path) -> None:
+def test_calibration_panel_end_to_end(
+    open_page: OpenPage, screenshots: Screenshots, live_server: LiveServer, tmp_path: Path
+) -> None:
     with api_client(live_server, OPERATOR) as api:
         r = api.post(
             "/api/participants",
@@ -55,9 +59,9 @@ def test_calibration_panel_end_to_end(open_page, screenshots, live_server, tmp_p
     )
     for row in ("base_model", "personal_model", "zero", "phase_template_base", "phase_template_personal"):
         assert page.is_visible(f"#calib-result tr[data-row='{row}']")
-    text = page.text_content("#calib-result")
+    text = text_of(page, "#calib-result")
     assert "raw / delivered" in text and "R²" in text
-    assert page.text_content("#calib-verdict").strip()
+    assert text_of(page, "#calib-verdict").strip()
     screenshots(page, "calibration-result", docs=True, full_page=True)
 
     with api_client(live_server, OPERATOR) as api:
@@ -67,6 +71,6 @@ def test_calibration_panel_end_to_end(open_page, screenshots, live_server, tmp_p
     page.tap("#calib-use")
     page.wait_for_selector("#setup-form")
     page.wait_for_function(f"document.querySelector('#f-model').value === {personal['model_id']!r}")
-    assert "(personal)" in page.text_content("#f-model")
+    assert "(personal)" in text_of(page, "#f-model")
     page.tap("#use-default-model")  # revert: one tap
     assert page.input_value("#f-model") == default_id

@@ -9,17 +9,22 @@ from __future__ import annotations
 import re
 import time
 
+import httpx
 import pytest
+from playwright.sync_api import Browser, Page, Request, expect
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
-from playwright.sync_api import expect
 
 from tests.helpers.browser import (
     OPERATOR,
     TABLET_ORIENTATIONS,
+    LiveServer,
+    Screenshots,
     api_client,
+    attribute_of,
     check_watch,
     new_tablet_page,
     sign_in_as,
+    text_of,
 )
 from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
 
@@ -64,15 +69,15 @@ SMALL_TEXT_JS = """(minPx) => {
 }"""
 
 
-def small_targets(page: object) -> list[str]:
+def small_targets(page: Page) -> list[str]:
     return page.evaluate(SMALL_TARGETS_JS, MIN_TARGET_PX)
 
 
-def small_text(page: object) -> list[str]:
+def small_text(page: Page) -> list[str]:
     return page.evaluate(SMALL_TEXT_JS, MIN_TEXT_PX)
 
 
-def confirm_if_asked(page: object, timeout_ms: int = 1500) -> None:
+def confirm_if_asked(page: Page, timeout_ms: int = 1500) -> None:
     """Taps the dialog's confirm button when the action asks for confirmation."""
     try:
         page.wait_for_selector("#confirm[open]", timeout=timeout_ms)
@@ -81,7 +86,7 @@ def confirm_if_asked(page: object, timeout_ms: int = 1500) -> None:
     page.tap("#confirm-ok")
 
 
-def wait_for_status(page: object, api: object, session_id: int, done: set[str], timeout_s: float = 30.0) -> dict:
+def wait_for_status(page: Page, api: httpx.Client, session_id: int, done: set[str], timeout_s: float = 30.0) -> dict:
     """Poll the session's status beside the page. Waits through the page (``wait_for_timeout``), not
     ``time.sleep``: every context routes its requests through Python (tests/helpers/browser.py
     records the hosts), and a sync-API route handler only runs while Python is inside a Playwright
@@ -95,18 +100,20 @@ def wait_for_status(page: object, api: object, session_id: int, done: set[str], 
 
 
 @pytest.mark.parametrize("orientation", list(TABLET_ORIENTATIONS))
-def test_the_clinicians_whole_day(orientation: str, browser: object, live_server: object, screenshots) -> None:
+def test_the_clinicians_whole_day(
+    orientation: str, browser: Browser, live_server: LiveServer, screenshots: Screenshots
+) -> None:
     viewport = TABLET_ORIENTATIONS[orientation]
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport)
     tap = TelemetryTap()
     tap.attach(page)
     sent: list[str] = []  # API requests as sent (a response may never come)
-    page.on(
-        "request",
-        lambda r: (
-            "/api/" in r.url and "health" not in r.url and sent.append(f"{r.method} {r.url.split('/api/', 1)[1]}")
-        ),
-    )
+
+    def on_request(r: Request) -> None:
+        if "/api/" in r.url and "health" not in r.url:
+            sent.append(f"{r.method} {r.url.split('/api/', 1)[1]}")
+
+    page.on("request", on_request)
     sizes: dict[str, list[str]] = {}
     problems: list[str] = []
     try:
@@ -164,7 +171,7 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.select_option("#doc-rpe", "13")
         page.tap("#doc-rating-add")
         page.wait_for_selector("#doc-status:has-text('Rating saved')")
-        assert "1 note, 1 rating" in page.text_content("#doc-count")
+        assert "1 note, 1 rating" in text_of(page, "#doc-count")
         sizes["live view (documented)"] = small_targets(page)
         screenshots(page, "documentation_live" if orientation == "landscape" else f"day_{orientation}_documentation")
 
@@ -195,8 +202,8 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
         page.tap(f"tr[data-session='{session_id}'] a:has-text('Report')")
         page.wait_for_selector("#gait-measures")
         page.wait_for_selector("#peak-summary")
-        assert re.fullmatch(r"\d+ steps/min", page.text_content("#gm-cadence")), page.text_content("#gm-cadence")
-        assert page.text_content("#gm-speed").endswith(" m/s")
+        assert re.fullmatch(r"\d+ steps/min", text_of(page, "#gm-cadence")), text_of(page, "#gm-cadence")
+        assert text_of(page, "#gm-speed").endswith(" m/s")
         headers = page.locator("#stride-table thead th").all_text_contents()
         assert "PF peak, est. (Nm/kg)" in headers and "PF timing, est. (% gait cycle)" in headers
         assert all(re.search(r"\((s|Nm/kg|% gait cycle)\)$", t) for t in headers[1:]), headers
@@ -238,7 +245,7 @@ def test_the_clinicians_whole_day(orientation: str, browser: object, live_server
 
         # The clinical report, A4 and Letter.
         for link in ("#export-pdf", "#export-pdf-letter"):
-            pdf = page.request.get(page.get_attribute(link, "href"))
+            pdf = page.request.get(attribute_of(page, link, "href"))
             assert pdf.status == 200 and pdf.headers["content-type"] == "application/pdf", (link, pdf.status)
             assert pdf.body()[:5] == b"%PDF-"
 

@@ -13,18 +13,25 @@ import statistics
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
-from playwright.sync_api import expect
+from playwright.sync_api import Browser, Page, Response, WebSocket, expect
 
 from tests.helpers.browser import (
     OPERATOR,
     VIEWER,
+    LiveServer,
+    OpenPage,
+    PageWatch,
+    Screenshots,
     api_client,
+    attribute_of,
     check_watch,
     network_switch,
     new_tablet_page,
     sign_in_as,
+    text_of,
     write_artifact,
 )
 
@@ -39,20 +46,19 @@ class TelemetryTap:
     """Telemetry frames as the page's live WebSocket received them."""
 
     frames: list[dict] = field(default_factory=list)
-    page: object = None
+    page: Page | None = None
     responses: list[str] = field(default_factory=list)  # "METHOD /api/... status", for failure messages
 
-    def attach(self, page: object) -> None:
+    def attach(self, page: Page) -> None:
         self.page = page
-        page.on(
-            "response",
-            lambda r: (
-                "/api/" in r.url
-                and self.responses.append(f"{r.request.method} {r.url.split('/api/', 1)[1]} {r.status}")
-            ),
-        )
 
-        def on_socket(ws: object) -> None:
+        def on_response(r: Response) -> None:
+            if "/api/" in r.url:
+                self.responses.append(f"{r.request.method} {r.url.split('/api/', 1)[1]} {r.status}")
+
+        page.on("response", on_response)
+
+        def on_socket(ws: WebSocket) -> None:
             if "/live" not in ws.url:
                 return
 
@@ -77,6 +83,7 @@ class TelemetryTap:
                 if predicate(frame):
                     return frame
             seen = len(self.frames)
+            assert self.page is not None, "attach() the tap to a page first"
             self.page.wait_for_timeout(50)  # lets Playwright deliver the WebSocket events
         last = self.frames[-1] if self.frames else None
         raise AssertionError(
@@ -98,7 +105,7 @@ def command_scale(frames: list[dict], gain_fraction: float) -> float:
     return statistics.median(ratios)
 
 
-def arm_from_ui(page: object, tap: TelemetryTap, attempts: int = 3) -> None:
+def arm_from_ui(page: Page, tap: TelemetryTap, attempts: int = 3) -> None:
     """Press ARM / RE-ARM, confirm, and wait until the loop reports armed. On a starved machine the
     loop can overrun again right after a re-arm, so the operator may need to press it again."""
     for attempt in range(attempts):
@@ -118,7 +125,7 @@ def arm_from_ui(page: object, tap: TelemetryTap, attempts: int = 3) -> None:
                 ) from None
 
 
-def assisted_frames(page: object, tap: TelemetryTap, gain_fraction: float, n_frames: int = 30) -> list[dict]:
+def assisted_frames(page: Page, tap: TelemetryTap, gain_fraction: float, n_frames: int = 30) -> list[dict]:
     """Collect ``n_frames`` armed frames at the applied gain. On a loaded machine the safety
     supervisor may latch an overrun; the operator then re-arms from the UI, as in the clinic."""
     collected: list[dict] = []
@@ -144,15 +151,15 @@ def assisted_frames(page: object, tap: TelemetryTap, gain_fraction: float, n_fra
 
 @dataclass
 class LiveFlow:
-    page: object
-    watch: object
+    page: Page
+    watch: PageWatch
     tap: TelemetryTap
     session_id: int
     participant_id: int
 
 
 @pytest.fixture(scope="module")
-def flow(browser: object, live_server: object) -> Iterator[LiveFlow]:
+def flow(browser: Browser, live_server: LiveServer) -> Iterator[LiveFlow]:
     """Operator tablet: create the participant by API, then set up and start the session in the UI."""
     with api_client(live_server, OPERATOR) as api:
         participant = api.post(
@@ -176,13 +183,15 @@ def flow(browser: object, live_server: object) -> Iterator[LiveFlow]:
     assert not check_watch(watch), check_watch(watch)
 
 
-def test_session_setup_confirms_then_starts_disarmed_and_charts_update(flow: LiveFlow, screenshots) -> None:
+def test_session_setup_confirms_then_starts_disarmed_and_charts_update(
+    flow: LiveFlow, screenshots: Screenshots
+) -> None:
     page = flow.page
     page.goto(f"/#/sessions/new?participant={flow.participant_id}")
     page.wait_for_selector("#setup-summary:has-text('DISARMED')")
     page.tap("#start-session")
     page.wait_for_selector("#confirm[open]")
-    assert "DISARMED" in page.text_content("#confirm-body")
+    assert "DISARMED" in text_of(page, "#confirm-body")
     screenshots(page, "session_setup_confirm")
     page.tap("#confirm-ok")
     page.wait_for_url("**/#/live/*", timeout=30_000)
@@ -199,7 +208,9 @@ def test_session_setup_confirms_then_starts_disarmed_and_charts_update(flow: Liv
     assert page.get_attribute("#conn", "data-state") == "online"
 
 
-def test_leg_view_is_embedded_through_the_server(flow: LiveFlow, live_server, screenshots) -> None:
+def test_leg_view_is_embedded_through_the_server(
+    flow: LiveFlow, live_server: LiveServer, screenshots: Screenshots
+) -> None:
     """The 3D leg comes from viser on loopback, reached via /viser/ on the dashboard's own port."""
     page = flow.page
     # --disable-gpu: WebGL is software-rendered, so the view waits to be opened (it would stall the page).
@@ -221,7 +232,9 @@ def test_leg_view_is_embedded_through_the_server(flow: LiveFlow, live_server, sc
     assert httpx.get(f"{live_server.base_url}/viser/").status_code == 401, "the 3D view needs a signed-in user"
 
 
-def test_arming_and_gain_change_scale_the_command_stream(flow: LiveFlow, screenshots, artifacts_dir) -> None:
+def test_arming_and_gain_change_scale_the_command_stream(
+    flow: LiveFlow, screenshots: Screenshots, artifacts_dir: Path
+) -> None:
     page, tap = flow.page, flow.tap
     arm_from_ui(page, tap)
     # Arming ramps the gain in from zero; measure once it has arrived.
@@ -233,14 +246,14 @@ def test_arming_and_gain_change_scale_the_command_stream(flow: LiveFlow, screens
     assert page.text_content("#gain-proposed") == "30 %"
     page.tap("#gain-apply")
     page.wait_for_selector("#confirm[open]")
-    assert "20 % to 30 %" in page.text_content("#confirm-title")
+    assert "20 % to 30 %" in text_of(page, "#confirm-title")
     page.tap("#confirm-ok")
     scale_after = command_scale(assisted_frames(page, tap, 0.30), 0.30)
     assert scale_after == pytest.approx(0.30 * BODY_MASS_KG, rel=0.1)
     page.wait_for_selector("#gain-applied:has-text('30.0 %')")
     assert page.text_content("#gain-target") == "30.0 %"
     assert page.text_content("#scale-applied") == "21.0"
-    assert float(page.text_content("#scale-observed")) == pytest.approx(21.0, rel=0.1)
+    assert float(text_of(page, "#scale-observed")) == pytest.approx(21.0, rel=0.1)
 
     # Frame rate of the page while the live view renders the stream.
     fps_samples = []
@@ -256,7 +269,9 @@ def test_arming_and_gain_change_scale_the_command_stream(flow: LiveFlow, screens
     screenshots(page, "live_view", docs=True)
 
 
-def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(flow: LiveFlow, screenshots, live_server) -> None:
+def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(
+    flow: LiveFlow, screenshots: Screenshots, live_server: LiveServer
+) -> None:
     page, tap = flow.page, flow.tap
     t_stop = time.monotonic()
     page.tap("#estop")
@@ -268,7 +283,7 @@ def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(flow: LiveFlow, s
     assert max(abs(m) for m in after[-1]["measured_nm"]) < 1.0, "the exo's measured torque must fall to zero"
     page.wait_for_selector("#loop-state[data-state='faulted']")
     page.wait_for_selector("#fault-banner:has-text('estop')")
-    assert "How to re-arm" in page.text_content("#fault-banner")
+    assert "How to re-arm" in text_of(page, "#fault-banner")
     assert page.text_content("#arm") == "RE-ARM"
     screenshots(page, "live_estop_latched")
     page.wait_for_timeout(1000)
@@ -279,7 +294,7 @@ def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(flow: LiveFlow, s
 
     page.tap("#arm")
     page.wait_for_selector("#confirm[open]")
-    assert "Re-arm" in page.text_content("#confirm-title")
+    assert "Re-arm" in text_of(page, "#confirm-title")
     page.tap("#confirm-ok")
     tap.wait_for(lambda f: f["state"] == "armed", 10, "state armed after re-arm")
     # The e-stop leaves the banner. On a stalling VM a fresh timing fault (overrun, stale sensor, MCU
@@ -291,24 +306,28 @@ def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(flow: LiveFlow, s
     )
 
 
-def test_viewer_sees_everything_but_cannot_control(flow: LiveFlow, open_page, live_server, screenshots) -> None:
+def test_viewer_sees_everything_but_cannot_control(
+    flow: LiveFlow, open_page: OpenPage, live_server: LiveServer, screenshots: Screenshots
+) -> None:
     page, _ = open_page(VIEWER)
     page.goto(f"/#/live/{flow.session_id}")
     page.wait_for_selector("#charts:not(.is-stale)")
-    assert "View only" in page.text_content("#control-note")
+    assert "View only" in text_of(page, "#control-note")
     for control in ("#arm", "#stop-session", "#gain-plus", "#gain-minus", "#gain-apply"):
         assert page.is_disabled(control), f"{control} must be disabled for a viewer"
     assert page.is_enabled("#estop"), "anyone signed in may e-stop"
     # The operator in control sees who is watching.
     flow.page.wait_for_selector(f"#presence:has-text('{VIEWER[0]} (viewer')")
-    assert "in control" in flow.page.text_content("#presence")
+    assert "in control" in text_of(flow.page, "#presence")
     screenshots(page, "live_viewer")
     with api_client(live_server, VIEWER) as api:
         assert api.put(f"/api/sessions/{flow.session_id}/gain", json={"gain_fraction": 0.1}).status_code == 403
         assert api.post(f"/api/sessions/{flow.session_id}/rearm").status_code == 403
 
 
-def test_dropped_socket_is_shown_at_once_and_reconnects(flow: LiveFlow, browser, live_server, screenshots) -> None:
+def test_dropped_socket_is_shown_at_once_and_reconnects(
+    flow: LiveFlow, browser: Browser, live_server: LiveServer, screenshots: Screenshots
+) -> None:
     """A viewer tablet whose network drops (the live socket sits in a worker, so the drop is made
     below the browser): STALE overlay and reconnection."""
     with network_switch(live_server) as network:
@@ -343,7 +362,7 @@ def test_dropped_socket_is_shown_at_once_and_reconnects(flow: LiveFlow, browser,
     assert not (watch.hosts - {"127.0.0.1", "localhost", "::1"})
 
 
-def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server, screenshots) -> None:
+def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server: LiveServer, screenshots: Screenshots) -> None:
     page = flow.page
     page.tap("#stop-session")
     page.wait_for_selector("#confirm[open]")
@@ -365,7 +384,7 @@ def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server, screen
 
     page.goto(f"/#/review/{flow.session_id}")
     page.wait_for_selector("#peak-summary")
-    counts = page.text_content("#report-counts")
+    counts = text_of(page, "#report-counts")
     n_strides = int(counts.split(" strides")[0])
     assert n_strides >= 5
     assert page.locator("#stride-table tbody tr").count() == n_strides
@@ -377,11 +396,11 @@ def test_stop_then_review_report_and_exports(flow: LiveFlow, live_server, screen
     assert all(c != "—" for c in peak_cells), peak_cells
     screenshots(page, "review_session", docs=True, full_page=True)
 
-    csv = page.request.get(page.get_attribute("#export-csv", "href"))
+    csv = page.request.get(attribute_of(page, "#export-csv", "href"))
     assert csv.ok and csv.headers["content-type"].startswith("text/csv")
     header = csv.text().splitlines()[0].split(",")
     assert header[0] == "time_s" and "ankle_moment_nm_per_kg" in header
-    pdf = page.request.get(page.get_attribute("#export-pdf", "href"))
+    pdf = page.request.get(attribute_of(page, "#export-pdf", "href"))
     assert pdf.ok and pdf.body()[:5] == b"%PDF-"
 
     page.goto(f"/#/participants/{flow.participant_id}/trends")

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from tests.helpers.browser import OPERATOR, VIEWER, api_client
+from tests.helpers.browser import OPERATOR, VIEWER, LiveServer, OpenPage, Screenshots, api_client, text_of
 
 pytestmark = pytest.mark.browser
 
 
-def test_sign_in_rejects_a_wrong_password_then_signs_in(open_page, screenshots) -> None:
+def test_sign_in_rejects_a_wrong_password_then_signs_in(open_page: OpenPage, screenshots: Screenshots) -> None:
     page, watch = open_page()
     page.goto("/")
     page.wait_for_selector("#signin-submit")
@@ -23,19 +23,21 @@ def test_sign_in_rejects_a_wrong_password_then_signs_in(open_page, screenshots) 
     page.fill("#password", OPERATOR[2])
     page.tap("#signin-submit")
     page.wait_for_selector("#participants-table")
-    assert page.text_content("#who-name").startswith(OPERATOR[0])
+    assert text_of(page, "#who-name").startswith(OPERATOR[0])
     assert page.get_attribute("#conn", "data-state") == "online"
     screenshots(page, "participants")
 
 
-def test_participant_form_validates_previews_and_creates(open_page, screenshots, live_server) -> None:
+def test_participant_form_validates_previews_and_creates(
+    open_page: OpenPage, screenshots: Screenshots, live_server: LiveServer
+) -> None:
     page, watch = open_page(OPERATOR)
     page.tap("#new-participant")
     page.fill("#f-code", "PS-FORM")
     page.fill("#f-height_m", "1.72")
     page.fill("#f-body_mass_kg", "12")
     # Client-side check, beside the field, while typing.
-    assert "between 20 and 250 kg" in page.text_content("#e-body_mass_kg")
+    assert "between 20 and 250 kg" in text_of(page, "#e-body_mass_kg")
     assert page.get_attribute("#f-body_mass_kg", "aria-invalid") == "true"
     page.fill("#f-body_mass_kg", "70")
     assert page.text_content("#e-body_mass_kg") == ""
@@ -43,7 +45,7 @@ def test_participant_form_validates_previews_and_creates(open_page, screenshots,
     assert page.text_content("#preview-scale") == "14.0 Nm per Nm/kg"
     page.fill("#f-max_torque_nm", "12")
     assert page.text_content("#preview-peak") == "12.0 Nm"
-    assert "clamped" in page.text_content("#preview-clamped")
+    assert "clamped" in text_of(page, "#preview-clamped")
     for _ in range(5):
         page.tap("[aria-label='Increase gain by 1 %']")
     assert page.input_value("#f-gain_percent") == "25"
@@ -51,7 +53,7 @@ def test_participant_form_validates_previews_and_creates(open_page, screenshots,
     assert page.text_content("#preview-peak") == "21.0 Nm"
     page.fill("#f-body_mass_kg", "300")
     page.tap("#save-participant")
-    assert "between 20 and 250 kg" in page.text_content("#e-body_mass_kg")
+    assert "between 20 and 250 kg" in text_of(page, "#e-body_mass_kg")
     screenshots(page, "participant_form", docs=True)
     page.fill("#f-body_mass_kg", "70")
     page.tap("#save-participant")
@@ -76,7 +78,7 @@ def test_participant_form_validates_previews_and_creates(open_page, screenshots,
     assert created[0]["body_mass_kg"] == 70
 
 
-def test_viewer_cannot_edit_participants(open_page) -> None:
+def test_viewer_cannot_edit_participants(open_page: OpenPage) -> None:
     page, _ = open_page(VIEWER)
     assert page.locator("#new-participant").count() == 0
     page.goto("/#/sessions/new")

@@ -13,27 +13,33 @@ import statistics
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
+from playwright.sync_api import Browser, Page, ViewportSize, WebSocket
 
 from tests.helpers.browser import (
     OPERATOR,
     TABLET_PORTRAIT_VIEWPORT,
     TABLET_VIEWPORT,
     VIEWER,
+    LiveServer,
     NetworkSwitch,
+    PageWatch,
+    Screenshots,
     api_client,
     check_watch,
     network_switch,
     new_tablet_page,
     sign_in_as,
+    text_of,
     write_artifact,
 )
 
 pytestmark = pytest.mark.browser
 
 GAIN_FRACTION = 0.20
-VIEWPORTS = {
+VIEWPORTS: dict[str, ViewportSize] = {
     "tablet": TABLET_VIEWPORT,
     "portrait": TABLET_PORTRAIT_VIEWPORT,
     "phone": {"width": 390, "height": 844},
@@ -60,10 +66,14 @@ class SocketLog:
     heartbeats_s: list[float] = field(default_factory=list)
     received_s: list[float] = field(default_factory=list)
 
-    def attach(self, page: object) -> None:
-        def on_socket(ws: object) -> None:
+    def attach(self, page: Page) -> None:
+        def on_sent(payload: str | bytes) -> None:
+            if "heartbeat" in str(payload):
+                self.heartbeats_s.append(time.monotonic())
+
+        def on_socket(ws: WebSocket) -> None:
             if "/live" in ws.url:  # seen wherever the page holds it, its worker included
-                ws.on("framesent", lambda f: "heartbeat" in str(f) and self.heartbeats_s.append(time.monotonic()))
+                ws.on("framesent", on_sent)
                 ws.on("framereceived", lambda _f: self.received_s.append(time.monotonic()))
 
         page.on("websocket", on_socket)
@@ -76,8 +86,8 @@ class SocketLog:
 
 @dataclass
 class SafetyFlow:
-    page: object
-    watch: object
+    page: Page
+    watch: PageWatch
     network: NetworkSwitch  # the operator tablet's network
     sockets: SocketLog
     session_id: int
@@ -89,21 +99,21 @@ def network_errors(message: str) -> bool:
     return "ERR_" in message or "status of" in message or "WebSocket connection to" in message
 
 
-def session_json(live_server: object, session_id: int) -> dict:
+def session_json(live_server: LiveServer, session_id: int) -> dict:
     with api_client(live_server, VIEWER) as api:
         response = api.get(f"/api/sessions/{session_id}")
         response.raise_for_status()
         return response.json()
 
 
-def events(live_server: object, session_id: int) -> list[dict]:
+def events(live_server: LiveServer, session_id: int) -> list[dict]:
     with api_client(live_server, VIEWER) as api:
         response = api.get(f"/api/sessions/{session_id}/events")
         response.raise_for_status()
         return response.json()
 
 
-def arm(page: object, attempts: int = 3) -> str:
+def arm(page: Page, attempts: int = 3) -> str:
     """Press ARM / RE-ARM, confirm, and wait for the badge to say ARMED; returns the dialog's text.
     A starved machine can overrun right after arming, so the operator may press it again."""
     body = ""
@@ -111,7 +121,7 @@ def arm(page: object, attempts: int = 3) -> str:
         page.wait_for_selector("#arm:not([disabled])", timeout=40_000)
         page.tap("#arm")
         page.wait_for_selector("#confirm[open]")
-        body = page.text_content("#confirm-body")
+        body = text_of(page, "#confirm-body")
         page.tap("#confirm-ok")
         try:
             page.wait_for_selector("#loop-state[data-state='armed']", timeout=5_000)
@@ -124,7 +134,7 @@ def arm(page: object, attempts: int = 3) -> str:
     )
 
 
-def ensure_armed(page: object) -> None:
+def ensure_armed(page: Page) -> None:
     # Opening another tablet's page hides this one (no animation frames, 3D view paused): show it.
     page.bring_to_front()
     page.wait_for_function("document.visibilityState === 'visible'")
@@ -133,7 +143,7 @@ def ensure_armed(page: object) -> None:
 
 
 @pytest.fixture(scope="module")
-def flow(browser: object, live_server: object) -> Iterator[SafetyFlow]:
+def flow(browser: Browser, live_server: LiveServer) -> Iterator[SafetyFlow]:
     """A started (disarmed) session; the operator tablet on its live view, in control."""
     with api_client(live_server, OPERATOR) as api:
         participant = api.post(
@@ -168,13 +178,13 @@ def flow(browser: object, live_server: object) -> Iterator[SafetyFlow]:
     assert not [e for e in watch.unexpected_errors() if not network_errors(e)], watch.errors
 
 
-def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, screenshots) -> None:
+def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, screenshots: Screenshots) -> None:
     page = flow.page
     assert page.get_attribute("#loop-state", "data-state") in ("disarmed", "faulted")
     page.wait_for_selector("#gain-applied:has-text('0.0 %')")  # nothing applied while disarmed
     page.tap("#arm")
     page.wait_for_selector("#confirm[open]")
-    gain_line = page.text_content("#confirm-gain")
+    gain_line = text_of(page, "#confirm-gain")
     assert gain_line.startswith("Gain target 20.0 % of body mass × 70.0 kg = 14.0 Nm per Nm/kg; applied now 0 %"), (
         gain_line
     )
@@ -187,7 +197,7 @@ def test_arm_dialog_shows_the_target_gain_not_the_applied_one(flow: SafetyFlow, 
 
 @pytest.mark.parametrize("size", list(VIEWPORTS))
 def test_estop_stays_in_the_viewport_on_every_page(
-    flow: SafetyFlow, browser, live_server, screenshots, size: str
+    flow: SafetyFlow, browser: Browser, live_server: LiveServer, screenshots: Screenshots, size: str
 ) -> None:
     """Every page, before and after scrolling to the end, with the Offline pill at its widest."""
     viewport = VIEWPORTS[size]
@@ -225,7 +235,7 @@ def test_estop_stays_in_the_viewport_on_every_page(
         page.goto(f"/#{path}")
         page.wait_for_function("document.querySelector('#view').childElementCount > 0")
         page.wait_for_timeout(400)  # data-driven content (tables, charts) lays out
-        assert "Offline" in page.text_content("#conn")
+        assert "Offline" in text_of(page, "#conn")
         check(path)
         page.evaluate(SCROLL_TO_END_JS)
         page.wait_for_timeout(100)
@@ -241,7 +251,7 @@ def test_estop_stays_in_the_viewport_on_every_page(
     assert not check_watch(watch), check_watch(watch)
 
 
-def back_to_live(page: object, live_url: str) -> None:
+def back_to_live(page: Page, live_url: str) -> None:
     page.goto(live_url)
     try:
         page.wait_for_selector("#charts:not(.is-stale)")
@@ -253,7 +263,7 @@ def back_to_live(page: object, live_url: str) -> None:
     page.wait_for_selector("#control-note:has-text('You have control')")
 
 
-def leave_for_review(page: object, live_url: str, live_server: object, session_id: int) -> None:
+def leave_for_review(page: Page, live_url: str, live_server: LiveServer, session_id: int) -> None:
     """Tap Review while armed and wait for the question. On a starved machine a timing fault can
     latch just before the tap; the page then (rightly) leaves without asking, and we try again."""
     seen = []
@@ -271,7 +281,9 @@ def leave_for_review(page: object, live_url: str, live_server: object, session_i
     raise AssertionError(f"never asked: {seen}")
 
 
-def test_leaving_live_while_armed_asks_and_disarms(flow: SafetyFlow, live_server, screenshots) -> None:
+def test_leaving_live_while_armed_asks_and_disarms(
+    flow: SafetyFlow, live_server: LiveServer, screenshots: Screenshots
+) -> None:
     page = flow.page
     live_url = page.url
     leave_for_review(page, live_url, live_server, flow.session_id)
@@ -293,7 +305,9 @@ def test_leaving_live_while_armed_asks_and_disarms(flow: SafetyFlow, live_server
     arm(page)
 
 
-def test_one_tap_on_a_phone_stops_the_armed_session(flow: SafetyFlow, browser, live_server) -> None:
+def test_one_tap_on_a_phone_stops_the_armed_session(
+    flow: SafetyFlow, browser: Browser, live_server: LiveServer
+) -> None:
     """From the bottom of a long page on a phone, as a viewer, with no session on screen."""
     ensure_armed(flow.page)
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=VIEWPORTS["phone"])
@@ -318,7 +332,9 @@ def test_one_tap_on_a_phone_stops_the_armed_session(flow: SafetyFlow, browser, l
     arm(flow.page)
 
 
-def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, live_server, artifacts_dir) -> None:
+def test_3d_view_is_capped_and_never_starves_the_live_view(
+    flow: SafetyFlow, live_server: LiveServer, artifacts_dir: Path
+) -> None:
     page = flow.page
     ensure_armed(page)
     page.wait_for_selector("#leg-paused:has-text('without a GPU')")  # --disable-gpu: software WebGL
@@ -399,7 +415,7 @@ def test_3d_view_is_capped_and_never_starves_the_live_view(flow: SafetyFlow, liv
     assert statistics.median(fps_samples) >= 15, f"live view frame rate with the 3D view open: {fps_samples}"
 
 
-def test_link_lost_badge_never_claims_the_last_state_as_present(flow: SafetyFlow, screenshots) -> None:
+def test_link_lost_badge_never_claims_the_last_state_as_present(flow: SafetyFlow, screenshots: Screenshots) -> None:
     """The operator's socket drops while armed: the badge says so at once, and after the server's
     dashboard timeout it says that the server has zeroed the torque."""
     page = flow.page
@@ -409,7 +425,7 @@ def test_link_lost_badge_never_claims_the_last_state_as_present(flow: SafetyFlow
     page.wait_for_selector("#loop-state[data-state='link-lost']", timeout=2_000)
     texts = []
     while time.monotonic() - dropped_at < 4.0:
-        texts.append(page.text_content("#loop-state"))
+        texts.append(text_of(page, "#loop-state"))
         page.wait_for_timeout(250)
     assert texts[0].startswith("LINK LOST · last seen ARMED"), texts[0]
     assert not [t for t in texts if "assisting" in t], texts

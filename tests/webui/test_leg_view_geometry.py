@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from server.leg_view import (
     leg_pose,
     torque_arc_points,
 )
+from tests.helpers.hardware import make_telemetry
 
 UPRIGHT = {"thigh": (0.0, 0.0, 0.0), "shank": (0.0, 0.0, 0.0), "foot": (0.0, 0.0, 0.0)}
 
@@ -55,6 +58,7 @@ def test_update_ignores_incomplete_or_invalid_orientations_and_keeps_the_latest(
     assert view._pending is None
     view.update(UPRIGHT, float("nan"), False)
     view.update({**UPRIGHT, "foot": (0.0, 10.0, 0.0)}, 12.5, True)
+    assert view._pending is not None
     pose, torque_nm, stance = view._pending
     assert pose["foot"] == (0.0, 10.0, 0.0) and torque_nm == 12.5 and stance is True
     assert not view.available and view.error == "not started"
@@ -79,23 +83,22 @@ def test_started_view_serves_the_viser_client_on_loopback_only() -> None:
 
 
 def test_show_telemetry_takes_the_latest_sample_and_falls_back_to_p_stance() -> None:
-    from types import SimpleNamespace
-
     view = LegView()
     nan = float("nan")
-    batch = SimpleNamespace(
-        time_s=np.array([0.0, 0.01], np.float32),
+    batch = dataclasses.replace(
+        make_telemetry(2),
         measured_nm=np.array([1.0, 9.5], np.float32),
         stance=np.array([nan, nan], np.float32),
         p_stance=np.array([0.1, 0.8], np.float32),
         orientation_deg=dict(UPRIGHT),
     )
     view.show_telemetry(batch)
+    assert view._pending is not None
     _, torque_nm, stance = view._pending
     assert torque_nm == pytest.approx(9.5) and stance is True
     batch.stance = np.array([1.0, 0.0], np.float32)
     view.show_telemetry(batch)
-    assert view._pending[2] is False, "ground-truth stance wins when known"
+    assert view._pending is not None and view._pending[2] is False, "ground-truth stance wins when known"
 
 
 def test_the_frame_rate_cap_goes_first_into_the_viewer_page_head() -> None:

@@ -12,14 +12,19 @@ import time
 from collections.abc import Iterator
 
 import pytest
+from playwright.sync_api import Browser, Page
 
 from tests.helpers.browser import (
     OPERATOR,
     TABLET_ORIENTATIONS,
+    LiveServer,
+    OpenPage,
+    Screenshots,
     api_client,
     check_watch,
     new_tablet_page,
     sign_in_as,
+    text_of,
 )
 from tests.webui.test_dashboard_live import TelemetryTap, arm_from_ui
 
@@ -59,7 +64,7 @@ KEY_GEOMETRY_JS = """
 """
 
 
-def _sizes(page: object) -> dict[str, list[str]]:
+def _sizes(page: Page) -> dict[str, list[str]]:
     return page.evaluate(SIZES_JS)
 
 
@@ -70,8 +75,8 @@ def _seconds(clock_text: str) -> float:
 
 @pytest.fixture(params=list(TABLET_ORIENTATIONS))
 def live_page(
-    request: pytest.FixtureRequest, browser: object, live_server: object
-) -> Iterator[tuple[object, TelemetryTap, int]]:
+    request: pytest.FixtureRequest, browser: Browser, live_server: LiveServer
+) -> Iterator[tuple[Page, TelemetryTap, int]]:
     """A started simulated session (by API) and the operator's live view of it at the viewport."""
     name = request.param
     with api_client(live_server, OPERATOR) as api:
@@ -106,10 +111,11 @@ def live_page(
 
 
 def test_live_view_at_arms_length(
-    live_page: tuple[object, TelemetryTap, int], screenshots, request: pytest.FixtureRequest
+    live_page: tuple[Page, TelemetryTap, int], screenshots: Screenshots, request: pytest.FixtureRequest
 ) -> None:
     page, tap, sid = live_page
     viewport = page.viewport_size
+    assert viewport is not None
     arm_from_ui(page, tap)
 
     # Key numbers above the fold, large; filled in once strides come in.
@@ -118,16 +124,18 @@ def test_live_view_at_arms_length(
     for key in page.evaluate(KEY_GEOMETRY_JS, KEY_NUMBERS):
         assert key["visible"] and key["bottom"] <= viewport["height"], f"{key['id']} below the fold: {key}"
         assert key["px"] >= 18, f"{key['id']} at {key['px']} px"
-    assert re.fullmatch(r"\d+", page.text_content("#key-cadence")), page.text_content("#key-cadence")
-    assert re.fullmatch(r"\d+:\d\d", page.text_content("#key-walking-time"))
+    assert re.fullmatch(r"\d+", text_of(page, "#key-cadence")), text_of(page, "#key-cadence")
+    assert re.fullmatch(r"\d+:\d\d", text_of(page, "#key-walking-time"))
     assert page.text_content("#key-gain-target") == "20 %"
 
     # One session clock: the stride list speaks the header's time, and the data's age shows.
     page.wait_for_selector("#rolling-n:has-text('session time')")
-    clock_s = _seconds(page.text_content("#session-clock"))
-    stride_s = float(re.search(r"t = (-?[\d.]+) s", page.text_content("#rolling-n")).group(1))
+    clock_s = _seconds(text_of(page, "#session-clock"))
+    stride_time = re.search(r"t = (-?[\d.]+) s", text_of(page, "#rolling-n"))
+    assert stride_time is not None, text_of(page, "#rolling-n")
+    stride_s = float(stride_time.group(1))
     assert abs(clock_s - stride_s) < 5.0, (clock_s, stride_s)
-    assert re.fullmatch(r"updated \d\.\d s ago", page.text_content("#data-age"))
+    assert re.fullmatch(r"updated \d\.\d s ago", text_of(page, "#data-age"))
     assert page.text_content("#health-status") in (
         "Assistance running normally",
         "Assistance running; the controller was briefly late",
@@ -185,24 +193,26 @@ def test_live_view_at_arms_length(
     assert page.text_content("#loop-state") == "SESSION ENDED · stopped"
     assert page.is_hidden("#take-control") and page.is_hidden("#pause") and page.is_hidden("#arm")
     page.wait_for_timeout(1500)
-    assert "STALE" not in page.text_content("#conn") and "Live" not in page.text_content("#conn")
+    assert "STALE" not in text_of(page, "#conn") and "Live" not in text_of(page, "#conn")
     page.wait_for_selector("#health-status:has-text('Session ended — no assistance')")
     assert page.get_attribute("#open-review", "href") == f"#/review/{sid}"
     # Opened again later, the finished session says so at once (no live socket, no "Take control").
     page.reload()
     page.wait_for_selector("#session-ended:has-text('stopped after')")
-    assert page.is_hidden("#take-control") and "nothing to control" in page.text_content("#control-note")
-    assert re.fullmatch(r"\d+:\d\d", page.text_content("#session-clock"))
+    assert page.is_hidden("#take-control") and "nothing to control" in text_of(page, "#control-note")
+    assert re.fullmatch(r"\d+:\d\d", text_of(page, "#session-clock"))
 
 
-def test_participant_form_speed_fraction_and_errors(open_page, screenshots, live_server) -> None:
+def test_participant_form_speed_fraction_and_errors(
+    open_page: OpenPage, screenshots: Screenshots, live_server: LiveServer
+) -> None:
     page, watch = open_page(OPERATOR)
     page.tap("#new-participant")
     page.fill("#f-code", "PS-CLINFORM")
     page.fill("#f-height_m", "1.65")
     page.fill("#f-body_mass_kg", "300")
     page.fill("#f-comfortable_speed_mps", "7")
-    assert "between 0.1 and 3 m/s" in page.text_content("#e-comfortable_speed_mps")
+    assert "between 0.1 and 3 m/s" in text_of(page, "#e-comfortable_speed_mps")
     page.tap("#save-participant")
     assert page.text_content("#form-error") == "Please correct the highlighted fields."
     page.fill("#f-body_mass_kg", "64")
@@ -238,6 +248,6 @@ def test_participant_form_speed_fraction_and_errors(open_page, screenshots, live
     page.tap("#save-participant")
     page.wait_for_selector("#e-code:not(:empty)")
     assert page.text_content("#form-error") == "A participant with code PS-CLINFORM already exists."
-    assert "Choose another code" in page.text_content("#e-code")
+    assert "Choose another code" in text_of(page, "#e-code")
     page.fill("#f-code", "PS-CLINFORM2")
     assert page.text_content("#e-code") == "" and page.text_content("#form-error") == ""

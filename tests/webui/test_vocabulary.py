@@ -7,7 +7,7 @@ import pytest
 
 from hardware.channel import FaultCode, LoopState, SourceName
 from server.vocabulary import FAULT_EXPLANATIONS, GENERIC_FAULT_EXPLANATION, SOURCE_TEXTS
-from tests.helpers.browser import OPERATOR, api_client
+from tests.helpers.browser import OPERATOR, LiveServer, OpenPage, api_client, text_of
 
 pytestmark = pytest.mark.browser
 
@@ -24,7 +24,7 @@ CONSTANTS_JS = """async () => {
 }"""
 
 
-def test_constants_and_texts_are_the_servers(open_page) -> None:
+def test_constants_and_texts_are_the_servers(open_page: OpenPage) -> None:
     page, _ = open_page()
     page.goto("/#/signin")
     page.wait_for_selector("#username")
@@ -41,7 +41,7 @@ def test_constants_and_texts_are_the_servers(open_page) -> None:
     assert "NO_SUCH_STATE" in got["unknownName"]
 
 
-def test_setup_page_offers_the_servers_sources(open_page) -> None:
+def test_setup_page_offers_the_servers_sources(open_page: OpenPage) -> None:
     page, _ = open_page(OPERATOR)
     page.goto("/#/sessions/new")
     page.wait_for_selector("#setup-form")
@@ -52,7 +52,7 @@ def test_setup_page_offers_the_servers_sources(open_page) -> None:
     assert page.text_content("#source-hint") == SOURCE_TEXTS[SourceName.REPLAY].hint
 
 
-def test_a_fault_code_without_words_shows_raw_with_a_generic_text(open_page, live_server) -> None:
+def test_a_fault_code_without_words_shows_raw_with_a_generic_text(open_page: OpenPage, live_server: LiveServer) -> None:
     with api_client(live_server, OPERATOR) as api:
         participant = api.post(
             "/api/participants",
@@ -77,7 +77,7 @@ def test_a_fault_code_without_words_shows_raw_with_a_generic_text(open_page, liv
     page.route(f"**/api/sessions/{sid}/events", lambda route: route.fulfill(json=[fault]))
     page.goto(f"/#/live/{sid}")
     page.wait_for_selector("#fault-banner:not([hidden])")
-    assert "flux_capacitor" in page.text_content("#fault-banner h2")
-    what = page.text_content("#fault-banner .fault-what")
+    assert "flux_capacitor" in text_of(page, "#fault-banner h2")
+    what = text_of(page, "#fault-banner .fault-what")
     assert GENERIC_FAULT_EXPLANATION in what and "(1.21 GW)" in what
-    assert page.text_content("#loop-state").startswith("SESSION ENDED")
+    assert text_of(page, "#loop-state").startswith("SESSION ENDED")
