@@ -25,6 +25,9 @@ from hardware.sim.speed_schedule import piecewise_schedule
 from hardware.sim.validation import phase_template_r2
 from server.cli import main
 
+# Writing the cohort datasets takes over 5 s on 2 cores (the fixtures below).
+pytestmark = pytest.mark.slow
+
 SCALE = 0.04  # 9.6 s unimpaired and 4.8 s post-stroke trials
 
 

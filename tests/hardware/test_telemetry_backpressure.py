@@ -31,6 +31,7 @@ def _contiguous(batches: list[Telemetry]) -> bool:
     return [t.seq for t in batches] == list(range(batches[0].seq, batches[0].seq + len(batches)))
 
 
+@pytest.mark.slow
 def test_a_simulated_clock_loop_waits_for_a_slow_server_and_still_serves_commands(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
