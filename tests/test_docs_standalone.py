@@ -30,6 +30,8 @@ def test_architecture_names_every_module_and_no_module_that_is_gone() -> None:
 
 
 def test_no_reference_points_outside_the_repository() -> None:
+    # Spelled in two parts so that this file does not match itself.
+    spec_section, shared_folder = "SPEC " + "\u00a7", "../" + "shared/"
     tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     offenders = []
     for name in tracked:
@@ -37,6 +39,6 @@ def test_no_reference_points_outside_the_repository() -> None:
         if path.suffix not in {".py", ".md", ".js", ".html", ".toml", ".css"} or not path.is_file():
             continue
         text = path.read_text(errors="replace")
-        if name != "tests/test_docs_standalone.py" and ("SPEC §" in text or "../shared/" in text):
+        if spec_section in text or shared_folder in text:
             offenders.append(name)
     assert not offenders, f"references to documents outside the repository in: {offenders}"
