@@ -1,0 +1,64 @@
+"""Which force plates a foot touches, and stands entirely on, from its markers in the walking frame."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.importers.c3d.recording import ForcePlate
+
+# A foot point within this distance outside a plate's edge still touches it: the markers sit on the
+# foot's outline (heel, malleolus) or up to about half a forefoot's width inside it (TOE).
+TOUCH_MARGIN_MM: float = 40.0
+# The toe tip lies about this far beyond the TOE marker (2nd metatarsal head) along heel → toe.
+TOE_TIP_MM: float = 50.0
+# Without events, a foot counts as possibly on the ground where its heel or toe moves slower than this
+# (horizontally); in swing the foot moves at 2-4 m/s.
+FOOT_ON_GROUND_MPS: float = 0.8
+
+
+def _inside_plate(points_xy: np.ndarray, corners_xy: np.ndarray, margin_mm: float) -> np.ndarray:
+    """Which (n, 2) points lie within a (rectangular) plate grown by ``margin_mm``; NaN points do not."""
+    centre = corners_xy.mean(axis=0)
+    u = corners_xy[1] - corners_xy[0]
+    v = corners_xy[3] - corners_xy[0]
+    half_u, half_v = np.linalg.norm(u) / 2, np.linalg.norm(v) / 2
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    rel = points_xy - centre
+    with np.errstate(invalid="ignore"):
+        return (np.abs(rel @ u) <= half_u + margin_mm) & (np.abs(rel @ v) <= half_v + margin_mm)
+
+
+@dataclass(frozen=True)
+class FootContacts:
+    """Per sample: which plates a foot touches, and whether it stands entirely inside each."""
+
+    touches: np.ndarray  # (n_plates, n) bool
+    entirely_on: np.ndarray  # (n_plates, n) bool
+
+
+def foot_contacts(
+    markers_mm: Sequence[np.ndarray], toe_tip_mm: np.ndarray | None, plates: Sequence[ForcePlate], loaded: np.ndarray
+) -> FootContacts:
+    """Foot markers and the estimated toe tip (each (n, 3), trial frame) against the loaded plates.
+
+    A foot touches a plate when any of its points lies within ``TOUCH_MARGIN_MM`` of it, and stands
+    entirely on it when all its markers (heel, toe, ankle: not the estimated toe tip, which the lab's
+    own plate assignment also ignores) lie inside it.
+    """
+    touches = np.zeros(loaded.shape, dtype=bool)
+    entire = np.zeros(loaded.shape, dtype=bool)
+    for k, plate in enumerate(plates):
+        corners = plate.corners_mm[:, :2]
+        inside_any = np.zeros(loaded.shape[1], dtype=bool)
+        inside_all = np.ones(loaded.shape[1], dtype=bool)
+        for point in markers_mm:
+            inside_any |= _inside_plate(point[:, :2], corners, TOUCH_MARGIN_MM)
+            inside_all &= _inside_plate(point[:, :2], corners, 0.0)
+        if toe_tip_mm is not None:
+            inside_any |= _inside_plate(toe_tip_mm[:, :2], corners, TOUCH_MARGIN_MM)
+        touches[k] = loaded[k] & inside_any
+        entire[k] = loaded[k] & inside_all
+    return FootContacts(touches, entire)

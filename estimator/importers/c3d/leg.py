@@ -1,0 +1,258 @@
+"""One imported leg: virtual IMUs, the PiG ankle moment, GRF, stance and ``gt_valid`` as a trial frame."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
+
+from estimator import channels, virtual_imu
+from estimator.importers.c3d.foot_contact import FOOT_ON_GROUND_MPS, TOE_TIP_MM, FootContacts, foot_contacts
+from estimator.importers.c3d.gait_events import events_in_trial, stance_from_events
+from estimator.importers.c3d.gaps import (
+    GAP_MARGIN_S,
+    MAX_FILLED_GAP_S,
+    dilate,
+    fill_gaps_everywhere,
+    fill_short_gaps,
+    longest_run,
+)
+from estimator.importers.c3d.plug_in_gait import (
+    AXIS_POINTS,
+    FOOTPRINT_MARKERS,
+    PIG_SEGMENTS,
+    SENSOR_FRACTION_ALONG_P,
+    SIDE_PREFIX,
+    SIDES,
+    Side,
+    required_labels,
+)
+from estimator.importers.c3d.recording import MM_PER_M, C3dRecording, ForcePlate
+from estimator.importers.c3d.subject import SubjectData
+from estimator.importers.c3d.walking import pelvis_centre_mm, walking_frame, walking_speed_mps
+from estimator.importers.common import ImportFormatError, gt_valid_on_grid
+from estimator.preprocess import align_streams
+
+# A trial must keep at least this long a stretch with all its inputs present.
+MIN_TRIAL_S: float = 1.0
+# Foot-flat (for levelling the foot): this fraction of stance samples with the lowest foot angular speed.
+FOOT_FLAT_FRACTION: float = 0.2
+
+
+@dataclass
+class LegTrial:
+    """One imported leg before writing: the trial frame and what the import found."""
+
+    frame: pd.DataFrame
+    comfortable_speed_mps: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _points(rec: C3dRecording, labels: Sequence[str], source: str) -> list[np.ndarray]:
+    missing = [label for label in labels if label not in rec.points]
+    if missing:
+        raise ImportFormatError(
+            f"{source}: no Plug-in Gait output(s) {', '.join(missing)}; run the PiG model (with kinetics) in Nexus first"
+        )
+    return [rec.points[label] for label in labels]
+
+
+def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str, *, encoder: bool = True) -> LegTrial:
+    """The trial frame of one leg (right legs mirrored into left-leg conventions).
+
+    ``encoder=False`` leaves ``encoder_angle_deg`` empty, so preprocessing uses the foot-pitch proxy
+    as for any trial recorded without an exo.
+    """
+    source = f"{rec.path} ({side} leg)"
+    if not rec.plates:
+        raise ImportFormatError(
+            f"{rec.path}: no force plates (FORCE_PLATFORM:USED is 0); stance and gt_valid need them"
+        )
+    p = SIDE_PREFIX[side]
+    labels = required_labels(side)
+    *segment_points, moment_points = _points(rec, labels, source)
+    rate = rec.rate_hz
+    max_gap = round(MAX_FILLED_GAP_S * rate)
+    frames = [fill_short_gaps(x, max_gap) for x in segment_points]
+    moment = fill_short_gaps(moment_points[:, 0], max_gap)
+    notes: list[str] = []
+
+    # Trim to the longest stretch where every segment point is present after filling short gaps.
+    complete = np.all([np.isfinite(x).all(axis=1) for x in frames], axis=0)
+    start, stop = longest_run(complete)
+    if (stop - start) < MIN_TRIAL_S * rec.rate_hz:
+        worst = max(
+            labels[:-1],
+            key=lambda lab: int((~np.isfinite(fill_short_gaps(rec.points[lab], max_gap)).all(axis=1)).sum()),
+        )
+        raise ImportFormatError(
+            f"{source}: gaps: the segment points are complete for only {(stop - start) / rec.rate_hz:.2f} s "
+            f"(at least {MIN_TRIAL_S:g} s needed; {worst} is missing longest, beyond the "
+            f"{MAX_FILLED_GAP_S:g} s gaps that are filled)"
+        )
+    if (start, stop) != (0, rec.n_samples):
+        notes.append(
+            f"{side}: kept samples {start}-{stop - 1} of {rec.n_samples}: the segment points have longer gaps outside"
+        )
+    n = stop - start
+    crop = slice(start, stop)
+
+    mirror = side == "right"
+    pelvis = pelvis_centre_mm(rec)
+    to_walk = walking_frame(pelvis[crop], mirror, source)
+    lateral_sign = -1.0 if mirror else 1.0
+
+    def walk(points_mm: np.ndarray) -> np.ndarray:
+        return points_mm[crop] @ to_walk.T
+
+    # Stance and ground-truth validity.
+    events = events_in_trial([(i - start, label) for i, label in rec.events[side]], n)
+    plates = [ForcePlate(plate.corners_mm @ to_walk.T, plate.vertical_force_n[crop]) for plate in rec.plates]
+    loaded = np.array([plate.vertical_force_n > channels.STANCE_GRF_THRESHOLD_N for plate in plates])
+    other = SIDES[1 - SIDES.index(side)]
+
+    def contacts_of(s: Side) -> FootContacts:
+        q = SIDE_PREFIX[s]
+        markers = [walk(rec.points[f"{q}{m}"]) for m in FOOTPRINT_MARKERS if f"{q}{m}" in rec.points]
+        if not markers:  # no foot markers exported: the PiG toe and ankle centres
+            markers = [walk(rec.points[f"{q}{lab}"]) for lab in ("FOO", "TIO") if f"{q}{lab}" in rec.points]
+        if not markers:
+            return FootContacts(np.zeros_like(loaded), np.zeros_like(loaded))
+        toe_tip = None
+        if f"{q}HEE" in rec.points and f"{q}TOE" in rec.points:
+            heel, toe = walk(rec.points[f"{q}HEE"]), walk(rec.points[f"{q}TOE"])
+            direction = toe - heel
+            direction[:, 2] = 0.0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                toe_tip = toe + TOE_TIP_MM * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        return foot_contacts(markers, toe_tip, plates, loaded)
+
+    def on_ground(s: Side) -> np.ndarray:
+        """Where a foot may bear weight: stance by its events, else where its heel or toe is slow."""
+        side_events = events_in_trial([(i - start, label) for i, label in rec.events[s]], n)
+        if side_events:
+            return stance_from_events(side_events, n, source)[0] > 0
+        q = SIDE_PREFIX[s]
+        markers = [fill_gaps_everywhere(rec.points[f"{q}{m}"]) for m in ("HEE", "TOE") if f"{q}{m}" in rec.points]
+        if not markers:
+            return np.ones(n, dtype=bool)
+        speeds = [
+            np.linalg.norm(np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2], axis=1)
+            for m in markers
+        ]
+        return np.min(speeds, axis=0) / MM_PER_M < FOOT_ON_GROUND_MPS
+
+    contacts = contacts_of(side)
+    if events:
+        stance, known = stance_from_events(events, n, source)
+    else:
+        notes.append(
+            f"{side}: no gait events{' in the trial' if rec.events[side] else ''}; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only"
+        )
+        known = np.zeros(n, dtype=bool)
+    touches = contacts.touches & on_ground(side)
+    other_touches = contacts_of(other).touches & on_ground(other)
+    alone_on = touches & ~other_touches  # (plates, n): this foot and no other on the plate
+    grf = np.where(alone_on, np.array([plate.vertical_force_n for plate in plates]), 0.0).sum(axis=0)
+    if not events:
+        stance = (grf > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
+    on_one_plate = (touches.sum(axis=0) == 1) & (alone_on & contacts.entirely_on).any(axis=0)
+    pig_grf = rec.points.get(f"{p}GroundReactionForce")
+    pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
+    if pig_grf is None:
+        notes.append(
+            f"{side}: PiG has no {p}GroundReactionForce: no plate was assigned to this foot, stance is not valid"
+        )
+    moment_cropped = moment[crop]
+    moment_gap = dilate(~np.isfinite(moment_cropped), round(GAP_MARGIN_S * rate))
+    valid_stance = (stance > 0) & on_one_plate & pig_used_plate
+    gt_valid = ~moment_gap & ((known & (stance == 0)) | valid_stance)
+
+    # Virtual IMUs.
+    columns: dict[str, np.ndarray] = {channels.TIME: np.arange(n) / rate}
+    for segment, code in PIG_SEGMENTS.items():
+        origin, ant, lat, prox = (
+            virtual_imu.lowpass_markers(walk(frames[labels.index(f"{p}{code}{a}")]), rate) for a in AXIS_POINTS
+        )
+        ant_axis, lat_axis, prox_axis = ant - origin, lateral_sign * (lat - origin), prox - origin
+        if segment == "foot":  # PiG foot: P toe → ankle (posterior), A up out of the dorsum
+            rotation = virtual_imu.frame_from_axes(-prox_axis, lat_axis, ant_axis)
+            rotation, roll_deg, pitch_deg = _level_foot(rotation, stance, rate)
+            notes.append(f"{side}: foot levelled at foot-flat by {roll_deg:+.1f} deg roll, {pitch_deg:+.1f} deg pitch")
+        else:
+            rotation = virtual_imu.frame_from_axes(ant_axis, lat_axis, prox_axis)
+        signals = virtual_imu.imu_signals(
+            virtual_imu.SegmentFrame(rotation, origin + SENSOR_FRACTION_ALONG_P * prox_axis), rate
+        )
+        if cohort == "unimpaired":
+            signals = virtual_imu.to_unimpaired_mounting(signals)
+        columns.update(virtual_imu.imu_columns(segment, signals))
+
+    speed = walking_speed_mps(walk(fill_gaps_everywhere(pelvis)), rate)
+    ankle_angles = rec.points.get(f"{p}AnkleAngles") if encoder else None
+    if not encoder:
+        encoder_deg = np.full(n, np.nan)
+    elif ankle_angles is None:
+        notes.append(f"{side}: no {p}AnkleAngles; encoder_angle_deg left empty")
+        encoder_deg = np.full(n, np.nan)
+    else:
+        encoder_deg = fill_short_gaps(ankle_angles[:, 0], max_gap)[crop]
+    if not np.isfinite(moment_cropped).any():
+        raise ImportFormatError(f"{source}: {p}AnkleMoment is empty throughout; the trial has no ground truth")
+    moment_nm_per_kg = fill_gaps_everywhere(moment_cropped) * subject.moment_to_nm_per_kg
+    columns.update(
+        {
+            channels.SPEED: speed,
+            channels.ENCODER: encoder_deg,
+            channels.MOMENT: moment_nm_per_kg,
+            channels.GRF: grf,
+            channels.STANCE: stance.astype(np.float64),
+            channels.ASSIST: np.zeros(n),
+            channels.GT_VALID: gt_valid.astype(np.float64),
+        }
+    )
+    frame = pd.DataFrame({c: columns[c] for c in (*channels.TRIAL_COLUMNS, channels.GT_VALID)})
+    if not math.isclose(rate, channels.SAMPLE_RATE_HZ, rel_tol=1e-6):
+        frame = to_trial_rate(frame, rate)
+        notes.append(f"{side}: resampled from {rate:g} Hz to {channels.SAMPLE_RATE_HZ:g} Hz")
+    comfortable = float(np.clip(np.median(speed), 0.1, 3.0))
+    return LegTrial(frame, comfortable, notes)
+
+
+def to_trial_rate(frame: pd.DataFrame, rate_hz: float) -> pd.DataFrame:
+    """A leg's frame at the capture rate onto the 100 Hz grid: signals by ``preprocess.align_streams``
+    (polyphase or anti-aliased spline, angles unwrapped), ``stance`` from the nearest sample,
+    ``gt_valid`` as a flag (valid only between two valid capture samples)."""
+    flags = [channels.STANCE, channels.GT_VALID]
+    signals = align_streams([frame.drop(columns=flags)], channels.SAMPLE_RATE_HZ, stance_from="nearest")
+    grid = signals[channels.TIME].to_numpy()
+    nearest = np.clip(np.round(grid * rate_hz).astype(int), 0, len(frame) - 1)
+    signals[channels.STANCE] = frame[channels.STANCE].to_numpy()[nearest]
+    signals[channels.GT_VALID] = gt_valid_on_grid(
+        grid, frame[channels.TIME].to_numpy(), frame[channels.GT_VALID].to_numpy()
+    )
+    signals[channels.TIME] = np.arange(len(signals)) * channels.SAMPLE_PERIOD_S
+    return signals[[*channels.TRIAL_COLUMNS, channels.GT_VALID]]
+
+
+def _level_foot(rotation: Rotation, stance: np.ndarray, rate_hz: float) -> tuple[Rotation, float, float]:
+    """Re-mount the foot sensor so that it reads zero roll and pitch at foot-flat; returns the offsets (deg).
+
+    Foot-flat is the quietest part of stance: the ``FOOT_FLAT_FRACTION`` of stance samples with the
+    lowest foot angular speed. PiG's foot axis runs from the toe marker to the ankle centre and its
+    lateral axis comes from the tibia, not from the sole, so a flat foot would read a tilt. With the
+    mean foot-flat orientation ``Rz(ψ) Ry(θ) Rx(φ)``, the fixed mounting ``(Ry(θ) Rx(φ))⁻¹`` is
+    applied in the sensor frame, which keeps heading and makes the sole level at foot-flat.
+    """
+    in_stance = np.flatnonzero(stance > 0)
+    if in_stance.size < 10:
+        return rotation, 0.0, 0.0
+    speed_dps = np.linalg.norm(virtual_imu.body_angular_velocity_dps(rotation, rate_hz)[in_stance], axis=1)
+    quiet = in_stance[speed_dps <= np.quantile(speed_dps, FOOT_FLAT_FRACTION)]
+    roll_deg, pitch_deg, _ = rotation[quiet].mean().as_euler("xyz", degrees=True)
+    tilt = Rotation.from_euler("y", pitch_deg, degrees=True) * Rotation.from_euler("x", roll_deg, degrees=True)
+    return rotation * tilt.inv(), float(roll_deg), float(pitch_deg)
