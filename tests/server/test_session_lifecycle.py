@@ -16,7 +16,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,7 @@ from server.db.models import SignalChunk
 from server.heartbeat import LoopHeartbeat
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
 from tests.helpers.estimator import synthetic_trial
-from tests.helpers.server import Api, make_settings, open_api
+from tests.helpers.server import Api, make_settings, open_api, wait_until
 
 DASHBOARD_TIMEOUT_S = 1.0
 REPLAY_S = 3.0
@@ -69,13 +69,6 @@ def _session(api: Api, sid: int) -> dict[str, Any]:
 
 def _events(api: Api, sid: int) -> list[dict[str, Any]]:
     return api.client.get(f"/api/sessions/{sid}/events", headers=api.auth("viewer1")).json()
-
-
-def _wait(check: Callable[[], bool], timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not check():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.05)
 
 
 def _arm(api: Api, sid: int) -> None:
@@ -119,7 +112,7 @@ def test_estop_is_never_refused_for_its_body(api: Api, running: int, case: str) 
     assert r.status_code == 200, r.text
     assert r.json()["ok"] and r.json()["state"] == "faulted"
     # The session's state follows the telemetry stream, which may still hold frames from before.
-    _wait(lambda: _session(api, running)["state"] == "faulted", timeout_s=5.0)
+    wait_until(lambda: _session(api, running)["state"] == "faulted", timeout_s=5.0)
     recorded = [e for e in _events(api, running) if e["action"] == "estop" and e["kind"] == "audit"][-1]
     assert recorded["username"] == "viewer1" and recorded["message"].startswith(reason)
     assert len(recorded["message"]) <= 200
@@ -133,7 +126,7 @@ def test_estop_path_ids_are_checked(api: Api) -> None:
 
 def test_a_replay_that_runs_out_completes_recorded_to_its_last_sample(api: Api) -> None:
     sid = _start(api, "replay", {"path": "short.csv", "loop": False})
-    _wait(lambda: _session(api, sid)["status"] != "running")
+    wait_until(lambda: _session(api, sid)["status"] != "running")
     session = _session(api, sid)
     assert (session["status"], session["state"], session["controller"]) == ("completed", "stopped", None)
     assert sid not in api.supervisor.live
@@ -174,7 +167,7 @@ def test_a_killed_loop_leaves_a_consistent_session_and_a_readable_event(api: Api
     pid = api.supervisor.live[sid].process.pid
     assert pid is not None
     os.kill(pid, signal.SIGKILL)
-    _wait(lambda: _session(api, sid)["status"] != "running")
+    wait_until(lambda: _session(api, sid)["status"] != "running")
     session = _session(api, sid)
     assert (session["status"], session["state"], session["controller"]) == ("interrupted", "faulted", None)
     exited = [e for e in _events(api, sid) if e["action"] == "loop_exited"]
@@ -201,7 +194,7 @@ def test_the_watchdog_stops_an_armed_session_whose_controller_released_control(a
     _arm(api, sid)
     r = api.client.delete(f"/api/sessions/{sid}/control", headers=api.auth("op1"))
     assert r.status_code == 200 and r.json()["controller"] is None
-    _wait(lambda: _session(api, sid)["state"] == "faulted", timeout_s=DASHBOARD_TIMEOUT_S + 5.0)
+    wait_until(lambda: _session(api, sid)["state"] == "faulted", timeout_s=DASHBOARD_TIMEOUT_S + 5.0)
     lost = [e for e in _events(api, sid) if e["kind"] == "fault" and e["action"] == "estop"]
     assert lost and "dashboard_lost" in lost[0]["message"] and "no operator holds control" in lost[0]["message"]
     _stop(api, sid)
@@ -223,13 +216,13 @@ def test_the_heartbeat_stops_when_the_event_loop_is_gone_for_good() -> None:
     stamps = _Stamps()
     heartbeat = LoopHeartbeat(stamps, stalled, "hb-test", period_s=0.01, event_loop_stall_s=0.2)
     heartbeat.start()
-    _wait(lambda: not heartbeat.running, timeout_s=5.0)
+    wait_until(lambda: not heartbeat.running, timeout_s=5.0)
     assert stamps.count > 0 and "ran nothing for" in str(heartbeat.gave_up)
     stalled.close()
     closed_stamps = _Stamps()
     closed = LoopHeartbeat(closed_stamps, stalled, "hb-closed", period_s=0.01, event_loop_stall_s=0.2)
     closed.start()
-    _wait(lambda: not closed.running, timeout_s=5.0)
+    wait_until(lambda: not closed.running, timeout_s=5.0)
     assert closed.gave_up == "the server's event loop is closed" and closed_stamps.count == 0
     with pytest.raises(ValueError, match="period_s"):
         LoopHeartbeat(_Stamps(), stalled, "hb-bad", period_s=0.5, event_loop_stall_s=0.1)
