@@ -136,9 +136,10 @@ def test_live_view_at_arms_length(
     stride_s = float(stride_time.group(1))
     assert abs(clock_s - stride_s) < 5.0, (clock_s, stride_s)
     assert re.fullmatch(r"updated \d\.\d s ago", text_of(page, "#data-age"))
-    assert page.text_content("#health-status") in (
-        "Assistance running normally",
-        "Assistance running; the controller was briefly late",
+    # The strip is redrawn at 5 Hz: on a loaded machine it may show the armed state a frame late.
+    running = ["Assistance running normally", "Assistance running; the controller was briefly late"]
+    page.wait_for_function(
+        "(texts) => texts.includes(document.querySelector('#health-status').textContent)", arg=running, timeout=10_000
     )
     assert not page.is_visible("#h-jitter"), "engineering figures stay behind the disclosure"
     if request.node.callspec.params["live_page"] == "landscape":
