@@ -345,13 +345,16 @@ def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, prog
     from estimator.trial import read_trial, trial_id_of
 
     jobs: list[tuple[Participant, Path]] = []
+    present: set[str] = set()
     for folder in dataset_dirs(data_dir):
         ds = Dataset(folder)
         for p in ds.participants:
+            present.add(p.cohort)
             if cohorts is None or p.cohort in cohorts:
                 jobs.extend((p, path) for path in ds.trial_paths(p.participant_id))
     if not jobs:
-        raise ValueError(f"{data_dir}: no trials of cohort(s) {', '.join(cohorts or ['any'])}")
+        held = f"; its participants are {', '.join(sorted(present))} (--cohort all takes every one)" if present else ""
+        raise ValueError(f"{data_dir}: no trials of cohort(s) {', '.join(cohorts or ['any'])}{held}")
     out = []
     for p, path in tqdm(jobs, desc="load trials", unit="trial", disable=not progress, leave=False):
         df = read_trial(path)

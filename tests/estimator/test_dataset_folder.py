@@ -104,3 +104,13 @@ def test_dataset_rejects_stray_folder_and_twin_trials(tmp_path: Path, make_trial
     write_trial(df, tmp_path / "PS01" / "a.csv.gz")
     with pytest.raises(DatasetError, match="both .csv and .csv.gz"):
         Dataset(tmp_path).trial_paths("PS01")
+
+
+def test_loading_a_cohort_the_dataset_lacks_names_the_cohorts_it_has(tmp_path: Path, make_trial) -> None:
+    from estimator.training import load_trials
+
+    write_participants(tmp_path, [U01])
+    write_trial(make_trial(duration_s=1.0), tmp_path / "U01" / "walk.csv")
+    with pytest.raises(ValueError, match=r"no trials of cohort\(s\) post_stroke; its participants are unimpaired"):
+        load_trials(tmp_path, ["post_stroke"], progress=False)
+    assert len(load_trials(tmp_path, None, progress=False)) == 1
