@@ -136,13 +136,14 @@ export class StripChart {
     this.resizeObserver.observe(mount);
   }
 
-  /** Redraws from the ring, showing the last `windowS` seconds. */
+  /** Redraws from the ring, showing the last `windowS` seconds; in a session's first `windowS`
+   * seconds the window is [0, windowS], so the axis never shows a session time before the start. */
   render(ring, windowS) {
     const time = ring.series("time_s");
     const data = [time, ...this.series.map((s) => ring.series(s.column))];
     this.plot.batch(() => {
       this.plot.setData(data, false);
-      const tEnd = time.length ? time[time.length - 1] : windowS;
+      const tEnd = time.length ? Math.max(time[time.length - 1], windowS) : windowS;
       this.plot.setScale("x", { min: tEnd - windowS, max: tEnd });
     });
   }
