@@ -281,9 +281,22 @@ def test_missing_pig_outputs_are_listed(tmp_path: Path) -> None:
         ]
 
     path = _modified(tmp_path, "no_pig.c3d", rename)
-    with pytest.raises(ImportFormatError, match=r"no Plug-in Gait output\(s\) LTIO, LAnkleMoment"):
+    with pytest.raises(ImportFormatError, match=r"no Plug-in Gait output\(s\) LTIO, LAnkleMoment; run the PiG model"):
         import_c3d(path, tmp_path / "out")
     import_c3d(path, tmp_path / "out", sides=("right",))  # the right leg's outputs are all there
+
+
+def test_missing_segment_axes_alone_ask_for_the_bone_outputs(tmp_path: Path) -> None:
+    def drop_bones(c3d: dict) -> None:
+        labels = c3d["parameters"]["POINT"]["LABELS"]["value"]
+        c3d["parameters"]["POINT"]["LABELS"]["value"] = [
+            "X" + label if label in ("LFEO", "LFEA") else label for label in labels
+        ]
+
+    with pytest.raises(
+        ImportFormatError, match=r"LFEO, LFEA; these are PiG's segment axes \(the 'Plug-in Gait bones'\)"
+    ):
+        import_c3d(_modified(tmp_path, "no_bones.c3d", drop_bones), tmp_path / "out")
 
 
 def test_no_force_plates_is_an_error(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -55,10 +56,19 @@ class LegTrial:
 def _points(rec: C3dRecording, labels: Sequence[str], source: str) -> list[np.ndarray]:
     missing = [label for label in labels if label not in rec.points]
     if missing:
-        raise ImportFormatError(
-            f"{source}: no Plug-in Gait output(s) {', '.join(missing)}; run the PiG model (with kinetics) in Nexus first"
-        )
+        raise ImportFormatError(f"{source}: no Plug-in Gait output(s) {', '.join(missing)}; {_pig_hint(missing)}")
     return [rec.points[label] for label in labels]
+
+
+def _pig_hint(missing: Sequence[str]) -> str:
+    """What to do in Nexus, from which kind of output is missing (segment axes or kinetics)."""
+    bones = [label for label in missing if re.fullmatch(r"[LR](FE|TI|FO)[OALP]", label)]
+    if len(bones) == len(missing):
+        return (
+            "these are PiG's segment axes (the 'Plug-in Gait bones'): export the trial with the model's "
+            "bone outputs included"
+        )
+    return "run the PiG model (with kinetics: force plates and subject measurements) in Nexus first"
 
 
 def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str, *, encoder: bool = True) -> LegTrial:
