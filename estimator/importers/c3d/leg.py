@@ -62,8 +62,7 @@ def _points(rec: C3dRecording, labels: Sequence[str], source: str) -> list[np.nd
 
 def _pig_hint(missing: Sequence[str]) -> str:
     """What to do in Nexus, from which kind of output is missing (segment axes or kinetics)."""
-    bones = [label for label in missing if re.fullmatch(r"[LR](FE|TI|FO)[OALP]", label)]
-    if len(bones) == len(missing):
+    if all(re.fullmatch(r"[LR](FE|TI|FO)[OALP]", label) for label in missing):
         return (
             "these are PiG's segment axes (the 'Plug-in Gait bones'): export the trial with the model's "
             "bone outputs included"
