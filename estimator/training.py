@@ -353,7 +353,7 @@ def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, prog
             if cohorts is None or p.cohort in cohorts:
                 jobs.extend((p, path) for path in ds.trial_paths(p.participant_id))
     if not jobs:
-        held = f"; its participants are {', '.join(sorted(present))} (--cohort all takes every one)" if present else ""
+        held = f"; its participants are {', '.join(sorted(present))}" if present else ""
         raise ValueError(f"{data_dir}: no trials of cohort(s) {', '.join(cohorts or ['any'])}{held}")
     out = []
     for p, path in tqdm(jobs, desc="load trials", unit="trial", disable=not progress, leave=False):
