@@ -94,6 +94,22 @@ async function route() {
   const mounted = (await found.view.mount(container, params)) || null;
   unmount = typeof mounted === "function" ? mounted : mounted?.unmount ?? null;
   beforeLeave = typeof mounted === "function" ? null : mounted?.beforeLeave ?? null;
+  if (location.hash === currentHash) focusPageHeading(container);
+}
+
+/**
+ * After a page change, focus (and so a screen reader's announcement) goes to the page's heading,
+ * never <body>; the tab title follows it. A page that focused a field of its own while mounting
+ * (sign-in's username) keeps that; a page that could not load focuses its error.
+ */
+function focusPageHeading(container) {
+  const heading = container.querySelector("h1, h2");
+  document.title = heading ? `${heading.textContent.trim()} · ExoStride` : "ExoStride dashboard";
+  if (container.contains(document.activeElement) && document.activeElement !== container) return;
+  const target = heading || container.querySelector(".banner-error") || container;
+  if (!target.hasAttribute("tabindex")) target.setAttribute("tabindex", "-1");
+  target.focus({ preventScroll: true });
+  window.scrollTo(0, 0);
 }
 
 const SIGNED_IN_HINT = "exostride.signedIn";
@@ -105,7 +121,10 @@ function renderWho() {
   const who = document.getElementById("who-name");
   if (user) who.replaceChildren(document.createTextNode(user.username), Object.assign(document.createElement("small"), { textContent: user.role }));
   else who.textContent = "Not signed in";
-  document.getElementById("logout").hidden = !user;
+  const logout = document.getElementById("logout");
+  logout.hidden = !user;
+  if (user) logout.setAttribute("aria-label", `Sign out ${user.username}`);
+  else logout.removeAttribute("aria-label");
   document.querySelector(".mainnav").hidden = !user;
   trackRunningSessions(Boolean(user));
 }
