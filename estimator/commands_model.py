@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from estimator.distributed import DataParallel
     from estimator.reproduce import ReproduceSettings
 
 TRAIN_VARIANTS: tuple[str, ...] = ("finetuned", "poststroke_only", "unimpaired_only")
@@ -223,6 +224,19 @@ def _fail(message: str) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    """One training run; under torchrun every rank trains its shard and rank 0 alone writes and logs."""
+    from estimator import distributed
+
+    try:
+        with distributed.session(args.device) as dp:
+            return _train_rank(args, dp)
+    except ValueError as exc:
+        return _fail(str(exc))
+
+
+def _train_rank(args: argparse.Namespace, dp: DataParallel | None) -> int:
+    main = dp is None or dp.is_main
+    args.no_progress = args.no_progress or not main
     try:
         settings = _settings(args)
         from estimator.training import fit, load_trials, to_artifact
@@ -242,10 +256,15 @@ def _train(args: argparse.Namespace) -> int:
             fitted = fit(tcn, uni, settings.train, desc=f"pretrain {args.kind}")
             if args.variant == "finetuned":
                 fitted = fit(tcn, ps, settings.train, init=fitted, desc=f"fine-tune {args.kind}")
+        if not main:
+            return 0
+        provenance = {"command": _command_line(args), "variant": args.variant, "train": settings.train.to_dict()}
+        if dp is not None:
+            provenance["distributed"] = dp.describe()
         artifact = to_artifact(
             fitted,
             metrics={"validation_mse": fitted.result.best_val_mse},
-            provenance={"command": _command_line(args), "variant": args.variant, "train": settings.train.to_dict()},
+            provenance=provenance,
             template_trials=uni if args.variant == "unimpaired_only" else ps,
         )
         artifact.save(args.out)

@@ -27,7 +27,7 @@ import torch
 from torch.nn import functional as F
 from tqdm.auto import tqdm
 
-from estimator import channels
+from estimator import channels, distributed
 from estimator.augment import AugmentConfig, augment_chunks
 from estimator.tcn import TCN, ResidualBlock, TCNConfig
 from estimator.windows import Chunks, TrialSequence, make_chunks
@@ -148,8 +148,8 @@ class Batch:
     mask: torch.Tensor | None  # (B, L) bool for sequence batches, None for windows (last output)
 
 
-def task_losses(model: TCN, batch: Batch) -> list[torch.Tensor]:
-    """Per-task mean losses over the windows of a batch: [MSE] or [MSE, cross-entropy]."""
+def task_losses(model: torch.nn.Module, batch: Batch, reduction: str = "mean") -> list[torch.Tensor]:
+    """Per-task losses over the windows of a batch, means (or ``reduction="sum"``): [MSE] or [MSE, cross-entropy]."""
     torque, logits = model(batch.x)
     if batch.mask is None:  # explicit windows: the last output is the window's estimate
         torque = torque[:, -1]
@@ -159,9 +159,9 @@ def task_losses(model: TCN, batch: Batch) -> list[torch.Tensor]:
         torque = torque[batch.mask]
         logits = logits.transpose(1, 2)[batch.mask] if logits is not None else None
         y, stance = batch.y[batch.mask], batch.stance[batch.mask]
-    losses = [F.mse_loss(torque, y)]
+    losses = [F.mse_loss(torque, y, reduction=reduction)]
     if logits is not None:
-        losses.append(F.cross_entropy(logits, stance.long()))
+        losses.append(F.cross_entropy(logits, stance.long(), reduction=reduction))
     return losses
 
 
@@ -240,8 +240,10 @@ def train(
     """
     rng = seed_everything(config.seed)
     augment_rng = np.random.default_rng([config.seed, 1])
-    device = resolve_device(config.device)
+    dp = distributed.active()  # under torchrun: DDP over shards of the same global batches
+    device = dp.device if dp is not None else resolve_device(config.device)
     model.to(device).train()
+    net = dp.wrap(model) if dp is not None else model
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     balancer = EMALossBalancer(config.ema_alpha) if model.config.has_stance_head else None
     train_src = BatchSource(train_chunks, config.mode, config.batch_size, device)
@@ -249,20 +251,26 @@ def train(
     best_state, best_val, best_epoch = copy.deepcopy(model.state_dict()), math.inf, 0
     history: list[dict[str, float]] = []
     start = time.perf_counter()
-    bar = tqdm(range(1, config.epochs + 1), desc=desc, unit="epoch", disable=not config.progress, leave=False)
+    bar = tqdm(
+        range(1, config.epochs + 1),
+        desc=desc,
+        unit="epoch",
+        disable=not config.progress or (dp is not None and not dp.is_main),
+        leave=False,
+    )
     for epoch in bar:
         running, n_batches = 0.0, 0
         if epoch_chunks is not None:
             train_src = BatchSource(epoch_chunks(augment_rng), config.mode, config.batch_size, device)
         for batch in train_src.batches(rng):
-            losses = task_losses(model, batch)
+            losses = task_losses(model, batch) if dp is None else dp.task_losses(net, batch)
             loss = balancer(losses) if balancer is not None else losses[0]
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             running += float(losses[0].detach())
             n_batches += 1
-        val = mean_task_losses(model, val_src)
+        val = mean_task_losses(model, val_src) if dp is None else dp.mean_task_losses(model, val_src)
         history.append({"epoch": epoch, "train_mse": running / max(n_batches, 1), "val_mse": val[0]})
         if val[0] < best_val:
             best_val, best_epoch = val[0], epoch
