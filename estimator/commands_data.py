@@ -51,27 +51,32 @@ def _participant(args: argparse.Namespace) -> Participant:
     return Participant(args.participant_id, args.cohort, args.mass_kg, args.height_m, side, args.speed_mps)
 
 
+def _c3d_options(args: argparse.Namespace) -> dict[str, object]:
+    """The c3d importer's keyword options from the flags (the same for one file or a whole archive)."""
+    from estimator.importers.c3d import SIDES
+
+    return {
+        "sides": SIDES if args.side == "both" else (args.side,),
+        "cohort": args.cohort or "unimpaired",
+        "participant_id": args.participant_id,
+        "body_mass_kg": args.mass_kg,
+        "height_m": args.height_m,
+        "subject_name": args.subject,
+        "encoder": not args.no_encoder,
+        "compress": args.gzip,
+    }
+
+
 def _import_c3d(args: argparse.Namespace) -> int:
-    from estimator.importers.c3d import SIDES, Side, import_c3d_source
+    from estimator.importers.c3d import import_c3d_source
     from estimator.trial import TrialFormatError
 
-    sides: tuple[Side, ...] = SIDES if args.side == "both" else (args.side,)
+    if args.src.is_dir():
+        return _import_c3d_archive(args)
     try:
         if not args.src.exists():
             raise TrialFormatError(f"{args.src}: no such file or folder")
-        results = import_c3d_source(
-            args.src,
-            args.out,
-            sides=sides,
-            cohort=args.cohort or "unimpaired",
-            participant_id=args.participant_id,
-            body_mass_kg=args.mass_kg,
-            height_m=args.height_m,
-            subject_name=args.subject,
-            subjects_csv=args.subjects,
-            encoder=not args.no_encoder,
-            compress=args.gzip,
-        )
+        results = import_c3d_source(args.src, args.out, subjects_csv=args.subjects, **_c3d_options(args))  # type: ignore[arg-type]
     except (TrialFormatError, OSError, ValueError) as exc:
         print(f"exostride import: {exc}", file=sys.stderr)
         return 2
@@ -80,6 +85,51 @@ def _import_c3d(args: argparse.Namespace) -> int:
         for note in result.notes:
             print(f"note: {note}")
     return 0
+
+
+def _import_c3d_archive(args: argparse.Namespace) -> int:
+    """A folder: every .c3d below it, in parallel, one report row per file (estimator/importers/bulk.py)."""
+    from tqdm import tqdm
+
+    from estimator.importers.bulk import format_bulk_report, import_archive
+    from estimator.importers.c3d.subject import read_subjects_csv
+    from estimator.trial import TrialFormatError
+
+    bars: list[tqdm] = []
+
+    def progress(total: int):  # type: ignore[no-untyped-def]
+        bars.append(tqdm(total=total, unit="file", desc="import c3d", disable=None, file=sys.stderr))
+        return lambda: bars[0].update()
+
+    try:
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, not {args.workers}")
+        report = import_archive(
+            args.src,
+            args.out,
+            options=_c3d_options(args),
+            subjects=read_subjects_csv(args.subjects) if args.subjects else None,
+            workers=args.workers,
+            force=args.force,
+            progress=progress,
+        )
+    except (TrialFormatError, OSError, ValueError) as exc:
+        print(f"exostride import: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for bar in bars:
+            bar.close()
+    data = report.to_dict()
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    print(json.dumps(data, indent=2) if args.json else format_bulk_report(report))
+    for row in report.rows:
+        if row.status in ("refused", "duplicate"):
+            print(f"exostride import: {row.file}: {row.status}: {row.reason}", file=sys.stderr)
+    if report.exit_code:
+        print(f"exostride import: nothing imported from {args.src}", file=sys.stderr)
+    return report.exit_code
 
 
 def _import(args: argparse.Namespace) -> int:
@@ -162,8 +212,9 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         "  csv      a trial CSV with the trial-format columns (docs/data-format.md) at any sample rate (e.g. 200 or 148 Hz)\n"
         "  opensim  an inverse-dynamics .sto/.mot[.gz] (ankle_angle_l/r_moment, N·m); needs --imu, optional --grf, --ik\n"
         "  xsens    a folder of MT Manager exports *foot*, *shank*, *thigh* (.txt/.csv); needs --moments\n"
-        "  c3d      a Vicon Plug-in Gait .c3d with force plates, or a folder of them; participant\n"
-        "           data from the file (--body-mass-kg, --height-m, --subjects override)",
+        "  c3d      a Vicon Plug-in Gait .c3d with force plates; participant data from the file\n"
+        "           (--body-mass-kg, --height-m, --subjects override); or a folder: every .c3d below it,\n"
+        "           in parallel (--workers), reported file by file (--json, --report), unchanged files skipped",
     )
     p.add_argument("format", choices=("csv", "opensim", "xsens", "c3d"))
     p.add_argument("src", type=Path, metavar="SRC")
@@ -208,6 +259,11 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="c3d: leave encoder_angle_deg empty (the foot-pitch proxy then stands in) instead of the PiG ankle angle",
     )
+    bulk = p.add_argument_group("c3d folders (bulk import)")
+    bulk.add_argument("--workers", type=int, metavar="N", help="parallel imports (default: one per core)")
+    bulk.add_argument("--force", action="store_true", help="re-import files whose content has not changed")
+    bulk.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
+    bulk.add_argument("--report", type=Path, metavar="FILE.json", help="also write the report as JSON")
     src = p.add_argument_group("opensim / xsens sources")
     src.add_argument("--imu", type=Path, help="opensim: IMU CSV with time_s and the 27 IMU columns, any rate")
     src.add_argument("--moments", type=Path, help="xsens: OpenSim ID .sto, or CSV with time_s, ankle_moment_nm_per_kg")

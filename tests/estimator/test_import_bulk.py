@@ -1,0 +1,162 @@
+"""Bulk import of a c3d archive (estimator/importers/bulk.py): one report row per file, JSON, the
+content-hash manifest, exit codes, and the shared real archive when it is there."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimator import channels
+from estimator.dataset import Dataset, read_participants
+from estimator.importers.bulk import MANIFEST_NAME, FileJob, import_archive, participant_ids, run_job
+from estimator.trial import read_trial
+from server.cli import main as exostride
+
+REAL = Path(__file__).resolve().parents[1] / "data" / "real" / "c3d"
+BTK = REAL / "btk_PiG_Motion-FlatFoot-One.c3d"
+OMCS = REAL / "omcs_exampleOverground.c3d"
+ARCHIVE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real" / "archive"
+
+
+def _rewritten(source: Path, target: Path) -> Path:
+    """The same recording written again by ezc3d: other bytes (another content hash), same data."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    ezc3d.c3d(str(source)).write(str(target))
+    return target
+
+
+def _lab(tmp_path: Path) -> Path:
+    """A small archive: two real files in sub-folders, a byte copy (duplicate), a truncated file and
+    a non-c3d file."""
+    lab = tmp_path / "lab"
+    for folder, source in (("a", BTK), ("b", OMCS)):
+        (lab / folder).mkdir(parents=True)
+        shutil.copy(source, lab / folder / source.name)
+    shutil.copy(BTK, lab / "b" / "copy_of_btk.c3d")
+    (lab / "broken.c3d").write_bytes(BTK.read_bytes()[:20_000])
+    (lab / "README.txt").write_text("not a recording\n")
+    return lab
+
+
+def _strides_by_hand(frame: pd.DataFrame) -> int:
+    """Heel strike to heel strike, 0.6-3 s, gt_valid on every sample including the closing strike."""
+    stance = frame[channels.STANCE].to_numpy() > 0.5
+    valid = channels.gt_valid_mask(frame)
+    strikes = np.flatnonzero(stance[1:] & ~stance[:-1]) + 1
+    return sum(
+        bool(valid[a : b + 1].all()) and 0.6 <= (b - a) * channels.SAMPLE_PERIOD_S <= 3.0
+        for a, b in zip(strikes[:-1], strikes[1:], strict=True)
+    )
+
+
+def test_bulk_import_reports_every_file_and_skips_unchanged_ones(tmp_path: Path, capsys) -> None:
+    lab, out, report_json = _lab(tmp_path), tmp_path / "ds", tmp_path / "report.json"
+    subjects = tmp_path / "subjects.csv"
+    subjects.write_text("file,participant_id,body_mass_kg,height_m\nomcs_exampleOverground,omcs01,29.6,1.10\n")
+    argv = ["import", "c3d", str(lab), "--out", str(out), "--side", "both", "--subjects", str(subjects)]
+    assert exostride([*argv, "--workers", "2", "--report", str(report_json)]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(report_json.read_text())
+    rows = {r["file"]: r for r in report["rows"]}
+    assert list(rows) == ["a/" + BTK.name, "b/copy_of_btk.c3d", "b/" + OMCS.name, "broken.c3d"]
+    assert [r["status"] for r in rows.values()] == ["imported", "duplicate", "imported", "refused"]
+    assert rows["b/copy_of_btk.c3d"]["reason"] == f"same content as a/{BTK.name}; imported once"
+    assert "not a readable c3d file" in rows["broken.c3d"]["reason"]
+    assert rows["a/" + BTK.name]["participant_id"] == "btk_PiG_Motion-FlatFoot-One"  # the file name
+    assert rows["b/" + OMCS.name]["participant_id"] == "omcs01"  # --subjects, as for one file
+    assert [p.participant_id for p in read_participants(out)] == ["btk_PiG_Motion-FlatFoot-One", "omcs01"]
+    assert read_participants(out)[-1].body_mass_kg == pytest.approx(29.6)
+    # Every figure of an imported row is the written trial's.
+    for row in (r for r in rows.values() if r["status"] == "imported"):
+        assert len(row["trials"]) == 2
+        for trial in row["trials"]:
+            frame = read_trial(out / trial["path"])
+            assert trial["samples"] == len(frame)
+            assert trial["valid_samples"] == int(channels.gt_valid_mask(frame).sum()) > 0
+            assert trial["full_strides"] == _strides_by_hand(frame)
+    totals = report["totals"]
+    assert (totals["files"], totals["imported"], totals["duplicate"], totals["refused"], totals["trials"]) == (
+        4,
+        2,
+        1,
+        1,
+        4,
+    )
+    assert totals["samples"] == sum(len(read_trial(p)) for p in out.glob("*/*.csv"))
+    assert report["other_files"] == 1
+    # The table names every file and every refusal with its reason; stderr too.
+    for name in rows:
+        assert name in captured.out
+    assert "broken.c3d: refused: " in captured.out and "broken.c3d: refused: " in captured.err
+    assert "b/copy_of_btk.c3d: duplicate: same content as" in captured.err
+    assert (out / MANIFEST_NAME).exists() and Dataset(out).participants  # the hidden manifest is no participant
+
+    # A re-run skips what has not changed (trial files untouched) and retries the refused file.
+    mtimes = {p: p.stat().st_mtime_ns for p in out.glob("*/*.csv")}
+    assert exostride([*argv, "--workers", "1", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert [r["status"] for r in again["rows"]] == ["unchanged", "duplicate", "unchanged", "refused"]
+    assert again["totals"]["samples"] == totals["samples"]
+    assert {p: p.stat().st_mtime_ns for p in out.glob("*/*.csv")} == mtimes
+    # Changed content is imported again; so is everything with --force.
+    _rewritten(BTK, lab / "a" / BTK.name)
+    assert exostride([*argv, "--workers", "1", "--json"]) == 0
+    statuses = [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]]
+    assert statuses == ["imported", "imported", "unchanged", "refused"]  # the copy is no duplicate any more
+    assert exostride([*argv, "--workers", "1", "--json", "--force"]) == 0
+    statuses = [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]]
+    assert statuses == ["imported", "imported", "imported", "refused"]
+
+
+def test_same_name_in_two_folders_gets_ids_from_the_folders(tmp_path: Path) -> None:
+    files = [tmp_path / "labA" / "walk01.c3d", tmp_path / "labB" / "s1" / "walk01.c3d", tmp_path / "walk02.c3d"]
+    ids = participant_ids(files, tmp_path, {})
+    assert [ids[p] for p in files] == ["labA_walk01", "labB_s1_walk01", "walk02"]
+    # A participant id given for both (one person, two sessions) cannot tell their trials apart: kept
+    # as given, so the second would overwrite the first and is refused when it is settled.
+    same = participant_ids(files[:2], tmp_path, dict.fromkeys(files[:2], "P01"))
+    assert set(same.values()) == {"P01"}
+
+
+def test_nothing_imported_exits_2_and_names_each_refusal(tmp_path: Path, capsys) -> None:
+    lab = tmp_path / "lab"
+    (lab / "x").mkdir(parents=True)
+    (lab / "x" / "empty.c3d").write_bytes(b"")
+    shutil.copy(OMCS, lab / OMCS.name)  # no body mass in the file, none given
+    assert exostride(["import", "c3d", str(lab), "--out", str(tmp_path / "ds"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{OMCS.name}: refused: " in err and "--body-mass-kg" in err
+    assert "x/empty.c3d: refused: " in err and "File is empty" in err
+    assert "nothing imported" in err
+    assert exostride(["import", "c3d", str(tmp_path / "ds"), "--out", str(tmp_path / "o")]) == 2
+    assert "no .c3d files" in capsys.readouterr().err
+
+
+def test_an_importer_bug_is_one_refused_file(tmp_path: Path) -> None:
+    """One file failing never stops the others, even with an exception the importer should not raise."""
+    job = FileJob(BTK, BTK.name, "", {"sides": ("left",), "no_such_option": 1}, tmp_path / "w")
+    result = run_job(job)
+    assert result.trial_paths == () and result.reason is not None
+    assert "importer error (TypeError)" in result.reason and "no_such_option" in result.reason
+
+
+def test_shared_archive_one_file_of_each_source(tmp_path: Path) -> None:
+    """The shared real archive (27 files, 4 sources; read in place, never copied): one file of each
+    lab but biomechzoo, whose quirks differ (120 Hz, marker flips, no events, one-sided kinetics), imports."""
+    if not ARCHIVE.is_dir():
+        pytest.skip(f"the shared archive is absent ({ARCHIVE.resolve()}); nothing to check against")
+    picks = ["MuscleLength/test.c3d", "pyCGM/Movement_trial.c3d", "gaitalytics/test1.c3d"]
+    lab = tmp_path / "archive"
+    for name in picks:
+        (lab / name).parent.mkdir(parents=True, exist_ok=True)
+        (lab / name).symlink_to((ARCHIVE / name).resolve())
+    report = import_archive(lab, tmp_path / "ds", options={"sides": ("left", "right")}, workers=1)
+    refused = {r.file: r.reason for r in report.rows if r.status != "imported"}
+    assert refused == {}
+    assert report.totals()["trials"] == 6 and report.totals()["valid_samples"] > 0
