@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import IntegrityError
 
 from server.review import ReviewError
+from server.sessions.lifecycle import ParticipantBusy
 from server.supervisor import SessionError
 
 log = logging.getLogger(__name__)
@@ -31,6 +32,12 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(SessionError)
     async def session_conflict(_: Request, exc: SessionError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(ParticipantBusy)
+    async def participant_busy(_: Request, exc: ParticipantBusy) -> JSONResponse:
+        return JSONResponse(
+            {"detail": str(exc), "running_session_id": exc.running_session_id}, status.HTTP_409_CONFLICT
+        )
 
     @app.exception_handler(ReviewError)
     async def review_conflict(_: Request, exc: ReviewError) -> JSONResponse:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import re
-from datetime import datetime
+from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Literal
 from urllib.parse import parse_qs
 
@@ -132,6 +133,7 @@ class SessionCreate(Strict):
 class SessionOut(BaseModel):
     id: int
     participant_id: int
+    participant_code: str = Field(description="the participant's pseudonymous code")
     model_id: str
     source: SourceName
     status: SessionStatus
@@ -148,16 +150,75 @@ class GainRequest(Strict):
 
 
 class EStopRequest(BaseModel):
-    """The e-stop's optional body. Never validated strictly: see :func:`estop_reason`."""
+    """The e-stop's optional body. Never validated strictly: see :func:`estop_body`."""
 
     model_config = ConfigDict(extra="ignore")
 
     reason: object = None
+    request_id: object = None
+    tapped_at: object = None
 
 
 ESTOP_DEFAULT_REASON = "operator"
 ESTOP_REASON_MAX_CHARS = 200
 ESTOP_BODY_MAX_BYTES = 4096  # read at most this much of an e-stop body; the rest is ignored
+ESTOP_REQUEST_ID_MAX_CHARS = 64
+
+
+@dataclass(frozen=True)
+class EStopBody:
+    """What an e-stop's body gives: the reason to record, and (when usable) the dashboard's
+    ``request_id`` that makes its resends one e-stop and the time the operator tapped."""
+
+    reason: str
+    request_id: str | None = None
+    tapped_at: datetime | None = None
+
+
+def _request_id(value: object) -> str | None:
+    """A usable ``request_id``: a printable string of 1 to 64 characters, else None (ignored)."""
+    if not isinstance(value, str) or not 0 < len(value) <= ESTOP_REQUEST_ID_MAX_CHARS:
+        return None
+    return value if value.isprintable() else None
+
+
+def _tapped_at(value: object) -> datetime | None:
+    """An ISO 8601 date-time (UTC where it names no zone), else None (ignored)."""
+    if not isinstance(value, str) or len(value) > 64:
+        return None
+    try:
+        at = datetime.fromisoformat(value.replace("Z", "+00:00") if value.endswith("Z") else value)
+    except ValueError:
+        return None
+    return at if at.tzinfo is not None else at.replace(tzinfo=UTC)
+
+
+def _json_fields(body: bytes) -> tuple[object, object]:
+    """``request_id`` and ``tapped_at`` of a JSON object body, or (None, None)."""
+    try:
+        parsed = EStopRequest.model_validate_json(body)
+    except ValueError:
+        return None, None
+    return parsed.request_id, parsed.tapped_at
+
+
+def estop_body(body: bytes, content_type: str, truncated: bool = False) -> EStopBody:
+    """The reason, request id and tap time of an e-stop body; never raises (see :func:`estop_reason`).
+
+    ``request_id`` and ``tapped_at`` come from a JSON object or a form; either one unusable (not a
+    string, over 64 characters, not a date-time) is ignored, and the e-stop is recorded without it."""
+    reason = estop_reason(body, content_type, truncated)
+    media = content_type.split(";", 1)[0].strip().lower()
+    request_id: object
+    tapped_at: object
+    if media == "application/x-www-form-urlencoded":
+        form = parse_qs(body.decode("utf-8", errors="replace"), keep_blank_values=True)
+        request_id, tapped_at = (form.get(k, [None])[0] for k in ("request_id", "tapped_at"))
+    elif media == "text/plain" or not body.strip():
+        request_id = tapped_at = None
+    else:
+        request_id, tapped_at = _json_fields(body)
+    return EStopBody(reason, _request_id(request_id), _tapped_at(tapped_at))
 
 
 def _printable(text: str) -> str:
@@ -242,6 +303,8 @@ class EventOut(BaseModel):
     old_value: str | None
     new_value: str | None
     message: str
+    request_id: str | None = Field(None, description="an e-stop's request_id: its resends are this one event")
+    tapped_at: datetime | None = Field(None, description="when the operator tapped the e-stop (the dashboard's clock)")
     text: str = Field("", description="the event as a sentence: who did what, from what to what, when (UTC)")
 
 

@@ -53,7 +53,7 @@ from server.recording import SessionRecorder
 from server.review import stride_dict
 from server.sessions import lifecycle
 from server.sessions.audit import audit
-from server.sessions.lifecycle import EndEvent, SessionEnd, SessionError
+from server.sessions.lifecycle import EndEvent, ParticipantBusy, SessionEnd, SessionError
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -84,10 +84,37 @@ async def send_command(process: LoopProcess, cmd: Command, timeout_s: float) -> 
 
 
 @dataclass
+class ReportedState:
+    """The loop state the server reports for a live session: the latest telemetry's, except that
+    after an Ack that took the session out of ``armed`` (an e-stop), telemetry still reading
+    ``armed`` is from before the command (Acks and telemetry travel apart, docs/loop-channel.md)
+    and is not believed until the loop's telemetry has caught up or an arming command was sent.
+    So once an e-stop answered 200, the session never reads ``armed`` again until a re-arm."""
+
+    state: LoopState = LoopState.DISARMED
+    held: bool = False  # an Ack left armed; telemetry still saying armed is older than it
+
+    def acknowledged(self, state: LoopState) -> None:
+        self.state = state
+        self.held = state != LoopState.ARMED
+
+    def arming(self) -> None:
+        """A Rearm or Resume is on its way: telemetry may say armed again."""
+        self.held = False
+
+    def telemetry(self, state: LoopState) -> None:
+        if self.held and state == LoopState.ARMED:
+            return  # a batch from before the Ack
+        self.held = False
+        self.state = state
+
+
+@dataclass
 class LiveSession:
     """A running session: its loop process, heartbeat thread, recorder and viewers."""
 
     session_id: int
+    participant_id: int
     process: LoopProcess
     heartbeat: LoopHeartbeat
     recorder: SessionRecorder
@@ -95,7 +122,7 @@ class LiveSession:
     bout_id: int
     writer: ThreadPoolExecutor
     poller: ThreadPoolExecutor
-    state: LoopState = LoopState.DISARMED
+    reported: ReportedState = field(default_factory=ReportedState)
     gain_target: float = 0.0
     gain_applied: float = 0.0
     # Controller watchdog (monotonic times): the controller's last dashboard heartbeat, when the
@@ -107,6 +134,15 @@ class LiveSession:
     stopping: bool = False
     stop_task: asyncio.Task[str] | None = None
     background: set[asyncio.Task[str | None]] = field(default_factory=set)
+
+    @property
+    def state(self) -> LoopState:
+        """The loop state as the API reports it (see :class:`ReportedState`)."""
+        return self.reported.state
+
+    @state.setter
+    def state(self, value: LoopState) -> None:
+        self.reported.acknowledged(value)
 
 
 def telemetry_frame(session_id: int, batch: Telemetry) -> dict[str, object]:
@@ -180,6 +216,7 @@ class Supervisor:
         self.live: dict[int, LiveSession] = {}
         self.hubs: dict[int, LiveHub] = {}
         self._locks: dict[int, asyncio.Lock] = {}
+        self._starting: dict[int, int] = {}  # participant id -> the session whose start is under way
         self._db_thread: ThreadPoolExecutor | None = None
         # Called with (session_id, Telemetry) for every batch, after recording and fan-out; e.g. the
         # 3D leg view's ``LEG_VIEW.show_telemetry``. Observers must return at once (no I/O).
@@ -223,9 +260,23 @@ class Supervisor:
     # ----- lifecycle ---------------------------------------------------------------------------
 
     async def start(self, session: Session, user: User) -> Ack:
-        """Spawn the session's loop, start it (disarmed) and record created → running."""
+        """Spawn the session's loop, start it (disarmed) and record created → running; one live
+        session per participant (:class:`ParticipantBusy`), also when two starts race."""
         if session.id in self.live or session.status != "created":
             raise SessionError(f"session {session.id} is {session.status}; only a created session can start")
+        participant_id = session.participant_id
+        busy = self._starting.get(participant_id) or next(
+            (s.session_id for s in self.live.values() if s.participant_id == participant_id), None
+        )
+        if busy is not None:
+            raise ParticipantBusy(session.participant.code, busy)
+        self._starting[participant_id] = session.id
+        try:
+            return await self._start(session, user)
+        finally:
+            self._starting.pop(participant_id, None)
+
+    async def _start(self, session: Session, user: User) -> Ack:
         participant = session.participant  # its assistance settings as they are at the start
         config = LoopConfig(
             session_id=session.id,
@@ -277,6 +328,7 @@ class Supervisor:
             raise
         live = LiveSession(
             session_id=session.id,
+            participant_id=session.participant_id,
             process=process,
             heartbeat=heartbeat,
             recorder=SessionRecorder(self.database, session.id, bout_id),
@@ -284,7 +336,7 @@ class Supervisor:
             bout_id=bout_id,
             writer=ThreadPoolExecutor(1, thread_name_prefix=f"rec-{session.id}"),
             poller=ThreadPoolExecutor(1, thread_name_prefix=f"poll-{session.id}"),
-            state=ack.state,
+            reported=ReportedState(ack.state),
             gain_target=session.gain_fraction,
         )
         self.live[session.id] = live
@@ -315,6 +367,7 @@ class Supervisor:
             raise SessionError(f"session {session_id} is not running")
         if isinstance(cmd, Rearm | Resume):  # only these arm: the watchdog's clock starts with them
             live.armed_at, live.watchdog_fired = time.monotonic(), False
+            live.reported.arming()
         ack = await send_command(live.process, cmd, COMMAND_TIMEOUT_S)
         live.state = ack.state
         return ack
@@ -518,7 +571,7 @@ class Supervisor:
         task.add_done_callback(live.background.discard)
 
     def _deliver(self, live: LiveSession, batch: Telemetry) -> None:
-        live.state = batch.state
+        live.reported.telemetry(batch.state)
         live.gain_target = float(batch.gain_target)
         live.gain_applied = float(batch.gain_applied)
         live.recorder.add(batch)

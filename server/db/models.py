@@ -10,6 +10,7 @@ from sqlalchemy import (
     DateTime,
     Float,
     ForeignKey,
+    Index,
     Integer,
     LargeBinary,
     MetaData,
@@ -211,6 +212,11 @@ class Event(Base):
     old_value: Mapped[str | None] = mapped_column(Text)
     new_value: Mapped[str | None] = mapped_column(Text)
     message: Mapped[str] = mapped_column(Text, default="")
+    # An e-stop's: the dashboard's id for one tap (its resends carry the same) and the tap's time.
+    request_id: Mapped[str | None] = mapped_column(String(64))
+    tapped_at: Mapped[datetime | None] = mapped_column()
+
+    __table_args__ = (Index("ix_events_session_request", "session_id", "request_id", unique=True),)
 
 
 class GroundTruth(Base):

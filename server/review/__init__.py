@@ -4,7 +4,7 @@ public API; the modules behind it are named after what they do."""
 
 from __future__ import annotations
 
-from server.review.audit_sentences import EVENT_ACTIONS, event_text
+from server.review.audit_sentences import EVENT_ACTIONS, event_text, fold_faults
 from server.review.documentation import documentation_rows, session_documentation, sign_off_of
 from server.review.errors import ReviewError
 from server.review.export import ExportPlan, export_plan, iter_export_csv
@@ -24,6 +24,7 @@ __all__ = [
     "documentation_rows",
     "event_text",
     "export_plan",
+    "fold_faults",
     "iter_export_csv",
     "normative",
     "participant_trends",

@@ -4,15 +4,90 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 
+from hardware.channel import FaultCode
 from server.db.models import Event
+from server.vocabulary import FAULT_EXPLANATIONS, FAULT_HEADLINES, GENERIC_FAULT_EXPLANATION, GENERIC_FAULT_HEADLINE
+
+# An e-stop received this long after its tap (a network drop in between) says when it was tapped.
+LATE_ESTOP_S = 1.0
+# A loop's e-stop fault record lands with the next recorded chunk (~0.5 s); within this of the
+# e-stop's own row it is that e-stop, told once.
+SAME_FAULT_S = 3.0
+# The recorder's technical suffix of a loop fault's message: " (loop t=12.34 s, 2026-…Z)".
+_LOOP_STAMP = re.compile(r"\s*\(loop t=[^)]*\)\s*$")
+
+
+def _utc(at: datetime) -> datetime:
+    return at.replace(tzinfo=UTC) if at.tzinfo is None else at.astimezone(UTC)
 
 
 def _clock(at: datetime) -> str:
-    return f"{at:%H:%M:%S} UTC"
+    """Every time of the audit trail: UTC, with the zone said."""
+    return f"{_utc(at):%H:%M:%S} UTC"
+
+
+def late_note(event: Event) -> str:
+    """ " (tapped at 12:00:01 UTC, received 4.2 s later)" for an e-stop that arrived late, else ""."""
+    if event.tapped_at is None:
+        return ""
+    late_s = (_utc(event.at) - _utc(event.tapped_at)).total_seconds()
+    if late_s <= LATE_ESTOP_S:
+        return ""
+    return f" (tapped at {_clock(event.tapped_at)}, received {late_s:.1f} s later)"
+
+
+def loop_fault_detail(message: str) -> str:
+    """A loop fault's own message without the recorder's loop-clock stamp."""
+    return _LOOP_STAMP.sub("", message or "").strip()
+
+
+def fault_words(code: str) -> tuple[str, str]:
+    """A fault code's headline and explanation in the clinic's words (server/vocabulary.py)."""
+    try:
+        known = FaultCode(code)
+    except ValueError:
+        return GENERIC_FAULT_HEADLINE, GENERIC_FAULT_EXPLANATION
+    return FAULT_HEADLINES[known], FAULT_EXPLANATIONS[known]
+
+
+def _estop_code(event: Event) -> FaultCode | None:
+    """The loop fault code an ``estop`` row is the cause of: the operator's or the watchdog's."""
+    if event.action != "estop":
+        return None
+    if event.kind == "fault":
+        return FaultCode.DASHBOARD_LOST if (event.message or "").startswith("dashboard_lost") else None
+    return FaultCode.ESTOP
+
+
+def fold_faults(events: Iterable[Event]) -> list[Event]:
+    """Each fault once: the loop's ``estop`` and ``dashboard_lost`` fault records restate the
+    e-stop row that caused them (the operator's tap, the watchdog's stop), so a record within
+    ``SAME_FAULT_S`` of such a row is left out; the rows stay stored (``?raw=true``)."""
+    rows = list(events)
+    causes = [(code, _utc(e.at)) for e in rows if (code := _estop_code(e)) is not None]
+    kept: list[Event] = []
+    used: set[int] = set()
+    for event in rows:
+        if event.kind == "fault" and event.action in (FaultCode.ESTOP, FaultCode.DASHBOARD_LOST):
+            at = _utc(event.at)
+            match = next(
+                (
+                    i
+                    for i, (code, cause_at) in enumerate(causes)
+                    if i not in used and code == event.action and abs((at - cause_at).total_seconds()) <= SAME_FAULT_S
+                ),
+                None,
+            )
+            if match is not None:
+                used.add(match)
+                continue
+        kept.append(event)
+    return kept
 
 
 def _percent(value: str | None) -> str:
@@ -81,6 +156,7 @@ class _Words:
     because: str  # ": <message>", or "" without one
     username: str | None
     message: str
+    late: str = ""  # an e-stop's late_note
 
 
 # One sentence per audit action written anywhere in server/ (tests/server/test_event_sentences.py
@@ -98,7 +174,7 @@ _SENTENCES: dict[str, Callable[[_Words], str]] = {
     "start": lambda w: f"{w.who} started the session at {w.at}",
     "stop": lambda w: f"{w.who} stopped the session at {w.at}",
     "estop": lambda w: (
-        f"{w.who} pressed the e-stop at {w.at}{w.because}"
+        f"{w.who} pressed the e-stop at {w.at}{w.late}{w.because}"
         if w.username
         else f"The server e-stopped the session at {w.at}{w.because}"
     ),
@@ -160,8 +236,10 @@ def event_text(event: Event) -> str:
     because = f": {note}" if note else ""
     sentence = _SENTENCES.get(event.action)
     if sentence is not None:
-        words = _Words(who, at, event.old_value, event.new_value, because, event.username, note or "")
+        words = _Words(who, at, event.old_value, event.new_value, because, event.username, note or "", late_note(event))
         return sentence(words).rstrip(".") + "."
-    if event.kind == "fault":  # the loop's fault codes (hardware.safety)
-        return f"Fault {event.action} at {at}{because}."
+    if event.kind == "fault":  # the loop's fault codes (hardware.safety), in the clinic's words
+        headline, explanation = fault_words(event.action)
+        detail = loop_fault_detail(note)
+        return f"{headline} at {at}: {explanation.rstrip('.')}" + (f" ({detail})." if detail else ".")
     return f"{who}: {event.action.replace('_', ' ')} at {at}{because}."

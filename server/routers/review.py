@@ -6,13 +6,13 @@ import tempfile
 from pathlib import Path as FsPath
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Path, Query, UploadFile, status
+from fastapi import APIRouter, HTTPException, Query, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select
 
 from server.db.models import Event
-from server.deps import CurrentUser, DatabaseDep, DbSession, Operator, SettingsDep
+from server.deps import CurrentUser, DatabaseDep, DbSession, Operator, RowId, SettingsDep
 from server.review import (
     ReviewError,
     UploadTooLargeError,
@@ -20,6 +20,7 @@ from server.review import (
     clinical_context,
     event_text,
     export_plan,
+    fold_faults,
     iter_export_csv,
     session_report,
 )
@@ -28,8 +29,6 @@ from server.schemas import EventOut, GroundTruthOut
 from server.sessions.audit import audit
 
 router = APIRouter(prefix="/api/sessions", tags=["review"])
-
-SessionId = Path(ge=1, le=2**31 - 1)
 
 
 def _report(db: DbSession, session_id: int) -> dict[str, Any]:
@@ -41,7 +40,7 @@ def _report(db: DbSession, session_id: int) -> dict[str, Any]:
 
 
 @router.get("/{session_id}/report")
-def report(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> dict[str, Any]:
+def report(db: DbSession, user: CurrentUser, session_id: RowId) -> dict[str, Any]:
     """The peak-error report (docs/data-format.md) on the recorded data, with the normative band."""
     return _report(db, session_id)
 
@@ -50,7 +49,7 @@ def report(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> dic
 def report_pdf(
     db: DbSession,
     user: CurrentUser,
-    session_id: int = SessionId,
+    session_id: RowId,
     paper: Literal["a4", "letter"] = Query("a4", description="paper size: A4 (default) or US Letter"),
 ) -> Response:
     """The printable clinical report: header, summary in words, gait cycle over the normative
@@ -85,7 +84,7 @@ def export_csv(
     database: DatabaseDep,
     user: CurrentUser,
     db: DbSession,
-    session_id: int = SessionId,
+    session_id: RowId,
     include_unknown: bool = Query(False, description="export a session without ground truth, its cells empty"),
 ) -> StreamingResponse:
     """The recording as a trial file (docs/data-format.md) (+ ``estimate_nm_per_kg``), streamed chunk by chunk;
@@ -107,11 +106,20 @@ def export_csv(
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])
-def events(db: DbSession, user: CurrentUser, session_id: int = SessionId) -> list[EventOut]:
-    """The audit trail (who, when, old, new, and the event as a sentence) and the loop's faults, oldest first."""
+def events(
+    db: DbSession,
+    user: CurrentUser,
+    session_id: RowId,
+    raw: bool = Query(False, description="every stored row: also the loop's records of e-stops told by their own row"),
+) -> list[EventOut]:
+    """The audit trail (who, when, old, new, and the event as a sentence) and the loop's faults,
+    oldest first, each fault once (see docs/api.md, Session statuses)."""
     get_session(db, session_id)
-    rows = db.scalars(select(Event).where(Event.session_id == session_id).order_by(Event.at, Event.id))
-    return [EventOut.model_validate(e).model_copy(update={"text": event_text(e)}) for e in rows]
+    rows = list(db.scalars(select(Event).where(Event.session_id == session_id).order_by(Event.at, Event.id)))
+    return [
+        EventOut.model_validate(e).model_copy(update={"text": event_text(e)})
+        for e in (rows if raw else fold_faults(rows))
+    ]
 
 
 READ_STEP_BYTES = 1 << 20
@@ -132,7 +140,7 @@ async def _read_capped(file: UploadFile, limit: int) -> bytes:
 
 @router.post("/{session_id}/ground-truth", response_model=GroundTruthOut)
 async def upload_ground_truth(
-    file: UploadFile, db: DbSession, user: Operator, settings: SettingsDep, session_id: int = SessionId
+    file: UploadFile, db: DbSession, user: Operator, settings: SettingsDep, session_id: RowId
 ) -> GroundTruthOut:
     """Upload a lab trial file (trial CSV or .csv.gz, optionally with ``gt_valid``) for a past
     session; it is aligned and the report recomputed. 413 past ``max_upload_bytes`` as sent or

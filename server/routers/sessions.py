@@ -29,14 +29,21 @@ from server.model_registry import resolve_model
 from server.schemas import (
     ESTOP_BODY_MAX_BYTES,
     AckOut,
+    EStopBody,
     GainRequest,
     SessionCreate,
     SessionOut,
     SessionStatus,
     SourceName,
-    estop_reason,
+    estop_body,
 )
-from server.sessions.lifecycle import ControlDenied, SessionError, SessionNotFound
+from server.sessions.lifecycle import (
+    ControlDenied,
+    ParticipantBusy,
+    SessionError,
+    SessionNotFound,
+    refuse_second_running,
+)
 from server.sessions.service import CommandResult
 from server.settings import Settings
 
@@ -72,6 +79,8 @@ def refusals_as_http() -> Iterator[None]:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
     except ControlDenied as exc:
         raise HTTPException(status.HTTP_403_FORBIDDEN, str(exc)) from exc
+    except ParticipantBusy:
+        raise  # 409 with the running session's id (server/errors.py)
     except SessionError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
 
@@ -95,6 +104,7 @@ def create_session(
     participant = db.get(Participant, body.participant_id)
     if participant is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"participant {body.participant_id} not found")
+    refuse_second_running(db, participant.id, participant.code)
     if body.source == SourceName.HARDWARE and settings.can_interface == "virtual":
         raise HTTPException(status.HTTP_409_CONFLICT, "no hardware CAN interface configured (EXOSTRIDE_CAN_INTERFACE)")
     options = dict(body.source_options)
@@ -213,15 +223,15 @@ async def estop(request: Request, user: EStopUser, sessions: SessionServiceDep, 
 
     The command goes to the loop before anything else: before the body is read (any body, any
     content type, or none, is accepted; it only gives the reason recorded, see
-    :func:`server.schemas.estop_reason`), before any database access, audit or broadcast, so the
+    :func:`server.schemas.estop_body`), before any database access, audit or broadcast, so the
     latency from this call to the zero-torque frame is one pipe message (see docs/api.md)."""
 
-    async def reason() -> str:
-        body, truncated = await _read_body(request, ESTOP_BODY_MAX_BYTES, ESTOP_BODY_WAIT_S)
-        return estop_reason(body, request.headers.get("content-type", ""), truncated)
+    async def body() -> EStopBody:
+        data, truncated = await _read_body(request, ESTOP_BODY_MAX_BYTES, ESTOP_BODY_WAIT_S)
+        return estop_body(data, request.headers.get("content-type", ""), truncated)
 
     with refusals_as_http():
-        return ack_out(await sessions.estop(session_id, user, reason), user)
+        return ack_out(await sessions.estop(session_id, user, body), user)
 
 
 @router.post("/{session_id}/rearm", response_model=AckOut)

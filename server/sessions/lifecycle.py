@@ -20,12 +20,24 @@ from sqlalchemy.orm import Session as OrmSession
 from hardware.channel import LoopState
 from server.auth import Role
 from server.db.models import Bout, Event, Session, User
-from server.schemas import ENDED_STATUSES
+from server.schemas import ENDED_STATUSES, EStopBody
 from server.sessions.audit import audit
 
 
 class SessionError(Exception):
     """A request the session cannot honour in its current state (mapped to HTTP 409)."""
+
+
+class ParticipantBusy(SessionError):
+    """The participant already has a running session (HTTP 409 with its id): one at a time, so
+    two sessions, and their e-stops, cannot be confused."""
+
+    def __init__(self, participant_code: str, running_session_id: int) -> None:
+        super().__init__(
+            f"participant {participant_code} already has a running session ({running_session_id}); "
+            "open it or stop it before starting another"
+        )
+        self.running_session_id = running_session_id
 
 
 class SessionNotFound(LookupError):
@@ -101,6 +113,18 @@ def record_created(db: OrmSession, session: Session, username: str, participant_
         },
     )
     db.refresh(session)
+
+
+def refuse_second_running(db: OrmSession, participant_id: int, participant_code: str, session_id: int = 0) -> None:
+    """:class:`ParticipantBusy` when the participant has a running session other than ``session_id``."""
+    running = db.scalar(
+        select(Session.id)
+        .where(Session.participant_id == participant_id, Session.status == "running", Session.id != session_id)
+        .order_by(Session.id.desc())
+        .limit(1)
+    )
+    if running is not None:
+        raise ParticipantBusy(participant_code, running)
 
 
 def take_control(db: OrmSession, session: Session, user: User) -> None:
@@ -211,6 +235,29 @@ def record_gain(db: OrmSession, session_id: int, username: str, old: float, new:
     """The session's gain (what it starts with, or what its loop now ramps to), audited."""
     db.execute(update(Session).where(Session.id == session_id).values(gain_fraction=new))
     audit(db, session_id, "gain", username, old, new, message)
+
+
+def find_estop(db: OrmSession, session_id: int, request_id: str | None) -> Event | None:
+    """The e-stop already recorded for this tap (``request_id``) of this session, if any."""
+    if request_id is None:
+        return None
+    return db.scalar(select(Event).where(Event.session_id == session_id, Event.request_id == request_id))
+
+
+def record_estop(
+    db: OrmSession,
+    session_id: int,
+    username: str,
+    old: LoopState,
+    new: LoopState,
+    body: EStopBody,
+    received_at: datetime,
+) -> Event:
+    """The operator's e-stop, audited with the states, the reason, its tap's ``request_id`` and
+    the tap time (``at`` is when the server received it; a late one shows both)."""
+    event = audit(db, session_id, "estop", username, old, new, body.reason)
+    event.at, event.request_id, event.tapped_at = received_at, body.request_id, body.tapped_at
+    return event
 
 
 def mark_interrupted(db: OrmSession) -> int:

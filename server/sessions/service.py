@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 
 from sqlalchemy.orm import Session as OrmSession
 
 from hardware.channel import Ack, LoopState
 from server.db.models import Session, User
-from server.schemas import ENDED_STATUSES, ESTOP_DEFAULT_REASON, SessionOut
+from server.schemas import ENDED_STATUSES, ESTOP_DEFAULT_REASON, EStopBody, SessionOut
 from server.sessions import lifecycle
 from server.sessions.lifecycle import AuditEntry, EndEvent, SessionError, find_session
 from server.supervisor import Supervisor
@@ -30,6 +31,17 @@ class CommandResult:
     command: str
     ack: Ack
     session: SessionOut
+
+
+# Loop states in which the exo applies no torque: an e-stop there changes nothing but the latch.
+ZERO_TORQUE_STATES = frozenset({LoopState.FAULTED, LoopState.PAUSED, LoopState.STOPPED, LoopState.DISARMED})
+
+
+def estop_without_loop(session: Session) -> str:
+    """The Ack's words for an e-stop on a session whose loop does not run (no torque to stop)."""
+    if session.status == "created":
+        return f"session {session.id} has not started: no torque to stop"
+    return f"session {session.id} is already {session.status}: torque zero, nothing runs"
 
 
 def _not_running(session_id: int, status: str) -> SessionError:
@@ -50,6 +62,7 @@ class SessionService:
         return SessionOut(
             id=session.id,
             participant_id=session.participant_id,
+            participant_code=session.participant.code,
             model_id=session.model_id,
             source=session.source,
             status=session.status,
@@ -112,8 +125,17 @@ class SessionService:
     # ----- lifecycle ---------------------------------------------------------------------------
 
     async def start(self, session_id: int, user: User) -> CommandResult:
-        """created → running: the loop streams and estimates, disarmed (zero torque)."""
-        session = await self._take_control(session_id, user)
+        """created → running: the loop streams and estimates, disarmed (zero torque). Refused
+        (:class:`ParticipantBusy`) while the participant has another running session."""
+
+        def lease(db: OrmSession) -> Session:
+            session = find_session(db, session_id)
+            lifecycle.refuse_second_running(db, session.participant_id, session.participant.code, session_id)
+            lifecycle.take_control(db, session, user)
+            return session
+
+        session = await self.supervisor.run_db(lease)
+        self.supervisor.controller_changed(session_id, user.username)
         async with self.supervisor.lock(session_id):
             ack = await self.supervisor.start(session, user)
         return self._told("Start", ack, user, await self.read(session_id))
@@ -150,19 +172,40 @@ class SessionService:
 
     # ----- actuation ---------------------------------------------------------------------------
 
-    async def estop(self, session_id: int, user: User, reason: Callable[[], Awaitable[str]]) -> CommandResult:
+    async def estop(self, session_id: int, user: User, body: Callable[[], Awaitable[EStopBody]]) -> CommandResult:
         """Software e-stop by any signed-in user: zero torque, latched until an operator re-arms.
 
-        The command goes to the loop before anything else: before ``reason`` is awaited (the
-        request's body), before any database access, audit or broadcast."""
+        The command goes to the loop before anything else: before ``body`` is awaited (the
+        request's body), before any database access, audit or broadcast. Never refused for the
+        session's state: one already e-stopped, faulted, paused or stopped, or not live at all,
+        answers ok (its torque is zero) and the Ack says so. Resends of one tap (the same
+        ``request_id``) are one e-stop: one audit row, the same ok answer."""
+        received_at = datetime.now(UTC)
         live = self.supervisor.live.get(session_id)
-        if live is None:
-            session = await self.read(session_id)
-            raise SessionError(f"session {session_id} is {session.status}, not running; no torque to stop")
-        old_state = live.state
-        ack = await self.supervisor.estop(session_id, f"{ESTOP_DEFAULT_REASON} ({user.username})")
-        entry = AuditEntry("estop", user.username, old_state, ack.state, await reason())
-        return self._told("EStop", ack, user, await self.read(session_id, entry))
+        loop_ack: Ack | None = None
+        old_state: LoopState | None = None
+        if live is not None:
+            old_state = live.state
+            loop_ack = await self.supervisor.estop(session_id, f"{ESTOP_DEFAULT_REASON} ({user.username})")
+        given = await body()
+
+        def record(db: OrmSession) -> tuple[Ack, SessionOut]:
+            session = find_session(db, session_id)
+            first = lifecycle.find_estop(db, session_id, given.request_id)
+            ack = loop_ack or Ack("EStop", True, estop_without_loop(session), LoopState(session.state))
+            if first is not None:
+                message = f"e-stop {given.request_id} already received at {first.at:%H:%M:%S} UTC; torque zero"
+                ack = Ack("EStop", ack.ok, message, ack.state)
+            else:
+                before = old_state if old_state is not None else LoopState(session.state)
+                if loop_ack is not None and before in ZERO_TORQUE_STATES:
+                    ack = Ack("EStop", ack.ok, f"already {before}: torque was zero; {ack.message}", ack.state)
+                lifecycle.record_estop(db, session_id, user.username, before, ack.state, given, received_at)
+            db.flush()
+            return ack, self.session_out(find_session(db, session_id))
+
+        ack, out = await self.supervisor.run_db(record)
+        return self._told("EStop", ack, user, out)
 
     async def rearm(self, session_id: int, user: User) -> CommandResult:
         """Re-arm after a fault or e-stop; a refusal is a not-ok Ack, not an error."""

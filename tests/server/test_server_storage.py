@@ -168,9 +168,11 @@ def test_commands_on_a_session_that_is_not_running_are_409(backend_api: Api) -> 
     api, c = backend_api, backend_api.client
     p = api.participant()
     sid = c.post("/api/sessions", json={"participant_id": p["id"]}, headers=api.auth("op1")).json()["id"]
-    for path, user in (("stop", "op1"), ("rearm", "op1"), ("estop", "viewer1")):
+    for path, user in (("stop", "op1"), ("rearm", "op1")):
         r = c.post(f"/api/sessions/{sid}/{path}", headers=api.auth(user))
         assert r.status_code == 409 and "not running" in r.json()["detail"], (path, r.text)
+    r = c.post(f"/api/sessions/{sid}/estop", headers=api.auth("viewer1"))  # never refused: nothing to stop
+    assert r.status_code == 200 and "no torque to stop" in r.json()["message"], r.text
     assert c.get(f"/api/sessions/{sid}/report", headers=api.auth("viewer1")).status_code == 409
     assert c.get("/api/sessions/999", headers=api.auth("viewer1")).status_code == 404
     listed = c.get(

@@ -18,6 +18,7 @@ import signal
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -111,11 +112,93 @@ def test_estop_is_never_refused_for_its_body(api: Api, running: int, case: str) 
     r = api.client.post(f"/api/sessions/{running}/estop", content=body, headers=headers)
     assert r.status_code == 200, r.text
     assert r.json()["ok"] and r.json()["state"] == "faulted"
-    # The session's state follows the telemetry stream, which may still hold frames from before.
-    wait_until(lambda: _session(api, running)["state"] == "faulted", timeout_s=5.0)
+    # Read-after-write: telemetry from before the e-stop no longer makes the session read armed.
+    assert _session(api, running)["state"] == "faulted"
     recorded = [e for e in _events(api, running) if e["action"] == "estop" and e["kind"] == "audit"][-1]
     assert recorded["username"] == "viewer1" and recorded["message"].startswith(reason)
     assert len(recorded["message"]) <= 200
+
+
+def _estop(api: Api, sid: int, **body: object) -> dict[str, Any]:
+    r = api.client.post(f"/api/sessions/{sid}/estop", json={"reason": "tap", **body}, headers=api.auth("viewer1"))
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _estop_rows(api: Api, sid: int) -> list[dict[str, Any]]:
+    return [e for e in _events(api, sid) if e["action"] == "estop" and e["kind"] == "audit"]
+
+
+def test_after_a_200_estop_the_session_never_reads_armed(api: Api, running: int) -> None:
+    for _ in range(3):
+        _arm(api, running)
+        assert _estop(api, running)["session"]["state"] == "faulted"
+        # Telemetry batches from before the e-stop are still on their way for ~20-40 ms.
+        deadline = time.monotonic() + 0.15
+        while time.monotonic() < deadline:
+            assert _session(api, running)["state"] == "faulted"
+
+
+def test_resends_of_one_tap_are_one_estop_and_a_faulted_session_says_so(api: Api, running: int) -> None:
+    _arm(api, running)
+    rid = f"tap-{time.monotonic_ns()}"
+    first = _estop(api, running, request_id=rid)
+    again = _estop(api, running, request_id=rid)
+    assert first["ok"] and again["ok"] and again["state"] == "faulted"
+    assert again["message"].startswith(f"e-stop {rid} already received at ") and "torque zero" in again["message"]
+    assert [e["request_id"] for e in _estop_rows(api, running)].count(rid) == 1
+    # A new tap on the e-stopped session: 200, recorded, and the Ack says the torque was already zero.
+    other = _estop(api, running, request_id=rid + "-2")
+    assert other["message"].startswith("already faulted: torque was zero; e-stop latched"), other
+    # A request_id that is not a string of at most 64 characters is ignored, never refused.
+    for bad in ("x" * 65, 12, ["a"]):
+        assert _estop(api, running, request_id=bad)["ok"]
+    assert _estop_rows(api, running)[-1]["request_id"] is None
+
+
+def test_a_late_estop_is_recorded_as_the_operators_with_tap_and_receipt_times(api: Api) -> None:
+    sid = _start(api)
+    _arm(api, sid)
+    r = api.client.delete(f"/api/sessions/{sid}/control", headers=api.auth("op1"))
+    assert r.status_code == 200
+    # The network dropped; the dashboard watchdog zeroed torque; the tap arrives when the link is back.
+    wait_until(lambda: _session(api, sid)["state"] == "faulted", timeout_s=DASHBOARD_TIMEOUT_S + 5.0)
+    tapped = datetime.now(UTC) - timedelta(seconds=4.2)
+    ack = _estop(api, sid, request_id="late-1", tapped_at=tapped.isoformat())
+    assert ack["ok"] and ack["message"].startswith("already faulted: torque was zero")
+    row = _estop_rows(api, sid)[-1]
+    assert (row["username"], row["request_id"], row["message"]) == ("viewer1", "late-1", "tap")
+    assert datetime.fromisoformat(row["tapped_at"]) == tapped
+    assert f"tapped at {tapped:%H:%M:%S} UTC" in row["text"] and "received 4." in row["text"], row["text"]
+    _stop(api, sid)
+    # After the stop the same e-stop (a resend) is still one, and a new one answers 200: nothing runs.
+    assert _estop(api, sid, request_id="late-1")["message"].startswith("e-stop late-1 already received")
+    ended = _estop(api, sid, request_id="after-stop")
+    assert ended["message"] == f"session {sid} is already stopped: torque zero, nothing runs", ended
+
+
+def test_a_participant_has_one_running_session_at_a_time(api: Api) -> None:
+    c, op = api.client, api.auth("op1")
+    first = _start(api)
+    participant_id = _session(api, first)["participant_id"]
+    code = _session(api, first)["participant_code"]
+    r = c.post("/api/sessions", json={"participant_id": participant_id}, headers=op)
+    assert r.status_code == 409, r.text
+    assert r.json() == {
+        "detail": f"participant {code} already has a running session ({first}); "
+        "open it or stop it before starting another",
+        "running_session_id": first,
+    }
+    _stop(api, first)
+    # Two created sessions (made while none ran) cannot both run.
+    created = [
+        c.post("/api/sessions", json={"participant_id": participant_id}, headers=op).json()["id"] for _ in (0, 1)
+    ]
+    assert c.post(f"/api/sessions/{created[0]}/start", headers=op).status_code == 200
+    r = c.post(f"/api/sessions/{created[1]}/start", headers=op)
+    assert r.status_code == 409 and r.json()["running_session_id"] == created[0], r.text
+    assert _session(api, created[1])["status"] == "created"
+    _stop(api, created[0])
 
 
 def test_estop_path_ids_are_checked(api: Api) -> None:

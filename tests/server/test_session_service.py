@@ -55,10 +55,12 @@ def test_commands_to_a_session_that_does_not_run_are_409(api: Api) -> None:
     for action in ("stop", "rearm", "pause", "resume"):
         r = c.post(f"/api/sessions/{sid}/{action}", headers=op)
         assert r.status_code == 409 and r.json()["detail"] == f"session {sid} is created, not running", (action, r.text)
+    # The e-stop is never refused: the dashboard resends it until a 2xx, so a session with no
+    # torque to stop answers 200 and says so; the tap is still recorded as the operator's.
     r = c.post(f"/api/sessions/{sid}/estop", headers=api.auth("viewer1"))
-    assert r.status_code == 409
-    assert r.json()["detail"] == f"session {sid} is created, not running; no torque to stop"
-    assert "estop" not in [e["action"] for e in _events(api, sid)]
+    assert r.status_code == 200 and r.json()["ok"], r.text
+    assert r.json()["message"] == f"session {sid} has not started: no torque to stop"
+    assert [(e["action"], e["username"]) for e in _events(api, sid) if e["action"] == "estop"] == [("estop", "viewer1")]
 
 
 def test_the_lease_is_held_by_one_operator_and_released_by_them_or_an_admin(api: Api) -> None:
