@@ -81,18 +81,19 @@ def frame_from_axes(x_axis: np.ndarray, y_axis: np.ndarray, z_axis: np.ndarray) 
     return Rotation.from_matrix(nearest_rotation(np.stack(columns, axis=2)))
 
 
-def body_angular_velocity_dps(rotation: Rotation, rate_hz: float) -> np.ndarray:
+def body_angular_velocity_dps(rotation: Rotation, rate_hz: float, time_s: np.ndarray | None = None) -> np.ndarray:
     """Body-frame angular velocity (deg/s) by central differences of rotations; one-sided at the ends.
 
     ``ω(t) = log(R(t−1)ᵀ R(t+1)) / (2 Δt)``: the rotation vector of the relative rotation, which is
-    exact for a constant rate and free of the singularities of Euler-angle derivatives.
+    exact for a constant rate and free of the singularities of Euler-angle derivatives. With
+    ``time_s`` (increasing), the samples' own times replace ``i / rate_hz`` (a stream with lost samples).
     """
     n = len(rotation)
     if n < 2:
         raise ValueError(f"angular velocity needs at least 2 samples, got {n}")
     before = np.r_[0, np.arange(n - 1)]
     after = np.r_[np.arange(1, n), n - 1]
-    interval_s = (after - before) / rate_hz
+    interval_s = (after - before) / rate_hz if time_s is None else time_s[after] - time_s[before]
     rotvec = (rotation[before].inv() * rotation[after]).as_rotvec()
     return np.rad2deg(rotvec / interval_s[:, None])
 

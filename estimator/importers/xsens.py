@@ -9,7 +9,10 @@ by tabs, commas, semicolons or spaces (sniffed from the header). Columns used:
   ``Mat[i][j]`` (row i, column j of the sensor-to-global rotation). All three describe the same
   rotation and become the Euler angles of docs/data-format.md;
 - ``Acc_X/Y/Z`` in m/s² and ``Gyr_X/Y/Z`` in rad/s (MT Manager's default; ``gyro_unit="deg/s"``
-  for exports set to degrees);
+  for exports set to degrees). An export without the three gyroscope columns (OpenSense / MT
+  Manager exports of orientation and acceleration only) gets its body-frame angular rate from the
+  orientation, as the virtual IMUs do (:func:`estimator.virtual_imu.body_angular_velocity_dps`),
+  noted in the trial; an export without orientation (acceleration only) is refused;
 - the clock: ``SampleTimeFine`` (UInt32 ticks of 100 µs, wraps at 2^32) where it holds values;
   else ``PacketCounter`` (UInt16, wraps at 65536) at the ``// Update Rate:`` (or a given rate).
   Awinda/MTw exports write ``SampleTimeFine`` empty or ``NaN``.
@@ -47,6 +50,7 @@ from estimator.importers.opensim import (
     read_storage,
     read_vertical_grf,
 )
+from estimator.virtual_imu import body_angular_velocity_dps
 
 SAMPLE_TIME_FINE_HZ = 10_000.0
 EULER_NAMES: tuple[tuple[str, str, str], ...] = (("Euler_X", "Euler_Y", "Euler_Z"), ("Roll", "Pitch", "Yaw"))
@@ -73,6 +77,7 @@ class MtExport:
     dropped_rows: int
     orientation: OrientationForm = "euler"  # the export's form the angles were taken from
     clock: str = "SampleTimeFine"  # the column ``key`` came from
+    gyro_derived: bool = False  # no Gyr_X/Y/Z in the export: the rate comes from the orientation
 
 
 def update_rate_hz(metadata: dict[str, str]) -> float | None:
@@ -158,9 +163,17 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
             f"Mat[1][1]..Mat[3][3] (columns: {', '.join(table.columns)}); export orientation from MT Manager"
         )
     form, orientation = found
-    require_columns(table, [*ACC_NAMES, *GYRO_NAMES], str(path))
+    gyro_present = [c for c in GYRO_NAMES if c in table.columns]
+    if gyro_present and len(gyro_present) < len(GYRO_NAMES):
+        absent = [c for c in GYRO_NAMES if c not in table.columns]
+        raise ImportFormatError(
+            f"{path}: missing column(s) {', '.join(absent)} (the export has {', '.join(gyro_present)}); "
+            "export all three gyroscope axes, or none (the rate is then derived from the orientation)"
+        )
+    gyro_derived = not gyro_present
+    require_columns(table, ACC_NAMES, str(path))
     key_column, period, key_hz = _clock(table, metadata, rate_hz, path)
-    used = [*orientation, *ACC_NAMES, *GYRO_NAMES]
+    used = [*orientation, *ACC_NAMES, *(() if gyro_derived else GYRO_NAMES)]
     complete = np.isfinite(table[[key_column, *used]].to_numpy()).all(axis=1)
     table = table[complete]
     if len(table) < 2:
@@ -171,11 +184,23 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
         i = int(np.argmax(not_increasing)) + 1
         raise ImportFormatError(f"{path}: {key_column} does not increase at data sample {i + 1}")
     angle = euler_deg_from(form, table[list(orientation)].to_numpy(dtype=np.float64))
-    gyro = table[list(GYRO_NAMES)].to_numpy(dtype=np.float64)
-    if gyro_unit == "rad/s":
-        gyro = np.rad2deg(gyro)
+    if gyro_derived:
+        gyro = gyro_from_orientation_dps(angle, (key - key[0]) / key_hz)
+    else:
+        gyro = table[list(GYRO_NAMES)].to_numpy(dtype=np.float64)
+        if gyro_unit == "rad/s":
+            gyro = np.rad2deg(gyro)
     acc = table[list(ACC_NAMES)].to_numpy(dtype=np.float64)
-    return MtExport(metadata, key, key_hz, angle, gyro, acc, int((~complete).sum()), form, key_column)
+    dropped = int((~complete).sum())
+    return MtExport(metadata, key, key_hz, angle, gyro, acc, dropped, form, key_column, gyro_derived)
+
+
+def gyro_from_orientation_dps(angle_deg: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """Body-frame angular rate (deg/s) of a sensor whose orientation (Euler angles, docs/data-format.md)
+    is sampled at ``time_s``: central differences of rotations, as the virtual IMUs compute theirs;
+    across lost samples the difference spans the gap."""
+    rotation = Rotation.from_euler("xyz", angle_deg, degrees=True)
+    return body_angular_velocity_dps(rotation, 1.0, time_s=np.asarray(time_s, dtype=np.float64))
 
 
 def align_segments(exports: dict[str, MtExport], sources: dict[str, Path]) -> tuple[pd.DataFrame, int]:
@@ -269,6 +294,12 @@ def import_xsens(
     exports = {seg: read_mt_export(segment_files[seg], gyro_unit, imu_rate_hz) for seg in channels.SEGMENTS}
     imu, lost = align_segments(exports, segment_files)
     notes = []
+    derived = [seg for seg, e in exports.items() if e.gyro_derived]
+    if derived:
+        notes.append(
+            f"{', '.join(derived)}: no gyroscope columns (Gyr_X/Y/Z) in the export; the body-frame angular "
+            "rate is derived from the orientation (central differences of rotations, docs/data-format.md)"
+        )
     dropped = sum(e.dropped_rows for e in exports.values())
     if lost or dropped:
         notes.append(f"{lost + dropped} IMU sample(s) missing in some segment were bridged by interpolation")
