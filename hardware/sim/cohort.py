@@ -3,7 +3,7 @@
 Unimpaired: 6 participants (4 male, 2 female), 6 trials of 4 min: 2 min at 1.0 m/s, then a ramp
 (:data:`RAMP_S`) to a target speed held to the end. Each participant walks all four targets once plus
 two more, so that across the cohort each target occurs 9 times. No exo (encoder empty), gait-lab IMU
-mounting. Post-stroke: 4 left-paretic participants, 6 trials of 2 min, two each at the comfortable,
+mounting. Post-stroke: 4 participants, each left- or right-paretic (drawn), 6 trials of 2 min, two each at the comfortable,
 slow and fast speed, with the belt speed changing a few times within each trial, and the exo active
 and assisting (:class:`hardware.sim.assistance.PhaseBasedAssist`) at a gain drawn per trial.
 
@@ -56,6 +56,7 @@ POST_STROKE_SPEED_CHANGE_MPS = (0.03, 0.10)
 POST_STROKE_SPEED_RAMP_S = 3.0
 # Assistance gain (peak Nm/kg of the phase-based assist) drawn per post-stroke trial.
 ASSIST_GAIN_RANGE = (0.12, 0.30)
+PARETIC_SIDES: tuple[str, ...] = ("left", "right")
 
 TRIALS_PER_PARTICIPANT = 6
 TRIAL_SUFFIX = ".csv.gz"
@@ -90,16 +91,28 @@ def _trial_seed(seed: int, *key: int) -> int:
 
 
 def sample_participants(seed: int) -> list[ParticipantProfile]:
-    """The cohort's participants: U01-U06 unimpaired, P01-P04 left-paretic post-stroke."""
+    """The cohort's participants: U01-U06 unimpaired, P01-P04 post-stroke, each left- or right-paretic."""
     profiles = [
         sample_profile("unimpaired", f"U{i + 1:02d}", np.random.default_rng(_seed(seed, 0, i)), sex=UNIMPAIRED_SEXES[i])
         for i in range(UNIMPAIRED_PARTICIPANTS)
     ]
+    sides = paretic_sides(seed)
     profiles += [
-        sample_profile("post_stroke", f"P{i + 1:02d}", np.random.default_rng(_seed(seed, 1, i)), paretic_side="left")
-        for i in range(POST_STROKE_PARTICIPANTS)
+        sample_profile("post_stroke", f"P{i + 1:02d}", np.random.default_rng(_seed(seed, 1, i)), paretic_side=side)
+        for i, side in enumerate(sides)
     ]
     return profiles
+
+
+def paretic_sides(seed: int) -> list[str]:
+    """The post-stroke participants' paretic sides: half left, half right, in a seeded random order.
+
+    Hemiparesis is about as often left as right; each participant is left or right with equal
+    chance, and the cohort always holds both (as a recruitment stratified by side would), so that
+    both legs' trials are exercised. Its own seed stream keeps every other draw unchanged by it.
+    """
+    sides = [PARETIC_SIDES[i % 2] for i in range(POST_STROKE_PARTICIPANTS)]
+    return [str(side) for side in np.random.default_rng(_seed(seed, 1, POST_STROKE_PARTICIPANTS)).permutation(sides)]
 
 
 def unimpaired_targets(participant_index: int, rng: np.random.Generator) -> list[float]:

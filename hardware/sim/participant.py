@@ -43,6 +43,10 @@ TYPICAL_OUT_OF_PLANE_AMPLITUDE_DEG = np.array([[4.0, 4.0], [2.5, 5.0], [3.0, 4.0
 TYPICAL_OUT_OF_PLANE_PHASE = np.array([[0.45, 0.55], [0.15, 0.60], [0.10, 0.60]])
 OUT_OF_PLANE_AMPLITUDE_SCALE = (0.4, 1.6)
 OUT_OF_PLANE_PHASE_SD = 0.06
+# Stride-time CV at a constant speed, drawn per participant: about 2 % unimpaired (1.5-3 % in gait
+# studies), about 2-2.5 times that after stroke (e.g. Balasubramanian et al. 2009, Gait Posture 29:408).
+UNIMPAIRED_STRIDE_TIME_CV = (0.016, 0.026)
+POST_STROKE_STRIDE_TIME_CV = (0.035, 0.065)
 # Probability that a segment's roll (yaw) wave runs in opposite phase to the typical pattern.
 ROLL_REVERSAL_PROBABILITY = 0.35
 YAW_REVERSAL_PROBABILITY = 0.15
@@ -157,7 +161,7 @@ def _unimpaired_phenotype(rng: np.random.Generator, n_quantities: int) -> Phenot
         circumduction_deg=0.0,
         stance_fraction_offset=float(rng.normal(0.0, 0.006)),
         stride_length_scale=float(rng.normal(1.0, 0.04)),
-        stride_time_cv=float(rng.uniform(0.012, 0.022)),
+        stride_time_cv=float(rng.uniform(*UNIMPAIRED_STRIDE_TIME_CV)),
         stride_amplitude_cv=float(rng.uniform(0.04, 0.06)),
         moment_shape_noise=float(rng.uniform(0.10, 0.16)),
         curve_deviation_sd=rng.normal(0.0, 0.18, (n_quantities, 2 * PERSONAL_HARMONICS + 1)),
@@ -184,7 +188,7 @@ def _post_stroke_phenotype(rng: np.random.Generator, n_quantities: int) -> Pheno
         circumduction_deg=float(rng.uniform(2.0, 7.0)),
         stance_fraction_offset=float(rng.uniform(-0.01, 0.04)),
         stride_length_scale=float(rng.uniform(0.95, 1.12)),
-        stride_time_cv=float(rng.uniform(0.035, 0.07)),
+        stride_time_cv=float(rng.uniform(*POST_STROKE_STRIDE_TIME_CV)),
         stride_amplitude_cv=float(rng.uniform(0.10, 0.16)),
         moment_shape_noise=float(rng.uniform(0.18, 0.28)),
         curve_deviation_sd=rng.normal(0.0, 0.3, (n_quantities, 2 * PERSONAL_HARMONICS + 1)),

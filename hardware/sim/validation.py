@@ -29,12 +29,45 @@ class GaitSummary:
 
     n_strides: int
     stride_time_s: float
-    stride_time_cv: float
+    stride_time_cv: float  # over all strides, speed changes included
     stance_fraction: float
     pf_peak_nm_per_kg: float
     pf_timing_pct: float
     band_coverage: float  # fraction of normative gait-cycle points where the mean moment is within ±1 SD
     mean_moment_nm_per_kg: np.ndarray  # on the normative pct grid
+    # Stride-to-stride variability at a constant belt speed (NaN without a run of enough such strides):
+    steady_stride_time_cv: float = float("nan")
+    pf_peak_cv: float = float("nan")  # SD / mean of the strides' PF peaks
+    pf_timing_sd_pct: float = float("nan")  # SD of the strides' PF peak timing (% GC)
+
+
+# A run of strides at one belt speed needs this many strides to enter the steady-speed CV.
+MIN_STEADY_RUN_STRIDES = 4
+
+
+def steady_stride_time_cv(durations_s: np.ndarray, stride_speeds_mps: list[float | None]) -> float:
+    """Stride-time CV within runs of consecutive strides at one constant belt speed, pooled over runs.
+
+    A stride whose belt speed changed during it (``None``) ends a run. Each run contributes its
+    squared deviations from its own mean relative to that mean (pooled variance, ``n − 1`` weights),
+    so that speed changes between runs do not count as stride-to-stride variability, as gait studies
+    measure it at one speed. NaN when no run has :data:`MIN_STEADY_RUN_STRIDES` strides.
+    """
+    runs: list[list[float]] = []
+    previous: float | None = None
+    for duration, speed in zip(durations_s.tolist(), stride_speeds_mps, strict=True):
+        if speed is None:
+            previous = None
+            continue
+        if previous is None or abs(speed - previous) > 1e-6:
+            runs.append([])
+        runs[-1].append(duration)
+        previous = speed
+    kept = [np.asarray(r) for r in runs if len(r) >= MIN_STEADY_RUN_STRIDES]
+    if not kept:
+        return float("nan")
+    squares = sum(float(np.sum((r / r.mean() - 1.0) ** 2)) for r in kept)
+    return float(np.sqrt(squares / sum(len(r) - 1 for r in kept)))
 
 
 def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | None = None) -> GaitSummary:
@@ -57,6 +90,10 @@ def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | 
     speed = float(frame[channels.SPEED].mean()) if speed_mps is None else speed_mps
     _, band_mean, band_sd = normative_band("ankle_plantarflexor_moment", speed, leg_length_m)
     inside = np.abs(mean_curve - band_mean) <= band_sd
+    belt = frame[channels.SPEED].to_numpy()
+    stride_speeds = [float(belt[s.start]) if np.ptp(belt[s.start : s.end + 1]) < 1e-6 else None for s in strides]
+    pf_peaks = np.array([p.pf_peak for p in peaks])
+    pf_timings = np.array([p.pf_timing for p in peaks])
     return GaitSummary(
         n_strides=len(strides),
         stride_time_s=float(durations.mean()),
@@ -66,6 +103,9 @@ def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | 
         pf_timing_pct=float(np.mean([p.pf_timing for p in peaks])),
         band_coverage=float(inside.mean()),
         mean_moment_nm_per_kg=mean_curve,
+        steady_stride_time_cv=steady_stride_time_cv(durations, stride_speeds),
+        pf_peak_cv=float(np.nanstd(pf_peaks) / np.nanmean(pf_peaks)),
+        pf_timing_sd_pct=float(np.nanstd(pf_timings)),
     )
 
 
@@ -92,6 +132,9 @@ def validate_dataset(dataset_dir: str | Path) -> dict[str, pd.DataFrame]:
                 "n_strides": summary.n_strides,
                 "stride_time_s": summary.stride_time_s,
                 "stride_time_cv": summary.stride_time_cv,
+                "steady_stride_time_cv": summary.steady_stride_time_cv,
+                "pf_peak_cv": summary.pf_peak_cv,
+                "pf_timing_sd_pct": summary.pf_timing_sd_pct,
                 "stance_fraction": summary.stance_fraction,
                 "pf_peak_nm_per_kg": summary.pf_peak_nm_per_kg,
                 "pf_timing_pct": summary.pf_timing_pct,

@@ -11,6 +11,11 @@ stay continuous across strides while each stance shows its own stride's push-off
 The exo's torque acts sample by sample in :meth:`SimulatedWalker.step`: the participant gives up a
 fraction of it (their biological moment drops), the rest adds to the net moment and plantarflexes
 the ankle through the ankle's quasi-stiffness, which the encoder and the foot IMU see.
+
+The instrumented leg is the paretic one (the left one for unimpaired walkers). A right leg moves as
+the mirror image of a left one (its roll and yaw, toe-out included, change sign) and its sensors read
+what they would on that leg; the rows are then mirrored into the trial format's left-leg convention,
+as the c3d importer writes right legs (docs/data-format.md, ``sensors.mirror_to_left_leg``).
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from hardware.sim.kinematics import (
     sensor_positions_m,
 )
 from hardware.sim.participant import ParticipantProfile
-from hardware.sim.sensors import Encoder, Imu, heel_strike_impact_mps2
+from hardware.sim.sensors import GYRO_MIRROR, Encoder, Imu, heel_strike_impact_mps2, mirror_to_left_leg
 from hardware.sim.speed_schedule import SpeedSchedule, constant_speed, ramp_schedule
 
 __all__ = ["AssistController", "SimulatedWalker", "constant_speed", "ramp_schedule"]
@@ -114,6 +119,8 @@ class SimulatedWalker:
             raise ValueError(f"profile.cohort must be one of {', '.join(channels.COHORTS)}, got {profile.cohort!r}")
         if not callable(speed_schedule):
             raise TypeError("speed_schedule must be a callable t_s -> speed_mps, e.g. constant_speed(1.2)")
+        if profile.paretic_side == "right" and profile.cohort != "post_stroke":
+            raise ValueError("only a post-stroke (exo-lab mounted) profile can be instrumented on the right leg")
         self.profile = profile
         self.exo_active = bool(exo_active)
         self._schedule = speed_schedule
@@ -124,8 +131,12 @@ class SimulatedWalker:
         self._hip_height_m = hip_height_m(self._leg)
         self._imus = [Imu.sample(profile.cohort, self._rng, sensor_noise, i) for i in range(len(channels.SEGMENTS))]
         self._foot = FootSegment.of(profile)
-        # The foot segment's y axis (plantarflexion) in the foot sensor's frame, and the exo-driven deflection.
-        self._foot_axis: np.ndarray = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0])
+        # A right leg is simulated as worn, then its rows are mirrored into the left-leg convention.
+        self._right_leg = profile.paretic_side == "right"
+        # The foot segment's y axis (plantarflexion) in the foot sensor's frame (of the rows written, so
+        # mirrored like a gyro on a right leg), and the exo-driven deflection.
+        foot_axis = self._imus[FOOT].segment_to_sensor.inv().apply([0.0, 1.0, 0.0])
+        self._foot_axis: np.ndarray = GYRO_MIRROR * foot_axis if self._right_leg else foot_axis
         self._foot_orientations = np.empty((0, 3, 3))  # reported foot orientations of the rendered stride
         self._deflection_deg = 0.0
         self._encoder = Encoder.sample(self._rng, sensor_noise)
@@ -240,10 +251,14 @@ class SimulatedWalker:
             phase,
             ph.out_of_plane_offset_deg,
             ph.circumduction_deg,
-            self._heading_deg,
+            0.0,
             ph.out_of_plane_amplitude_deg,
             ph.out_of_plane_phase,
         )
+        if self._right_leg:
+            # The mirror image of a left leg's frontal and transverse motion (toe-out is negative yaw).
+            roll, yaw = -roll, -yaw
+        yaw = yaw + self._heading_deg
         if self._noisy:
             # Soft-tissue motion turns the sensors (not the bones) after each heel strike.
             wobble = np.stack([imu.wobble_deg(times - spec.start_s, spec.speed_mps) for imu in self._imus])
@@ -263,6 +278,8 @@ class SimulatedWalker:
             rotation = rotations[s]
             omega = body_angular_velocity_rad_s(rotation[:n], rotation[2 * n :], 2.0 * h)
             euler, gyro, acc = self._imus[s].measure(rotation[n : 2 * n], omega, acceleration[s], self._rng)
+            if self._right_leg:
+                euler, gyro, acc = mirror_to_left_leg(euler, gyro, acc)
             rows[:, angle_cols] = euler
             rows[:, gyro_cols] = gyro
             rows[:, acc_cols] = acc

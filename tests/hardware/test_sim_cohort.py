@@ -43,7 +43,13 @@ def test_the_dataset_has_the_papers_protocol_and_passes_the_reader(cohort_dir) -
     dataset = Dataset(out)
     by_cohort = Counter(p.cohort for p in dataset.participants)
     assert by_cohort == {"unimpaired": 6, "post_stroke": 4}
-    assert all(p.paretic_side == "left" for p in dataset.participants if p.cohort == "post_stroke")
+    # The paretic side is drawn per participant (half left, half right) and recorded in participants.csv.
+    assert sorted(p.paretic_side for p in dataset.participants if p.cohort == "post_stroke") == [
+        "left",
+        "left",
+        "right",
+        "right",
+    ]
     samples = 0
     for p in dataset.participants:
         paths = dataset.trial_paths(p.participant_id)

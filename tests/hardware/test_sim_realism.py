@@ -7,7 +7,7 @@ import pytest
 
 from hardware.sim.assistance import PhaseBasedAssist
 from hardware.sim.cohort import post_stroke_speeds, sample_participants
-from hardware.sim.validation import GaitSummary, summarize_gait
+from hardware.sim.validation import GaitSummary, steady_stride_time_cv, summarize_gait
 from hardware.sim.walker import SimulatedWalker, constant_speed
 
 SECONDS = 40.0
@@ -44,7 +44,7 @@ def test_the_cohort_has_the_papers_participants(cohort) -> None:
     unimpaired = [p for p in cohort if p.cohort == "unimpaired"]
     stroke = [p for p in cohort if p.cohort == "post_stroke"]
     assert len(unimpaired) == 6 and [p.sex for p in unimpaired].count("male") == 4
-    assert len(stroke) == 4 and all(p.paretic_side == "left" for p in stroke)
+    assert len(stroke) == 4 and sorted(p.paretic_side for p in stroke) == ["left", "left", "right", "right"]
     assert len({p.body_mass_kg for p in cohort}) == len(cohort)  # participants differ
 
 
@@ -83,3 +83,32 @@ def test_post_stroke_walkers_push_off_less_with_more_variable_strides_at_lower_s
         if p.cohort == "post_stroke"
         for v in post_stroke_speeds(p.comfortable_speed_mps).values()
     )
+
+
+def test_post_stroke_strides_vary_about_twice_as_much_in_time_and_in_push_off(
+    unimpaired_at_1_2, post_stroke_assisted
+) -> None:
+    """Stride-time CV at one speed: about 2 % unimpaired, 2-2.5 times that after stroke (docs/simulator.md)."""
+    able_cv = np.array([s.steady_stride_time_cv for s in unimpaired_at_1_2])
+    stroke_cv = np.array([s.steady_stride_time_cv for s in post_stroke_assisted])
+    assert np.all((able_cv > 0.012) & (able_cv < 0.03)), able_cv
+    assert stroke_cv.mean() > 1.8 * able_cv.mean(), (stroke_cv, able_cv)
+    assert np.median(stroke_cv) > able_cv.max()
+    # The moment's push-off peak varies more in size and in timing, stride to stride.
+    able_pf_cv = np.mean([s.pf_peak_cv for s in unimpaired_at_1_2])
+    stroke_pf_cv = np.mean([s.pf_peak_cv for s in post_stroke_assisted])
+    assert stroke_pf_cv > 1.8 * able_pf_cv
+    able_timing = np.mean([s.pf_timing_sd_pct for s in unimpaired_at_1_2])
+    stroke_timing = np.mean([s.pf_timing_sd_pct for s in post_stroke_assisted])
+    assert stroke_timing > 2.0 * able_timing
+
+
+def test_steady_speed_cv_leaves_out_speed_changes_and_strides_during_them() -> None:
+    fast = np.array([1.00, 1.02, 0.98, 1.00, 1.02, 0.98])
+    slow = 1.4 * fast
+    durations = np.concatenate([fast, [1.2], slow])
+    speeds: list[float | None] = [1.2] * 6 + [None] + [0.6] * 6
+    cv = steady_stride_time_cv(durations, speeds)
+    assert cv == pytest.approx(np.std(fast, ddof=1) / fast.mean())
+    assert durations.std() / durations.mean() > 5 * cv  # what the speed change does to a whole-trial CV
+    assert np.isnan(steady_stride_time_cv(fast[:3], [1.2] * 3))  # no run long enough
