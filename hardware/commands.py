@@ -62,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write the simulated Unimpaired and Post-stroke datasets (docs/simulator.md)",
         description=(
             "Simulate the paper's protocol: 6 unimpaired participants x 6 trials of 4 min (2 min at "
-            "1.0 m/s, then a ramp to 1.2, 1.4, 0.8 or 0.6 m/s) and 4 left-paretic post-stroke "
+            "1.0 m/s, then a ramp to 1.2, 1.4, 0.8 or 0.6 m/s) and 4 post-stroke (2 left-, 2 right-paretic) "
             "participants x 6 trials of 2 min at comfortable, slow and fast speeds with the exo "
             "assisting. Deterministic given --seed. See docs/simulator.md."
         ),
