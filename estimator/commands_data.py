@@ -64,6 +64,7 @@ def _c3d_options(args: argparse.Namespace) -> dict[str, object]:
         "subject_name": args.subject,
         "encoder": not args.no_encoder,
         "compress": args.gzip,
+        "treadmill_speed_mps": args.treadmill_speed_mps,
     }
 
 
@@ -280,7 +281,11 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     )
     src.add_argument("--imu-rate-hz", type=float, help="xsens: rate when exports lack SampleTimeFine and Update Rate")
     src.add_argument("--imu-offset-s", type=float, default=0.0, help="added to the IMU clock to reach the lab clock")
-    src.add_argument("--treadmill-speed-mps", type=float, help="when no source has it (default: --speed-mps)")
+    src.add_argument(
+        "--treadmill-speed-mps",
+        type=float,
+        help="when no source has it (default: --speed-mps); c3d: a treadmill's belt speed (default: from the feet)",
+    )
     p.set_defaults(func=_import)
 
 

@@ -437,16 +437,23 @@ def test_event_spellings_give_the_same_trial(
     )
 
 
-def test_events_before_a_cropped_trial_still_set_the_gait_phase(tmp_path: Path, base: Trials) -> None:
-    """Cropped 0.9 s into the capture, in the left leg's swing (its Foot Off at 0.77 s lies before):
-    the swing up to the next Foot Strike is known, as in the full capture."""
+def test_events_before_the_recorded_frames_are_dropped(tmp_path: Path, base: Trials) -> None:
+    """Cropped 0.9 s into the capture: the left leg's events at 0.02 and 0.77 s and the right's at
+    0.63 s lie before the first frame. They are dropped (and counted); from the first event inside
+    the capture on, stance and ``gt_valid`` are the full capture's; before it the left leg's phase
+    is unknown, so its ground truth is not valid there."""
     crop = 90
-    got, _ = import_both(make_variant(tmp_path, cropped_start(crop)), tmp_path / "out")
+    got, results = import_both(make_variant(tmp_path, cropped_start(crop)), tmp_path / "out")
+    notes = _notes(results)
+    assert "left: 2 gait event(s) outside the recorded frames 0-164 dropped (samples -88, -13)" in notes
+    assert "right: 1 gait event(s) outside the recorded frames 0-164 dropped (samples -27)" in notes
+    first_event = {"left": 131 - crop, "right": 146 - crop}
     for side in SIDES:
-        full = base[side].iloc[crop:]
-        np.testing.assert_array_equal(got[side][channels.STANCE], full[channels.STANCE])
-        np.testing.assert_array_equal(got[side][channels.GT_VALID], full[channels.GT_VALID])
-    assert got["left"][channels.GT_VALID].iloc[:40].all()  # swing before the first in-trial event
+        full, i = base[side].iloc[crop:], first_event[side]
+        np.testing.assert_array_equal(got[side][channels.STANCE].iloc[i:], full[channels.STANCE].iloc[i:])
+        np.testing.assert_array_equal(got[side][channels.GT_VALID].iloc[i:], full[channels.GT_VALID].iloc[i:])
+    assert not got["left"][channels.GT_VALID].iloc[: first_event["left"]].any()
+    assert base["left"][channels.GT_VALID].iloc[crop : crop + first_event["left"]].all()  # known with the events
 
 
 def test_events_outside_the_trial_leave_stance_to_the_plates(tmp_path: Path) -> None:
@@ -456,7 +463,9 @@ def test_events_outside_the_trial_leave_stance_to_the_plates(tmp_path: Path) -> 
     for side in SIDES:
         pd.testing.assert_frame_equal(got[side], plates_only[side])
         assert (got[side][channels.STANCE] == 1).sum() > 40
-    assert "no gait events in the trial" in _notes(results)
+    notes = _notes(results)
+    assert "left: 5 gait event(s) outside the recorded frames 0-254 dropped (samples 1002, 1077" in notes
+    assert "left: no gait events; stance from the plates" in notes
 
 
 def test_stance_from_events_outside_the_range() -> None:

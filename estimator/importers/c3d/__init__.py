@@ -40,10 +40,13 @@ def import_c3d(
     subject_name: str | None = None,
     encoder: bool = True,
     compress: bool = False,
+    treadmill_speed_mps: float | None = None,
 ) -> list[ImportResult]:
     """Import one c3d file: one trial ``<stem>_<side>`` per leg, one participant (id from the stem).
 
     ``subject_name`` picks the subject of a file that holds several (labels ``NAME:LFEO``, …).
+    ``treadmill_speed_mps`` gives a treadmill's belt speed (else measured from the feet); it does
+    nothing overground.
     """
     if cohort not in channels.COHORTS:
         raise ValueError(f"cohort must be one of {', '.join(channels.COHORTS)}, not {cohort!r}")
@@ -55,7 +58,8 @@ def import_c3d(
     subject: SubjectData | None = None
     for side in sides:
         subject, subject_notes = subject_data(rec, side, body_mass_kg, height_m)
-        legs.append((side, import_leg(rec, side, subject, cohort, encoder=encoder), subject_notes))
+        leg = import_leg(rec, side, subject, cohort, encoder=encoder, treadmill_speed_mps=treadmill_speed_mps)
+        legs.append((side, leg, subject_notes))
     assert subject is not None
     speed = float(np.median([leg.comfortable_speed_mps for _, leg, _ in legs]))
     participant = Participant(
@@ -92,6 +96,7 @@ def import_c3d_source(
     subjects_csv: Path | None = None,
     encoder: bool = True,
     compress: bool = False,
+    treadmill_speed_mps: float | None = None,
 ) -> list[ImportResult]:
     """A c3d file, or every ``*.c3d`` in a folder; ``subjects_csv`` rows override per file."""
     files = sorted(p for p in src.iterdir() if p.suffix.lower() == ".c3d") if src.is_dir() else [src]
@@ -116,5 +121,6 @@ def import_c3d_source(
             subject_name=row.get("subject") or subject_name,
             encoder=encoder,
             compress=compress,
+            treadmill_speed_mps=treadmill_speed_mps,
         )
     return results

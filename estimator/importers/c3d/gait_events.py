@@ -19,19 +19,29 @@ OFF_LABELS: frozenset[str] = frozenset({"foot off", "toe off"})
 
 
 def read_events(
-    parameters: C3dParameters, rate_hz: float, first_frame: int, path: Path, subject: str | None = None
-) -> dict[str, list[tuple[int, str]]]:
-    """EVENT:TIMES (row 1: seconds from the capture's frame 0) per context, as sample indices.
+    parameters: C3dParameters,
+    rate_hz: float,
+    first_frame: int,
+    n_frames: int,
+    path: Path,
+    subject: str | None = None,
+) -> tuple[dict[str, list[tuple[int, str]]], list[str]]:
+    """EVENT:TIMES (row 1: seconds from the capture's frame 0) per context, as sample indices, and notes.
 
     Contexts and labels match in any case; "Heel Strike"/"Foot Contact" count as Foot Strike and
     "Toe Off" as Foot Off. Where EVENT:SUBJECTS names several subjects, ``subject``'s are kept.
+    Archives hold events as they were edited: an event written twice (same leg, label and sample)
+    is kept once, and events outside the recorded frames ``[0, n_frames)`` (by more than a frame's
+    rounding) are dropped; both are
+    counted in the notes. Events of one kind in a row that remain (a missed event) leave the phase
+    between them unknown (:func:`stance_from_events`), also noted.
     """
     labels = strings_of(parameter_value(parameters, "EVENT", "LABELS"))
     contexts = strings_of(parameter_value(parameters, "EVENT", "CONTEXTS"))
     times = parameter_value(parameters, "EVENT", "TIMES")
     out: dict[str, list[tuple[int, str]]] = {side: [] for side in SIDES}
     if not labels or times is None:
-        return out
+        return out, []
     seconds = np.asarray(times, dtype=np.float64)
     seconds = seconds[1] + 60.0 * seconds[0] if seconds.ndim == 2 else seconds.ravel()
     if len(contexts) != len(labels) or seconds.size < len(labels):
@@ -51,25 +61,42 @@ def read_events(
         if side is None or kind is None:
             continue
         out[side].append((round(t_s * rate_hz) - first_frame, kind))
+    notes: list[str] = []
     for side in SIDES:
-        out[side].sort()
-    return out
+        events = sorted(out[side])
+        unique = sorted(set(events))
+        inside = [e for e in unique if -1 <= e[0] <= n_frames]  # a frame's rounding either side is inside
+        if len(unique) < len(events):
+            notes.append(
+                f"{side}: {len(events) - len(unique)} duplicated gait event(s) (same label and sample) dropped"
+            )
+        if len(inside) < len(unique):
+            outside = [i for i, _ in unique if not -1 <= i <= n_frames]
+            notes.append(
+                f"{side}: {len(outside)} gait event(s) outside the recorded frames 0-{n_frames - 1} dropped "
+                f"(samples {', '.join(map(str, outside[:6]))}{' …' if len(outside) > 6 else ''})"
+            )
+        repeats = [(i, j, a) for (i, a), (j, b) in pairwise(inside) if a == b]
+        if repeats:
+            notes.append(
+                f"{side}: {len(repeats)} pair(s) of '{repeats[0][2]}'-type events in a row (first: samples "
+                f"{repeats[0][0]} and {repeats[0][1]}); the phase between them is unknown (ground truth invalid)"
+            )
+        out[side] = inside
+    return out, notes
 
 
 def stance_from_events(events: Sequence[tuple[int, str]], n: int, source: str) -> tuple[np.ndarray, np.ndarray]:
     """Stance flag (1 from Foot Strike to Foot Off) and where it is known (between the first and last event).
 
-    Events outside ``[0, n)`` (before or after a cropped trial) still set the state they start.
+    Events outside ``[0, n)`` (before or after a trimmed trial) still set the state they start.
     Before the first event the leg is taken in the state that event ends, after the last in the
-    state it starts; those samples are marked unknown.
+    state it starts; those samples are marked unknown, as are the samples between two events of
+    one kind (a Foot Off or Foot Strike is missing there). Exact duplicates count once.
     """
+    events = sorted(set(events))
     stance = np.zeros(n)
     known = np.zeros(n, dtype=bool)
-    for (i, a), (j, b) in pairwise(events):
-        if a == b:
-            raise ImportFormatError(
-                f"{source}: two '{a}' events in a row (samples {i} and {j}); the events must alternate"
-            )
     if not events:
         return stance, known
     first, last = events[0], events[-1]
@@ -82,6 +109,9 @@ def stance_from_events(events: Sequence[tuple[int, str]], n: int, source: str) -
         stance[at(i) : at(j)] = 1.0 if label == "Foot Strike" else 0.0
     stance[at(last[0]) :] = 1.0 if last[1] == "Foot Strike" else 0.0
     known[at(first[0]) : at(last[0] + 1)] = True
+    for (i, a), (j, b) in pairwise(events):
+        if a == b:
+            known[at(i) : at(j)] = False
     return stance, known
 
 

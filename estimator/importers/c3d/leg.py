@@ -33,13 +33,18 @@ from estimator.importers.c3d.plug_in_gait import (
     required_labels,
 )
 from estimator.importers.c3d.recording import MM_PER_M, C3dRecording, ForcePlate
+from estimator.importers.c3d.spikes import MAX_POINT_SPEED_MPS, MAX_RATE_DPS, mask_wrong_pieces
 from estimator.importers.c3d.subject import SubjectData
+from estimator.importers.c3d.treadmill import belt_speed_mps, detect_treadmill, pelvis_heading_rad
 from estimator.importers.c3d.walking import pelvis_centre_mm, walking_frame, walking_speed_mps
 from estimator.importers.common import ImportFormatError, gt_valid_on_grid
-from estimator.preprocess import align_streams
+from estimator.preprocess import align_streams, valid_runs
 
 # A trial must keep at least this long a stretch with all its inputs present.
 MIN_TRIAL_S: float = 1.0
+# On a treadmill, a clean step's stance is valid also this close to its edges, where the event and
+# the plate load (or PiG's plate assignment) may differ by a sample or two.
+EDGE_TOLERANCE_S: float = 0.03
 # Foot-flat (for levelling the foot): this fraction of stance samples with the lowest foot angular speed.
 FOOT_FLAT_FRACTION: float = 0.2
 
@@ -70,11 +75,20 @@ def _pig_hint(missing: Sequence[str]) -> str:
     return "run the PiG model (with kinetics: force plates and subject measurements) in Nexus first"
 
 
-def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str, *, encoder: bool = True) -> LegTrial:
+def import_leg(
+    rec: C3dRecording,
+    side: Side,
+    subject: SubjectData,
+    cohort: str,
+    *,
+    encoder: bool = True,
+    treadmill_speed_mps: float | None = None,
+) -> LegTrial:
     """The trial frame of one leg (right legs mirrored into left-leg conventions).
 
     ``encoder=False`` leaves ``encoder_angle_deg`` empty, so preprocessing uses the foot-pitch proxy
-    as for any trial recorded without an exo.
+    as for any trial recorded without an exo. ``treadmill_speed_mps`` gives the belt speed of a
+    treadmill trial (detected from the markers; :mod:`.treadmill`) instead of measuring it.
     """
     source = f"{rec.path} ({side} leg)"
     if not rec.plates:
@@ -86,9 +100,16 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     *segment_points, moment_points = _points(rec, labels, source)
     rate = rec.rate_hz
     max_gap = round(MAX_FILLED_GAP_S * rate)
-    frames = [fill_short_gaps(x, max_gap) for x in segment_points]
-    moment = fill_short_gaps(moment_points[:, 0], max_gap)
     notes: list[str] = []
+    segment_points = _without_impossible_jumps(segment_points, rate, side, notes)
+    missing_before = sum(int((~np.isfinite(x).all(axis=1)).sum()) for x in segment_points)
+    frames = [fill_short_gaps(x, max_gap) for x in segment_points]
+    filled = missing_before - sum(int((~np.isfinite(x).all(axis=1)).sum()) for x in frames)
+    if filled:
+        notes.append(
+            f"{side}: {filled} missing segment-point samples filled (gaps up to {MAX_FILLED_GAP_S:g} s, cubic spline)"
+        )
+    moment = fill_short_gaps(moment_points[:, 0], max_gap)
 
     # Trim to the longest stretch where every segment point is present after filling short gaps.
     complete = np.all([np.isfinite(x).all(axis=1) for x in frames], axis=0)
@@ -112,8 +133,34 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
 
     mirror = side == "right"
     pelvis = pelvis_centre_mm(rec)
-    to_walk = walking_frame(pelvis[crop], mirror, source)
+    treadmill = detect_treadmill(rec, pelvis, crop)
+    heading_rad = None
+    if treadmill.detected:
+        try:
+            heading_rad, heading_from = pelvis_heading_rad(rec, crop)
+        except ValueError as exc:
+            raise ImportFormatError(f"{source}: a treadmill trial needs the pelvis axes: {exc}") from None
+    to_walk = walking_frame(pelvis[crop], mirror, source, heading_rad)
     lateral_sign = -1.0 if mirror else 1.0
+    belt_mps = 0.0
+    if treadmill.detected:
+        measured_mps, n_flat = belt_speed_mps(rec, to_walk, crop)
+        if treadmill_speed_mps is None and not np.isfinite(measured_mps):
+            raise ImportFormatError(
+                f"{source}: a treadmill trial (the pelvis moves {treadmill.pelvis_travel_mm:.0f} mm, the feet "
+                f"{treadmill.foot_path_mm / MM_PER_M:.1f} m), but the feet are never in foot-flat long enough to "
+                "measure the belt speed; give --treadmill-speed-mps"
+            )
+        belt_mps = measured_mps if treadmill_speed_mps is None else treadmill_speed_mps
+        notes.append(
+            f"{side}: treadmill (the pelvis moves {treadmill.pelvis_travel_mm:.0f} mm while the feet travel "
+            f"{treadmill.foot_path_mm / MM_PER_M:.1f} m): walking direction from the pelvis axes ({heading_from}); "
+            + (
+                f"belt speed {measured_mps:.3f} m/s from the feet in foot-flat ({n_flat} samples)"
+                if treadmill_speed_mps is None
+                else f"belt speed {treadmill_speed_mps:.3f} m/s given (the feet in foot-flat say {measured_mps:.3f} m/s)"
+            )
+        )
 
     def walk(points_mm: np.ndarray) -> np.ndarray:
         return points_mm[crop] @ to_walk.T
@@ -149,8 +196,11 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
         markers = [fill_gaps_everywhere(rec.points[f"{q}{m}"]) for m in ("HEE", "TOE") if f"{q}{m}" in rec.points]
         if not markers:
             return np.ones(n, dtype=bool)
+        belt_mmps = np.array([belt_mps * MM_PER_M, 0.0])  # on a treadmill, the speed over the belt
         speeds = [
-            np.linalg.norm(np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2], axis=1)
+            np.linalg.norm(
+                np.gradient(virtual_imu.lowpass_markers(walk(m), rate), 1.0 / rate, axis=0)[:, :2] + belt_mmps, axis=1
+            )
             for m in markers
         ]
         return np.min(speeds, axis=0) / MM_PER_M < FOOT_ON_GROUND_MPS
@@ -169,6 +219,9 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     grf = np.where(alone_on, np.array([plate.vertical_force_n for plate in plates]), 0.0).sum(axis=0)
     if not events:
         stance = (grf > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
+        if treadmill.detected:  # the belts' plates cover every step: a foot on none of them is in swing
+            stance = np.maximum(stance, touches.any(axis=0))
+            known = ~touches.any(axis=0) | (stance > 0)
     on_one_plate = (touches.sum(axis=0) == 1) & (alone_on & contacts.entirely_on).any(axis=0)
     pig_grf = rec.points.get(f"{p}GroundReactionForce")
     pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
@@ -179,6 +232,8 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     moment_cropped = moment[crop]
     moment_gap = dilate(~np.isfinite(moment_cropped), round(GAP_MARGIN_S * rate))
     valid_stance = (stance > 0) & on_one_plate & pig_used_plate
+    if treadmill.detected:
+        valid_stance = _treadmill_steps(stance > 0, valid_stance, touches.sum(axis=0) > 1, rate, side, notes)
     gt_valid = ~moment_gap & ((known & (stance == 0)) | valid_stance)
 
     # Virtual IMUs.
@@ -201,7 +256,10 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
             signals = virtual_imu.to_unimpaired_mounting(signals)
         columns.update(virtual_imu.imu_columns(segment, signals))
 
-    speed = walking_speed_mps(walk(fill_gaps_everywhere(pelvis)), rate)
+    if treadmill.detected:
+        speed = np.full(n, float(np.clip(belt_mps, *channels.PHYSICAL_RANGES[channels.SPEED])))
+    else:
+        speed = walking_speed_mps(walk(fill_gaps_everywhere(pelvis)), rate)
     ankle_angles = rec.points.get(f"{p}AnkleAngles") if encoder else None
     if not encoder:
         encoder_deg = np.full(n, np.nan)
@@ -232,13 +290,61 @@ def import_leg(rec: C3dRecording, side: Side, subject: SubjectData, cohort: str,
     return LegTrial(frame, comfortable, notes)
 
 
+def _treadmill_steps(
+    in_stance: np.ndarray, valid: np.ndarray, crossing: np.ndarray, rate_hz: float, side: Side, notes: list[str]
+) -> np.ndarray:
+    """Stance validity step by step on a treadmill: a step that touches the other belt's plate is
+    invalid throughout; a clean step is valid throughout, its first and last ``EDGE_TOLERANCE_S``
+    included (the plate load and PiG's plate assignment start a sample or two after the event)."""
+    edge = max(1, round(EDGE_TOLERANCE_S * rate_hz))
+    out = np.zeros_like(valid)
+    n_steps = n_crossing = n_clean = 0
+    for a, b in valid_runs(in_stance):
+        n_steps += 1
+        if crossing[a:b].any():
+            n_crossing += 1
+            continue
+        inner = valid[min(a + edge, b) : max(b - edge, a)]
+        if b - a > 2 * edge and inner.all():
+            out[a:b] = True
+            n_clean += 1
+        else:
+            out[a:b] = valid[a:b]
+    notes.append(
+        f"{side}: treadmill steps: {n_steps}, {n_clean} clean (valid throughout), {n_crossing} onto the other "
+        "belt's plate (invalid)"
+    )
+    return out
+
+
+def _without_impossible_jumps(
+    segment_points: list[np.ndarray], rate_hz: float, side: Side, notes: list[str]
+) -> list[np.ndarray]:
+    """Each segment's four axis points with the pieces behind impossible jumps made gaps (:mod:`.spikes`)."""
+    out = list(segment_points)
+    for k, segment in enumerate(PIG_SEGMENTS):
+        block = slice(len(AXIS_POINTS) * k, len(AXIS_POINTS) * (k + 1))
+        masked, n_steps, n_samples = mask_wrong_pieces(out[block], rate_hz)
+        if n_steps:
+            out[block] = masked
+            notes.append(
+                f"{side}: {segment} frame jumps impossibly ({n_steps} steps over {MAX_RATE_DPS:g} °/s or "
+                f"{MAX_POINT_SPEED_MPS:g} m/s: a marker dropout or axis flip); {n_samples} samples made gaps"
+            )
+    return out
+
+
 def to_trial_rate(frame: pd.DataFrame, rate_hz: float) -> pd.DataFrame:
     """A leg's frame at the capture rate onto the 100 Hz grid: signals by ``preprocess.align_streams``
     (polyphase or anti-aliased spline, angles unwrapped), ``stance`` from the nearest sample,
-    ``gt_valid`` as a flag (valid only between two valid capture samples)."""
+    ``gt_valid`` as a flag (valid only between two valid capture samples). The GRF, the plate force
+    where this foot is alone on a plate and 0 elsewhere, steps where a foot enters or leaves a
+    plate's count: it is interpolated linearly, which a band-limited resampler would ring at (on
+    ``pyCGM/Movement_trial.c3d`` down to −139 N after a 1 kN step)."""
     flags = [channels.STANCE, channels.GT_VALID]
     signals = align_streams([frame.drop(columns=flags)], channels.SAMPLE_RATE_HZ, stance_from="nearest")
     grid = signals[channels.TIME].to_numpy()
+    signals[channels.GRF] = np.interp(grid, frame[channels.TIME].to_numpy(), frame[channels.GRF].to_numpy())
     nearest = np.clip(np.round(grid * rate_hz).astype(int), 0, len(frame) - 1)
     signals[channels.STANCE] = frame[channels.STANCE].to_numpy()[nearest]
     signals[channels.GT_VALID] = gt_valid_on_grid(

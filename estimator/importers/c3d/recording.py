@@ -14,6 +14,7 @@ import numpy as np
 from estimator import channels
 from estimator.importers.c3d.gait_events import read_events
 from estimator.importers.c3d.parameters import C3dParameters, parameter_value, positive_scalar, strings_of, unit_of
+from estimator.importers.c3d.plate_baseline import baseline_notes, remove_baseline
 from estimator.importers.common import ImportFormatError
 from estimator.preprocess import resample_block
 
@@ -103,6 +104,7 @@ def read_c3d(path: str | Path, subject: str | None = None) -> C3dRecording:
     non_positions = _non_position_labels(parameters, prefix)
     residuals = c3d["data"]["meta_points"]["residuals"][0]
     points: dict[str, np.ndarray] = {}
+    zeroed: dict[str, int] = {}
     for i, label in enumerate(labels[: data.shape[1]]):
         if ":" in label and not label.startswith(prefix or "\0"):
             continue  # another subject's point
@@ -111,10 +113,22 @@ def read_c3d(path: str | Path, subject: str | None = None) -> C3dRecording:
             continue  # an unprefixed point does not replace the subject's
         xyz = data[:3, i, :].T.astype(np.float64)
         xyz[residuals[i] < 0] = np.nan
+        # Exporters that ignore the residual write a missing point as exactly (0, 0, 0).
+        at_origin = (xyz == 0.0).all(axis=1)
+        if at_origin.any() and not at_origin.all():
+            xyz[at_origin] = np.nan
+            zeroed[own] = int(at_origin.sum())
         is_position = own not in non_positions and not NON_POSITION_ENDING.search(own)
         points[own] = xyz * to_mm if is_position and to_mm != 1.0 else xyz
+    if zeroed:
+        worst = max(zeroed, key=zeroed.__getitem__)
+        notes.append(
+            f"{sum(zeroed.values())} point samples of {len(zeroed)} labels at exactly (0, 0, 0), the c3d mark of "
+            f"a missing point, read as gaps (most: {worst}, {zeroed[worst]} samples)"
+        )
     first_frame = int(c3d["header"]["points"]["first_frame"])
-    events = read_events(parameters, rate_hz, first_frame, path, name if prefix else None)
+    events, event_notes = read_events(parameters, rate_hz, first_frame, n, path, name if prefix else None)
+    notes.extend(event_notes)
     plates, plate_notes = _read_plates(c3d, parameters, rate_hz, n, path)
     moment_unit, moment_to_nm, per_kg, moment_notes = _moment_unit(parameters, path)
     mass, mass_source = _subject_value(parameters, MASS_PARAMETERS, name)
@@ -280,6 +294,8 @@ def _read_plates(
         if vertical.min() < -channels.STANCE_GRF_THRESHOLD_N and -vertical.min() > vertical.max():
             vertical = -vertical
             notes.append(f"force plate {k + 1}: vertical force negative (load on the plate); sign flipped")
+        vertical, baseline = remove_baseline(vertical)
+        notes.extend(f"force plate {k + 1}: {note}" for note in baseline_notes(baseline))
         if not (vertical > channels.STANCE_GRF_THRESHOLD_N).any():
             notes.append(f"force plate {k + 1}: no load in the trial")
         position_unit = str(platform.get("unit_position", "mm")).strip() or "mm"

@@ -19,22 +19,26 @@ MIN_WALK_DISTANCE_MM: float = 500.0
 SPEED_CUTOFF_HZ: float = 0.5
 
 
-def walking_frame(pelvis_mm: np.ndarray, mirror: bool, source: str) -> np.ndarray:
-    """3×3 map from lab to trial coordinates: x = the pelvis' mean walking direction, y left, z up.
+def walking_frame(pelvis_mm: np.ndarray, mirror: bool, source: str, heading_rad: float | None = None) -> np.ndarray:
+    """3×3 map from lab to trial coordinates: x = the walking direction, y left, z up.
 
-    ``mirror`` also reflects the lateral axis (y → −y), which turns a right leg into a left one.
+    The walking direction is ``heading_rad`` (a treadmill's, from the pelvis axes) or else the
+    pelvis' mean walking direction over the trial. ``mirror`` also reflects the lateral axis
+    (y → −y), which turns a right leg into a left one.
     """
-    present = np.flatnonzero(np.isfinite(pelvis_mm).all(axis=1))
-    if present.size < 2:
-        raise ImportFormatError(f"{source}: the pelvis markers ({', '.join(PELVIS_MARKERS)}) are missing")
-    travel = pelvis_mm[present[-1], :2] - pelvis_mm[present[0], :2]
-    if np.hypot(*travel) < MIN_WALK_DISTANCE_MM:
-        raise ImportFormatError(
-            f"{source}: the pelvis moves {np.hypot(*travel):.0f} mm; an overground walking trial "
-            f"needs at least {MIN_WALK_DISTANCE_MM:.0f} mm"
-        )
-    heading = math.atan2(travel[1], travel[0])
-    lab_to_walk = Rotation.from_euler("z", -heading).as_matrix()
+    if heading_rad is None:
+        present = np.flatnonzero(np.isfinite(pelvis_mm).all(axis=1))
+        if present.size < 2:
+            raise ImportFormatError(f"{source}: the pelvis markers ({', '.join(PELVIS_MARKERS)}) are missing")
+        travel = pelvis_mm[present[-1], :2] - pelvis_mm[present[0], :2]
+        if np.hypot(*travel) < MIN_WALK_DISTANCE_MM:
+            raise ImportFormatError(
+                f"{source}: the pelvis moves {np.hypot(*travel):.0f} mm and the feet do not walk: neither an "
+                f"overground trial (the pelvis moves at least {MIN_WALK_DISTANCE_MM:.0f} mm) nor a treadmill "
+                "(the feet travel at least 1 m and 4 times as far as the pelvis)"
+            )
+        heading_rad = math.atan2(travel[1], travel[0])
+    lab_to_walk = Rotation.from_euler("z", -heading_rad).as_matrix()
     return np.diag([1.0, -1.0, 1.0]) @ lab_to_walk if mirror else lab_to_walk
 
 

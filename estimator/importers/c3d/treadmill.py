@@ -1,0 +1,124 @@
+"""Instrumented treadmills: told from overground walking, the walking direction from the pelvis axes, the belt speed from the feet.
+
+On a treadmill the pelvis stays within a few centimetres while the feet travel metres, so the
+pelvis' displacement cannot give the walking direction: its axes do (mid-ASIS minus mid-PSIS,
+else PiG's ``PELA − PELO``, else the ASIS line turned 90°). The belt carries a foot in foot-flat
+backwards at the belt speed: the median backward speed of the heel and toe while they move
+together, level (docs/data-format.md, "c3d": "Treadmills").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import virtual_imu
+from estimator.importers.c3d.gaps import fill_gaps_everywhere
+from estimator.importers.c3d.plug_in_gait import SIDE_PREFIX, SIDES
+from estimator.importers.c3d.recording import MM_PER_M, C3dRecording
+
+# A treadmill: the pelvis moves less than this (start to end, horizontally) ...
+MAX_PELVIS_TRAVEL_MM: float = 500.0
+# ... while the feet travel (path length, horizontally, per foot) at least this far and this many times further.
+MIN_FOOT_PATH_MM: float = 1000.0
+MIN_FOOT_TO_PELVIS_RATIO: float = 4.0
+# Foot-flat on the belt: heel and toe horizontal velocities within this of each other, vertical
+# velocities under it, and moving backwards.
+FOOT_FLAT_TOLERANCE_MPS: float = 0.15
+# The belt speed needs at least this fraction of samples in foot-flat.
+MIN_FOOT_FLAT_FRACTION: float = 0.05
+
+
+@dataclass(frozen=True)
+class Treadmill:
+    """What the feet and pelvis say: is it a treadmill, and how far each moved."""
+
+    detected: bool
+    pelvis_travel_mm: float
+    foot_path_mm: float
+
+
+def detect_treadmill(rec: C3dRecording, pelvis_mm: np.ndarray, crop: slice) -> Treadmill:
+    """A treadmill: the pelvis nearly still (under ``MAX_PELVIS_TRAVEL_MM``) while the feet walk."""
+    present = np.flatnonzero(np.isfinite(pelvis_mm[crop]).all(axis=1))
+    travel = (
+        float(np.hypot(*(pelvis_mm[crop][present[-1], :2] - pelvis_mm[crop][present[0], :2])))
+        if present.size >= 2
+        else 0.0
+    )
+    paths = []
+    for side in SIDES:
+        for label in ("HEE", "TOE", "ANK", "FOO", "TIO"):
+            points = rec.points.get(f"{SIDE_PREFIX[side]}{label}")
+            if points is not None and np.isfinite(points[crop]).all(axis=1).sum() >= 4:
+                xy = fill_gaps_everywhere(points[crop][:, :2])
+                paths.append(float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+                break
+    foot = float(np.median(paths)) if paths else 0.0
+    detected = travel < MAX_PELVIS_TRAVEL_MM and foot >= MIN_FOOT_PATH_MM and foot >= MIN_FOOT_TO_PELVIS_RATIO * travel
+    return Treadmill(detected, travel, foot)
+
+
+def pelvis_heading_rad(rec: C3dRecording, crop: slice) -> tuple[float, str]:
+    """The mean horizontal direction the pelvis faces (rad from lab x), and which markers gave it."""
+    p = rec.points
+
+    def mean_of(*labels: str) -> np.ndarray | None:
+        if not all(label in p for label in labels):
+            return None
+        return np.mean([p[label][crop] for label in labels], axis=0)
+
+    candidates: list[tuple[str, np.ndarray | None]] = []
+    front, back = mean_of("LASI", "RASI"), mean_of("LPSI", "RPSI")
+    if back is None and "SACR" in p:
+        back = p["SACR"][crop]
+    candidates.append(("mid-ASIS − mid-PSIS", None if front is None or back is None else front - back))
+    pela, pelo = mean_of("PELA"), mean_of("PELO")
+    candidates.append(("PELA − PELO", None if pela is None or pelo is None else pela - pelo))
+    lasi, rasi = mean_of("LASI"), mean_of("RASI")
+    if lasi is not None and rasi is not None:
+        candidates.append(("RASI → LASI turned 90°", np.cross(lasi - rasi, [0.0, 0.0, 1.0])))
+    for what, forward in candidates:
+        if forward is None:
+            continue
+        ok = np.isfinite(forward).all(axis=1)
+        if ok.sum() < 2:
+            continue
+        unit = forward[ok, :2] / np.linalg.norm(forward[ok, :2], axis=1, keepdims=True)
+        mean = unit.mean(axis=0)
+        return math.atan2(mean[1], mean[0]), what
+    raise ValueError("no pelvis axes (LASI/RASI with LPSI/RPSI or SACR, or PELA/PELO)")
+
+
+def belt_speed_mps(rec: C3dRecording, to_walk: np.ndarray, crop: slice) -> tuple[float, int]:
+    """The belt speed from both feet in foot-flat (heel and toe level and moving back together), and the samples used.
+
+    Returns (nan, 0) where the feet are never in foot-flat long enough.
+    """
+    rate = rec.rate_hz
+    speeds = []
+    for side in SIDES:
+        q = SIDE_PREFIX[side]
+        heel, toe = rec.points.get(f"{q}HEE"), rec.points.get(f"{q}TOE")
+        if heel is None or toe is None:
+            continue
+        velocities = []
+        for points in (heel, toe):
+            walk = fill_gaps_everywhere(points[crop]) @ to_walk.T
+            velocities.append(np.gradient(virtual_imu.lowpass_markers(walk, rate), 1.0 / rate, axis=0) / MM_PER_M)
+        vh, vt = velocities
+        flat = (
+            (np.abs(vh[:, 0] - vt[:, 0]) < FOOT_FLAT_TOLERANCE_MPS)
+            & (np.abs(vh[:, 1] - vt[:, 1]) < FOOT_FLAT_TOLERANCE_MPS)
+            & (np.abs(vh[:, 2]) < FOOT_FLAT_TOLERANCE_MPS)
+            & (np.abs(vt[:, 2]) < FOOT_FLAT_TOLERANCE_MPS)
+            & (vh[:, 0] < 0)
+        )
+        speeds.append(-0.5 * (vh[flat, 0] + vt[flat, 0]))
+    used = np.concatenate(speeds) if speeds else np.zeros(0)
+    n = crop.stop - crop.start
+    if used.size < MIN_FOOT_FLAT_FRACTION * n:
+        return float("nan"), int(used.size)
+    return float(np.median(used)), int(used.size)
