@@ -44,23 +44,40 @@ FAULT_HEADLINES: dict[FaultCode, str] = {
     FaultCode.DASHBOARD_LOST: "Tablet connection lost",
     FaultCode.ESTOP: "E-stop pressed",
 }
-# A sentence on what happened, for the fault banner.
+# For the fault banner: what happened, in the clinic's words, and what to check before RE-ARM.
 FAULT_EXPLANATIONS: dict[FaultCode, str] = {
-    FaultCode.SENSOR_STALE: "A sensor stopped delivering samples.",
-    FaultCode.SENSOR_NAN: "A sensor delivered invalid (NaN) values.",
-    FaultCode.SENSOR_OUT_OF_RANGE: "A sensor value went out of its physical range.",
-    FaultCode.SENSOR_ERROR: "A sensor driver reported an error while reading.",
-    FaultCode.SOURCE_ENDED: "The replayed trial ran out: the session is complete.",
-    FaultCode.ESTIMATE_NAN: "The torque estimate was invalid (NaN).",
-    FaultCode.ESTIMATE_OUT_OF_RANGE: "The torque estimate went out of range.",
-    FaultCode.LOOP_OVERRUN: "The control loop missed its deadline.",
-    FaultCode.CAN_SEND_FAILED: "Sending on the CAN bus failed.",
-    FaultCode.CAN_BUS_ERROR: "The CAN bus reported an error.",
-    FaultCode.MCU_TIMEOUT: "The exo controller stopped reporting its status.",
-    FaultCode.MCU_FAULT: "The exo controller reported a fault.",
-    FaultCode.SERVER_LOST: "The control loop lost contact with the server.",
-    FaultCode.DASHBOARD_LOST: "The controlling dashboard stopped sending heartbeats (tablet asleep, closed or out of Wi-Fi).",
-    FaultCode.ESTOP: "The e-stop was pressed. Torque was zeroed at once and stays latched.",
+    FaultCode.SENSOR_STALE: "A sensor stopped delivering samples, so torque was zeroed. "
+    "Before RE-ARM: check the sensor cables and that every sensor is switched on and strapped on.",
+    FaultCode.SENSOR_NAN: "A sensor delivered invalid (NaN) values, so torque was zeroed. "
+    "Before RE-ARM: check the sensor cables and that no sensor has come loose.",
+    FaultCode.SENSOR_OUT_OF_RANGE: "A sensor value went beyond what a walking leg produces (a knocked or loose "
+    "sensor), so torque was zeroed. Before RE-ARM: check that every sensor sits firmly in its strap.",
+    FaultCode.SENSOR_ERROR: "A sensor driver reported an error while reading, so torque was zeroed. "
+    "Before RE-ARM: check the sensor cables and their plugs.",
+    FaultCode.SOURCE_ENDED: "The replayed trial ran out: the session is complete. Nothing to re-arm; start a new "
+    "session to go on.",
+    FaultCode.ESTIMATE_NAN: "The torque estimate was invalid (NaN), so torque was zeroed. "
+    "Before RE-ARM: check the sensor straps and cables; if it happens again, stop the session.",
+    FaultCode.ESTIMATE_OUT_OF_RANGE: "The torque estimate went out of range (an unusual movement or a shifted "
+    "sensor), so torque was zeroed. Before RE-ARM: check the sensor straps and that the participant walks steadily.",
+    FaultCode.LOOP_OVERRUN: "The control computer fell behind its 10 ms rhythm, so torque was zeroed; this happens "
+    "mostly in the first seconds of a session, while the computer is still busy starting. Before RE-ARM: wait until "
+    "the health strip reads normally again; if it repeats, close other programs on the control computer.",
+    FaultCode.CAN_SEND_FAILED: "Commands could not be sent to the exo over its cable (CAN bus), so torque was "
+    "zeroed. Before RE-ARM: check the exo's cable, its plugs and its power.",
+    FaultCode.CAN_BUS_ERROR: "The exo's cable connection (CAN bus) reported an error, so torque was zeroed. "
+    "Before RE-ARM: check the exo's cable, its plugs and its power.",
+    FaultCode.MCU_TIMEOUT: "The exo controller stopped reporting its status, so torque was zeroed. "
+    "Before RE-ARM: check the exo's power and its cable.",
+    FaultCode.MCU_FAULT: "The exo controller reported a fault (for example too much torque), so it zeroed the "
+    "torque itself. Before RE-ARM: check the participant, the straps, and that the ankle moves freely.",
+    FaultCode.SERVER_LOST: "The control loop lost contact with the server, so torque was zeroed. "
+    "Before RE-ARM: check that the top bar reads Server online.",
+    FaultCode.DASHBOARD_LOST: "The tablet in control stopped reaching the server (asleep, closed, or out of "
+    "Wi-Fi) for longer than the dashboard timeout, so the server zeroed the torque by itself. Nobody pressed the "
+    "e-stop. Before RE-ARM: check the tablet's Wi-Fi and keep this page open and in front.",
+    FaultCode.ESTOP: "The e-stop was pressed. Torque was zeroed at once and stays latched. "
+    "Before RE-ARM: make sure the reason for the stop is resolved.",
 }
 # For a code the dashboard has no words for (never expected: every FaultCode has them).
 GENERIC_FAULT_HEADLINE = "Safety stop"
