@@ -133,9 +133,57 @@ def _import_c3d_archive(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def _import_xsens_c3d(args: argparse.Namespace) -> int:
+    """A c3d leg and that leg's Xsens exports as one trial (estimator/importers/xsens_c3d.py)."""
+    from estimator.importers import ImportFormatError
+    from estimator.importers.xsens import find_segment_files
+    from estimator.importers.xsens_c3d import import_xsens_c3d
+    from estimator.trial import TrialFormatError
+
+    try:
+        if args.side == "both":
+            raise ImportFormatError("xsens-c3d: the IMUs are on one leg: give --side left or right")
+        if not args.src.is_file():
+            raise ImportFormatError(f"{args.src}: no such c3d file")
+        files = find_segment_files(args.imu) if args.imu and args.imu.is_dir() else {}
+        files.update({seg: getattr(args, seg) for seg in ("foot", "shank", "thigh") if getattr(args, seg)})
+        missing = [seg for seg in ("foot", "shank", "thigh") if seg not in files]
+        if missing:
+            raise ImportFormatError(
+                f"xsens-c3d: give --imu FOLDER of the exports (*foot*, *shank*, *thigh*) or --{' --'.join(missing)}"
+            )
+        options = _c3d_options(args)
+        options.pop("sides")
+        options.pop("compress")
+        results, sync = import_xsens_c3d(
+            args.src,
+            files,
+            args.out,
+            side=args.side,
+            c3d_options=options,
+            gyro_unit=args.gyro_unit,
+            imu_rate_hz=args.imu_rate_hz,
+            sync_channel=args.sync_channel,
+            use_sync_channel=not args.no_sync,
+            imu_offset_s=args.imu_offset_s,
+            trial_id=args.trial_id,
+            compress=args.gzip,
+        )
+    except (TrialFormatError, OSError, ValueError) as exc:
+        print(f"exostride import: {exc}", file=sys.stderr)
+        return 2
+    for result in results:
+        print(f"wrote {result.trial_path} ({result.n_samples} samples at 100 Hz)")
+        for note in result.notes:
+            print(f"{'sync' if note == sync.describe() else 'note'}: {note}")
+    return 0
+
+
 def _import(args: argparse.Namespace) -> int:
     if args.format == "c3d":
         return _import_c3d(args)
+    if args.format == "xsens-c3d":
+        return _import_xsens_c3d(args)
     from estimator.importers import ImportFormatError
     from estimator.importers.common import source_stem
     from estimator.importers.opensim import import_opensim
@@ -164,7 +212,7 @@ def _import(args: argparse.Namespace) -> int:
                 grf_column=args.grf_column,
                 ik_path=args.ik,
                 ankle_angle_column=args.ankle_angle_column,
-                imu_offset_s=args.imu_offset_s,
+                imu_offset_s=args.imu_offset_s or 0.0,
                 treadmill_speed_mps=args.treadmill_speed_mps,
                 compress=args.gzip,
             )
@@ -188,7 +236,7 @@ def _import(args: argparse.Namespace) -> int:
                 grf_column=args.grf_column,
                 gyro_unit=args.gyro_unit,
                 imu_rate_hz=args.imu_rate_hz,
-                imu_offset_s=args.imu_offset_s,
+                imu_offset_s=args.imu_offset_s or 0.0,
                 treadmill_speed_mps=args.treadmill_speed_mps,
                 compress=args.gzip,
             )
@@ -205,7 +253,7 @@ def _import(args: argparse.Namespace) -> int:
 def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "import",
-        help="convert a lab export into a dataset trial (formats: csv, opensim, xsens, c3d)",
+        help="convert a lab export into a dataset trial (formats: csv, opensim, xsens, c3d, xsens-c3d)",
         description="Convert one lab recording into DIR/<participant_id>/<trial_id>.csv at 100 Hz and add "
         "the participant to DIR/participants.csv. Layouts: docs/data-format.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -215,9 +263,12 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         "  xsens    a folder of MT Manager exports *foot*, *shank*, *thigh* (.txt/.csv); needs --moments\n"
         "  c3d      a Vicon Plug-in Gait .c3d with force plates; participant data from the file\n"
         "           (--body-mass-kg, --height-m, --subjects override); or a folder: every .c3d below it,\n"
-        "           in parallel (--workers), reported file by file (--json, --report), unchanged files skipped",
+        "           in parallel (--workers), reported file by file (--json, --report), unchanged files skipped\n"
+        "  xsens-c3d  a .c3d and that leg's Xsens exports (--imu FOLDER or --foot/--shank/--thigh): IMUs from\n"
+        "           the exports, moment/GRF/events from the c3d, clocks aligned by a sync channel or by\n"
+        "           cross-correlating angular rates (--sync-channel, --no-sync, --imu-offset-s)",
     )
-    p.add_argument("format", choices=("csv", "opensim", "xsens", "c3d"))
+    p.add_argument("format", choices=("csv", "opensim", "xsens", "c3d", "xsens-c3d"))
     p.add_argument("src", type=Path, metavar="SRC")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder (created if absent)")
     p.add_argument("--trial-id", help="trial file name without .csv (default: SRC's name)")
@@ -266,7 +317,11 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     bulk.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
     bulk.add_argument("--report", type=Path, metavar="FILE.json", help="also write the report as JSON")
     src = p.add_argument_group("opensim / xsens sources")
-    src.add_argument("--imu", type=Path, help="opensim: IMU CSV with time_s and the 27 IMU columns, any rate")
+    src.add_argument(
+        "--imu",
+        type=Path,
+        help="opensim: IMU CSV with time_s and the 27 IMU columns, any rate; xsens-c3d: the folder of exports",
+    )
     src.add_argument("--moments", type=Path, help="xsens: OpenSim ID .sto, or CSV with time_s, ankle_moment_nm_per_kg")
     src.add_argument("--grf", type=Path, help="external-loads .mot with the vertical force (ground_force_vy)")
     src.add_argument("--grf-column", help="vertical force column of the instrumented foot (default: by side)")
@@ -280,7 +335,16 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         "--gyro-unit", choices=("rad/s", "deg/s"), default="rad/s", help="xsens Gyr_* unit (default rad/s)"
     )
     src.add_argument("--imu-rate-hz", type=float, help="xsens: rate when exports lack SampleTimeFine and Update Rate")
-    src.add_argument("--imu-offset-s", type=float, default=0.0, help="added to the IMU clock to reach the lab clock")
+    src.add_argument(
+        "--imu-offset-s",
+        type=float,
+        help="added to the IMU clock to reach the lab clock (default 0); xsens-c3d: the c3d time of the "
+        "IMU's first sample, instead of estimating it",
+    )
+    src.add_argument("--sync-channel", metavar="LABEL", help="xsens-c3d: the c3d analog channel of the IMU trigger")
+    src.add_argument(
+        "--no-sync", action="store_true", help="xsens-c3d: ignore sync channels; align by cross-correlation"
+    )
     src.add_argument(
         "--treadmill-speed-mps",
         type=float,

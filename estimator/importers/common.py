@@ -15,7 +15,7 @@ import pandas as pd
 
 from estimator import channels
 from estimator.dataset import Participant, upsert_participant
-from estimator.preprocess import align_streams, stream_offsets_and_names
+from estimator.preprocess import StanceFrom, align_streams, stream_offsets_and_names
 from estimator.trial import TrialFormatError, row_label, validate_trial, write_trial
 
 
@@ -163,13 +163,15 @@ def finish_trial(
     offsets_s: Sequence[float] | None = None,
     compress: bool = False,
     notes: Sequence[str] = (),
+    stance_from: StanceFrom = "grf",
 ) -> ImportResult:
     """Align the streams on the 100 Hz grid, fill the optional columns, validate and write the trial.
 
     Filled when absent: ``treadmill_speed_mps`` (the flag, else the participant's comfortable
-    speed), ``encoder_angle_deg`` (empty: no exo), ``assist_torque_nm`` (0). ``stance`` is always
-    re-derived from ``vertical_grf_n`` > ``channels.STANCE_GRF_THRESHOLD_N``. A stream's ``gt_valid``
-    is kept as a flag: a grid sample is valid only between two valid source samples.
+    speed), ``encoder_angle_deg`` (empty: no exo), ``assist_torque_nm`` (0). ``stance`` is
+    re-derived from ``vertical_grf_n`` > ``channels.STANCE_GRF_THRESHOLD_N``, or, with
+    ``stance_from="nearest"``, taken from a stream's own ``stance`` (a c3d trial's gait events). A
+    stream's ``gt_valid`` is kept as a flag: a grid sample is valid only between two valid source samples.
     """
     offsets, names = stream_offsets_and_names(len(streams), offsets_s, stream_names)
     rates = {name: source_rate_hz(s[channels.TIME].to_numpy()) for s, name in zip(streams, names, strict=True)}
@@ -180,7 +182,7 @@ def finish_trial(
         if channels.GT_VALID in s.columns
     ]
     streams = [s.drop(columns=[channels.GT_VALID], errors="ignore") for s in streams]
-    frame = align_streams(streams, names=names, offsets_s=offsets)
+    frame = align_streams(streams, names=names, offsets_s=offsets, stance_from=stance_from)
     for source_time_s, valid in flags:
         frame[channels.GT_VALID] = gt_valid_on_grid(frame[channels.TIME].to_numpy(), source_time_s, valid)
     frame = frame.drop(
@@ -201,7 +203,8 @@ def finish_trial(
     for column, values in defaults.items():
         if column not in frame.columns:
             frame[column] = values
-    frame[channels.STANCE] = (frame[channels.GRF] > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
+    if stance_from == "grf" or channels.STANCE not in frame.columns:
+        frame[channels.STANCE] = (frame[channels.GRF] > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
     missing = [c for c in channels.TRIAL_COLUMNS if c not in frame.columns]
     if missing:
         raise ImportFormatError(f"{', '.join(stream_names)}: the sources lack column(s) {', '.join(missing)}")

@@ -230,6 +230,21 @@ def align_segments(exports: dict[str, MtExport], sources: dict[str, Path]) -> tu
     return pd.DataFrame(data), int(union.size - common.size)
 
 
+def export_notes(exports: dict[str, MtExport], lost: int) -> list[str]:
+    """What reading the exports did: rates derived from orientation, samples bridged."""
+    notes = []
+    derived = [seg for seg, e in exports.items() if e.gyro_derived]
+    if derived:
+        notes.append(
+            f"{', '.join(derived)}: no gyroscope columns (Gyr_X/Y/Z) in the export; the body-frame angular "
+            "rate is derived from the orientation (central differences of rotations, docs/data-format.md)"
+        )
+    dropped = sum(e.dropped_rows for e in exports.values())
+    if lost or dropped:
+        notes.append(f"{lost + dropped} IMU sample(s) missing in some segment were bridged by interpolation")
+    return notes
+
+
 def find_segment_files(folder: Path) -> dict[str, Path]:
     """``foot``, ``shank`` and ``thigh`` exports in ``folder``: the .txt/.csv file whose name contains the segment."""
     found: dict[str, Path] = {}
@@ -293,16 +308,7 @@ def import_xsens(
     """
     exports = {seg: read_mt_export(segment_files[seg], gyro_unit, imu_rate_hz) for seg in channels.SEGMENTS}
     imu, lost = align_segments(exports, segment_files)
-    notes = []
-    derived = [seg for seg, e in exports.items() if e.gyro_derived]
-    if derived:
-        notes.append(
-            f"{', '.join(derived)}: no gyroscope columns (Gyr_X/Y/Z) in the export; the body-frame angular "
-            "rate is derived from the orientation (central differences of rotations, docs/data-format.md)"
-        )
-    dropped = sum(e.dropped_rows for e in exports.values())
-    if lost or dropped:
-        notes.append(f"{lost + dropped} IMU sample(s) missing in some segment were bridged by interpolation")
+    notes = export_notes(exports, lost)
     streams = [imu, read_moment_file(moments_path, participant)]
     names = ["xsens " + ", ".join(str(segment_files[s]) for s in channels.SEGMENTS), str(moments_path)]
     offsets = [imu_offset_s, 0.0]
