@@ -1,5 +1,6 @@
 """Per-patient calibration in the dashboard, end to end at a tiny scale: sessions with ground truth,
-held-out choice, progress, the before/after table, "use this model" and "revert to default"."""
+held-out choice (never ticked as trained on), progress in words, the before/after table with the
+delivered timing change beside the verdict, no "null" anywhere, "use this model" and "revert to default"."""
 
 from __future__ import annotations
 
@@ -37,11 +38,14 @@ def test_calibration_panel_end_to_end(
     page, _ = open_page(OPERATOR)
     page.goto(f"/#/participants/{pid}/calibration")
     page.wait_for_selector("#calib-sessions")
-    for sid in sessions:
-        assert page.is_checked(f"#calib-s-{sid}")
     assert page.query_selector(f"#calib-s-{no_truth}") is None  # no ground truth: not offered
     assert page.input_value("#calib-held-out") == str(sessions[-1])  # the last one by default
+    # Ticked = trained on: the held-out session is cleared, locked and tagged "test only".
+    assert [page.is_checked(f"#calib-s-{sid}") for sid in sessions] == [True, True, False]
+    assert page.is_disabled(f"#calib-s-{sessions[-1]}") and page.is_visible(f"#calib-held-tag-{sessions[-1]}")
     page.select_option("#calib-held-out", str(sessions[1]))
+    assert [page.is_checked(f"#calib-s-{sid}") for sid in sessions] == [True, False, True]
+    assert not page.is_disabled(f"#calib-s-{sessions[-1]}") and not page.is_visible(f"#calib-held-tag-{sessions[-1]}")
     # Touch targets and text size of the panel (buttons, check rows, fields; body text ≥ 16 px).
     sizes = page.evaluate("""() => [...document.querySelectorAll('#calib-form .btn, .calib-choice, #calib-form select')]
         .map((el) => { const r = el.getBoundingClientRect(); return [el.id || el.className, r.height, parseFloat(getComputedStyle(el).fontSize)]; })""")
@@ -61,7 +65,51 @@ def test_calibration_panel_end_to_end(
         assert page.is_visible(f"#calib-result tr[data-row='{row}']")
     text = text_of(page, "#calib-result")
     assert "raw / delivered" in text and "R²" in text
-    assert text_of(page, "#calib-verdict").strip()
+    # Progress in words, once: not "done · 100 % · done"; the held-out session is still not ticked.
+    assert text_of(page, "#calib-status") == "Done: the personal model is ready (below)."
+    assert not page.is_checked(f"#calib-s-{sessions[1]}")
+    page_text = text_of(page, "#view")
+    for word in ("null", "undefined", "NaN"):
+        at = page_text.find(word)
+        assert at < 0, page_text[max(0, at - 120) : at + 40]
+    # The delivered timing change stands beside the verdict, each as the table has it.
+    verdict = text_of(page, "#calib-verdict")
+    cells = page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#calib-result tbody tr')].map(
+        (tr) => [tr.dataset.row, [...tr.querySelectorAll('td')].map((td) => td.textContent)]))""")
+    for i, measure in ((2, "pf_timing_error"), (3, "df_timing_error")):  # R², RMSE, PF timing, DF timing
+        before = float(cells["base_model"][i].split(" / ")[1])
+        after = float(cells["personal_model"][i].split(" / ")[1])
+        line = page.locator(f"#calib-timing li[data-measure='{measure}']")
+        worse = round(after - before, 1) > 0
+        assert line.get_attribute("data-worse") == str(worse).lower(), (measure, before, after)
+        assert f"{before:.1f} → {after:.1f} % gait cycle" in (line.text_content() or "")
+        if worse and "better" in verdict and "not fit better" not in verdict:
+            assert "timing got worse" in verdict, verdict
+    # The case the issue saw (R² 0.614 → 0.875, delivered DF timing 2.1 → 2.8 % GC), through the
+    # page's own verdict and progress line: "fits better" says the timing got worse beside it.
+    seen = page.evaluate("""async () => {
+        const m = await import('/js/views/calibration.js');
+        const row = (r2, pf, df) => ({r2, pf_timing_error_delivered: pf, df_timing_error_delivered: df});
+        const v = m.verdict({table: {base_model: row(0.614, 4.7, 2.1), personal_model: row(0.875, 3.8, 2.8)}});
+        return {text: v.text, timing: v.timing.map((t) => t.text), advice: v.advice,
+                lines: [m.progressLine({status: 'done', progress: 1, message: 'done'}),
+                        m.progressLine({status: 'running', progress: 0.42, message: 'epoch 3/40, batch 2/5'}),
+                        m.progressLine({status: 'paused', progress: 0.3, message: 'paused: a session is armed'}),
+                        m.progressLine({status: 'failed', progress: 0.3, message: 'x', error: null})]};
+    }""")
+    assert seen["text"].startswith(
+        "The personal model fits the moment curve better (R² 0.614 → 0.875), but the delivered dorsiflexion peak timing got worse"
+    ), seen
+    assert seen["timing"] == [
+        "Push-off (plantarflexion) peak timing of the delivered torque: better by 0.9 % of the gait cycle (under the 2 % counted as a meaningful change); mean error 4.7 → 3.8 % gait cycle.",
+        "Dorsiflexion peak timing of the delivered torque: worse by 0.7 % of the gait cycle (under the 2 % counted as a meaningful change); mean error 2.1 → 2.8 % gait cycle.",
+    ], seen
+    assert seen["advice"] and seen["lines"] == [
+        "Done: the personal model is ready (below).",
+        "Training · 42 % · epoch 3/40, batch 2/5",
+        "Paused · 30 % · a session is armed",
+        "Failed: x",
+    ], seen
     screenshots(page, "calibration-result", docs=True, full_page=True)
 
     with api_client(live_server, OPERATOR) as api:

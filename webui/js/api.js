@@ -1,12 +1,25 @@
 // HTTP client for the ExoStride API: same-origin, cookie-authenticated, JSON in and out.
 
-/** An API failure with the server's message and, for 422s, a field → message map. */
+/**
+ * An API failure with the server's message, for 422s a field → message map, and the parsed body
+ * (extra fields such as a 409's `running_session_id`, see {@link errorField}).
+ */
 export class ApiError extends Error {
-  constructor(status, message, fieldErrors = {}) {
+  constructor(status, message, fieldErrors = {}, body = null) {
     super(message);
     this.status = status;
     this.fieldErrors = fieldErrors;
+    this.body = body;
   }
+}
+
+/** A named field of an error body, at its top level or inside an object `detail`; null when absent. */
+export function errorField(err, name) {
+  const body = err && err.body;
+  if (!body || typeof body !== "object") return null;
+  if (body[name] !== undefined) return body[name];
+  const detail = body.detail;
+  return detail && typeof detail === "object" && !Array.isArray(detail) && detail[name] !== undefined ? detail[name] : null;
 }
 
 /** Field errors from FastAPI-style details: `[{loc: ["body", "body_mass_kg"], msg}]`. */
@@ -24,6 +37,10 @@ export function fieldErrorsFrom(detail) {
 
 function messageFrom(status, body) {
   if (body && typeof body.detail === "string") return body.detail;
+  if (body && body.detail && typeof body.detail === "object" && !Array.isArray(body.detail)) {
+    const inner = body.detail.detail ?? body.detail.message;
+    if (typeof inner === "string") return inner;
+  }
   if (body && typeof body.message === "string") return body.message;
   if (body && Array.isArray(body.detail)) {
     return body.detail.map((d) => `${(d.loc || []).slice(1).join(".") || "request"}: ${d.msg}`).join("; ");
@@ -59,7 +76,7 @@ export async function api(method, path, body) {
   if (!response.ok) {
     if (response.status === 401 && !path.startsWith("/api/auth/")) unauthorizedHandler();
     const detail = parsed && parsed.detail;
-    throw new ApiError(response.status, messageFrom(response.status, parsed), fieldErrorsFrom(detail));
+    throw new ApiError(response.status, messageFrom(response.status, parsed), fieldErrorsFrom(detail), parsed);
   }
   return parsed;
 }

@@ -6,6 +6,68 @@ import { canControl } from "../session_user.js";
 
 const POLL_MS = 1000;
 const FINISHED = ["done", "failed", "cancelled"];
+// A job's status in words (server/calibration.py's statuses); the progress line never repeats it.
+const STATUS_WORDS = { queued: "Waiting to start", running: "Training", paused: "Paused", done: "Done", failed: "Failed", cancelled: "Cancelled" };
+// Peak timing (% gait cycle): a change of this size counts as meaningful, the working threshold
+// the trends page uses (server/review/trends.py, docs/api.md "Trends"). Smaller changes are still
+// shown, and said to be under it.
+const TIMING_MEANINGFUL_PCT = 2.0;
+
+/** Text for the page: a missing value reads "—" (never "null" or "undefined"). */
+const said = (value) => (value === null || value === undefined || value === "" ? "—" : String(value));
+
+/** The progress line: "Training · 42 % · epoch 3/40, batch 2/5"; once finished, one plain sentence. */
+export function progressLine(job) {
+  const word = STATUS_WORDS[job.status] || said(job.status);
+  const raw = String(job.message ?? "");
+  const message = raw === job.status ? "" : raw.startsWith(`${job.status}:`) ? raw.slice(job.status.length + 1).trim() : raw;
+  if (job.status === "done") return "Done: the personal model is ready (below).";
+  if (job.status === "cancelled") return "Cancelled: no personal model was made.";
+  if (job.status === "failed") return `Failed: ${said(job.error || message)}`;
+  return [word, `${Math.round((job.progress || 0) * 100)} %`, message].filter(Boolean).join(" · ");
+}
+
+/**
+ * The delivered timing beside the fit: "fits better" must not hide that the torque as delivered
+ * (after the loop's 7 Hz filter) peaks further from the true peak than with the base model.
+ */
+export function timingChange(report) {
+  const before = report.table.base_model || {};
+  const after = report.table.personal_model || {};
+  return [["pf_timing_error", "Push-off (plantarflexion) peak"], ["df_timing_error", "Dorsiflexion peak"]].map(([m, label]) => {
+    const b = before[`${m}_delivered`];
+    const a = after[`${m}_delivered`];
+    const head = `${label} timing of the delivered torque`;
+    if (!Number.isFinite(b) || !Number.isFinite(a)) return { measure: m, worse: false, text: `${head}: not measured on the held-out session.` };
+    const delta = Math.round((a - b) * 10) / 10;
+    const size = Math.abs(delta) >= TIMING_MEANINGFUL_PCT ? "a meaningful change" : `under the ${TIMING_MEANINGFUL_PCT} % counted as a meaningful change`;
+    const change = delta === 0 ? "unchanged" : `${delta > 0 ? "worse" : "better"} by ${fmt(Math.abs(delta), 1)} % of the gait cycle (${size})`;
+    return { measure: m, worse: delta > 0, text: `${head}: ${change}; mean error ${fmt(b, 1)} → ${fmt(a, 1)} % gait cycle.` };
+  });
+}
+
+/** The verdict on the held-out session: the fit (R²) and, never hidden by it, the delivered timing. */
+export function verdict(report) {
+  const before = report.table.base_model?.r2;
+  const after = report.table.personal_model?.r2;
+  const better = Number.isFinite(after) && Number.isFinite(before) && after > before;
+  const timing = timingChange(report);
+  const worse = timing.filter((t) => t.worse).map((t) => (t.measure.startsWith("pf") ? "push-off" : "dorsiflexion"));
+  const fit = `R² ${fmt(before, 3)} → ${fmt(after, 3)}`;
+  if (!better) return { better, timingWorse: worse.length > 0, timing, text: `The personal model does not fit better (${fit}); keep the default.`, advice: "" };
+  return {
+    better,
+    timingWorse: worse.length > 0,
+    timing,
+    text: worse.length
+      ? `The personal model fits the moment curve better (${fit}), but the delivered ${worse.join(" and ")} peak timing got worse (below).`
+      : `The personal model fits better: ${fit}, and the delivered peak timing did not get worse.`,
+    advice: worse.length
+      ? "Assistance follows the delivered torque: a peak further from the true one gives the push at the wrong moment of the stride. Weigh this before using the personal model, and watch the timing in the live view if you do."
+      : "",
+  };
+}
+
 // Before/after table rows: [report.table key, label].
 const ROWS = [
   ["base_model", "Base model (before)"],
@@ -63,16 +125,27 @@ export async function mount(container, params) {
     + "One session is held out: the table compares the base and the personal model on it, data neither trained on."));
 
   const usable = sessions.filter((s) => s.ground_truth);
+  // Ticked = trained on. The held-out session is tested on only: its box is cleared and locked
+  // while it is held out, so nothing on the page says the personal model learnt from it.
   const boxes = usable.map((s) => h("input", { type: "checkbox", id: `calib-s-${s.session_id}`, value: s.session_id, checked: true }));
-  const heldOut = h("select", { id: "calib-held-out" });
+  const heldOutTags = usable.map((s) => h("span", { class: "calib-held-tag", id: `calib-held-tag-${s.session_id}`, hidden: true }, "held out: test only"));
+  const heldOut = h("select", { id: "calib-held-out" },
+    ...[...usable].sort((a, b) => b.session_id - a.session_id).map((s) => h("option", { value: s.session_id }, `Session ${s.session_id}`)));
   const baseSelect = h("select", { id: "calib-base" },
     ...models.filter((m) => m.participant_id === null || m.participant_id === undefined || m.participant_id === id)
       .map((m) => h("option", { value: m.model_id, selected: m.is_default }, `${m.model_id}${m.is_default ? " (default)" : m.participant_id ? " (personal)" : ""}`)));
-  const chosen = () => boxes.filter((b) => b.checked).map((b) => Number(b.value)).sort((a, b) => a - b);
+  const trainOn = () => boxes.filter((b) => b.checked && !b.disabled).map((b) => Number(b.value)).sort((a, b) => a - b);
+  let lastHeldOut = null;
   const refreshHeldOut = () => {
-    const ids = chosen();
-    const keep = ids.includes(Number(heldOut.value)) ? Number(heldOut.value) : ids[ids.length - 1];
-    heldOut.replaceChildren(...ids.map((sid) => h("option", { value: sid, selected: sid === keep }, `Session ${sid}`)));
+    const held = Number(heldOut.value);
+    boxes.forEach((box, i) => {
+      const isHeld = Number(box.value) === held;
+      if (isHeld) box.checked = false;
+      else if (Number(box.value) === lastHeldOut) box.checked = true; // back to training, as before it was held out
+      box.disabled = isHeld || !canControl();
+      heldOutTags[i].hidden = !isHeld;
+    });
+    lastHeldOut = held;
   };
   const error = h("div", { class: "field-error", id: "calib-error", role: "alert" });
   const start = h("button", { type: "submit", class: "btn btn-primary", id: "calib-start", disabled: !canControl() }, "Start calibration");
@@ -85,22 +158,22 @@ export async function mount(container, params) {
   const sessionList = usable.length
     ? h("div", { class: "calib-sessions", id: "calib-sessions" }, ...usable.map((s, i) =>
       h("label", { class: "calib-choice", for: boxes[i].id }, boxes[i],
-        h("span", {}, `Session ${s.session_id} · ${fmtTime(s.created_at)} · ${s.source} · ground truth ${s.ground_truth}`))))
+        h("span", {}, `Session ${s.session_id} · ${fmtTime(s.created_at)} · ${said(s.source)} · ground truth ${said(s.ground_truth)}`), heldOutTags[i])))
     : h("p", { class: "banner-error", id: "calib-none" }, "No session of this participant has ground truth yet: upload a lab trial in Review first.");
   const unusable = sessions.filter((s) => !s.ground_truth);
   const form = h("form", { class: "card", id: "calib-form" },
-    h("h2", {}, "Sessions to calibrate on"), sessionList,
+    h("h2", {}, "Sessions to train on"), sessionList,
     unusable.length ? h("p", { class: "calib-text muted" }, `${unusable.length} session(s) without ground truth are not offered.`) : null,
     h("div", { class: "form-grid" },
       h("div", { class: "field" }, h("label", { for: "calib-held-out" }, "Held-out session (test only)"), heldOut),
       h("div", { class: "field" }, h("label", { for: "calib-base" }, "Start from model"), baseSelect)),
     error, h("div", { class: "form-actions" }, start));
-  form.addEventListener("change", refreshHeldOut);
+  heldOut.addEventListener("change", refreshHeldOut);
 
   const showModels = () => {
     if (!personal.length) return null;
     return h("section", { class: "card", id: "calib-models" }, h("h2", {}, "Personal models of this participant"),
-      h("ul", { class: "calib-list" }, ...personal.map((m) => h("li", {}, h("span", { class: "grow" }, `${m.model_id} · R² on held-out ${fmt(m.metrics?.held_out?.r2, 3)}`),
+      h("ul", { class: "calib-list" }, ...personal.map((m) => h("li", {}, h("span", { class: "grow" }, `${said(m.model_id)} · R² on held-out ${fmt(m.metrics?.held_out?.r2, 3)}`),
         h("a", { class: "btn", href: setupLink(id, m.model_id) }, "Use this model")))),
       defaultModel ? h("a", { class: "btn btn-secondary", id: "calib-revert-default", href: setupLink(id, defaultModel.model_id) }, "Revert to default") : null);
   };
@@ -108,22 +181,21 @@ export async function mount(container, params) {
   const showResult = (job) => {
     result.hidden = false;
     const report = job.report;
-    const before = report.table.base_model.r2;
-    const after = report.table.personal_model.r2;
-    const better = after !== null && before !== null && after > before;
-    result.replaceChildren(
-      h("h2", {}, "Before and after on the held-out session"),
-      h("p", { class: better ? "calib-verdict calib-better" : "calib-verdict calib-worse", id: "calib-verdict" },
-        better ? `The personal model fits better: R² ${fmt(before, 3)} → ${fmt(after, 3)}.`
-          : `The personal model does not fit better (R² ${fmt(before, 3)} → ${fmt(after, 3)}); keep the default.`),
+    const v = verdict(report);
+    // h() drops null children; replaceChildren() would print them as the text "null".
+    result.replaceChildren(...[
+      h("h2", {}, `Before and after on held-out session ${said(job.held_out_session_id)}`),
+      h("p", { class: v.better && !v.timingWorse ? "calib-verdict calib-better" : "calib-verdict calib-worse", id: "calib-verdict" }, v.text),
+      h("ul", { class: "calib-timing", id: "calib-timing" }, ...v.timing.map((t) => h("li", { class: t.worse ? "calib-worse" : "", dataset: { measure: t.measure, worse: String(t.worse) } }, t.text))),
+      v.advice ? h("p", { class: "calib-text", id: "calib-timing-advice" }, v.advice) : null,
       report.beats_personal_template ? null : h("p", { class: "calib-text", id: "calib-template-note" },
         `It does not beat this patient's own phase template (R² ${fmt(report.table.phase_template_personal.r2, 3)}), which knows only the gait phase.`),
       resultTable(report),
-      h("p", { class: "calib-text muted" }, `Peak errors are mean |errors| over the held-out strides; "delivered" is after the loop's 7 Hz assist filter. Trained on ${report.held_in.length} session(s), ${report.epochs_run} epoch(s), ${fmt(report.wall_time_s, 0)} s. Model ${job.model_id}.`),
+      h("p", { class: "calib-text muted" }, `Peak errors are mean |errors| over the held-out strides; "delivered" is after the loop's 7 Hz assist filter. Trained on ${said(report.held_in?.length)} session(s), ${said(report.epochs_run)} epoch(s), ${fmt(report.wall_time_s, 0)} s. Model ${said(job.model_id)}.`),
       h("div", { class: "form-actions" },
         h("a", { class: "btn btn-primary", id: "calib-use", href: setupLink(id, job.model_id) }, "Use this model"),
         defaultModel ? h("a", { class: "btn btn-secondary", id: "calib-revert", href: setupLink(id, defaultModel.model_id) }, "Revert to default") : null),
-    );
+    ].filter(Boolean));
   };
 
   const poll = async (jobId) => {
@@ -135,15 +207,15 @@ export async function mount(container, params) {
       timer = setTimeout(() => poll(jobId), POLL_MS);
       return;
     }
-    bar.value = job.progress;
-    status.textContent = `${job.status} · ${Math.round(job.progress * 100)} % · ${job.message}`;
+    bar.value = job.progress || 0;
+    status.textContent = progressLine(job);
     progressCard.dataset.status = job.status;
     if (!FINISHED.includes(job.status)) {
       timer = setTimeout(() => poll(jobId), POLL_MS);
       return;
     }
     cancel.hidden = true;
-    start.disabled = false;
+    start.disabled = !canControl();
     if (job.status === "done") showResult(job);
     else if (job.status === "failed") error.textContent = `Calibration failed: ${job.error || job.message}`;
   };
@@ -151,16 +223,18 @@ export async function mount(container, params) {
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     error.textContent = "";
-    const ids = chosen();
-    if (ids.length < 2) {
-      error.textContent = "Choose at least 2 sessions: one is held out to test the personal model.";
+    const train = trainOn();
+    const held = Number(heldOut.value);
+    if (!train.length || !held) {
+      error.textContent = "Tick at least 1 session to train on besides the held-out one (which only tests the personal model).";
       return;
     }
+    const ids = [...train, held].sort((a, b) => a - b);
     start.disabled = true;
     result.hidden = true;
     try {
       const job = await post(`/api/participants/${id}/calibrations`, {
-        session_ids: ids, held_out_session_id: Number(heldOut.value), base_model_id: baseSelect.value || undefined,
+        session_ids: ids, held_out_session_id: held, base_model_id: baseSelect.value || undefined,
       });
       progressCard.hidden = false;
       cancel.hidden = false;

@@ -20,7 +20,7 @@ const SWING_DF_FLOOR_MAX_NM = 5;
 const RULES = {
   code: (v) => (/^[A-Za-z0-9_-]{1,32}$/.test(v) ? "" : "Code: 1–32 letters, digits, - or _ (a pseudonym, not a name)."),
   body_mass_kg: (v) => (Number.isFinite(v) && v >= 20 && v <= 250 ? "" : "Body mass must be between 20 and 250 kg."),
-  height_m: (v) => (Number.isFinite(v) && v >= 0.5 && v <= 2.5 ? "" : "Height must be between 0.5 and 2.5 m."),
+  height_m: (v) => (v === null || (Number.isFinite(v) && v >= 0.5 && v <= 2.5) ? "" : "Height: empty (not measured) or between 0.5 and 2.5 m."),
   comfortable_speed_mps: (v) => (v === null || (Number.isFinite(v) && v >= SPEED_MIN_MPS && v <= SPEED_MAX_MPS) ? "" : `Comfortable speed: empty (not measured) or between ${SPEED_MIN_MPS} and ${SPEED_MAX_MPS} m/s.`),
   gain_percent: (v) => (Number.isFinite(v) && v >= 0 && v <= GAIN_PERCENT_MAX ? "" : `Gain must be between 0 and ${GAIN_PERCENT_MAX} % of body mass.`),
   max_torque_nm: (v) => (Number.isFinite(v) && v > 0 && v <= DEVICE_MAX_TORQUE_NM ? "" : `Torque cap must be above 0 and at most ${DEVICE_MAX_TORQUE_NM} Nm (device limit).`),
@@ -31,12 +31,17 @@ const RULES = {
 // Server field names → the form field that shows their error.
 const SERVER_FIELD = { gain_fraction: "gain_percent" };
 
-function numberField(name, label, { unit, step = "any", min, max, hint }) {
-  const input = h("input", { id: `f-${name}`, name, type: "number", inputmode: "decimal", step, min, max, "aria-describedby": `e-${name} h-${name}` });
+/** A label, with a "*" (said as "required" through aria-required on the input) where the server needs a value. */
+function labelFor(name, text, required) {
+  return h("label", { for: `f-${name}` }, text, required ? h("span", { class: "req", "aria-hidden": "true" }, " *") : null);
+}
+
+function numberField(name, label, { unit, step = "any", min, max, hint, required = false }) {
+  const input = h("input", { id: `f-${name}`, name, type: "number", inputmode: "decimal", step, min, max, "aria-describedby": `e-${name} h-${name}`, "aria-required": required ? "true" : null });
   return h(
     "div",
     { class: "field", dataset: { field: name } },
-    h("label", { for: `f-${name}` }, `${label} (${unit})`),
+    labelFor(name, `${label} (${unit})`, required),
     input,
     h("div", { class: "hint", id: `h-${name}` }, hint || ""),
     h("div", { class: "field-error", id: `e-${name}`, role: "alert" }),
@@ -56,7 +61,7 @@ export async function mount(container, params) {
     }
   }
 
-  const gainInput = h("input", { id: "f-gain_percent", name: "gain_percent", type: "number", inputmode: "decimal", step: GAIN_PERCENT_STEP, min: 0, max: GAIN_PERCENT_MAX, "aria-describedby": "e-gain_percent" });
+  const gainInput = h("input", { id: "f-gain_percent", name: "gain_percent", type: "number", inputmode: "decimal", step: GAIN_PERCENT_STEP, min: 0, max: GAIN_PERCENT_MAX, "aria-describedby": "e-gain_percent", "aria-required": "true" });
   const stepGain = (delta) => {
     const v = Number(gainInput.value || 0) + delta;
     gainInput.value = String(Math.min(GAIN_PERCENT_MAX, Math.max(0, Math.round(v * 10) / 10)));
@@ -68,10 +73,10 @@ export async function mount(container, params) {
   const side = h(
     "div",
     { class: "field", dataset: { field: "paretic_side" } },
-    h("span", { class: "label", id: "l-side" }, "Paretic side"),
+    h("span", { class: "label", id: "l-side" }, "Paretic side", h("span", { class: "req", "aria-hidden": "true" }, " *")),
     h(
       "div",
-      { class: "segmented", role: "radiogroup", "aria-labelledby": "l-side" },
+      { class: "segmented", role: "radiogroup", "aria-labelledby": "l-side", "aria-required": "true" },
       ...["left", "right", "none"].map((v) =>
         h("label", {}, h("input", { type: "radio", name: "paretic_side", value: v, id: `f-side-${v}` }), h("span", {}, v)),
       ),
@@ -97,25 +102,26 @@ export async function mount(container, params) {
     "form",
     { class: "card", id: "participant-form", novalidate: true, "aria-labelledby": "pf-title" },
     h("h1", { id: "pf-title" }, editing ? `Participant ${original.code}` : "New participant"),
+    readOnly ? null : h("p", { class: "hint", id: "required-note" }, "Fields marked * are required; the others may stay empty."),
     h(
       "div",
       { class: "form-grid" },
       h(
         "div",
         { class: "field", dataset: { field: "code" } },
-        h("label", { for: "f-code" }, "Code (pseudonym)"),
-        h("input", { id: "f-code", name: "code", autocomplete: "off", autocapitalize: "characters", "aria-describedby": "e-code" }),
+        labelFor("code", "Code (pseudonym)", true),
+        h("input", { id: "f-code", name: "code", autocomplete: "off", autocapitalize: "characters", "aria-describedby": "e-code", "aria-required": "true" }),
         h("div", { class: "hint" }, "No names: use the study code, e.g. PS-07."),
         h("div", { class: "field-error", id: "e-code", role: "alert" }),
       ),
       side,
-      numberField("body_mass_kg", "Body mass", { unit: "kg", min: 20, max: 250, hint: "20 to 250 kg" }),
-      numberField("height_m", "Height", { unit: "m", min: 0.5, max: 2.5, hint: "0.5 to 2.5 m" }),
+      numberField("body_mass_kg", "Body mass", { unit: "kg", min: 20, max: 250, hint: "20 to 250 kg", required: true }),
+      numberField("height_m", "Height", { unit: "m", min: 0.5, max: 2.5, hint: "0.5 to 2.5 m; empty if not measured (it scales the normative band in Review)" }),
       numberField("comfortable_speed_mps", "Comfortable walking speed", { unit: "m/s", step: 0.05, min: SPEED_MIN_MPS, max: SPEED_MAX_MPS, hint: `Overground, e.g. from a 10 m walk test; ${SPEED_MIN_MPS} to ${SPEED_MAX_MPS} m/s; empty if not measured` }),
       h(
         "div",
         { class: "field", dataset: { field: "gain_percent" } },
-        h("label", { for: "f-gain_percent" }, "Gain (% of body mass)"),
+        labelFor("gain_percent", "Gain (% of body mass)", true),
         h(
           "div",
           { class: "stepper" },
@@ -126,7 +132,7 @@ export async function mount(container, params) {
         h("div", { class: "hint" }, `0 to ${GAIN_PERCENT_MAX} %; default 20 %`),
         h("div", { class: "field-error", id: "e-gain_percent", role: "alert" }),
       ),
-      numberField("max_torque_nm", "Torque cap", { unit: "Nm", min: 1, max: DEVICE_MAX_TORQUE_NM, hint: `Device limit ${DEVICE_MAX_TORQUE_NM} Nm` }),
+      numberField("max_torque_nm", "Torque cap", { unit: "Nm", min: 1, max: DEVICE_MAX_TORQUE_NM, hint: `Device limit ${DEVICE_MAX_TORQUE_NM} Nm`, required: true }),
       assistanceFields,
       h(
         "div",
@@ -150,7 +156,7 @@ export async function mount(container, params) {
   const defaults = original || { code: "", body_mass_kg: "", height_m: "", paretic_side: "left", gain_fraction: 0.2, max_torque_nm: 30, notes: "" };
   el("code").value = defaults.code;
   el("body_mass_kg").value = defaults.body_mass_kg;
-  el("height_m").value = defaults.height_m;
+  el("height_m").value = defaults.height_m ?? "";
   el("comfortable_speed_mps").value = defaults.comfortable_speed_mps ?? "";
   gainInput.value = String(toPercent(defaults.gain_fraction));
   el("max_torque_nm").value = defaults.max_torque_nm;
@@ -165,7 +171,7 @@ export async function mount(container, params) {
   const values = () => ({
     code: el("code").value.trim(),
     body_mass_kg: Number.parseFloat(el("body_mass_kg").value),
-    height_m: Number.parseFloat(el("height_m").value),
+    height_m: el("height_m").value.trim() === "" ? null : Number.parseFloat(el("height_m").value),
     comfortable_speed_mps: el("comfortable_speed_mps").value.trim() === "" ? null : Number.parseFloat(el("comfortable_speed_mps").value),
     gain_percent: Number.parseFloat(gainInput.value),
     max_torque_nm: Number.parseFloat(el("max_torque_nm").value),
@@ -226,9 +232,29 @@ export async function mount(container, params) {
     // The summary under the form goes once no field is highlighted any more.
     if (formError.textContent && !form.querySelector('[data-invalid="true"]')) formError.textContent = "";
   });
+  /**
+   * After a refused submit: the summary names the fields, and focus goes to the first highlighted
+   * one (its label and error are read out through aria-describedby), not the button below them.
+   */
+  function focusFirstInvalid(summary) {
+    const invalid = [...form.querySelectorAll('[data-invalid="true"]')];
+    if (!invalid.length) return false;
+    const names = invalid.map((f) => (f.querySelector("label, .label, legend")?.textContent || f.dataset.field).replace(/\s*\*$/, "").trim());
+    formError.textContent = `${summary} ${invalid.length === 1 ? "1 field needs" : `${invalid.length} fields need`} correcting: ${names.join(", ")}.`;
+    const first = invalid[0].querySelector("input:checked, input, select, textarea");
+    if (first) first.focus();
+    return true;
+  }
+
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     formError.textContent = "";
+    // Every field is checked before anything is asked: the gain question below quotes the
+    // command scale, which only a valid body mass gives.
+    if (!validate(true)) {
+      focusFirstInvalid("Please correct the highlighted fields.");
+      return;
+    }
     // Gain is in % of body mass: 0.2 typed from a paper's fraction asks "Did you mean 20 %?".
     const typedGain = Number.parseFloat(gainInput.value);
     const gainPercent = await confirmGainPercent(typedGain, values().body_mass_kg);
@@ -239,10 +265,6 @@ export async function mount(container, params) {
     if (gainPercent !== typedGain) {
       gainInput.value = String(gainPercent);
       update();
-    }
-    if (!validate(true)) {
-      formError.textContent = "Please correct the highlighted fields.";
-      return;
     }
     const v = values();
     const body = {
@@ -265,9 +287,10 @@ export async function mount(container, params) {
         const taken = `A participant with code ${v.code} already exists.`;
         setError("code", `${taken} Choose another code.`);
         formError.textContent = taken;
+        el("code").focus();
         return;
       }
-      formError.textContent = shown ? "The server rejected some fields (see above)." : err.message;
+      if (!shown || !focusFirstInvalid("The server refused some fields.")) formError.textContent = err.message;
     }
   });
   container.append(form);

@@ -3,6 +3,7 @@
 import { get, post } from "../api.js";
 import { h, fmt } from "../dom.js";
 import { confirmAction } from "../dialog.js";
+import { conflictingSession, runningSessionOffer, unendedSessions } from "../running_session.js";
 import { commandScale, peakCommand, toPercent } from "../assistance.js";
 import { canControl } from "../session_user.js";
 import { SOURCES, SourceName, sourceHint } from "../vocabulary.js";
@@ -70,6 +71,36 @@ export async function mount(container, params) {
     ),
   );
   const hintLine = h("div", { class: "hint", id: "source-hint" });
+  // One running session per participant: shown as soon as the chosen participant has one.
+  const offerSlot = h("div", { id: "running-offer-slot" });
+  let offered = null; // the session the offer is about, while it is shown
+  const showOffer = (p, session, reason) => {
+    offered = session;
+    offerSlot.replaceChildren(runningSessionOffer({
+      session, code: session.participant_code || p.code, reason,
+      onStopped: (id) => {
+        offered = null;
+        offerSlot.replaceChildren(h("p", { class: "preview", id: "running-stopped", role: "status" }, `Session ${id} stopped. You can start the new session now.`));
+        start.disabled = false;
+        start.focus();
+      },
+    }));
+  };
+  const clearOffer = () => { offered = null; offerSlot.replaceChildren(); };
+  let checking = 0;
+  /** Looks up the chosen participant's unended session; resolves with it (shown) or null. */
+  const checkRunning = async () => {
+    const mine = ++checking;
+    const p = participants.find((x) => String(x.id) === participantSelect.value);
+    if (!p) { clearOffer(); return null; }
+    const [session] = await unendedSessions(p.id);
+    if (mine !== checking) return null; // another participant was chosen meanwhile
+    if (session) showOffer(p, session);
+    else if (offered) clearOffer();
+    return session || null;
+  };
+  participantSelect.addEventListener("change", () => checkRunning());
+  if (preselect) checkRunning();
   const summary = h("div", { class: "preview", id: "setup-summary" });
   const source = () => container.querySelector('[name="source"]:checked').value;
 
@@ -106,6 +137,7 @@ export async function mount(container, params) {
       replayField,
       h("div", { style: "grid-column: 1 / -1" }, summary),
     ),
+    offerSlot,
     error,
     h("div", { class: "form-actions" }, start),
   );
@@ -120,6 +152,13 @@ export async function mount(container, params) {
     }
     if (source() === SourceName.REPLAY && !replayPath.value.trim()) {
       error.textContent = "Give the trial file to replay.";
+      replayPath.focus();
+      return;
+    }
+    // Warn before asking: a participant with a running session gets the offer, not a second one.
+    if (await checkRunning()) {
+      error.textContent = `${p.code} already has a running session: open it or stop it first.`;
+      offerSlot.querySelector("#running-offer")?.focus();
       return;
     }
     const ok = await confirmAction({
@@ -133,15 +172,25 @@ export async function mount(container, params) {
     });
     if (!ok) return;
     start.disabled = true;
+    let createdId = null;
     try {
       const body = { participant_id: p.id, model_id: modelSelect.value || undefined, source: source() };
       if (source() === SourceName.REPLAY) body.source_options = { path: replayPath.value.trim() };
       const session = await post("/api/sessions", body);
+      createdId = session.id;
       await post(`/api/sessions/${session.id}/start`);
       location.hash = `#/live/${session.id}`;
     } catch (err) {
-      error.textContent = `Could not start: ${err.message}`;
       start.disabled = false;
+      // Started meanwhile (another tablet): the server's 409 names the running session.
+      const running = await conflictingSession(err, p.id, createdId);
+      if (running) {
+        showOffer(p, running, err.message);
+        error.textContent = `Not started: ${p.code} already has session ${running.id} running.`;
+        offerSlot.querySelector("#running-offer")?.focus();
+        return;
+      }
+      error.textContent = `Could not start: ${err.message}`;
     }
   });
   container.append(form);
