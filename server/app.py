@@ -18,9 +18,11 @@ from server.db.engine import Database
 from server.edge import (
     AuthGate,
     BodyLimit,
+    ForwardedFor,
     Hsts,
     LoginGate,
     OriginCheck,
+    SecurityHeaders,
     redact_secrets_in_logs,
 )
 from server.login_throttle import LoginThrottle
@@ -86,13 +88,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.ws_tickets = TicketBook()
     errors.install(app)
     redact_secrets_in_logs()
-    # The edge, innermost first: auth gate, login gate, origin check, body limit, then HSTS outermost.
+    # The edge, innermost first: auth gate, login gate, origin check, body limit, HSTS, security
+    # headers, then the forwarded client address outermost.
     app.add_middleware(AuthGate, database=database)
     app.add_middleware(LoginGate, throttle=app.state.login_throttle)
     app.add_middleware(OriginCheck, allowed_origins=settings.allowed_origins)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes, upload_max_bytes=settings.max_upload_bytes)
     if settings.https:
         app.add_middleware(Hsts)
+    app.add_middleware(SecurityHeaders)
+    app.add_middleware(ForwardedFor, trusted_proxies=settings.trusted_proxies)  # outermost: the real client
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, object]:

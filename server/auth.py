@@ -173,6 +173,7 @@ class _Ticket:
     username: str
     role: str
     expires_at: float
+    token_digest: str | None = None  # the token that asked for it: its sockets end at its sign-out
 
 
 class TicketBook:
@@ -187,18 +188,24 @@ class TicketBook:
         self.lifetime_s = lifetime_s
         self._tickets: dict[str, _Ticket] = {}
 
-    def issue(self, username: str, role: str) -> str:
+    def issue(self, username: str, role: str, token: str | None = None) -> str:
         now = time.monotonic()
         self._tickets = {k: t for k, t in self._tickets.items() if t.expires_at > now}
         while len(self._tickets) >= self.MAX_TICKETS:
             self._tickets.pop(next(iter(self._tickets)))
         ticket = secrets.token_urlsafe(24)
-        self._tickets[token_digest(ticket)] = _Ticket(username, role, now + self.lifetime_s)
+        digest = token_digest(token) if token else None
+        self._tickets[token_digest(ticket)] = _Ticket(username, role, now + self.lifetime_s, digest)
         return ticket
 
     def redeem(self, ticket: str) -> tuple[str, str] | None:
         """(username, role) for a live ticket, which is used up; None for an unknown or stale one."""
+        found = self.redeem_ticket(ticket)
+        return None if found is None else (found.username, found.role)
+
+    def redeem_ticket(self, ticket: str) -> _Ticket | None:
+        """The live ticket (used up by this), with the digest of the token it was issued to."""
         found = self._tickets.pop(token_digest(ticket), None)
         if found is None or found.expires_at <= time.monotonic():
             return None
-        return found.username, found.role
+        return found

@@ -120,6 +120,9 @@ def _serve(settings: Settings, listener: Listener) -> int:
         log_level="info",
         ws_ping_interval=5.0,
         ws_max_size=WS_MAX_MESSAGE_BYTES,
+        # uvicorn would trust X-Forwarded-For from 127.0.0.1 by default; the app decides instead,
+        # from EXOSTRIDE_TRUSTED_PROXIES (server.edge.ForwardedFor).
+        proxy_headers=False,
         ssl_certfile=listener.certfile,
         ssl_keyfile=listener.keyfile,
     )

@@ -16,6 +16,7 @@ from starlette.requests import HTTPConnection
 from server.auth import COOKIE_NAME, Role, token_digest, user_for_token
 from server.db.engine import Database
 from server.db.models import User
+from server.schemas import ROW_ID_MAX
 from server.sessions.service import SessionService
 from server.settings import Settings
 from server.supervisor import Supervisor
@@ -44,9 +45,7 @@ def get_db(database: Annotated[Database, Depends(get_database)]) -> Iterator[Orm
         yield db
 
 
-# Every path id (participants, sessions, …): a positive 32-bit integer, the range of an INTEGER
-# primary key on PostgreSQL; anything larger is a 422, never an overflow in the database driver.
-ROW_ID_MAX = 2**31 - 1
+# Every path id (participants, sessions, …): see server.schemas.ROW_ID_MAX.
 RowId = Annotated[int, Path(ge=1, le=ROW_ID_MAX, description="database id (1 … 2^31-1)")]
 
 

@@ -2,6 +2,10 @@
 
 In order from the outside (docs/api.md, "Limits and the edge"):
 
+* :class:`ForwardedFor` takes the client address from ``X-Forwarded-For`` only when the peer is one
+  of ``trusted_proxies`` (default none: the peer's own address is the client's, whatever it sends);
+* :class:`SecurityHeaders` puts ``Content-Security-Policy`` (with ``frame-ancestors 'self'``),
+  ``X-Frame-Options``, ``X-Content-Type-Options`` and ``Referrer-Policy`` on every response;
 * :class:`Hsts` adds ``Strict-Transport-Security`` when the server runs over TLS;
 * :class:`BodyLimit` answers 413 to a ``Content-Length`` over the cap without reading anything, and
   stops a chunked body at the cap while it streams;
@@ -19,6 +23,7 @@ from __future__ import annotations
 import logging
 import re
 from collections.abc import Iterable
+from typing import Any
 from urllib.parse import urlsplit
 
 from starlette.exceptions import HTTPException
@@ -38,6 +43,21 @@ UPLOAD_PATH = re.compile(r"/api/sessions/[^/]+/ground-truth")
 # An e-stop only takes torque away: it is never refused for its origin (docs/api.md).
 ESTOP_PATH = re.compile(r"/api/sessions/[^/]+/estop")
 HSTS_VALUE = b"max-age=31536000"
+# The dashboard has no inline script (webui/index.html loads two files): scripts only from the
+# server itself. Inline styles are allowed (a few elements are styled from script). The 3D view's
+# page (viser's client, proxied under /viser/) is built with inline scripts and WebAssembly, so it
+# gets those for itself; nothing may frame either but a page of this server (clickjacking).
+_CSP_COMMON = "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'self'"
+CSP_DASHBOARD = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
+    f"connect-src 'self'; frame-src 'self'; worker-src 'self' blob:; {_CSP_COMMON}"
+)
+CSP_LEG_VIEW = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
+    "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
+    f"connect-src 'self' data: blob:; worker-src 'self' blob:; {_CSP_COMMON}"
+)
+LEG_VIEW_PREFIX = "/viser/"
 
 
 async def _reject_http(
@@ -193,6 +213,51 @@ class LoginGate:
                 )
                 return
         await self.app(scope, receive, send)
+
+
+class ForwardedFor:
+    """The client address from ``X-Forwarded-For`` (and the scheme from ``X-Forwarded-Proto``),
+    only for a request whose peer is in ``trusted_proxies``; uvicorn's own proxy-header handling
+    is off (``server.commands``), so with the default (none) a forged header changes nothing: the
+    login throttle counts the real peer."""
+
+    def __init__(self, app: ASGIApp, trusted_proxies: Iterable[str]) -> None:
+        from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
+
+        trusted = list(trusted_proxies)
+        # uvicorn types its middleware with its own ASGI aliases; the protocol is the same.
+        proxied: Any = ProxyHeadersMiddleware(app, trusted_hosts=trusted) if trusted else None  # type: ignore[arg-type]
+        self.app: ASGIApp = proxied or app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await self.app(scope, receive, send)
+
+
+class SecurityHeaders:
+    """CSP with ``frame-ancestors 'self'``, ``X-Frame-Options: SAMEORIGIN``, ``nosniff`` and a
+    same-origin referrer on every HTTP response, refusals of the edge included."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        policy = CSP_LEG_VIEW if scope["path"].startswith(LEG_VIEW_PREFIX) else CSP_DASHBOARD
+        added = [
+            (b"content-security-policy", policy.encode()),
+            (b"x-frame-options", b"SAMEORIGIN"),
+            (b"x-content-type-options", b"nosniff"),
+            (b"referrer-policy", b"same-origin"),
+        ]
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), *added]}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 class Hsts:

@@ -37,6 +37,7 @@ from hardware.channel import Telemetry
 from server.auth import user_for_token
 from server.db.engine import Database
 from server.deps import CurrentUser, lookup_limiter, request_token
+from server.live import refuse_handshake
 
 if TYPE_CHECKING:  # viser is optional at run time (see LegView.start)
     import viser
@@ -348,10 +349,10 @@ async def _socket_signed_in(websocket: WebSocket) -> bool:
 async def viser_socket(websocket: WebSocket) -> None:
     """Relays the viser WebSocket (both directions, text and binary) to the loopback server."""
     if not await _socket_signed_in(websocket):
-        await websocket.close(code=4401)
+        await refuse_handshake(websocket, 4401, "not signed in")
         return
     if not LEG_VIEW.available or LEG_VIEW.port is None:
-        await websocket.close(code=4503)
+        await refuse_handshake(websocket, 4503, "3D view unavailable")
         return
     offered = websocket.scope.get("subprotocols") or []
     try:

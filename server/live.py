@@ -58,6 +58,7 @@ class LiveClient:
     websocket: WebSocket
     username: str
     role: str
+    token_digest: str | None = None  # the sign-in this socket belongs to; its sign-out closes it
     telemetry: deque[str] = field(default_factory=lambda: deque(maxlen=TELEMETRY_QUEUE_FRAMES))
     control: deque[str] = field(default_factory=deque)
     wakeup: asyncio.Event = field(default_factory=asyncio.Event)
@@ -65,6 +66,7 @@ class LiveClient:
     sent: int = 0
     full_since: float | None = None
     closed: bool = False
+    close_request: tuple[int, str] | None = None  # asked from any thread: the sender closes with it
     # The event loop that runs this client's sender: pushes from worker threads wake it safely.
     loop: asyncio.AbstractEventLoop | None = field(default_factory=_running_loop)
 
@@ -86,6 +88,11 @@ class LiveClient:
         self.control.append(text)
         self._wake()
 
+    def close_soon(self, code: int, reason: str) -> None:
+        """Ask the sender to close the socket with ``code`` (safe from any thread)."""
+        self.close_request = (code, reason)
+        self._wake()
+
     @property
     def too_slow(self) -> bool:
         return self.full_since is not None and time.monotonic() - self.full_since > SLOW_CLIENT_S
@@ -97,6 +104,12 @@ class LiveClient:
             while not self.closed:
                 await self.wakeup.wait()
                 self.wakeup.clear()
+                if self.close_request is not None:
+                    self.closed = True
+                    code, reason = self.close_request
+                    with contextlib.suppress(Exception):
+                        await asyncio.wait_for(ws.close(code=code, reason=reason), CLOSE_TIMEOUT_S)
+                    return
                 while (self.control or self.telemetry) and not self.closed:
                     if self.too_slow:
                         self.closed = True
@@ -114,6 +127,14 @@ class LiveClient:
             self.closed = True
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(ws.close(code=CLOSE_TOO_SLOW, reason="send timed out"), CLOSE_TIMEOUT_S)
+
+
+async def refuse_handshake(websocket: WebSocket, code: int, reason: str) -> None:
+    """Refuse a WebSocket handshake with a documented close code (4401, 4404, …): accepted, then
+    closed with ``code``. Closing before accepting reaches a browser as a bare HTTP 403 without
+    any code, so it could not tell "sign in again" from "no such session"."""
+    await websocket.accept()
+    await websocket.close(code=code, reason=reason)
 
 
 class LiveHub:
@@ -147,6 +168,13 @@ class LiveHub:
         text = encode(frame)
         for client in tuple(self.clients):
             client.push_control(text)
+
+    def sign_out(self, token_digest: str, code: int) -> int:
+        """Close the sockets of one sign-in (its token was revoked); returns how many."""
+        clients = [c for c in tuple(self.clients) if c.token_digest == token_digest and not c.closed]
+        for client in clients:
+            client.close_soon(code, "signed out")
+        return len(clients)
 
     def presence(self) -> dict[str, object]:
         viewers = sorted({(c.username, c.role) for c in self.clients if not c.closed}, key=lambda v: v[0])

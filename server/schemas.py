@@ -6,7 +6,7 @@ import json
 import re
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Literal
+from typing import Annotated, Literal
 from urllib.parse import parse_qs
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -21,6 +21,12 @@ from server.auth import USERNAME_PATTERN, Role
 
 # A pseudonym: letters, digits, '-', '_'; no spaces, so real names are unlikely to slip in.
 PARTICIPANT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,31}$"
+
+# Every id (participants, sessions, …) in a path, query or body: a positive 32-bit integer, the
+# range of an INTEGER primary key on PostgreSQL; anything larger is a 422, never an overflow in the
+# database driver (a 500).
+ROW_ID_MAX = 2**31 - 1
+BodyRowId = Annotated[int, Field(ge=1, le=ROW_ID_MAX, description="database id (1 … 2^31-1)")]
 
 PareticSide = Literal["left", "right", "none"]
 AssistanceProfile = Literal["proportional", "stance_aware"]  # hardware.assistance_profile.PROFILES
@@ -123,7 +129,7 @@ class ModelOut(BaseModel):
 
 
 class SessionCreate(Strict):
-    participant_id: int = Field(ge=1)
+    participant_id: BodyRowId
     model_id: str | None = Field(default=None, max_length=128)
     source: SourceName = SourceName.SIMULATED
     # simulated: {"speed_mps": 0.65, "seed": 0}; replay: {"path": "trial.csv"}; hardware: driver options.

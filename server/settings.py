@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 
 import platformdirs
@@ -49,6 +50,9 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024)
     # An uploaded gzip file may inflate to at most this much; it is decompressed in steps and refused (413) beyond.
     max_upload_decompressed_bytes: int = Field(128 * 1024 * 1024, ge=1024)
+    # Reverse proxies whose X-Forwarded-For names the client (IP addresses or networks such as
+    # "10.0.0.0/8"); default none: the peer's address is the client's, whatever headers it sends.
+    trusted_proxies: list[str] = Field(default_factory=list)
     # Origins other than the server's own that may send state-changing requests (scheme://host[:port]).
     allowed_origins: list[str] = Field(default_factory=list)
     # Login throttle per client address and per account: after this many failures in a row, each
@@ -62,6 +66,11 @@ class Settings(BaseSettings):
     def _check_edge(self) -> Settings:
         if self.login_backoff_max_s < self.login_backoff_base_s:
             raise ValueError("login_backoff_max_s must be >= login_backoff_base_s")
+        for proxy in self.trusted_proxies:
+            try:
+                ipaddress.ip_network(proxy, strict=False)
+            except ValueError:
+                raise ValueError(f"trusted_proxies entry {proxy!r} is not an IP address or network") from None
         for origin in self.allowed_origins:
             scheme, sep, rest = origin.partition("://")
             if scheme not in ("http", "https") or not sep or not rest or "/" in rest:

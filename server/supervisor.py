@@ -61,6 +61,7 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 POLL_TIMEOUT_S = 0.02
+CLOSE_SIGNED_OUT = 4401  # a live socket whose sign-in ended (docs/api.md, Live)
 COMMAND_TIMEOUT_S = 2.0
 ESTOP_TIMEOUT_S = 0.2
 ACK_POLL_S = 0.001  # how often the event loop looks for a command's Ack (a non-blocking pipe poll)
@@ -486,6 +487,11 @@ class Supervisor:
         live = self.live.get(session_id)
         if live is not None and live.hub.controller == username:
             live.controller_heartbeat_at = time.monotonic()
+
+    def signed_out(self, token_digest: str) -> int:
+        """A token was revoked: its live sockets, on every session, close with 4401 (safe from any
+        thread); returns how many."""
+        return sum(hub.sign_out(token_digest, CLOSE_SIGNED_OUT) for hub in list(self.hubs.values()))
 
     def controller_changed(self, session_id: int, username: str | None) -> None:
         """Only the controller's heartbeats count; releasing control does not disarm the watchdog."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import codecs
 import csv
 import tempfile
 import zlib
@@ -93,7 +94,37 @@ def align_ground_truth(
     return Alignment(lag, corr, on_recording(lab_moment), on_recording(lab_stance), int(inside.sum()), valid)
 
 
+class _WithoutBom:
+    """Writes through to ``out``, leaving out a UTF-8 byte-order mark at the very start (Excel
+    writes one before "CSV UTF-8" files; the trial reader would take it as part of ``time_s``)."""
+
+    def __init__(self, out: BinaryIO) -> None:
+        self.out = out
+        self.head: bytes | None = b""
+
+    def write(self, data: bytes) -> None:
+        if self.head is not None:  # still within the first three bytes
+            self.head += data
+            if len(self.head) < len(codecs.BOM_UTF8) and codecs.BOM_UTF8.startswith(self.head):
+                return
+            data, self.head = self.head.removeprefix(codecs.BOM_UTF8), None
+        self.out.write(data)
+
+    def close(self) -> None:
+        if self.head:  # a file shorter than a BOM
+            self.out.write(self.head)
+        self.head = None
+
+
 def write_upload(content: bytes, filename: str, max_bytes: int, out: BinaryIO) -> None:
+    """Write the upload's bytes to ``out`` without a leading UTF-8 BOM, gunzipped when they are
+    gzip (by content, whatever the name says); see :func:`_write_upload`."""
+    writer = _WithoutBom(out)
+    _write_upload(content, filename, max_bytes, writer)
+    writer.close()
+
+
+def _write_upload(content: bytes, filename: str, max_bytes: int, out: _WithoutBom) -> None:
     """Write the upload's bytes to ``out``, gunzipped when they are gzip (by content, whatever the name says).
 
     Decompression streams in 1 MiB steps straight to ``out`` and stops as soon as the output passes

@@ -16,6 +16,7 @@ from server.auth import (
     new_hash_limiter,
     revoke_token,
     sign_in,
+    token_digest,
 )
 from server.db.engine import Database
 from server.deps import (
@@ -107,6 +108,7 @@ def logout(request: Request, response: Response, user: CurrentUser, db: DbSessio
     if token:
         revoke_token(db, token)
         forget_sign_in(token)
+        request.app.state.supervisor.signed_out(token_digest(token))  # its live sockets close (4401)
     response.status_code = status.HTTP_204_NO_CONTENT
     response.delete_cookie(COOKIE_NAME, path="/", httponly=True, samesite="strict", secure=settings.secure_cookies)
     return response
@@ -122,4 +124,5 @@ async def ws_ticket(request: Request, user: CurrentUser) -> WsTicketOut:
     """A single-use ticket for ``WS /api/sessions/{id}/live?ticket=…`` or ``WS /viser?ticket=…``,
     valid for a few seconds."""
     book = ticket_book(request)
-    return WsTicketOut(ticket=book.issue(user.username, user.role), expires_in_s=book.lifetime_s)
+    ticket = book.issue(user.username, user.role, request_token(request))
+    return WsTicketOut(ticket=ticket, expires_in_s=book.lifetime_s)

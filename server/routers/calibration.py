@@ -15,6 +15,7 @@ from server.calibration import (
 )
 from server.deps import CurrentUser, DbSession, Operator, RowId
 from server.routers.participants import get_participant
+from server.schemas import BodyRowId
 
 router = APIRouter(prefix="/api/participants", tags=["calibration"])
 
@@ -26,8 +27,8 @@ class CalibrationCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    session_ids: list[Annotated[int, Field(ge=1, le=2**31 - 1)]] = Field(min_length=2, max_length=50)
-    held_out_session_id: int | None = Field(default=None, ge=1, le=2**31 - 1, description="default: the last session")
+    session_ids: list[BodyRowId] = Field(min_length=2, max_length=50)
+    held_out_session_id: BodyRowId | None = Field(default=None, description="default: the last session")
     base_model_id: str | None = Field(default=None, max_length=128, description="default: the shipped default model")
 
 

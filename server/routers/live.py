@@ -12,16 +12,17 @@ import anyio
 from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect
 
-from server.auth import user_for_token
+from server.auth import token_digest, user_for_token
 from server.db.models import Session
 from server.deps import RowId, lookup_limiter, recent_sign_in, request_token
-from server.live import LiveClient, encode
+from server.live import LiveClient, encode, refuse_handshake
 
 router = APIRouter(tags=["live"])
 
 CLOSE_UNAUTHORIZED = 4401
 CLOSE_NOT_FOUND = 4404
 CLOSE_BAD_MESSAGE = 4400
+CLOSE_REASONS = {CLOSE_UNAUTHORIZED: "not signed in", CLOSE_NOT_FOUND: "no such session"}
 # Dashboard messages are tiny ({"type":"heartbeat"}); anything longer is refused unparsed.
 MAX_MESSAGE_CHARS = 4096
 # A client that keeps sending what cannot be understood is closed rather than answered forever.
@@ -31,6 +32,7 @@ MAX_BAD_MESSAGES = 20
 def _lookup(
     websocket: WebSocket, session_id: int, token: str | None, ticket_user: tuple[str, str] | None
 ) -> tuple[str, str] | int:
+    """(username, role) of the socket's sign-in, else the close code that refuses it."""
     with websocket.app.state.db.session() as db:
         found = ticket_user
         if found is None and token:
@@ -43,8 +45,14 @@ def _lookup(
         return found
 
 
+class TooDeep(ValueError):
+    """A frame whose JSON nests deeper than the parser's recursion allows: the socket is closed."""
+
+
 def _problem(message: Mapping[str, Any]) -> str | None:
-    """Why a received frame cannot be used (binary, too long, not JSON, no 'type'); None if it can."""
+    """Why a received frame cannot be used (binary, too long, not JSON, no 'type'); None if it can.
+
+    Raises :class:`TooDeep` for JSON nested too deeply to parse (``[[[[…``): never a dashboard's."""
     text = message.get("text")
     if text is None:
         return "binary frames are not accepted; send JSON text"
@@ -52,6 +60,8 @@ def _problem(message: Mapping[str, Any]) -> str | None:
         return f"message over {MAX_MESSAGE_CHARS} characters"
     try:
         parsed = json.loads(text)
+    except RecursionError as exc:
+        raise TooDeep("message nests too deeply") from exc
     except ValueError:
         return "expected a JSON object with a 'type'"
     if not isinstance(parsed, dict) or not isinstance(parsed.get("type"), str):
@@ -66,8 +76,10 @@ async def live(websocket: WebSocket, session_id: RowId) -> None:
     """Signed in by ``?ticket=`` (``POST /api/auth/ws-ticket``), a bearer header or the session
     cookie; a ``?token=`` in the URL is not accepted. See docs/api.md for the frames."""
     ticket = websocket.query_params.get("ticket")
-    ticket_user = websocket.app.state.ws_tickets.redeem(ticket) if ticket else None
+    redeemed = websocket.app.state.ws_tickets.redeem_ticket(ticket) if ticket else None
+    ticket_user = None if redeemed is None else (redeemed.username, redeemed.role)
     token = None if ticket else request_token(websocket)
+    signed_in_by = redeemed.token_digest if redeemed is not None else token_digest(token) if token else None
     supervisor = websocket.app.state.supervisor
     recent = recent_sign_in(token) if token else None
     found: tuple[str, str] | int
@@ -82,12 +94,12 @@ async def live(websocket: WebSocket, session_id: RowId) -> None:
             _lookup, websocket, session_id, token, ticket_user, limiter=lookup_limiter(websocket.app.state)
         )
     if isinstance(found, int):
-        await websocket.close(code=found)
+        await refuse_handshake(websocket, found, CLOSE_REASONS[found])
         return
     username, role = found
     await websocket.accept()
     hub = supervisor.hub(session_id)
-    client = LiveClient(websocket, username, role)
+    client = LiveClient(websocket, username, role, token_digest=signed_in_by)
     hub.add(client)
     sender = asyncio.create_task(client.run_sender())
     receiver = asyncio.create_task(_receive(websocket, client, supervisor, session_id, username))
@@ -109,7 +121,11 @@ async def _receive(websocket: WebSocket, client: LiveClient, supervisor: Any, se
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
                 return
-            problem = _problem(message)
+            try:
+                problem = _problem(message)
+            except TooDeep as exc:
+                await asyncio.wait_for(websocket.close(code=CLOSE_BAD_MESSAGE, reason=str(exc)), 1.0)
+                return
             if problem is None:
                 supervisor.dashboard_heartbeat(session_id, username)
                 continue

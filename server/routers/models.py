@@ -8,7 +8,7 @@ from server.db.models import Participant
 from server.deps import CurrentUser, DbSession, SettingsDep
 from server.model_registry import models_for, personal_participant
 from server.review import normative
-from server.schemas import ModelOut, NormativeOut
+from server.schemas import ROW_ID_MAX, ModelOut, NormativeOut
 
 router = APIRouter(prefix="/api", tags=["models"])
 
@@ -25,7 +25,7 @@ def list_models(
     user: CurrentUser,
     settings: SettingsDep,
     participant_id: int | None = Query(
-        None, ge=1, le=2**31 - 1, description="also list this participant's personal models, first"
+        None, ge=1, le=ROW_ID_MAX, description="also list this participant's personal models, first"
     ),
 ) -> list[ModelListOut]:
     """The shared models, default first; with ``participant_id``, that participant's personal models

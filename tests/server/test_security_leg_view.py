@@ -5,13 +5,12 @@ Referer, proxy logs)."""
 
 from __future__ import annotations
 
-import pytest
 import viser
-from starlette.websockets import WebSocketDisconnect
 
 from server.auth import COOKIE_NAME
 from server.leg_view import LEG_VIEW, THROTTLE_SCRIPT
 from tests.helpers.server import Api
+from tests.server.websocket_refusal import refused_with
 
 SAME_ORIGIN = {"Origin": "http://testserver"}
 VISER_PROTOCOL = [f"viser-v{viser.__version__}"]
@@ -27,12 +26,7 @@ def _opens(api: Api, url: str, headers: dict[str, str] | None = None) -> bool:
 
 
 def _refused_code(api: Api, url: str, headers: dict[str, str] | None = None) -> int:
-    with (
-        pytest.raises(WebSocketDisconnect) as info,
-        api.client.websocket_connect(url, subprotocols=VISER_PROTOCOL, headers=headers or {}),
-    ):
-        pass
-    return info.value.code
+    return refused_with(api.client, url, subprotocols=VISER_PROTOCOL, headers=headers or {})
 
 
 def test_the_page_takes_the_cookie_and_not_a_token_in_the_url(api: Api) -> None:

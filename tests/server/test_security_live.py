@@ -13,6 +13,7 @@ from server.routers.live import (
     MAX_MESSAGE_CHARS,
 )
 from tests.helpers.server import Api
+from tests.server.websocket_refusal import refused_with
 
 
 def _session(api: Api) -> int:
@@ -59,9 +60,7 @@ def test_a_ticket_opens_one_socket_once_and_tokens_in_the_url_do_not(api: Api) -
     with c.websocket_connect(f"/api/sessions/{sid}/live?ticket={ticket}") as ws:
         assert ws.receive_json()["viewers"] == [{"username": "viewer1", "role": "viewer"}]
     for url in (f"?ticket={ticket}", "?ticket=made-up", f"?token={api.tokens['viewer1']}"):
-        with pytest.raises(WebSocketDisconnect) as info, c.websocket_connect(f"/api/sessions/{sid}/live{url}"):
-            pass
-        assert info.value.code == CLOSE_UNAUTHORIZED, url
+        assert refused_with(c, f"/api/sessions/{sid}/live{url}") == CLOSE_UNAUTHORIZED, url
     assert c.post("/api/auth/ws-ticket").status_code == 401
 
 
@@ -70,9 +69,4 @@ def test_a_stale_ticket_is_refused(api: Api) -> None:
     book = api.app.state.ws_tickets
     book.lifetime_s = 0.0
     ticket = book.issue("viewer1", "viewer")
-    with (
-        pytest.raises(WebSocketDisconnect) as info,
-        api.client.websocket_connect(f"/api/sessions/{sid}/live?ticket={ticket}"),
-    ):
-        pass
-    assert info.value.code == CLOSE_UNAUTHORIZED
+    assert refused_with(api.client, f"/api/sessions/{sid}/live?ticket={ticket}") == CLOSE_UNAUTHORIZED

@@ -5,13 +5,13 @@ from __future__ import annotations
 import re
 from datetime import UTC, datetime, timedelta
 
-import pytest
 from sqlalchemy import update
 
 from server.auth import hash_password, verify_password
 from server.db.engine import Database
 from server.db.models import AuthToken
 from tests.helpers.server import PASSWORD, Api
+from tests.server.websocket_refusal import refused_with
 
 PUBLIC = {("GET", "/api/health"), ("GET", "/api/vocabulary"), ("POST", "/api/auth/login")}
 # Routes a viewer may not call (operator or above).
@@ -116,9 +116,4 @@ def test_viewer_gets_403_on_operator_routes(api: Api) -> None:
 
 
 def test_websocket_requires_authentication(api: Api) -> None:
-    from starlette.websockets import WebSocketDisconnect
-
-    with pytest.raises(WebSocketDisconnect) as info:
-        with api.client.websocket_connect("/api/sessions/1/live"):
-            pass
-    assert info.value.code == 4401
+    assert refused_with(api.client, "/api/sessions/1/live") == 4401

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-from starlette.websockets import WebSocketDisconnect
-
 from tests.helpers.server import Api
+from tests.server.websocket_refusal import refused_with
 
 
 def test_presence_lists_every_viewer_and_the_controller(api: Api) -> None:
@@ -30,10 +28,7 @@ def test_presence_lists_every_viewer_and_the_controller(api: Api) -> None:
 
 
 def test_unknown_session_is_refused(api: Api) -> None:
-    with pytest.raises(WebSocketDisconnect) as info:
-        with api.client.websocket_connect("/api/sessions/42/live", headers=api.auth("viewer1")):
-            pass
-    assert info.value.code == 4404
+    assert refused_with(api.client, "/api/sessions/42/live", headers=api.auth("viewer1")) == 4404
 
 
 def test_cookie_authenticates_the_socket(api: Api) -> None:

@@ -7,6 +7,7 @@ The session is recorded straight into the database (no loop process): a syntheti
 
 from __future__ import annotations
 
+import codecs
 import gzip
 import io
 import struct
@@ -26,6 +27,7 @@ from estimator.delivery import delivered_estimate
 from estimator.report import peak_error_report, report_from_trial
 from estimator.trial import format_csv, read_trial
 from server.review import ExportPlan
+from server.review.ground_truth_upload import _WithoutBom
 from tests.helpers.estimator import synthetic_trial
 from tests.helpers.server import Api, record_stopped_session
 
@@ -220,3 +222,28 @@ def test_an_export_plan_takes_an_uploaded_moment_only_with_its_stance() -> None:
     with pytest.raises(ValueError, match="moment_nm_per_kg and stance together"):
         ExportPlan(1.2, None, truth, slice(0, 4), "uploaded:lab.csv")
     assert ExportPlan(1.2, truth, truth, slice(0, 4), "uploaded:lab.csv").stance is truth
+
+
+def test_an_excel_csv_with_a_byte_order_mark_uploads(recorded: Recorded) -> None:
+    """Before: Excel's "CSV UTF-8" (a BOM before ``time_s``, CRLF line ends) was refused with 422."""
+    excel = codecs.BOM_UTF8 + _lab_file(recorded.walk, with_valid=False).replace(b"\n", b"\r\n")
+    for content in (excel, gzip.compress(excel)):
+        r = _upload(recorded, content)
+        assert r.status_code == 200, r.text
+        assert r.json()["lag_s"] == pytest.approx(-SHIFT_S, abs=0.011)
+
+
+def test_the_byte_order_mark_is_dropped_however_the_bytes_arrive() -> None:
+    for chunks, expected in (
+        ([codecs.BOM_UTF8 + b"time_s,x"], b"time_s,x"),
+        ([b"\xef", b"\xbb", b"\xbftime_s"], b"time_s"),
+        ([b"\xef\xbb", b"x"], b"\xef\xbbx"),  # not a BOM: kept
+        ([b"\xef"], b"\xef"),  # shorter than a BOM: kept
+        ([b"time_s,\xef\xbb\xbf"], b"time_s,\xef\xbb\xbf"),  # only a leading one goes
+    ):
+        out = io.BytesIO()
+        writer = _WithoutBom(out)
+        for chunk in chunks:
+            writer.write(chunk)
+        writer.close()
+        assert out.getvalue() == expected, chunks
