@@ -4,13 +4,17 @@
 import { get, post, errorField } from "./api.js";
 import { h, fmtTime } from "./dom.js";
 import { confirmAction } from "./dialog.js";
-import { SessionStatus, isEndedStatus } from "./vocabulary.js";
+import { SessionStatus } from "./vocabulary.js";
 
-/** The participant's sessions that have not ended (newest first); [] when the list cannot be read. */
-export async function unendedSessions(participantId) {
+/**
+ * The participant's running sessions (newest first), as the server counts them (a session created
+ * but never started does not block a new one); [] when the list cannot be read.
+ */
+export async function runningSessions(participantId) {
   try {
-    const sessions = await get(`/api/sessions?participant_id=${encodeURIComponent(participantId)}&limit=50`);
-    return (sessions || []).filter((s) => Number(s.participant_id) === Number(participantId) && !isEndedStatus(s.status));
+    const q = new URLSearchParams({ participant_id: String(participantId), status: SessionStatus.RUNNING, limit: "20" });
+    const sessions = await get(`/api/sessions?${q}`);
+    return (sessions || []).filter((s) => Number(s.participant_id) === Number(participantId) && s.status === SessionStatus.RUNNING);
   } catch {
     return []; // the server re-checks on create and answers 409: the offer then comes from that
   }
@@ -18,14 +22,14 @@ export async function unendedSessions(participantId) {
 
 /**
  * The running session a refused start names: the 409's `running_session_id` where the server sends
- * it, else (a plain 409) the participant's unended session from the list; null when neither.
+ * it, else (a plain 409) the participant's running session from the list; null when neither.
  */
 export async function conflictingSession(err, participantId, exceptId = null) {
   if (!err || err.status !== 409) return null;
   const id = Number(errorField(err, "running_session_id"));
-  const unended = (await unendedSessions(participantId)).filter((s) => s.id !== exceptId);
-  if (Number.isInteger(id) && id > 0) return unended.find((s) => s.id === id) || { id, participant_id: participantId, status: SessionStatus.RUNNING };
-  return unended.find((s) => s.status === SessionStatus.RUNNING) || unended[0] || null;
+  const running = (await runningSessions(participantId)).filter((s) => s.id !== exceptId);
+  if (Number.isInteger(id) && id > 0) return running.find((s) => s.id === id) || { id, participant_id: participantId, status: SessionStatus.RUNNING };
+  return running[0] || null;
 }
 
 /**
@@ -39,7 +43,7 @@ export function runningSessionOffer({ session, code, onStopped, reason = "" }) {
   const card = h(
     "section",
     { class: "card running-offer", id: "running-offer", role: "region", "aria-labelledby": "running-offer-title", tabindex: "-1", dataset: { session: id } },
-    h("h2", { id: "running-offer-title" }, `${code} already has session ${id} ${session.status === SessionStatus.CREATED ? "open (not started)" : "running"}`),
+    h("h2", { id: "running-offer-title" }, `${code} already has session ${id} running`),
     h("p", {}, reason || "One participant, one running session: open the running one, or stop it before starting a new one.",
       " ", h("span", { class: "muted" }, describe(session))),
     h("div", { class: "form-actions" },

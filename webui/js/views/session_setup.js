@@ -3,7 +3,7 @@
 import { get, post } from "../api.js";
 import { h, fmt } from "../dom.js";
 import { confirmAction } from "../dialog.js";
-import { conflictingSession, runningSessionOffer, unendedSessions } from "../running_session.js";
+import { conflictingSession, runningSessionOffer, runningSessions } from "../running_session.js";
 import { commandScale, peakCommand, toPercent } from "../assistance.js";
 import { canControl } from "../session_user.js";
 import { SOURCES, SourceName, sourceHint } from "../vocabulary.js";
@@ -88,12 +88,12 @@ export async function mount(container, params) {
   };
   const clearOffer = () => { offered = null; offerSlot.replaceChildren(); };
   let checking = 0;
-  /** Looks up the chosen participant's unended session; resolves with it (shown) or null. */
+  /** Looks up the chosen participant's running session; resolves with it (shown) or null. */
   const checkRunning = async () => {
     const mine = ++checking;
     const p = participants.find((x) => String(x.id) === participantSelect.value);
     if (!p) { clearOffer(); return null; }
-    const [session] = await unendedSessions(p.id);
+    const [session] = await runningSessions(p.id);
     if (mine !== checking) return null; // another participant was chosen meanwhile
     if (session) showOffer(p, session);
     else if (offered) clearOffer();
