@@ -9,7 +9,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from estimator.dataset import Participant
+    from estimator.importers.common import ImportResult
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -81,11 +84,16 @@ def _import_c3d(args: argparse.Namespace) -> int:
     except (TrialFormatError, OSError, ValueError) as exc:
         print(f"exostride import: {exc}", file=sys.stderr)
         return 2
+    _print_written(results)
+    return 0
+
+
+def _print_written(results: Sequence[ImportResult], sync_note: str | None = None) -> None:
+    """Each trial written and its notes (the sync note, where there is one, as ``sync:``)."""
     for result in results:
         print(f"wrote {result.trial_path} ({result.n_samples} samples at 100 Hz)")
         for note in result.notes:
-            print(f"note: {note}")
-    return 0
+            print(f"{'sync' if note == sync_note else 'note'}: {note}")
 
 
 def _import_c3d_archive(args: argparse.Namespace) -> int:
@@ -172,10 +180,7 @@ def _import_xsens_c3d(args: argparse.Namespace) -> int:
     except (TrialFormatError, OSError, ValueError) as exc:
         print(f"exostride import: {exc}", file=sys.stderr)
         return 2
-    for result in results:
-        print(f"wrote {result.trial_path} ({result.n_samples} samples at 100 Hz)")
-        for note in result.notes:
-            print(f"{'sync' if note == sync.describe() else 'note'}: {note}")
+    _print_written(results, sync.describe())
     return 0
 
 

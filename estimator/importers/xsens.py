@@ -50,13 +50,15 @@ from estimator.importers.opensim import (
     read_storage,
     read_vertical_grf,
 )
-from estimator.virtual_imu import body_angular_velocity_dps
+from estimator.virtual_imu import GRAVITY_MPS2, body_angular_velocity_dps
 
 SAMPLE_TIME_FINE_HZ = 10_000.0
 EULER_NAMES: tuple[tuple[str, str, str], ...] = (("Euler_X", "Euler_Y", "Euler_Z"), ("Roll", "Pitch", "Yaw"))
 QUATERNION_NAMES: tuple[str, ...] = ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3")  # w, x, y, z
 MATRIX_NAMES: tuple[str, ...] = tuple(f"Mat[{i}][{j}]" for i in (1, 2, 3) for j in (1, 2, 3))  # row-major
 ACC_NAMES: tuple[str, ...] = ("Acc_X", "Acc_Y", "Acc_Z")
+# MT Manager's "free acceleration": gravity removed, in the global (ENU) frame.
+FREE_ACC_NAMES: tuple[str, ...] = ("FreeAcc_E", "FreeAcc_N", "FreeAcc_U")
 GYRO_NAMES: tuple[str, ...] = ("Gyr_X", "Gyr_Y", "Gyr_Z")
 OrientationForm = Literal["euler", "quaternion", "matrix"]
 GyroUnit = Literal["rad/s", "deg/s"]
@@ -78,6 +80,7 @@ class MtExport:
     orientation: OrientationForm = "euler"  # the export's form the angles were taken from
     clock: str = "SampleTimeFine"  # the column ``key`` came from
     gyro_derived: bool = False  # no Gyr_X/Y/Z in the export: the rate comes from the orientation
+    acc_from_free: bool = False  # no Acc_X/Y/Z: the specific force comes from FreeAcc_E/N/U and the orientation
 
 
 def update_rate_hz(metadata: dict[str, str]) -> float | None:
@@ -171,9 +174,11 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
             "export all three gyroscope axes, or none (the rate is then derived from the orientation)"
         )
     gyro_derived = not gyro_present
-    require_columns(table, ACC_NAMES, str(path))
+    acc_from_free = not set(ACC_NAMES) <= set(table.columns) and set(FREE_ACC_NAMES) <= set(table.columns)
+    acc_names = FREE_ACC_NAMES if acc_from_free else ACC_NAMES
+    require_columns(table, acc_names, str(path), " (and no FreeAcc_E/N/U either)")
     key_column, period, key_hz = _clock(table, metadata, rate_hz, path)
-    used = [*orientation, *ACC_NAMES, *(() if gyro_derived else GYRO_NAMES)]
+    used = [*orientation, *acc_names, *(() if gyro_derived else GYRO_NAMES)]
     complete = np.isfinite(table[[key_column, *used]].to_numpy()).all(axis=1)
     table = table[complete]
     if len(table) < 2:
@@ -190,9 +195,12 @@ def read_mt_export(path: str | Path, gyro_unit: GyroUnit = "rad/s", rate_hz: flo
         gyro = table[list(GYRO_NAMES)].to_numpy(dtype=np.float64)
         if gyro_unit == "rad/s":
             gyro = np.rad2deg(gyro)
-    acc = table[list(ACC_NAMES)].to_numpy(dtype=np.float64)
+    acc = table[list(acc_names)].to_numpy(dtype=np.float64)
+    if acc_from_free:  # specific force = Rᵀ (a_free − g), g = (0, 0, −9.81) in the ENU global frame
+        gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
+        acc = Rotation.from_euler("xyz", angle, degrees=True).inv().apply(acc - gravity)
     dropped = int((~complete).sum())
-    return MtExport(metadata, key, key_hz, angle, gyro, acc, dropped, form, key_column, gyro_derived)
+    return MtExport(metadata, key, key_hz, angle, gyro, acc, dropped, form, key_column, gyro_derived, acc_from_free)
 
 
 def gyro_from_orientation_dps(angle_deg: np.ndarray, time_s: np.ndarray) -> np.ndarray:
@@ -238,6 +246,12 @@ def export_notes(exports: dict[str, MtExport], lost: int) -> list[str]:
         notes.append(
             f"{', '.join(derived)}: no gyroscope columns (Gyr_X/Y/Z) in the export; the body-frame angular "
             "rate is derived from the orientation (central differences of rotations, docs/data-format.md)"
+        )
+    free = [seg for seg, e in exports.items() if e.acc_from_free]
+    if free:
+        notes.append(
+            f"{', '.join(free)}: no Acc_X/Y/Z in the export; the specific force is the free acceleration "
+            "FreeAcc_E/N/U plus gravity, turned into the sensor frame by the orientation"
         )
     dropped = sum(e.dropped_rows for e in exports.values())
     if lost or dropped:

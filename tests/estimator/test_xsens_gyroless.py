@@ -124,3 +124,25 @@ def test_gyroless_exports_import_with_a_note(tmp_path: Path, capsys) -> None:
         ).max()
         < 3.0
     )
+
+
+def test_free_acceleration_export_gives_the_specific_force(tmp_path: Path) -> None:
+    """An export of orientation and free acceleration only (FreeAcc_E/N/U: gravity removed, ENU):
+    the specific force in the sensor frame comes back as the recorded Acc_X/Y/Z."""
+    recorded = read_mt_export(MOVING, rate_hz=60.0)
+    free = Rotation.from_euler("xyz", recorded.angle_deg, degrees=True).apply(recorded.acc_mps2) - [0, 0, 9.80665]
+    lines = MOVING.read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if not line.startswith("//"))
+    header = lines[at].split("\t")
+    rows = [line.split("\t") for line in lines[at + 1 :]]
+    keep = [j for j, name in enumerate(header) if not name.startswith(("Acc_", "Gyr_"))]
+    table = ["\t".join([*(header[j] for j in keep), "FreeAcc_E", "FreeAcc_N", "FreeAcc_U"])]
+    table += ["\t".join([*(row[j] for j in keep), *(f"{v:.6f}" for v in f)]) for row, f in zip(rows, free, strict=True)]
+    path = tmp_path / "free.txt"
+    path.write_text("\n".join(lines[:at] + table) + "\n")
+    export = read_mt_export(path, rate_hz=60.0)
+    assert export.acc_from_free and export.gyro_derived
+    np.testing.assert_allclose(export.acc_mps2, recorded.acc_mps2, atol=1e-3)
+    no_acc = _without_gyro(path, tmp_path / "none.txt", drop=("FreeAcc_E", "FreeAcc_N", "FreeAcc_U"))
+    with pytest.raises(ImportFormatError, match=r"missing column\(s\) Acc_X, Acc_Y, Acc_Z \(and no FreeAcc_E/N/U"):
+        read_mt_export(no_acc, rate_hz=60.0)
