@@ -9,7 +9,6 @@ from playwright.sync_api import Browser, Page
 from tests.helpers.browser import (
     OPERATOR,
     LiveServer,
-    OpenPage,
     Screenshots,
     check_watch,
     new_tablet_page,
@@ -66,12 +65,13 @@ def heading_has_focus(page: Page, heading: str) -> None:
     assert focus["title"] == f"{focus['text']} · ExoStride", focus
 
 
-def test_phone_nav_shows_every_page_under_a_short_top_bar(
+def test_phone_nav_shows_every_page_and_focus_lands_on_each_heading(
     browser: Browser, live_server: LiveServer, screenshots: Screenshots
 ) -> None:
     context, page, watch = new_tablet_page(browser, live_server.base_url, viewport=PHONE)
     try:
         sign_in_as(page, OPERATOR)
+        heading_has_focus(page, "Participants")  # after sign-in, too
         problems, bar_px = nav_problems(page)
         assert not problems, problems
         assert bar_px <= TOP_BAR_MAX_PX, f"top bar {bar_px} px of {PHONE['height']}"
@@ -80,6 +80,16 @@ def test_phone_nav_shows_every_page_under_a_short_top_bar(
         page.wait_for_url("**/#/review")
         heading_has_focus(page, "Review sessions")
         assert page.get_attribute("[data-nav='review']", "aria-current") == "page"
+        for nav, heading in (("setup", "New session"), ("participants", "Participants")):
+            page.tap(f"[data-nav='{nav}']")
+            heading_has_focus(page, heading)
+        page.tap("#new-participant")
+        heading_has_focus(page, "New participant")
+        # Keyboard: Tab from the heading goes on into the page (its first field), not back to the top bar.
+        page.keyboard.press("Tab")
+        assert page.evaluate("document.activeElement.id") == "f-code"
+        page.go_back()
+        heading_has_focus(page, "Participants")
         page.set_viewport_size(SMALL_PHONE)
         problems, bar_px = nav_problems(page)
         assert not problems, problems
@@ -87,18 +97,3 @@ def test_phone_nav_shows_every_page_under_a_short_top_bar(
         assert not check_watch(watch), check_watch(watch)
     finally:
         context.close()
-
-
-def test_focus_moves_to_the_heading_on_every_page_change(open_page: OpenPage) -> None:
-    page, _ = open_page(OPERATOR)
-    heading_has_focus(page, "Participants")  # after sign-in, too
-    for nav, heading in (("setup", "New session"), ("review", "Review sessions"), ("participants", "Participants")):
-        page.tap(f"[data-nav='{nav}']")
-        heading_has_focus(page, heading)
-    page.tap("#new-participant")
-    heading_has_focus(page, "New participant")
-    # Keyboard: Tab from the heading goes on into the page (its first field), not back to the top bar.
-    page.keyboard.press("Tab")
-    assert page.evaluate("document.activeElement.id") == "f-code"
-    page.go_back()
-    heading_has_focus(page, "Participants")
