@@ -12,6 +12,9 @@ from estimator.importers.c3d.recording import ForcePlate
 # A foot point within this distance outside a plate's edge still touches it: the markers sit on the
 # foot's outline (heel, malleolus) or up to about half a forefoot's width inside it (TOE).
 TOUCH_MARGIN_MM: float = 40.0
+# A treadmill's belts lie side by side with a gap of 1-2 cm, and a foot walks close to it: there a foot
+# touches the other belt's plate only when one of its points lies over it.
+BELT_TOUCH_MARGIN_MM: float = 0.0
 # The toe tip lies about this far beyond the TOE marker (2nd metatarsal head) along heel → toe.
 TOE_TIP_MM: float = 50.0
 # Without events, a foot counts as possibly on the ground where its heel or toe moves slower than this
@@ -47,11 +50,15 @@ class FootContacts:
 
 
 def foot_contacts(
-    markers_mm: Sequence[np.ndarray], toe_tip_mm: np.ndarray | None, plates: Sequence[ForcePlate], loaded: np.ndarray
+    markers_mm: Sequence[np.ndarray],
+    toe_tip_mm: np.ndarray | None,
+    plates: Sequence[ForcePlate],
+    loaded: np.ndarray,
+    margin_mm: float = TOUCH_MARGIN_MM,
 ) -> FootContacts:
     """Foot markers and the estimated toe tip (each (n, 3), trial frame) against the loaded plates.
 
-    A foot touches a plate when any of its points lies within ``TOUCH_MARGIN_MM`` of it (and within
+    A foot touches a plate when any of its points lies within ``margin_mm`` of it (and within
     ``ABOVE_SURFACE_MM`` of its surface's height), and stands
     entirely on it when all its markers (heel, toe, ankle: not the estimated toe tip, which the lab's
     own plate assignment also ignores) lie inside it.
@@ -63,10 +70,10 @@ def foot_contacts(
         inside_any = np.zeros(loaded.shape[1], dtype=bool)
         inside_all = np.ones(loaded.shape[1], dtype=bool)
         for point in markers_mm:
-            inside_any |= _inside_plate(point, corners, TOUCH_MARGIN_MM)
+            inside_any |= _inside_plate(point, corners, margin_mm)
             inside_all &= _inside_plate(point, corners, 0.0)
         if toe_tip_mm is not None:
-            inside_any |= _inside_plate(toe_tip_mm, corners, TOUCH_MARGIN_MM)
+            inside_any |= _inside_plate(toe_tip_mm, corners, margin_mm)
         touches[k] = loaded[k] & inside_any
         entire[k] = loaded[k] & inside_all
     return FootContacts(touches, entire)

@@ -115,6 +115,16 @@ def stance_from_events(events: Sequence[tuple[int, str]], n: int, source: str) -
     return stance, known
 
 
+def missed_event_spans(events: Sequence[tuple[int, str]], n: int) -> np.ndarray:
+    """(n,) bool: the samples between two events of one kind, where an event between is missing."""
+    events = sorted(set(events))
+    spans = np.zeros(n, dtype=bool)
+    for (i, a), (j, b) in pairwise(events):
+        if a == b:
+            spans[min(max(i, 0), n) : min(max(j + 1, 0), n)] = True
+    return spans
+
+
 def events_in_trial(events: Sequence[tuple[int, str]], n: int) -> list[tuple[int, str]]:
     """A leg's events if at least one lies in ``[0, n)``; none otherwise (stance then comes from the plates)."""
     return list(events) if any(0 <= i < n for i, _ in events) else []

@@ -12,8 +12,15 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from estimator import channels, virtual_imu
-from estimator.importers.c3d.foot_contact import FOOT_ON_GROUND_MPS, TOE_TIP_MM, FootContacts, foot_contacts
-from estimator.importers.c3d.gait_events import events_in_trial, stance_from_events
+from estimator.importers.c3d.foot_contact import (
+    BELT_TOUCH_MARGIN_MM,
+    FOOT_ON_GROUND_MPS,
+    TOE_TIP_MM,
+    TOUCH_MARGIN_MM,
+    FootContacts,
+    foot_contacts,
+)
+from estimator.importers.c3d.gait_events import events_in_trial, missed_event_spans, stance_from_events
 from estimator.importers.c3d.gaps import (
     GAP_MARGIN_S,
     MAX_FILLED_GAP_S,
@@ -185,7 +192,9 @@ def import_leg(
             direction[:, 2] = 0.0
             with np.errstate(invalid="ignore", divide="ignore"):
                 toe_tip = toe + TOE_TIP_MM * direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        return foot_contacts(markers, toe_tip, plates, loaded)
+        return foot_contacts(
+            markers, toe_tip, plates, loaded, BELT_TOUCH_MARGIN_MM if treadmill.detected else TOUCH_MARGIN_MM
+        )
 
     def on_ground(s: Side) -> np.ndarray:
         """Where a foot may bear weight: stance by its events, else where its heel or toe is slow."""
@@ -234,7 +243,7 @@ def import_leg(
     valid_stance = (stance > 0) & on_one_plate & pig_used_plate
     if treadmill.detected:
         valid_stance = _treadmill_steps(stance > 0, valid_stance, touches.sum(axis=0) > 1, rate, side, notes)
-    gt_valid = ~moment_gap & ((known & (stance == 0)) | valid_stance)
+    gt_valid = ~moment_gap & ~missed_event_spans(events, n) & ((known & (stance == 0)) | valid_stance)
 
     # Virtual IMUs.
     columns: dict[str, np.ndarray] = {channels.TIME: np.arange(n) / rate}

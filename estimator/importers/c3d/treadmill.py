@@ -26,7 +26,7 @@ MIN_FOOT_PATH_MM: float = 1000.0
 MIN_FOOT_TO_PELVIS_RATIO: float = 4.0
 # Foot-flat on the belt: heel and toe horizontal velocities within this of each other, vertical
 # velocities under it, and moving backwards.
-FOOT_FLAT_TOLERANCE_MPS: float = 0.15
+FOOT_FLAT_TOLERANCE_MPS: float = 0.05
 # The belt speed needs at least this fraction of samples in foot-flat.
 MIN_FOOT_FLAT_FRACTION: float = 0.05
 
