@@ -1,5 +1,6 @@
 """Bulk import of a c3d archive (estimator/importers/bulk.py): one report row per file, JSON, the
-content-hash manifest, exit codes, and the shared real archive when it is there."""
+content-hash manifest, exit codes. (The shared real archive is imported file by file in
+test_c3d_archive_quirks.py; the bulk report of it is in docs/data-format.md.)"""
 
 from __future__ import annotations
 
@@ -14,14 +15,13 @@ import pytest
 
 from estimator import channels
 from estimator.dataset import Dataset, read_participants
-from estimator.importers.bulk import MANIFEST_NAME, FileJob, import_archive, participant_ids, run_job
+from estimator.importers.bulk import MANIFEST_NAME, FileJob, participant_ids, run_job
 from estimator.trial import read_trial
 from server.cli import main as exostride
 
 REAL = Path(__file__).resolve().parents[1] / "data" / "real" / "c3d"
 BTK = REAL / "btk_PiG_Motion-FlatFoot-One.c3d"
 OMCS = REAL / "omcs_exampleOverground.c3d"
-ARCHIVE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real" / "archive"
 
 
 def _rewritten(source: Path, target: Path) -> Path:
@@ -38,7 +38,7 @@ def _lab(tmp_path: Path) -> Path:
     for folder, source in (("a", BTK), ("b", OMCS)):
         (lab / folder).mkdir(parents=True)
         shutil.copy(source, lab / folder / source.name)
-    shutil.copy(BTK, lab / "b" / "copy_of_btk.c3d")
+    shutil.copy(OMCS, lab / "b" / "z_copy_of_omcs.c3d")
     (lab / "broken.c3d").write_bytes(BTK.read_bytes()[:20_000])
     (lab / "README.txt").write_text("not a recording\n")
     return lab
@@ -64,9 +64,9 @@ def test_bulk_import_reports_every_file_and_skips_unchanged_ones(tmp_path: Path,
     captured = capsys.readouterr()
     report = json.loads(report_json.read_text())
     rows = {r["file"]: r for r in report["rows"]}
-    assert list(rows) == ["a/" + BTK.name, "b/copy_of_btk.c3d", "b/" + OMCS.name, "broken.c3d"]
-    assert [r["status"] for r in rows.values()] == ["imported", "duplicate", "imported", "refused"]
-    assert rows["b/copy_of_btk.c3d"]["reason"] == f"same content as a/{BTK.name}; imported once"
+    assert list(rows) == ["a/" + BTK.name, "b/" + OMCS.name, "b/z_copy_of_omcs.c3d", "broken.c3d"]
+    assert [r["status"] for r in rows.values()] == ["imported", "imported", "duplicate", "refused"]
+    assert rows["b/z_copy_of_omcs.c3d"]["reason"] == f"same content as b/{OMCS.name}; imported once"
     assert "not a readable c3d file" in rows["broken.c3d"]["reason"]
     assert rows["a/" + BTK.name]["participant_id"] == "btk_PiG_Motion-FlatFoot-One"  # the file name
     assert rows["b/" + OMCS.name]["participant_id"] == "omcs01"  # --subjects, as for one file
@@ -94,24 +94,26 @@ def test_bulk_import_reports_every_file_and_skips_unchanged_ones(tmp_path: Path,
     for name in rows:
         assert name in captured.out
     assert "broken.c3d: refused: " in captured.out and "broken.c3d: refused: " in captured.err
-    assert "b/copy_of_btk.c3d: duplicate: same content as" in captured.err
+    assert "b/z_copy_of_omcs.c3d: duplicate: same content as" in captured.err
     assert (out / MANIFEST_NAME).exists() and Dataset(out).participants  # the hidden manifest is no participant
 
     # A re-run skips what has not changed (trial files untouched) and retries the refused file.
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("*/*.csv")}
     assert exostride([*argv, "--workers", "1", "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
-    assert [r["status"] for r in again["rows"]] == ["unchanged", "duplicate", "unchanged", "refused"]
+    assert [r["status"] for r in again["rows"]] == ["unchanged", "unchanged", "duplicate", "refused"]
     assert again["totals"]["samples"] == totals["samples"]
     assert {p: p.stat().st_mtime_ns for p in out.glob("*/*.csv")} == mtimes
-    # Changed content is imported again; so is everything with --force.
+    # Changed content is imported again, the rest is not; --force imports unchanged files again.
     _rewritten(BTK, lab / "a" / BTK.name)
     assert exostride([*argv, "--workers", "1", "--json"]) == 0
     statuses = [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]]
-    assert statuses == ["imported", "imported", "unchanged", "refused"]  # the copy is no duplicate any more
-    assert exostride([*argv, "--workers", "1", "--json", "--force"]) == 0
-    statuses = [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]]
-    assert statuses == ["imported", "imported", "imported", "refused"]
+    assert statuses == ["imported", "unchanged", "duplicate", "refused"]
+    one = ["import", "c3d", str(lab / "a"), "--out", str(out), "--side", "both", "--json"]
+    assert exostride(one) == 0
+    assert [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]] == ["unchanged"]
+    assert exostride([*one, "--force"]) == 0
+    assert [r["status"] for r in json.loads(capsys.readouterr().out)["rows"]] == ["imported"]
 
 
 def test_same_name_in_two_folders_gets_ids_from_the_folders(tmp_path: Path) -> None:
@@ -144,19 +146,3 @@ def test_an_importer_bug_is_one_refused_file(tmp_path: Path) -> None:
     result = run_job(job)
     assert result.trial_paths == () and result.reason is not None
     assert "importer error (TypeError)" in result.reason and "no_such_option" in result.reason
-
-
-def test_shared_archive_one_file_of_each_source(tmp_path: Path) -> None:
-    """The shared real archive (27 files, 4 sources; read in place, never copied): one file of each
-    lab but biomechzoo, whose quirks differ (120 Hz, marker flips, no events, one-sided kinetics), imports."""
-    if not ARCHIVE.is_dir():
-        pytest.skip(f"the shared archive is absent ({ARCHIVE.resolve()}); nothing to check against")
-    picks = ["MuscleLength/test.c3d", "pyCGM/Movement_trial.c3d", "gaitalytics/test1.c3d"]
-    lab = tmp_path / "archive"
-    for name in picks:
-        (lab / name).parent.mkdir(parents=True, exist_ok=True)
-        (lab / name).symlink_to((ARCHIVE / name).resolve())
-    report = import_archive(lab, tmp_path / "ds", options={"sides": ("left", "right")}, workers=1)
-    refused = {r.file: r.reason for r in report.rows if r.status != "imported"}
-    assert refused == {}
-    assert report.totals()["trials"] == 6 and report.totals()["valid_samples"] > 0
