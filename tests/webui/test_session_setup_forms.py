@@ -29,9 +29,14 @@ def test_failed_submit_focuses_the_first_invalid_field(open_page: OpenPage, live
     page.tap("#save-participant")  # body mass still empty
     assert page.evaluate(ACTIVE_ID_JS) == "f-body_mass_kg"
     assert not page.is_visible("#confirm"), "no gain question while the mass is invalid"
-    assert text_of(page, "#form-error") == (
-        "Please correct the highlighted fields. 2 fields need correcting: Body mass (kg), Height (m)."
+    assert text_of(page, "#form-error") == "Please correct the highlighted fields."
+    # What a screen reader reads with the focused field: its label and its error (aria-describedby).
+    described = page.evaluate(
+        "() => document.activeElement.getAttribute('aria-describedby').split(' ')"
+        ".map((id) => document.getElementById(id).textContent).join(' ')"
     )
+    assert "Body mass must be between 20 and 250 kg." in described, described
+    assert "Height: empty (not measured) or between 0.5 and 2.5 m." in text_of(page, "#e-height_m")
     page.fill("#f-body_mass_kg", "70")
     page.tap("#save-participant")
     assert page.evaluate(ACTIVE_ID_JS) == "f-height_m"

@@ -233,16 +233,15 @@ export async function mount(container, params) {
     if (formError.textContent && !form.querySelector('[data-invalid="true"]')) formError.textContent = "";
   });
   /**
-   * After a refused submit: the summary names the fields, and focus goes to the first highlighted
-   * one (its label and error are read out through aria-describedby), not the button below them.
+   * After a refused submit: the summary under the form, and focus on the first highlighted field
+   * (not the button below them), whose label and error a screen reader then reads out
+   * (aria-describedby). False when no field is highlighted.
    */
   function focusFirstInvalid(summary) {
-    const invalid = [...form.querySelectorAll('[data-invalid="true"]')];
-    if (!invalid.length) return false;
-    const names = invalid.map((f) => (f.querySelector("label, .label, legend")?.textContent || f.dataset.field).replace(/\s*\*$/, "").trim());
-    formError.textContent = `${summary} ${invalid.length === 1 ? "1 field needs" : `${invalid.length} fields need`} correcting: ${names.join(", ")}.`;
-    const first = invalid[0].querySelector("input:checked, input, select, textarea");
-    if (first) first.focus();
+    const first = form.querySelector('[data-invalid="true"]');
+    if (!first) return false;
+    formError.textContent = summary;
+    first.querySelector("input:checked, input, select, textarea")?.focus();
     return true;
   }
 
@@ -290,7 +289,7 @@ export async function mount(container, params) {
         el("code").focus();
         return;
       }
-      if (!shown || !focusFirstInvalid("The server refused some fields.")) formError.textContent = err.message;
+      if (!shown || !focusFirstInvalid("The server rejected some fields (see above).")) formError.textContent = err.message;
     }
   });
   container.append(form);
