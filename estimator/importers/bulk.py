@@ -21,7 +21,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -293,12 +293,12 @@ def _run_all(
     pending = list(jobs)
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
         futures: dict[Future[JobResult], FileJob] = {pool.submit(run_job, job, importer): job for job in pending}
-        for future, job in futures.items():
-            try:
-                done[job.file] = future.result()
+        try:
+            for future in as_completed(futures):
+                done[futures[future].file] = future.result()
                 progress()
-            except BrokenProcessPool:
-                break
+        except BrokenProcessPool:
+            pass  # the files not done yet are retried below, one process each
     for job in (j for j in jobs if j.file not in done):  # only after a worker died
         with ProcessPoolExecutor(max_workers=1) as single:
             try:
@@ -373,9 +373,16 @@ def import_archive(
                 continue
             earlier = manifest.get(key)
             if first_of_hash.get(digest, (key,))[0] != key:
+                removed = _remove_trials(earlier, set(), out_dir)  # imported before as an original
                 rows[rel] = FileRow(
-                    rel, digest, "duplicate", reason=f"same content as {first_of_hash[digest][1]}; imported once"
+                    rel,
+                    digest,
+                    "duplicate",
+                    reason=f"same content as {first_of_hash[digest][1]}; imported once",
+                    notes=removed,
                 )
+                if earlier:
+                    manifest[key] = {"sha256": digest, "options": _jsonable(per_file[path]), "row": rows[rel].to_dict()}
                 continue
             first_of_hash[digest] = (key, rel)
             if (
@@ -434,12 +441,7 @@ def _settle(
                 reason=f"its trial(s) {', '.join(taken)} would overwrite those imported from "
                 f"{owner_of_trial[taken[0]]}; give it another participant_id (--subjects)",
             )
-    new = {t.path for t in result.summaries} if result.reason is None else set()
-    old = FileRow.from_dict(earlier["row"]).trials if earlier else ()
-    stale = [t.path for t in old if t.path not in new and (out_dir / t.path).exists()]
-    for path in stale:
-        (out_dir / path).unlink()
-    notes = (f"removed the trial(s) {', '.join(stale)} of this file's earlier import",) if stale else ()
+    notes = _remove_trials(earlier, {t.path for t in result.summaries} if result.reason is None else set(), out_dir)
     if result.reason is not None:
         return FileRow(job.file, job.sha256, "refused", reason=result.reason, notes=notes)
     assert result.participant is not None
@@ -447,6 +449,15 @@ def _settle(
     upsert_participant(out_dir, result.participant)
     pid = result.participant.participant_id
     return FileRow(job.file, job.sha256, "imported", pid, result.summaries, notes=(*result.notes, *notes))
+
+
+def _remove_trials(earlier: Mapping[str, Any] | None, keep: set[str], out_dir: Path) -> tuple[str, ...]:
+    """Delete the trials a file's earlier import wrote that this run does not write again; the note."""
+    old = FileRow.from_dict(earlier["row"]).trials if earlier else ()
+    stale = [t.path for t in old if t.path not in keep and (out_dir / t.path).exists()]
+    for path in stale:
+        (out_dir / path).unlink()
+    return (f"removed the trial(s) {', '.join(stale)} of this file's earlier import",) if stale else ()
 
 
 def _jsonable(options: Mapping[str, Any]) -> dict[str, Any]:

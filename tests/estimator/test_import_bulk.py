@@ -5,6 +5,7 @@ test_c3d_archive_quirks.py; the bulk report of it is in docs/data-format.md.)"""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import pytest
 
 from estimator import channels
 from estimator.dataset import Dataset, read_participants
-from estimator.importers.bulk import MANIFEST_NAME, FileJob, participant_ids, run_job
+from estimator.importers.bulk import MANIFEST_NAME, FileJob, import_archive, participant_ids, run_job
 from estimator.trial import read_trial
 from server.cli import main as exostride
 
@@ -146,3 +147,26 @@ def test_an_importer_bug_is_one_refused_file(tmp_path: Path) -> None:
     result = run_job(job)
     assert result.trial_paths == () and result.reason is not None
     assert "importer error (TypeError)" in result.reason and "no_such_option" in result.reason
+
+
+def _dies_on_crash_files(path: Path, out_dir: Path, **options: object) -> list[object]:
+    """An importer whose process dies on files named crash*.c3d (as a segfault in C code would) and
+    that writes nothing for the others."""
+    if path.name.startswith("crash"):
+        os._exit(3)
+    return []
+
+
+def test_a_worker_that_dies_takes_only_its_own_file_down(tmp_path: Path) -> None:
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    for name in ("a.c3d", "crash.c3d", "z.c3d"):
+        (lab / name).write_bytes(name.encode())
+    report = import_archive(lab, tmp_path / "ds", options={}, workers=2, importer=_dies_on_crash_files)
+    reasons = {r.file: r.reason for r in report.rows}
+    assert reasons == {
+        "a.c3d": "the importer wrote no trial",
+        "crash.c3d": "the importer's process died reading this file",
+        "z.c3d": "the importer wrote no trial",
+    }
+    assert report.exit_code == 2
