@@ -142,6 +142,9 @@ def test_trigger_channel_sets_the_offset(tmp_path: Path, mocap: pd.DataFrame, ca
     assert sync.method == "trigger" and sync.imu_start_c3d_s == pytest.approx(0.4565, abs=1e-5)  # between samples
     assert sync.correlation_offset_c3d_s == pytest.approx(0.6067, abs=0.005)  # the rates know better
     assert any(re.search(r"differ by 15\d ms; the trigger is used", n) for n in result.notes), result.notes
+    # An offset the lab knows is taken as given; the rates' correlation there is still reported.
+    (_,), given = import_xsens_c3d(c3d, late, tmp_path / "ds3", imu_offset_s=0.6067)
+    assert (given.method, given.imu_start_c3d_s) == ("given", 0.6067) and given.peak_correlation > 0.95
     assert exostride([*argv, "--side", "both"]) == 2
     assert "one leg" in capsys.readouterr().err
 
