@@ -90,10 +90,16 @@ def test_phone_nav_shows_every_page_and_focus_lands_on_each_heading(
         assert page.evaluate("document.activeElement.id") == "f-code"
         page.go_back()
         heading_has_focus(page, "Participants")
+        # The narrowest phone, with the connection pill at its widest: still one row over the links.
         page.set_viewport_size(SMALL_PHONE)
+        page.evaluate(
+            "() => import('/js/connection.js').then((m) => m.setConnection('test', 'offline', 'Offline: server unreachable'))"
+        )
+        assert "Offline: server unreachable" in (page.text_content("#conn") or "")
         problems, bar_px = nav_problems(page)
         assert not problems, problems
-        assert bar_px <= TOP_BAR_MAX_PX, f"top bar {bar_px} px at 360 px wide"
+        assert bar_px <= TOP_BAR_MAX_PX, f"top bar {bar_px} px at 360 px wide, offline"
+        screenshots(page, "nav_small_phone_offline")
         assert not check_watch(watch), check_watch(watch)
     finally:
         context.close()
