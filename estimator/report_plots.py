@@ -55,6 +55,11 @@ class ClinicalContext:
 
     header: Sequence[tuple[str, str]] = ()
     measures: Mapping[str, Any] | None = None
+    # Where the session's data came from, said under the title (e.g. that it was simulated), and
+    # what the ground truth was ("lab-measured", "simulated", …) wherever a peak is compared.
+    source_note: str | None = None
+    truth: str = "lab-measured"
+    gain_timeline: Sequence[str] = ()
     faults: Sequence[str] = ()
     ratings: Sequence[str] = ()
     adverse_events: Sequence[str] = ()
@@ -191,7 +196,7 @@ def _peak_block(report: Mapping[str, Any]) -> tuple[str, Mapping[str, Any]]:
     return ("delivered torque", delivered["peaks"]) if delivered else ("estimate", report["peaks"])
 
 
-def clinical_summary(report: Mapping[str, Any], measures: Mapping[str, Any] | None) -> str:
+def clinical_summary(report: Mapping[str, Any], measures: Mapping[str, Any] | None, truth: str = "lab-measured") -> str:
     """The session in two or three sentences: how much walking, how fast, and how well the peaks matched."""
     sentences = []
     walk = (measures or {}).get("walk") or {}
@@ -216,7 +221,7 @@ def clinical_summary(report: Mapping[str, Any], measures: Mapping[str, Any] | No
     magnitude = peaks["pf_magnitude_error"]
     if magnitude["bias"] is not None:
         side = "above" if magnitude["bias"] > 0 else "below"
-        sentences.append(f"Its size was {abs(magnitude['bias']):.2f} Nm/kg {side} the lab-measured peak on average.")
+        sentences.append(f"Its size was {abs(magnitude['bias']):.2f} Nm/kg {side} the {truth} peak on average.")
     faulted = (measures or {}).get("faulted_time_s")
     if faulted:
         sentences.append(f"The device was in its fault state for {format_duration(faulted)}.")
@@ -413,10 +418,14 @@ def report_pages(
         (1.45, half - 1.45, 1.1, half - 1.1),
         label_columns=(0, 2),
     )
+    if clinical.source_note:  # "SIMULATED SESSION. What that means …": the first sentence in bold
+        mark, _, why = clinical.source_note.partition(". ")
+        first.text(mark, size=10, weight="bold", color=palette.BAD, gap_in=0.0)
+        first.text(why, size=9, color=palette.BAD, gap_in=0.02)
     if clinical.sign_off:
         first.text(clinical.sign_off, size=8.5, color=palette.INK_SOFT, gap_in=0.0)
     first.heading("Summary")
-    first.text(clinical_summary(report, clinical.measures), size=10)
+    first.text(clinical_summary(report, clinical.measures, clinical.truth), size=10)
     first.heading("Gait cycle")
     (ax,) = first.axes(4.4)
     _draw_gait_cycle(ax, report, normative_band)
@@ -429,7 +438,7 @@ def report_pages(
     first.rows(measure_rows(clinical.measures), (3.1, 4.0), label_columns=(0,))
 
     second = pages[1]
-    second.heading("Peak errors against the lab ground truth")
+    second.heading(f"Peak errors against the {clinical.truth} ground truth")
     what, _ = _peak_block(report)
     second.rows(
         [("Absolute error: mean ± SD (bias)", "Estimate", "Delivered torque"), *peak_rows(report)],
@@ -438,13 +447,19 @@ def report_pages(
         header=True,
     )
     second.text(
-        f"Positive bias: the {what}'s peak is late (timing) or larger (magnitude) than the lab's.",
+        f"Positive bias: the {what}'s peak is late (timing) or larger (magnitude) than the {clinical.truth} one.",
         size=8,
         color=palette.INK_SOFT,
     )
     _draw_peak_errors(second.axes(2.5, n=2), report)
     faulted_s = (clinical.measures or {}).get("faulted_time_s")
     in_fault = [f"Time in the fault state: {format_duration(faulted_s)} in total."] if faulted_s else []
+    _bullets(
+        second,
+        "Gain over the session (% body mass; 0 % whenever not assisting)",
+        clinical.gain_timeline,
+        "No gain recorded.",
+    )
     _bullets(second, "Faults", [*in_fault, *clinical.faults], "No faults recorded.")
     _bullets(second, "Comfort and exertion (patient-reported)", clinical.ratings, "No ratings recorded.")
     _bullets(second, "Adverse events", clinical.adverse_events, "No adverse events recorded.")

@@ -8,6 +8,7 @@ from server.review.audit_sentences import EVENT_ACTIONS, event_text, fold_faults
 from server.review.documentation import documentation_rows, session_documentation, sign_off_of
 from server.review.errors import ReviewError
 from server.review.export import ExportPlan, export_plan, iter_export_csv
+from server.review.gain_timeline import GainStep, gain_timeline
 from server.review.ground_truth_upload import UploadTooLargeError, add_ground_truth
 from server.review.printed_report import clinical_context
 from server.review.report import normative, session_report, stride_dict
@@ -17,6 +18,7 @@ from server.review.trends import participant_trends, trend_axes
 __all__ = [
     "EVENT_ACTIONS",
     "ExportPlan",
+    "GainStep",
     "ReviewError",
     "UploadTooLargeError",
     "add_ground_truth",
@@ -25,6 +27,7 @@ __all__ = [
     "event_text",
     "export_plan",
     "fold_faults",
+    "gain_timeline",
     "iter_export_csv",
     "normative",
     "participant_trends",

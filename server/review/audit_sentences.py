@@ -235,6 +235,8 @@ def event_text(event: Event) -> str:
     note = event.message
     because = f": {note}" if note else ""
     sentence = _SENTENCES.get(event.action)
+    if event.kind == "fault" and _LOOP_STAMP.search(note or ""):
+        sentence = None  # a fault record of the loop (server.recording.fault_event), "estop" among them
     if sentence is not None:
         words = _Words(who, at, event.old_value, event.new_value, because, event.username, note or "", late_note(event))
         return sentence(words).rstrip(".") + "."

@@ -14,6 +14,7 @@ from estimator.report import peak_error_report
 from server.db.models import Session
 from server.recording import load_recording
 from server.review.errors import ReviewError
+from server.review.gain_timeline import gain_timeline
 from server.review.session_measures import recording_gait_measures, session_speed_mps
 from server.review.stored_truth import ground_truth_of
 
@@ -90,4 +91,5 @@ def session_report(db: OrmSession, session: Session) -> dict[str, Any]:
     report["recorded_samples"] = rec.n_samples
     report["normative"] = normative(session_speed_mps(session), session.participant.height_m)
     report["gait_measures"] = recording_gait_measures(rec, session)
+    report["gain_timeline"] = [step.to_dict() for step in gain_timeline(rec)]
     return report

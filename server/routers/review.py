@@ -13,6 +13,7 @@ from sqlalchemy import select
 
 from server.db.models import Event
 from server.deps import CurrentUser, DatabaseDep, DbSession, Operator, RowId, SettingsDep
+from server.recording import load_recording
 from server.review import (
     ReviewError,
     UploadTooLargeError,
@@ -21,6 +22,7 @@ from server.review import (
     event_text,
     export_plan,
     fold_faults,
+    gain_timeline,
     iter_export_csv,
     session_report,
 )
@@ -120,6 +122,14 @@ def events(
         EventOut.model_validate(e).model_copy(update={"text": event_text(e)})
         for e in (rows if raw else fold_faults(rows))
     ]
+
+
+@router.get("/{session_id}/gain-timeline")
+def gain_steps(db: DbSession, user: CurrentUser, session_id: RowId) -> list[dict[str, object]]:
+    """The applied gain over the recording: each change, ramps as one step, and 0 % whenever the
+    loop was not armed (faulted, paused, disarmed); ``[]`` before anything was recorded."""
+    get_session(db, session_id)
+    return [step.to_dict() for step in gain_timeline(load_recording(db, session_id))]
 
 
 READ_STEP_BYTES = 1 << 20

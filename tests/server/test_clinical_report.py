@@ -19,7 +19,7 @@ from sqlalchemy import select, update
 
 from estimator import channels
 from estimator.delivery import delivered_estimate
-from server.db.models import Session, User
+from server.db.models import Event, Session, User
 from tests.helpers.estimator import synthetic_trial
 from tests.helpers.server import Api, record_stopped_session
 
@@ -106,6 +106,16 @@ def session_id(api: Api) -> int:
         == 201
     )
     assert c.post(f"/api/sessions/{sid}/sign-off", json={}, headers=op).status_code == 201
+    with api.db.session() as db:  # a loop fault as the recorder stores it: with its loop-clock stamp
+        db.add(
+            Event(
+                session_id=sid,
+                kind="fault",
+                action="loop_overrun",
+                message="tick 12 ms late (loop t=2965.89 s, 2026-12-01T10:02:20Z)",
+                at=datetime(2026, 12, 1, 10, 2, 20, tzinfo=UTC),
+            )
+        )
     return sid
 
 
@@ -145,7 +155,7 @@ def test_pdf_is_a_two_page_clinical_report_on_a4_or_letter(api: Api, session_id:
     pdf = tmp_path / "a4.pdf"
     pdf.write_bytes(r.content)
     assert _page_size_pt(pdf) == pytest.approx((595.0, 842.0), abs=1.0)  # A4: 210 × 297 mm
-    page1, page2 = _pdftotext(pdf, 1), _pdftotext(pdf, 2)
+    page1, page2 = (" ".join(_pdftotext(pdf, page).split()) for page in (1, 2))  # wrapped lines joined
     for text in (
         "PS-CLIN",
         "2026-12-01 10:02 UTC",
@@ -153,7 +163,11 @@ def test_pdf_is_a_two_page_clinical_report_on_a4_or_letter(api: Api, session_id:
         "op1",
         "70.0 kg",
         "target 20 %, applied 18 %",
-        "simulated at 0.62 m/s",
+        "Simulated participant at 0.62 m/s",
+        "Paretic side",
+        "SIMULATED SESSION",
+        "the ground truth is the simulator's",
+        "the simulated peak on average",
         "Signed off by op1",
         "Summary",
         "at 0.62 m/s, cadence 100 steps/min",
@@ -170,9 +184,18 @@ def test_pdf_is_a_two_page_clinical_report_on_a4_or_letter(api: Api, session_id:
         "moderate near-fall",
         "Tripped on the treadmill edge",
         "Cue: longer steps on the paretic side.",
+        "Peak errors against the simulated ground truth",
+        # The gain timeline: zero while faulted (the recording's applied gain stayed at 0.18 there).
+        "0:00–0:20 assisting at 18 %",
+        "0:20–0:22 faulted, torque zero (gain 0 %)",
+        "0:22–0:40 assisting at 18 %",
+        # A fault in the clinic's words, without the loop's log stamp.
+        "Controller ran late at 10:02:20 UTC:",
+        "(tick 12 ms late).",
     ):
         assert text in page2, text
     assert "df_magnitude_error" not in page1 + page2
+    assert "lab-measured" not in page1 + page2 and "loop t=" not in page2
 
     subprocess.run(["pdftoppm", "-r", "50", "-png", str(pdf), str(tmp_path / "page")], check=True)
     pngs = sorted(tmp_path.glob("page-*.png"))
@@ -210,3 +233,15 @@ def test_trends_are_by_date_with_mcid_aware_ranges(api: Api) -> None:
     assert speed["mcid"] == 0.10 and "Perera" in speed["mcid_source"]
     assert speed["y_max"] - speed["y_min"] >= 0.2
     assert trends["axes"]["pf_timing_error_mean"]["y_min"] is None  # no live strides, no errors to plot
+
+
+def test_the_gain_timeline_is_zero_while_faulted(api: Api, session_id: int) -> None:
+    """Before: the audit's gain timeline stayed at the target while the session was faulted."""
+    r = api.client.get(f"/api/sessions/{session_id}/gain-timeline", headers=api.auth("viewer1"))
+    assert r.status_code == 200, r.text
+    steps = [(s["state"], s["from_pct"], s["to_pct"], s["start_s"], s["end_s"]) for s in r.json()]
+    assert steps == [
+        ("armed", 18, 18, 0.0, pytest.approx(FAULT_S[0])),
+        ("faulted", 0, 0, pytest.approx(FAULT_S[0]), pytest.approx(FAULT_S[1])),
+        ("armed", 18, 18, pytest.approx(FAULT_S[1]), pytest.approx(39.99)),
+    ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import re
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import get_args
 
@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session as OrmSession
 
 from server.calibration import FINISHED
 from server.db.models import Event
-from server.review import EVENT_ACTIONS, event_text
+from server.review import EVENT_ACTIONS, event_text, fold_faults
 from server.schemas_documentation import NoteKind
 from server.sessions.audit import audit
 
@@ -132,3 +132,29 @@ def test_assistance_settings_in_words() -> None:
     assert (
         event_text(event) == "Assistance settings at start: proportional profile, assistance not lowered when unsure."
     )
+
+
+def test_each_fault_is_told_once() -> None:
+    """Before: an e-stop showed as the operator's row and again as the loop's fault record."""
+    at = datetime(2026, 12, 1, 10, 0, 0, tzinfo=UTC)
+
+    def event(action: str, kind: str, seconds: float, username: str | None = None, message: str = "") -> Event:
+        return Event(action=action, kind=kind, at=at + timedelta(seconds=seconds), username=username, message=message)
+
+    events = [
+        event("estop", "audit", 0.0, "op1", "strap"),
+        event("estop", "fault", 0.5, message="e-stop: operator (op1) (loop t=12.30 s, …)"),  # the same stop
+        event("estop", "fault", 60.0, None, "dashboard_lost: controller op1's dashboard sent no heartbeat"),
+        event("dashboard_lost", "fault", 60.4, message="e-stop: dashboard_lost (loop t=72.10 s, …)"),  # the same
+        event("sensor_stale", "fault", 90.0, message="no new sensor sample for 120 ms (loop t=102.00 s, …)"),
+        event("estop", "fault", 200.0, message="e-stop: operator (op2) (loop t=212.00 s, …)"),  # no row of its own
+    ]
+    kept = fold_faults(events)
+    assert [(e.action, e.kind) for e in kept] == [
+        ("estop", "audit"),
+        ("estop", "fault"),
+        ("sensor_stale", "fault"),
+        ("estop", "fault"),
+    ]
+    assert event_text(kept[2]).startswith("Sensor signal lost at 10:01:30 UTC: ")
+    assert "loop t=" not in " ".join(event_text(e) for e in kept)
