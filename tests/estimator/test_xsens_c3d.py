@@ -20,6 +20,7 @@ from estimator.importers.xsens_c3d import (
     first_edge_s,
     import_xsens_c3d,
     lagged_correlation,
+    trial_start_c3d_s,
 )
 from estimator.trial import read_trial
 from server.cli import main as exostride
@@ -164,3 +165,15 @@ def test_edges_and_lagged_correlation_on_known_signals() -> None:
     ]
     np.testing.assert_allclose(curve.r, brute, atol=1e-9)
     assert curve.lags[np.argmax(curve.r)] == -130
+
+
+def test_a_trimmed_resampled_trial_is_placed_on_the_c3d_clock() -> None:
+    """A 120 Hz capture whose trial the importer kept from sample 17 on, resampled to 100 Hz (as the
+    archive's MuscleLength file): the trial's first sample is at c3d time 17/120 s."""
+    rng = np.random.default_rng(4)
+    t = np.arange(631) / 120.0
+    pig = np.sin(2 * np.pi * 0.9 * t) + 0.5 * np.sin(2 * np.pi * 2.3 * t + 1) + 0.01 * rng.normal(size=t.size)
+    pig[:5] = np.nan  # a gap at the start, as PiG leaves before its first full frame
+    grid = 17 / 120.0 + np.arange(500) / channels.SAMPLE_RATE_HZ
+    trial = np.interp(grid, t[5:], pig[5:])
+    assert trial_start_c3d_s(trial, pig, 120.0) == pytest.approx(17 / 120.0)
