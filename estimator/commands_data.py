@@ -141,10 +141,22 @@ def _import_c3d_archive(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def _segment_files(args: argparse.Namespace, folder: Path | None, hint: str) -> dict[str, Path]:
+    """The foot, shank and thigh exports: found in ``folder`` by name, or given by --foot/--shank/--thigh."""
+    from estimator.importers import ImportFormatError
+    from estimator.importers.xsens import find_segment_files
+
+    files = find_segment_files(folder) if folder is not None and folder.is_dir() else {}
+    files.update({seg: getattr(args, seg) for seg in ("foot", "shank", "thigh") if getattr(args, seg)})
+    missing = [seg for seg in ("foot", "shank", "thigh") if seg not in files]
+    if missing:
+        raise ImportFormatError(f"{hint} --{' --'.join(missing)}")
+    return files
+
+
 def _import_xsens_c3d(args: argparse.Namespace) -> int:
     """A c3d leg and that leg's Xsens exports as one trial (estimator/importers/xsens_c3d.py)."""
     from estimator.importers import ImportFormatError
-    from estimator.importers.xsens import find_segment_files
     from estimator.importers.xsens_c3d import import_xsens_c3d
     from estimator.trial import TrialFormatError
 
@@ -153,13 +165,9 @@ def _import_xsens_c3d(args: argparse.Namespace) -> int:
             raise ImportFormatError("xsens-c3d: the IMUs are on one leg: give --side left or right")
         if not args.src.is_file():
             raise ImportFormatError(f"{args.src}: no such c3d file")
-        files = find_segment_files(args.imu) if args.imu and args.imu.is_dir() else {}
-        files.update({seg: getattr(args, seg) for seg in ("foot", "shank", "thigh") if getattr(args, seg)})
-        missing = [seg for seg in ("foot", "shank", "thigh") if seg not in files]
-        if missing:
-            raise ImportFormatError(
-                f"xsens-c3d: give --imu FOLDER of the exports (*foot*, *shank*, *thigh*) or --{' --'.join(missing)}"
-            )
+        files = _segment_files(
+            args, args.imu, "xsens-c3d: give --imu FOLDER of the exports (*foot*, *shank*, *thigh*) or"
+        )
         options = _c3d_options(args)
         options.pop("sides")
         options.pop("compress")
@@ -193,7 +201,7 @@ def _import(args: argparse.Namespace) -> int:
     from estimator.importers.common import source_stem
     from estimator.importers.opensim import import_opensim
     from estimator.importers.trial_csv import import_trial_csv
-    from estimator.importers.xsens import find_segment_files, import_xsens
+    from estimator.importers.xsens import import_xsens
     from estimator.trial import TrialFormatError
 
     src: Path = args.src
@@ -226,11 +234,7 @@ def _import(args: argparse.Namespace) -> int:
                 raise ImportFormatError(
                     "xsens: --moments FILE is required (OpenSim .sto or a CSV with time_s, ankle_moment_nm_per_kg)"
                 )
-            files = find_segment_files(src) if src.is_dir() else {}
-            files.update({seg: getattr(args, seg) for seg in ("foot", "shank", "thigh") if getattr(args, seg)})
-            missing = [seg for seg in ("foot", "shank", "thigh") if seg not in files]
-            if missing:
-                raise ImportFormatError(f"xsens: SRC must be a folder of exports, or pass --{' --'.join(missing)}")
+            files = _segment_files(args, src, "xsens: SRC must be a folder of exports, or pass")
             result = import_xsens(
                 files,
                 args.moments,
