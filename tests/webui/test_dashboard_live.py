@@ -301,8 +301,7 @@ def test_estop_zeroes_torque_on_first_touch_latches_and_rearms(
     # timeout) may latch right after the re-arm; the banner then names it beside the old e-stop.
     page.wait_for_function(
         "(() => { const b = document.querySelector('#fault-banner'); if (b.hidden) return true;"
-        " const h = b.querySelector('h2'); const codes = h ? h.textContent.split(':').pop().split(',') : [];"
-        " return codes.map((c) => c.trim()).some((c) => c && c !== 'estop'); })()"
+        " return (b.dataset.codes || '').split(',').some((c) => c && c !== 'estop'); })()"
     )
 
 

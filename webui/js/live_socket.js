@@ -1,5 +1,7 @@
 // The live WebSocket of one session: heartbeats, reconnection with backoff, and staleness.
-// It reports its state at once so that the UI never presents old data as live. The socket itself
+// It reports its state at once so that the UI never presents old data as live: a socket that goes
+// quiet is "stale" after STALE_AFTER_MS, and at once when the browser reports the network gone (the
+// socket itself may stay open through a drop, and deliver again when the link is back). The socket itself
 // lives in a dedicated worker (webui/js/live_socket_worker.js), which sends the heartbeat on its own
 // clock; without workers it is an ordinary WebSocket heartbeating from the page's timer.
 
@@ -28,7 +30,9 @@ export class LiveSocket {
     this.timers.push(setInterval(() => this.#heartbeat(), HEARTBEAT_MS));
     this.timers.push(setInterval(() => this.#checkStale(), 200));
     this.onlineListener = () => { if (!this.ws && !this.stopped) this.#connect(); };
+    this.offlineListener = () => { if (this.state === "live") this.#setState("stale", { offline: true }); };
     window.addEventListener("online", this.onlineListener);
+    window.addEventListener("offline", this.offlineListener);
     this.#connect();
   }
 
@@ -37,6 +41,7 @@ export class LiveSocket {
     this.timers.forEach(clearInterval);
     clearTimeout(this.retryTimer);
     window.removeEventListener("online", this.onlineListener);
+    window.removeEventListener("offline", this.offlineListener);
     if (this.ws) this.ws.close(1000, "view closed");
     this.ws = null;
   }

@@ -53,13 +53,16 @@ export function createGainPanel(state, { act, showBanner, onChange }) {
     }
   }
 
+  /** From the last frame; once the session ended nothing is applied, so applied, scale and observed read "—". */
   function renderReadout() {
     if (!state.latest) return;
     const { target: targetFraction, applied: appliedFraction } = state.latest.gain;
-    target.lastChild.textContent = `${fmt(toPercent(targetFraction), 1)} %`;
-    applied.lastChild.textContent = `${fmt(toPercent(appliedFraction), 1)} %`;
-    scale.lastChild.textContent = fmt(commandScale(appliedFraction, massKg), 1);
-    observed.lastChild.textContent = Number.isFinite(state.observedScale) ? fmt(state.observedScale, 1) : "—";
+    const ended = state.ended();
+    const set = (el, text) => { if (el.lastChild.textContent !== text) el.lastChild.textContent = text; };
+    set(target, `${fmt(toPercent(targetFraction), 1)} %`);
+    set(applied, ended ? "—" : `${fmt(toPercent(appliedFraction), 1)} %`);
+    set(scale, ended ? "—" : fmt(commandScale(appliedFraction, massKg), 1));
+    set(observed, !ended && Number.isFinite(state.observedScale) ? fmt(state.observedScale, 1) : "—");
   }
 
   const step = (delta) => {

@@ -3,19 +3,25 @@
 // deadline misses, CAN errors, the faults' own messages) behind a "Technical details" disclosure.
 import { h, fmt } from "../dom.js";
 import { LoopState, faultHeadline } from "../vocabulary.js";
+import { distinctFaults } from "./fault_cause.js";
+import { FRESH_FRAME_S } from "./state.js";
 
 /**
  * The strip's sentence and level ("ok" | "warn" | "bad") for the live view's state: `state` the
- * loop's, `pausing` (ramping down after Pause), `live` (data arriving), `ended` (the session's over),
- * `latched` the faults latched now (newest last), `lateRecently` (deadline misses in the last seconds).
+ * loop's, `pausing` (ramping down after Pause), `live` (data arriving and current), `offline` (the
+ * tablet has no network), `ended` (the session's over), `latched` the faults latched now (newest
+ * last), `lateRecently` (deadline misses in the last seconds), `dataAgeS` the last frame's age.
+ * Never "ok" (green) without a frame younger than FRESH_FRAME_S, and never while offline.
  */
-export function healthStatus({ state, pausing = false, live, ended, latched = [], lateRecently = false }) {
+export function healthStatus({ state, pausing = false, live, offline = false, ended, latched = [], lateRecently = false, dataAgeS = 0 }) {
   if (ended) return { text: "Session ended — no assistance", level: "ok" };
+  if (offline) return { text: "Offline: this tablet has no network — the exo's present state is unknown here", level: "bad" };
   if (!live) return { text: "No live data — the exo's present state is unknown here", level: "bad" };
   if (state === LoopState.FAULTED) {
-    const newest = latched[latched.length - 1];
-    return { text: `${faultHeadline(newest?.code)} — torque stopped`, level: "bad" };
+    const cause = distinctFaults(latched)[0];
+    return { text: `${faultHeadline(cause?.code)} — torque stopped`, level: "bad" };
   }
+  if (!(dataAgeS <= FRESH_FRAME_S)) return { text: `Live data late (last frame ${dataAgeS.toFixed(1)} s ago) — checking the link`, level: "warn" };
   if (state === LoopState.ARMED && pausing) return { text: "Pausing — assistance ramping down to zero", level: "warn" };
   if (state === LoopState.ARMED) {
     return lateRecently

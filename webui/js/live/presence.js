@@ -3,12 +3,13 @@
 import { post } from "../api.js";
 import { h } from "../dom.js";
 
-/** The presence line, the Take control button, render()/renderControl(), acquire(auto) and release(). */
+/** The presence line (with the Take control button), render()/renderControl(), acquire(auto) and release(). */
 export function createPresence(state, { showBanner, onChange }) {
   const presence = h("span", { class: "presence", id: "presence", "aria-live": "polite" });
   const note = h("span", { class: "muted", id: "control-note" });
   const controlButton = h("button", { type: "button", class: "btn", id: "take-control", hidden: true }, "Take control");
-  const line = h("div", { class: "presence-line" }, h("span", {}, note, " · ", h("b", {}, "Watching: "), presence));
+  // Take control sits in this line, not among ARM / Stop / Pause, whose slots must never move.
+  const line = h("div", { class: "presence-line" }, h("span", {}, note, " · ", h("b", {}, "Watching: "), presence), controlButton);
 
   function render() {
     const { viewers, controller, me } = state;
@@ -48,5 +49,5 @@ export function createPresence(state, { showBanner, onChange }) {
   }
 
   controlButton.addEventListener("click", () => acquire(false));
-  return { line, controlButton, render, renderControl, acquire, release };
+  return { line, render, renderControl, acquire, release };
 }

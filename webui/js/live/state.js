@@ -5,8 +5,9 @@ import { get } from "../api.js";
 import { toPercent } from "../assistance.js";
 import { SampleRing } from "../strip_chart.js";
 import { LoopState, SessionStatus, isEndedStatus } from "../vocabulary.js";
+import { faultsFromEvents } from "./fault_cause.js";
 import { WalkTally } from "./key_numbers.js";
-import { SessionClock } from "./session_clock.js";
+import { DATA_AGE_WARN_S, SessionClock } from "./session_clock.js";
 
 const RING_SAMPLES = 1200; // 12 s at 100 Hz
 const STRIDES_KEPT = 200;
@@ -16,17 +17,20 @@ const COLUMNS = [
 ];
 /** Deadline misses within this many seconds make the strip say the controller was briefly late. */
 const LATE_RECENT_S = 10;
+/** Frames come 25 times a second: one older than this is late, and the health strip is never green. */
+export const FRESH_FRAME_S = 0.5;
 
 export class LiveState {
-  /** `sessionId` as routed, `faults`: those latched before this page connected; `me` the signed-in user, `operator` whether they may control. */
-  constructor({ sessionId, session, participant, faults, me, operator }) {
+  /** `sessionId` as routed, `faults`: those recorded before this page connected, of which the first
+   * `faultsCleared` were cleared by a later arming; `me` the signed-in user, `operator` whether they may control. */
+  constructor({ sessionId, session, participant, faults, faultsCleared = 0, me, operator }) {
     this.sessionId = sessionId;
     this.session = session;
     this.participant = participant;
     this.me = me;
     this.operator = operator;
     this.faults = faults;
-    this.faultsCleared = 0; // faults before this index were cleared by a re-arm
+    this.faultsCleared = faultsCleared; // faults before this index were cleared by a re-arm
     this.ring = new SampleRing(COLUMNS, RING_SAMPLES);
     this.strides = [];
     this.latest = null; // last telemetry frame (without its arrays)
@@ -57,7 +61,24 @@ export class LiveState {
   }
 
   isLive() {
-    return this.connection === "live";
+    return this.connection === "live" && navigator.onLine !== false;
+  }
+
+  /** Seconds since the last telemetry frame (NaN before the first). */
+  dataAgeS(nowMs) {
+    return this.lastDataAt === null ? NaN : (nowMs - this.lastDataAt) / 1000;
+  }
+
+  /** Whether what is shown is current: live, and the last frame younger than the age label's warning. */
+  current(nowMs) {
+    return this.isLive() && !this.ended() && this.dataAgeS(nowMs) <= DATA_AGE_WARN_S;
+  }
+
+  /** Seconds without data while it should come (since the last frame, else since the link went down); null while current. */
+  lossS(nowMs) {
+    if (this.current(nowMs)) return null;
+    const since = this.lastDataAt ?? this.socketDownAt;
+    return since === null ? 0 : (nowMs - since) / 1000;
   }
 
   iControl() {
@@ -96,7 +117,8 @@ export class LiveState {
     // batch's own faults: those came from ticks before the state changed, and are what latched.
     if (msg.state !== LoopState.FAULTED) this.faultsCleared = this.faults.length;
     const newFaults = Boolean(msg.faults && msg.faults.length);
-    if (newFaults) this.faults = this.faults.concat(msg.faults);
+    // The state before the batch tells whether a fault latched before assistance was ever armed.
+    if (newFaults) this.faults = this.faults.concat(msg.faults.map((f) => ({ ...f, whileState: prevState })));
     const newStrides = Boolean(msg.strides && msg.strides.length);
     if (newStrides) {
       this.strides.push(...msg.strides);
@@ -127,6 +149,15 @@ export class LiveState {
     return this.operator && this.controller === null && !this.autoAcquired && !this.ended();
   }
 
+  /** The session's events, while it is faulted with no latched fault known here (the page opened,
+   * or its link came back, after the fault's frame): the faults latched since the last arming. */
+  applyFaultEvents(events) {
+    if (this.loopState !== LoopState.FAULTED || this.latched().length) return;
+    const { faults, cleared } = faultsFromEvents(events);
+    this.faults = faults;
+    this.faultsCleared = cleared;
+  }
+
   applyStatus(status) {
     this.session = { ...this.session, status };
   }
@@ -153,13 +184,12 @@ export class LiveState {
 export async function loadLiveState(sessionId, me, operator) {
   const session = await get(`/api/sessions/${sessionId}`);
   const participant = await get(`/api/participants/${session.participant_id}`);
-  let faults = [];
+  let recorded = { faults: [], cleared: 0 };
   try {
     // Faults latched before this page connected come from the session's event log.
-    const events = await get(`/api/sessions/${sessionId}/events`);
-    faults = events.filter((e) => e.kind === "fault").map((e) => ({ code: e.action, message: e.message, wall_time_utc: e.at }));
+    recorded = faultsFromEvents(await get(`/api/sessions/${sessionId}/events`));
   } catch {
     /* the live stream still reports new faults */
   }
-  return new LiveState({ sessionId, session, participant, faults, me, operator });
+  return new LiveState({ sessionId, session, participant, faults: recorded.faults, faultsCleared: recorded.cleared, me, operator });
 }

@@ -1,6 +1,6 @@
 // The live view's state badge: the loop's state in words while data arrives, and never the last
 // state seen as the present one once the link is down: then what the server does meanwhile.
-import { h, fmt } from "../dom.js";
+import { h } from "../dom.js";
 import { canControl } from "../session_user.js";
 import { LoopState, PAUSING_LABEL, stateLabel } from "../vocabulary.js";
 
@@ -8,8 +8,11 @@ import { LoopState, PAUSING_LABEL, stateLabel } from "../vocabulary.js";
  * (server/settings.py Limits.dashboard_heartbeat_timeout_s); the server remains authoritative. */
 const SERVER_DASHBOARD_TIMEOUT_S = 3;
 
-/** What the server does while this page's link is down, for whoever is looking. */
-function linkLostNote(state, downS) {
+/** What the server does while this page gets no data, `lostS` seconds after the last frame, for
+ * whoever is looking. Whatever the link's failure (a closed socket, or a half-open Wi-Fi link that
+ * still looks open), the server's watchdog no longer hears this page's heartbeat either, so the
+ * countdown runs from the last frame. */
+function lossNote(state, lostS) {
   const { me } = state;
   // Operators last seen beside this page: the server's watchdog counts their heartbeats too.
   const others = state.viewers.filter((v) => canControl(v) && v.username !== me.username).map((v) => v.username);
@@ -20,8 +23,8 @@ function linkLostNote(state, downS) {
       ? `assistance goes on while ${others.join(", ")}'s dashboard is connected`
       : `torque zeroed by the server after ${timeout} without an operator dashboard`;
   }
-  if (downS < SERVER_DASHBOARD_TIMEOUT_S) {
-    return `the server zeroes torque in ${fmt(SERVER_DASHBOARD_TIMEOUT_S - downS, 0)} s unless another operator dashboard is connected`;
+  if (lostS < SERVER_DASHBOARD_TIMEOUT_S) {
+    return `the server zeroes torque in ${Math.ceil(SERVER_DASHBOARD_TIMEOUT_S - lostS)} s unless another operator dashboard is connected`;
   }
   if (others.length) return `torque zeroed by the server unless ${others.join(", ")}'s dashboard is still connected`;
   return `torque zeroed by the server (no operator dashboard heartbeat for ${timeout})`;
@@ -39,20 +42,17 @@ export function createStateBadge() {
       element.textContent = `SESSION ENDED · ${session.status}`;
       return;
     }
-    if (state.isLive() || !state.running()) {
+    const lostS = state.lossS(nowMs);
+    if (lostS === null || !state.running()) {
       const pausing = loopState === LoopState.ARMED && state.pausing;
       element.dataset.state = pausing ? "pausing" : loopState;
       element.textContent = pausing ? PAUSING_LABEL : stateLabel(loopState);
       return;
     }
     element.dataset.state = "link-lost";
-    if (state.socketDownAt === null) {
-      // Socket open (or opening) but no telemetry: the server still hears this page's heartbeat.
-      element.replaceChildren(`NO LIVE DATA · last seen ${last}`);
-      return;
-    }
-    const note = linkLostNote(state, (nowMs - state.socketDownAt) / 1000);
-    element.replaceChildren(`LINK LOST · last seen ${last}`, h("small", { id: "loop-state-note" }, ` · ${note}`));
+    // The socket still open (a half-open link, or no frame yet): "no live data"; closed: "link lost".
+    const head = state.socketDownAt === null ? `NO LIVE DATA · last seen ${last}` : `LINK LOST · last seen ${last}`;
+    element.replaceChildren(head, h("small", { id: "loop-state-note" }, ` · ${lossNote(state, lostS)}`));
   }
   return { element, render };
 }

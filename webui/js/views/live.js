@@ -3,7 +3,9 @@
 // assistance / Resume, faults, presence and the optional 3D leg panel. The state lives in one object
 // (live/state.js), fed by the live stream; each piece of the page is a render module in webui/js/live/,
 // and this module only lays them out and wires them. Charts are drawn once per animation frame
-// (live/frame_loop.js).
+// (live/frame_loop.js); texts, and whether what is shown is still current, 5 times a second.
+// ARM, Stop and Pause/Resume sit in fixed slots of their own group (never reflowed by the badge's
+// text), and in portrait the gain card comes right under the key numbers, near the state badge.
 import { get } from "../api.js";
 import { h } from "../dom.js";
 import { setConnection } from "../connection.js";
@@ -29,6 +31,9 @@ import { pickSession } from "../live/session_picker.js";
 import { loadLiveState } from "../live/state.js";
 import { createStateBadge } from "../live/state_badge.js";
 import { createStreamStatus } from "../live/stream_status.js";
+import { LoopState } from "../vocabulary.js";
+
+const FAULT_LOOKUP_MS = 2000;
 
 export async function mount(container, params) {
   if (params.id === undefined) {
@@ -45,6 +50,8 @@ export async function mount(container, params) {
     container.append(h("p", { class: "banner-error" }, `Could not load session ${sessionId}: ${err.message}`));
     return null;
   }
+  // The E-STOP names whom it reaches; an ended session has no torque to stop.
+  setLiveSession(state.ended() ? null : sessionId, state.participant.code);
 
   // ---- the pieces (the render functions below are hoisted; they run once all pieces exist) ----
   const actions = createActions(state, { onBusy: renderState, onSettled: () => { renderState(); renderConnection(); } });
@@ -72,11 +79,7 @@ export async function mount(container, params) {
         { class: "live-head" },
         h("h1", { style: "margin:0" }, `Session ${sessionId} · ${state.participant.code}`),
         badge.element,
-        h("span", { class: "grow" }),
-        presence.controlButton,
-        controls.arm,
-        controls.stop,
-        controls.pause,
+        h("div", { class: "live-controls", role: "group", "aria-label": "Assistance controls" }, controls.arm, controls.stop, controls.pause),
         h("div", { class: "status-row" }, clockBox.element, healthStrip.element),
         presence.line,
       ),
@@ -98,21 +101,39 @@ export async function mount(container, params) {
     gain.renderControls();
     presence.renderControl();
   }
+  let estopReaches = !state.ended();
   function renderConnection() {
-    streamStatus.render(state);
+    streamStatus.render(state, performance.now());
     endedBanner.render(state);
+    if (estopReaches && state.ended()) setLiveSession(null); // stopped here or elsewhere: no torque left to stop
+    estopReaches = !state.ended();
+  }
+  // Faulted with no cause known here (the page opened, or its link came back, after the fault's
+  // frame): the session's events name it. Asked at most every FAULT_LOOKUP_MS.
+  let faultLookupAt = -Infinity;
+  function lookUpFaults() {
+    const now = performance.now();
+    if (state.loopState !== LoopState.FAULTED || state.latched().length || now - faultLookupAt < FAULT_LOOKUP_MS) return;
+    faultLookupAt = now;
+    get(`/api/sessions/${sessionId}/events`).then((events) => {
+      state.applyFaultEvents(events);
+      faultBanner.render(state);
+    }).catch(() => {});
   }
   function renderHealth() {
+    const now = performance.now();
     const status = healthStatus({
-      state: state.loopState, pausing: state.pausing, live: state.isLive(), ended: state.ended(),
-      latched: state.latched(), lateRecently: state.lateRecently(performance.now()),
+      state: state.loopState, pausing: state.pausing, live: state.current(now), offline: navigator.onLine === false,
+      ended: state.ended(), latched: state.latched(), lateRecently: state.lateRecently(now), dataAgeS: state.dataAgeS(now),
     });
     healthStrip.update({ status, health: state.latest ? state.latest.health || {} : null, faults: state.faults, fps: window.exostrideStats?.fps });
   }
   function renderSlow() {
     renderState();
+    renderConnection();
+    lookUpFaults();
     gain.renderReadout();
-    if (state.latest) keyNumbers.update({ strides: state.strides, gain: state.latest.gain, tally: state.tally });
+    if (state.latest) keyNumbers.update({ strides: state.strides, gain: state.ended() ? null : state.latest.gain, tally: state.tally });
     charts.renderPhase();
     peaks.renderCurrentStride(state);
     renderHealth();
