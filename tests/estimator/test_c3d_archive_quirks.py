@@ -107,7 +107,7 @@ def treadmill(tmp_path_factory: pytest.TempPathFactory) -> tuple[Trials, str]:
 
 def test_a_treadmill_is_detected_and_its_belt_speed_measured(treadmill: tuple[Trials, str], base: Trials) -> None:
     got, notes = treadmill
-    assert "left: treadmill (the pelvis moves" in notes
+    assert "left: treadmill (the pelvis travels" in notes
     assert "walking direction from the pelvis axes (mid-ASIS − mid-PSIS)" in notes
     speed = got["left"][channels.SPEED].to_numpy()
     assert np.ptp(speed) == 0.0

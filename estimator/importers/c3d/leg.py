@@ -154,13 +154,13 @@ def import_leg(
         measured_mps, n_flat = belt_speed_mps(rec, to_walk, crop)
         if treadmill_speed_mps is None and not np.isfinite(measured_mps):
             raise ImportFormatError(
-                f"{source}: a treadmill trial (the pelvis moves {treadmill.pelvis_travel_mm:.0f} mm, the feet "
+                f"{source}: a treadmill trial (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm, the feet "
                 f"{treadmill.foot_path_mm / MM_PER_M:.1f} m), but the feet are never in foot-flat long enough to "
                 "measure the belt speed; give --treadmill-speed-mps"
             )
         belt_mps = measured_mps if treadmill_speed_mps is None else treadmill_speed_mps
         notes.append(
-            f"{side}: treadmill (the pelvis moves {treadmill.pelvis_travel_mm:.0f} mm while the feet travel "
+            f"{side}: treadmill (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm while the feet travel "
             f"{treadmill.foot_path_mm / MM_PER_M:.1f} m): walking direction from the pelvis axes ({heading_from}); "
             + (
                 f"belt speed {measured_mps:.3f} m/s from the feet in foot-flat ({n_flat} samples)"

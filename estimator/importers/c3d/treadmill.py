@@ -1,7 +1,7 @@
 """Instrumented treadmills: told from overground walking, the walking direction from the pelvis axes, the belt speed from the feet.
 
-On a treadmill the pelvis stays within a few centimetres while the feet travel metres, so the
-pelvis' displacement cannot give the walking direction: its axes do (mid-ASIS minus mid-PSIS,
+On a treadmill the pelvis only sways while the feet travel metres, so the pelvis'
+displacement cannot give the walking direction: its axes do (mid-ASIS minus mid-PSIS,
 else PiG's ``PELA − PELO``, else the ASIS line turned 90°). The belt carries a foot in foot-flat
 backwards at the belt speed: the median backward speed of the heel and toe while they move
 together, level (docs/data-format.md, "c3d": "Treadmills").
@@ -19,9 +19,9 @@ from estimator.importers.c3d.gaps import fill_gaps_everywhere
 from estimator.importers.c3d.plug_in_gait import SIDE_PREFIX, SIDES
 from estimator.importers.c3d.recording import MM_PER_M, C3dRecording
 
-# A treadmill: the pelvis moves less than this (start to end, horizontally) ...
-MAX_PELVIS_TRAVEL_MM: float = 500.0
-# ... while the feet travel (path length, horizontally, per foot) at least this far and this many times further.
+# A treadmill: the feet travel (horizontal path length, per foot) at least this far, and this many
+# times further than the pelvis. Overground (turns included) the feet and the pelvis travel about
+# as far; on a treadmill the pelvis only sways (about 0.1-0.2 m a stride, the feet 2-3 m).
 MIN_FOOT_PATH_MM: float = 1000.0
 MIN_FOOT_TO_PELVIS_RATIO: float = 4.0
 # Foot-flat on the belt: heel and toe horizontal velocities within this of each other, vertical
@@ -36,29 +36,31 @@ class Treadmill:
     """What the feet and pelvis say: is it a treadmill, and how far each moved."""
 
     detected: bool
-    pelvis_travel_mm: float
+    pelvis_path_mm: float
     foot_path_mm: float
 
 
+def _path_mm(points_mm: np.ndarray, rate_hz: float) -> float:
+    """Horizontal path length of a (low-passed) trajectory; 0 where it has under 4 samples."""
+    if np.isfinite(points_mm).all(axis=1).sum() < 4:
+        return 0.0
+    xy = virtual_imu.lowpass_markers(fill_gaps_everywhere(points_mm[:, :2]), rate_hz)
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
 def detect_treadmill(rec: C3dRecording, pelvis_mm: np.ndarray, crop: slice) -> Treadmill:
-    """A treadmill: the pelvis nearly still (under ``MAX_PELVIS_TRAVEL_MM``) while the feet walk."""
-    present = np.flatnonzero(np.isfinite(pelvis_mm[crop]).all(axis=1))
-    travel = (
-        float(np.hypot(*(pelvis_mm[crop][present[-1], :2] - pelvis_mm[crop][present[0], :2])))
-        if present.size >= 2
-        else 0.0
-    )
+    """A treadmill: the feet walk (``MIN_FOOT_PATH_MM``) while the pelvis only sways (the feet
+    travel ``MIN_FOOT_TO_PELVIS_RATIO`` times as far)."""
+    pelvis = _path_mm(pelvis_mm[crop], rec.rate_hz)
     paths = []
     for side in SIDES:
         for label in ("HEE", "TOE", "ANK", "FOO", "TIO"):
             points = rec.points.get(f"{SIDE_PREFIX[side]}{label}")
             if points is not None and np.isfinite(points[crop]).all(axis=1).sum() >= 4:
-                xy = fill_gaps_everywhere(points[crop][:, :2])
-                paths.append(float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()))
+                paths.append(_path_mm(points[crop], rec.rate_hz))
                 break
-    foot = float(np.median(paths)) if paths else 0.0
-    detected = travel < MAX_PELVIS_TRAVEL_MM and foot >= MIN_FOOT_PATH_MM and foot >= MIN_FOOT_TO_PELVIS_RATIO * travel
-    return Treadmill(detected, travel, foot)
+    foot = float(np.min(paths)) if len(paths) == len(SIDES) else 0.0
+    return Treadmill(foot >= MIN_FOOT_PATH_MM and foot >= MIN_FOOT_TO_PELVIS_RATIO * pelvis, pelvis, foot)
 
 
 def pelvis_heading_rad(rec: C3dRecording, crop: slice) -> tuple[float, str]:
