@@ -75,8 +75,8 @@ def _import_c3d(args: argparse.Namespace) -> int:
     from estimator.importers.c3d import import_c3d_source
     from estimator.trial import TrialFormatError
 
-    if args.src.is_dir():
-        return _import_c3d_archive(args)
+    if args.src.is_dir() or (args.src.is_file() and (args.json or args.report or args.force or args.workers)):
+        return _import_c3d_archive(args)  # a folder, or one file reported like one
     try:
         if not args.src.exists():
             raise TrialFormatError(f"{args.src}: no such file or folder")

@@ -320,17 +320,22 @@ def import_archive(
     progress: Callable[[int], Callable[[], None]] | None = None,
     importer: Importer | None = None,
 ) -> BulkReport:
-    """Import every c3d file under ``folder`` into the dataset ``out_dir`` and report each file.
+    """Import every c3d file under ``folder`` (or the one file it names) into the dataset ``out_dir``
+    and report each file.
 
     ``options`` are the importer's keyword arguments for every file (``sides``, ``cohort``,
     ``body_mass_kg``, ...); a ``subjects`` row (keyed by file stem, as ``read_subjects_csv`` gives)
     overrides ``participant_id``, ``body_mass_kg``, ``height_m`` and ``subject_name`` per file.
     ``progress(total)`` returns the callable ticked once per finished file.
     """
-    folder, out_dir = Path(folder), Path(out_dir)
-    if not folder.is_dir():
-        raise NotADirectoryError(f"{folder}: not a folder")
-    files, others = find_c3d_files(folder)
+    source, out_dir = Path(folder), Path(out_dir)
+    if source.is_file():  # one file: a report of one row
+        folder, files, others = source.parent, [source], 0
+    elif source.is_dir():
+        folder = source
+        files, others = find_c3d_files(folder)
+    else:
+        raise FileNotFoundError(f"{source}: no such file or folder")
     if not files:
         raise FileNotFoundError(f"{folder}: no .c3d files in the folder or below it")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -408,7 +413,7 @@ def import_archive(
     finally:
         shutil.rmtree(work_root, ignore_errors=True)
     ordered = tuple(rows[p.relative_to(folder).as_posix()] for p in files)
-    return BulkReport(str(folder), str(out_dir), ordered, others)
+    return BulkReport(str(source), str(out_dir), ordered, others)
 
 
 def _imported_hashes(manifest: Mapping[str, Mapping[str, Any]], out_dir: Path) -> dict[str, tuple[str, str]]:

@@ -137,6 +137,10 @@ def test_nothing_imported_exits_2_and_names_each_refusal(tmp_path: Path, capsys)
     assert f"{OMCS.name}: refused: " in err and "--body-mass-kg" in err
     assert "x/empty.c3d: refused: " in err and "File is empty" in err
     assert "nothing imported" in err
+    # One file with a report flag is reported like a folder of one.
+    assert exostride(["import", "c3d", str(lab / OMCS.name), "--out", str(tmp_path / "ds"), "--json"]) == 2
+    (row,) = json.loads(capsys.readouterr().out)["rows"]
+    assert (row["file"], row["status"]) == (OMCS.name, "refused") and "--body-mass-kg" in row["reason"]
     assert exostride(["import", "c3d", str(tmp_path / "ds"), "--out", str(tmp_path / "o")]) == 2
     assert "no .c3d files" in capsys.readouterr().err
 
