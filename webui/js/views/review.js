@@ -76,7 +76,7 @@ export async function mount(container, params) {
           "tr",
           { dataset: { session: s.id } },
           h("td", { class: "num" }, s.id),
-          h("td", {}, codeOf[s.participant_id] || `#${s.participant_id}`),
+          h("td", {}, s.participant_code || codeOf[s.participant_id] || `#${s.participant_id}`),
           h("td", {}, fmtTime(s.started_at || s.created_at)),
           h("td", {}, s.status),
           h("td", {}, s.source),

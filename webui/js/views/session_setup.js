@@ -73,20 +73,18 @@ export async function mount(container, params) {
   const hintLine = h("div", { class: "hint", id: "source-hint" });
   // One running session per participant: shown as soon as the chosen participant has one.
   const offerSlot = h("div", { id: "running-offer-slot" });
-  let offered = null; // the session the offer is about, while it is shown
   const showOffer = (p, session, reason) => {
-    offered = session;
     offerSlot.replaceChildren(runningSessionOffer({
       session, code: session.participant_code || p.code, reason,
       onStopped: (id) => {
-        offered = null;
+        error.textContent = "";
         offerSlot.replaceChildren(h("p", { class: "preview", id: "running-stopped", role: "status" }, `Session ${id} stopped. You can start the new session now.`));
         start.disabled = false;
         start.focus();
       },
     }));
   };
-  const clearOffer = () => { offered = null; offerSlot.replaceChildren(); };
+  const clearOffer = () => offerSlot.replaceChildren();
   let checking = 0;
   /** Looks up the chosen participant's running session; resolves with it (shown) or null. */
   const checkRunning = async () => {
@@ -96,7 +94,7 @@ export async function mount(container, params) {
     const [session] = await runningSessions(p.id);
     if (mine !== checking) return null; // another participant was chosen meanwhile
     if (session) showOffer(p, session);
-    else if (offered) clearOffer();
+    else clearOffer();
     return session || null;
   };
   participantSelect.addEventListener("change", () => checkRunning());
