@@ -28,7 +28,7 @@ from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
-from scipy.signal import find_peaks
+from scipy.signal import correlate, find_peaks
 
 from estimator import channels, virtual_imu
 from estimator.importers.common import ImportFormatError, ImportResult, finish_trial
@@ -126,8 +126,6 @@ def lagged_correlation(trial: np.ndarray, imu: np.ndarray, min_overlap: int) -> 
     cx, cxx = np.r_[0.0, np.cumsum(x)], np.r_[0.0, np.cumsum(x * x)]
     sy, syy = cy[k1] - cy[k0], cyy[k1] - cyy[k0]
     sx, sxx = cx[k1 - lags] - cx[k0 - lags], cxx[k1 - lags] - cxx[k0 - lags]
-    from scipy.signal import correlate
-
     full = correlate(y, x, mode="full", method="fft")  # full[j] = sum_k y[k] x[k - (j - nx + 1)]
     sxy = full[lags + nx - 1]
     cov = sxy - sx * sy / count
@@ -158,9 +156,8 @@ def peak_and_runner_up(curve: CorrelationCurve, separation: int) -> tuple[float,
 
 
 def _smoothed_on_grid(time_s: np.ndarray, values: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
-    rate_hz = 1.0 / float(np.median(np.diff(time_s)))
-    smooth = virtual_imu.lowpass_markers(values, rate_hz, min(RATE_CUTOFF_HZ, 0.45 * rate_hz))
-    return np.interp(grid_s, time_s, smooth)
+    """``values`` on the 100 Hz ``grid_s`` (lost samples bridged), low-passed like the mocap markers."""
+    return virtual_imu.lowpass_markers(np.interp(grid_s, time_s, values), channels.SAMPLE_RATE_HZ, RATE_CUTOFF_HZ)
 
 
 @dataclass(frozen=True)
