@@ -163,6 +163,24 @@ def test_a_step_onto_the_other_belt_is_invalid(tmp_path: Path) -> None:
     assert not (channels.gt_valid_mask(right) & (right[channels.STANCE] == 1)).to_numpy()[63:146].any()
 
 
+def test_split_belts_at_two_speeds_give_each_leg_its_own(tmp_path: Path) -> None:
+    """The right foot's markers carried back 0.3 m/s faster (its belt runs at 1.5 m/s)."""
+
+    def faster_right_belt(c3d: ezc3d.c3d) -> None:
+        on_treadmill()(c3d)
+        labels, points = _labels(c3d), c3d["data"]["points"]
+        t = np.arange(points.shape[2]) / RATE_HZ
+        for marker in ("RHEE", "RTOE"):
+            points[0, labels.index(marker)] -= 300.0 * (t - t.mean())
+        c3d["data"]["points"] = points
+
+    got, results = import_both(make_variant(tmp_path, faster_right_belt), tmp_path / "out")
+    # The left foot has 8 foot-flat samples only (1.171 m/s), the right 44 (1.507 m/s).
+    assert re.search(r"split belts \(left 1\.[12]\d\d m/s, right 1\.5\d\d m/s\)", _notes(results))
+    assert got["left"][channels.SPEED].iloc[0] == pytest.approx(BELT_MPS, abs=0.04)
+    assert got["right"][channels.SPEED].iloc[0] == pytest.approx(BELT_MPS + 0.3, abs=0.03)
+
+
 def test_the_belt_speed_can_be_given(tmp_path: Path) -> None:
     path = make_variant(tmp_path, on_treadmill())
     out = tmp_path / "out"

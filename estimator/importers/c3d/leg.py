@@ -42,13 +42,21 @@ from estimator.importers.c3d.plug_in_gait import (
 from estimator.importers.c3d.recording import MM_PER_M, C3dRecording, ForcePlate
 from estimator.importers.c3d.spikes import MAX_POINT_SPEED_MPS, MAX_RATE_DPS, mask_wrong_pieces
 from estimator.importers.c3d.subject import SubjectData
-from estimator.importers.c3d.treadmill import belt_speed_mps, detect_treadmill, pelvis_heading_rad
+from estimator.importers.c3d.treadmill import (
+    MIN_FOOT_FLAT_FRACTION,
+    Treadmill,
+    detect_treadmill,
+    foot_flat_speeds_mps,
+    pelvis_heading_rad,
+)
 from estimator.importers.c3d.walking import pelvis_centre_mm, walking_frame, walking_speed_mps
 from estimator.importers.common import ImportFormatError, gt_valid_on_grid
 from estimator.preprocess import align_streams, valid_runs
 
 # A trial must keep at least this long a stretch with all its inputs present.
 MIN_TRIAL_S: float = 1.0
+# Split belts: the feet's belt speeds differ by more than this.
+SPLIT_BELT_MPS: float = 0.1
 # On a treadmill, a clean step's stance is valid also this close to its edges, where the event and
 # the plate load (or PiG's plate assignment) may differ by a sample or two.
 EDGE_TOLERANCE_S: float = 0.03
@@ -151,23 +159,7 @@ def import_leg(
     lateral_sign = -1.0 if mirror else 1.0
     belt_mps = 0.0
     if treadmill.detected:
-        measured_mps, n_flat = belt_speed_mps(rec, to_walk, crop)
-        if treadmill_speed_mps is None and not np.isfinite(measured_mps):
-            raise ImportFormatError(
-                f"{source}: a treadmill trial (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm, the feet "
-                f"{treadmill.foot_path_mm / MM_PER_M:.1f} m), but the feet are never in foot-flat long enough to "
-                "measure the belt speed; give --treadmill-speed-mps"
-            )
-        belt_mps = measured_mps if treadmill_speed_mps is None else treadmill_speed_mps
-        notes.append(
-            f"{side}: treadmill (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm while the feet travel "
-            f"{treadmill.foot_path_mm / MM_PER_M:.1f} m): walking direction from the pelvis axes ({heading_from}); "
-            + (
-                f"belt speed {measured_mps:.3f} m/s from the feet in foot-flat ({n_flat} samples)"
-                if treadmill_speed_mps is None
-                else f"belt speed {treadmill_speed_mps:.3f} m/s given (the feet in foot-flat say {measured_mps:.3f} m/s)"
-            )
-        )
+        belt_mps = _belt_speed(rec, to_walk, crop, side, treadmill, treadmill_speed_mps, heading_from, notes, source)
 
     def walk(points_mm: np.ndarray) -> np.ndarray:
         return points_mm[crop] @ to_walk.T
@@ -297,6 +289,51 @@ def import_leg(
         notes.append(f"{side}: resampled from {rate:g} Hz to {channels.SAMPLE_RATE_HZ:g} Hz")
     comfortable = float(np.clip(np.median(speed), 0.1, 3.0))
     return LegTrial(frame, comfortable, notes)
+
+
+def _belt_speed(
+    rec: C3dRecording,
+    to_walk: np.ndarray,
+    crop: slice,
+    side: Side,
+    treadmill: Treadmill,
+    given_mps: float | None,
+    heading_from: str,
+    notes: list[str],
+    source: str,
+) -> float:
+    """The belt speed (given, else the median foot-flat speed of both feet; of this leg's foot where
+    split belts run the feet at speeds more than ``SPLIT_BELT_MPS`` apart), noted."""
+    n = crop.stop - crop.start
+    per_foot = foot_flat_speeds_mps(rec, to_walk, crop)
+    enough = {s: v for s, v in per_foot.items() if v.size >= MIN_FOOT_FLAT_FRACTION * n / len(SIDES)}
+    medians = {s: float(np.median(v)) for s, v in enough.items()}
+    split = len(medians) == len(SIDES) and abs(medians["left"] - medians["right"]) > SPLIT_BELT_MPS
+    pooled = np.concatenate(list(per_foot.values())) if per_foot else np.zeros(0)
+    speeds = (
+        [medians[side]] if split else [float(np.median(pooled))] if pooled.size >= MIN_FOOT_FLAT_FRACTION * n else []
+    )
+    found = (
+        f"split belts (left {medians['left']:.3f} m/s, right {medians['right']:.3f} m/s): this leg's "
+        f"{medians[side]:.3f} m/s from its foot in foot-flat ({per_foot[side].size} samples)"
+        if split
+        else f"belt speed {speeds[0]:.3f} m/s from the feet in foot-flat ({pooled.size} samples)"
+        if speeds
+        else "no belt speed from the feet (never in foot-flat long enough)"
+    )
+    if given_mps is None and not speeds:
+        raise ImportFormatError(
+            f"{source}: a treadmill trial (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm, the feet "
+            f"{treadmill.foot_path_mm / MM_PER_M:.1f} m), but the feet are never in foot-flat long enough to "
+            "measure the belt speed; give --treadmill-speed-mps"
+        )
+    belt = given_mps if given_mps is not None else speeds[0]
+    notes.append(
+        f"{side}: treadmill (the pelvis travels {treadmill.pelvis_path_mm:.0f} mm while the feet travel "
+        f"{treadmill.foot_path_mm / MM_PER_M:.1f} m): walking direction from the pelvis axes ({heading_from}); "
+        + (found if given_mps is None else f"belt speed {given_mps:.3f} m/s given ({found})")
+    )
+    return float(belt)
 
 
 def _treadmill_steps(

@@ -27,8 +27,10 @@ MIN_FOOT_TO_PELVIS_RATIO: float = 4.0
 # Foot-flat on the belt: heel and toe horizontal velocities within this of each other, vertical
 # velocities under it, and moving backwards.
 FOOT_FLAT_TOLERANCE_MPS: float = 0.05
-# The belt speed needs at least this fraction of samples in foot-flat.
+# The belt speed needs at least this fraction of samples in foot-flat (both feet together), on a
+# belt that runs (a foot standing still on a stopped belt does not count).
 MIN_FOOT_FLAT_FRACTION: float = 0.05
+MIN_BELT_MPS: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -94,17 +96,15 @@ def pelvis_heading_rad(rec: C3dRecording, crop: slice) -> tuple[float, str]:
     raise ValueError("no pelvis axes (LASI/RASI with LPSI/RPSI or SACR, or PELA/PELO)")
 
 
-def belt_speed_mps(rec: C3dRecording, to_walk: np.ndarray, crop: slice) -> tuple[float, int]:
-    """The belt speed from both feet in foot-flat (heel and toe level and moving back together), and the samples used.
-
-    Returns (nan, 0) where the feet are never in foot-flat long enough.
-    """
+def foot_flat_speeds_mps(rec: C3dRecording, to_walk: np.ndarray, crop: slice) -> dict[str, np.ndarray]:
+    """Per foot: its backward speeds in foot-flat (heel and toe level and carried back together,
+    faster than ``MIN_BELT_MPS``), the belt's speed under it. A split belt may run each foot at its own speed."""
     rate = rec.rate_hz
-    speeds = []
+    out: dict[str, np.ndarray] = {}
     for side in SIDES:
         q = SIDE_PREFIX[side]
         heel, toe = rec.points.get(f"{q}HEE"), rec.points.get(f"{q}TOE")
-        if heel is None or toe is None:
+        if heel is None or toe is None or min(np.isfinite(p[crop]).all(axis=1).sum() for p in (heel, toe)) < 4:
             continue
         velocities = []
         for points in (heel, toe):
@@ -116,11 +116,7 @@ def belt_speed_mps(rec: C3dRecording, to_walk: np.ndarray, crop: slice) -> tuple
             & (np.abs(vh[:, 1] - vt[:, 1]) < FOOT_FLAT_TOLERANCE_MPS)
             & (np.abs(vh[:, 2]) < FOOT_FLAT_TOLERANCE_MPS)
             & (np.abs(vt[:, 2]) < FOOT_FLAT_TOLERANCE_MPS)
-            & (vh[:, 0] < 0)
+            & (vh[:, 0] < -MIN_BELT_MPS)
         )
-        speeds.append(-0.5 * (vh[flat, 0] + vt[flat, 0]))
-    used = np.concatenate(speeds) if speeds else np.zeros(0)
-    n = crop.stop - crop.start
-    if used.size < MIN_FOOT_FLAT_FRACTION * n:
-        return float("nan"), int(used.size)
-    return float(np.median(used)), int(used.size)
+        out[side] = -0.5 * (vh[flat, 0] + vt[flat, 0])
+    return out
