@@ -100,7 +100,8 @@ def _import_c3d_archive(args: argparse.Namespace) -> int:
     """A folder: every .c3d below it, in parallel, one report row per file (estimator/importers/bulk.py)."""
     from tqdm import tqdm
 
-    from estimator.importers.bulk import format_bulk_report, import_archive
+    from estimator.importers.bulk import import_archive
+    from estimator.importers.bulk_report import format_bulk_report
     from estimator.importers.c3d.subject import read_subjects_csv
     from estimator.trial import TrialFormatError
 
