@@ -7,7 +7,7 @@ import { h } from "./dom.js";
 import { RESEND_MS } from "./estop_delivery.js";
 import { listOf, sessionName } from "./estop_reach.js";
 
-const SHOW_AFTER_MS = 600;
+const SHOW_AFTER_MS = 1000;
 const DELIVERED_SHOWN_MS = 15_000;
 
 const seconds = (ms) => `${(Math.max(0, ms) / 1000).toFixed(1)} s`;
