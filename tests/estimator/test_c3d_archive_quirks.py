@@ -309,6 +309,21 @@ def test_a_long_flip_is_cut_off_and_counted(tmp_path: Path) -> None:
     assert len(got["left"]) == 200 and len(got["right"]) == 255
 
 
+def test_a_long_flip_in_the_middle_splits_the_trial(tmp_path: Path, base: Trials) -> None:
+    results = import_c3d(make_variant(tmp_path, marker_trouble("LFOA", 120, 140, "flip")), tmp_path / "out")
+    assert [r.trial_path.name for r in results] == ["variant_left.csv", "variant_left_s140.csv"]
+    assert [r.n_samples for r in results] == [120, 115]
+    notes = _notes(results)
+    assert (
+        "left: split at long gaps of the segment points into 2 trials: samples 0-119, 140-254 (suffix _s140)" in notes
+    )
+    assert "of 255; 20 samples left out" in notes
+    first = read_trial(results[0].trial_path)
+    gyro = [channels.imu_column("shank", "gyro", a) for a in channels.AXES]  # the shank is not flipped
+    inner = slice(20, 100)
+    np.testing.assert_allclose(first[gyro].to_numpy()[inner], base["left"][gyro].to_numpy()[inner], rtol=0.01, atol=1.0)
+
+
 def test_points_at_the_origin_are_gaps(tmp_path: Path, base: Trials) -> None:
     got, results = import_both(make_variant(tmp_path, marker_trouble("LTIO", 100, 105, "zero")), tmp_path / "out")
     assert "5 point samples of 1 labels at exactly (0, 0, 0)" in _notes(results)

@@ -44,6 +44,8 @@ def import_c3d(
 ) -> list[ImportResult]:
     """Import one c3d file: one trial ``<stem>_<side>`` per leg, one participant (id from the stem).
 
+    A leg whose segment points have long gaps is split there: ``<stem>_<side>`` is its longest
+    stretch, ``<stem>_<side>_s<first sample>`` the others of at least 1 s.
     ``subject_name`` picks the subject of a file that holds several (labels ``NAME:LFEO``, …).
     ``treadmill_speed_mps`` gives a treadmill's belt speed (else measured from the feet); it does
     nothing overground.
@@ -58,8 +60,8 @@ def import_c3d(
     subject: SubjectData | None = None
     for side in sides:
         subject, subject_notes = subject_data(rec, side, body_mass_kg, height_m)
-        leg = import_leg(rec, side, subject, cohort, encoder=encoder, treadmill_speed_mps=treadmill_speed_mps)
-        legs.append((side, leg, subject_notes))
+        stretches = import_leg(rec, side, subject, cohort, encoder=encoder, treadmill_speed_mps=treadmill_speed_mps)
+        legs += [(side, leg, subject_notes if k == 0 else []) for k, leg in enumerate(stretches)]
     assert subject is not None
     speed = float(np.median([leg.comfortable_speed_mps for _, leg, _ in legs]))
     participant = Participant(
@@ -67,7 +69,7 @@ def import_c3d(
     )
     results = []
     for k, (side, leg, subject_notes) in enumerate(legs):
-        trial_id = f"{participant_id_from_stem(path.stem)}_{side}"
+        trial_id = f"{participant_id_from_stem(path.stem)}_{side}{leg.trial_suffix}"
         target = Path(out_dir) / pid / f"{trial_id}.csv{'.gz' if compress else ''}"
         validate_trial(leg.frame, source=f"trial imported from {path} ({side} leg)")
         write_trial(leg.frame, target)

@@ -71,6 +71,8 @@ class LegTrial:
     frame: pd.DataFrame
     comfortable_speed_mps: float
     notes: list[str] = field(default_factory=list)
+    # Added to the trial id where a leg's recording is split at long gaps: "" for its longest stretch.
+    trial_suffix: str = ""
 
 
 def _points(rec: C3dRecording, labels: Sequence[str], source: str) -> list[np.ndarray]:
@@ -98,8 +100,12 @@ def import_leg(
     *,
     encoder: bool = True,
     treadmill_speed_mps: float | None = None,
-) -> LegTrial:
-    """The trial frame of one leg (right legs mirrored into left-leg conventions).
+) -> list[LegTrial]:
+    """The trial frames of one leg (right legs mirrored into left-leg conventions), one per stretch.
+
+    A stretch is a run of at least ``MIN_TRIAL_S`` in which every segment point is present after the
+    short gaps are filled: a recording with long gaps (or long impossible jumps) is split there,
+    the longest stretch first (trial suffix ``""``), the others ``_s<first sample>``.
 
     ``encoder=False`` leaves ``encoder_angle_deg`` empty, so preprocessing uses the foot-pitch proxy
     as for any trial recorded without an exo. ``treadmill_speed_mps`` gives the belt speed of a
@@ -110,7 +116,6 @@ def import_leg(
         raise ImportFormatError(
             f"{rec.path}: no force plates (FORCE_PLATFORM:USED is 0); stance and gt_valid need them"
         )
-    p = SIDE_PREFIX[side]
     labels = required_labels(side)
     *segment_points, moment_points = _points(rec, labels, source)
     rate = rec.rate_hz
@@ -126,9 +131,10 @@ def import_leg(
         )
     moment = fill_short_gaps(moment_points[:, 0], max_gap)
 
-    # Trim to the longest stretch where every segment point is present after filling short gaps.
+    # Split into the stretches where every segment point is present after filling short gaps.
     complete = np.all([np.isfinite(x).all(axis=1) for x in frames], axis=0)
     start, stop = longest_run(complete)
+    stretches = [(a, b) for a, b in valid_runs(complete) if b - a >= MIN_TRIAL_S * rate]
     if (stop - start) < MIN_TRIAL_S * rec.rate_hz:
         worst = max(
             labels[:-1],
@@ -139,6 +145,55 @@ def import_leg(
             f"(at least {MIN_TRIAL_S:g} s needed; {worst} is missing longest, beyond the "
             f"{MAX_FILLED_GAP_S:g} s gaps that are filled)"
         )
+    stretches.sort(key=lambda r: r[0] != start)  # the longest first
+    kept = sum(b - a for a, b in stretches)
+    if len(stretches) > 1:
+        notes.append(
+            f"{side}: split at long gaps of the segment points into {len(stretches)} trials: samples "
+            + ", ".join(f"{a}-{b - 1}" + (f" (suffix _s{a})" if k else "") for k, (a, b) in enumerate(stretches))
+            + f" of {rec.n_samples}; {rec.n_samples - kept} samples left out"
+        )
+    trials = []
+    for k, (a, b) in enumerate(stretches):
+        trial = _import_stretch(
+            rec,
+            side,
+            subject,
+            cohort,
+            frames,
+            moment,
+            labels,
+            a,
+            b,
+            notes if k == 0 else [],
+            encoder,
+            treadmill_speed_mps,
+        )
+        trial.trial_suffix = f"_s{a}" if k else ""
+        trials.append(trial)
+    return trials
+
+
+def _import_stretch(
+    rec: C3dRecording,
+    side: Side,
+    subject: SubjectData,
+    cohort: str,
+    frames: list[np.ndarray],
+    moment: np.ndarray,
+    labels: Sequence[str],
+    start: int,
+    stop: int,
+    notes: list[str],
+    encoder: bool,
+    treadmill_speed_mps: float | None,
+) -> LegTrial:
+    """One stretch ``[start, stop)`` of a leg (gaps filled, segment points complete) as a trial frame."""
+    source = f"{rec.path} ({side} leg)"
+    p = SIDE_PREFIX[side]
+    rate = rec.rate_hz
+    max_gap = round(MAX_FILLED_GAP_S * rate)
+    notes = list(notes)
     if (start, stop) != (0, rec.n_samples):
         notes.append(
             f"{side}: kept samples {start}-{stop - 1} of {rec.n_samples}: the segment points have longer gaps outside"
