@@ -80,7 +80,8 @@ def read_events(
         if repeats:
             notes.append(
                 f"{side}: {len(repeats)} pair(s) of '{repeats[0][2]}'-type events in a row (first: samples "
-                f"{repeats[0][0]} and {repeats[0][1]}); the phase between them is unknown (ground truth invalid)"
+                f"{repeats[0][0]} and {repeats[0][1]}); the phase between them is unknown (ground truth invalid "
+                f"in {sum(j - i + 1 for i, j, _ in repeats)} samples)"
             )
         out[side] = inside
     return out, notes
