@@ -8,9 +8,12 @@ warm-up against a causal torch forward from the sequence start.
 
 A second pass times :meth:`StreamingEstimator.step_with_confidence` against a fresh plain engine,
 the two alternating step by step on the same inputs: ``confidence_us_median`` and
-``confidence_cost_ratio`` (its median over that pass's plain-step median, target ≤ 2). The passes
-are separate so that the third engine's cache traffic does not inflate the first pass's figures. A model without confidence statistics gets them fitted on the bench's
-own inputs for this run (``confidence_stats``: "synthetic"); the cost does not depend on their values.
+``confidence_cost_ratio`` (its median over that pass's plain-step median, target ≤ 5: the streamed
+ensemble of :mod:`estimator.confidence_ensemble`, every member's cost counted). The passes are
+separate so that the third engine's cache traffic does not inflate the first pass's figures. A model
+without the confidence asked for gets it for this run (``confidence_stats``: "synthetic"): PPCA
+statistics fitted on the bench's own inputs, or members of the default size with random weights; the
+cost does not depend on their values.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from estimator.confidence import REPRESENTATIONS
+from estimator.confidence import CONFIDENCE_KINDS
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
@@ -34,7 +37,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--representation",
-        choices=REPRESENTATIONS,
+        choices=CONFIDENCE_KINDS,
         default=None,
         help="confidence representation (default: the model's, else hidden)",
     )
@@ -58,13 +61,36 @@ def _with_confidence(artifact, x: np.ndarray, representation: str | None):
     import dataclasses
 
     from estimator.confidence import ConfidenceStats, fit_confidence
+    from estimator.confidence_ensemble import ENSEMBLE_KEY
 
     if artifact.confidence:
-        own = ConfidenceStats.from_dict(artifact.confidence)
-        if representation in (None, own.representation):
+        own = (
+            "ensemble"
+            if ENSEMBLE_KEY in artifact.confidence
+            else ConfidenceStats.from_dict(artifact.confidence).representation
+        )
+        if representation in (None, own):
             return artifact, "model"
+    if representation == "ensemble":
+        with_members = fit_confidence(artifact, [x], "hidden", "bench inputs").to_dict()
+        with_members[ENSEMBLE_KEY] = _random_ensemble(artifact).to_dict()
+        return dataclasses.replace(artifact, confidence=with_members), "synthetic"
     stats = fit_confidence(artifact, [x], representation or "hidden", "bench inputs")
     return dataclasses.replace(artifact, confidence=stats.to_dict()), "synthetic"
+
+
+def _random_ensemble(artifact):
+    """Members of the default count and size with random weights: what the ensemble's step costs."""
+    from estimator.confidence_ensemble import DEFAULT_MEMBER_CHANNELS, DEFAULT_MEMBERS, EnsembleSpec
+    from estimator.tcn import TCN, TCNConfig
+
+    hp = {**artifact.hyperparameters, "kind": "tcn1out", "n_channels": DEFAULT_MEMBER_CHANNELS}
+    members = [
+        {k: v.detach().numpy() for k, v in TCN(TCNConfig.from_dict(hp)).state_dict().items()}
+        for _ in range(DEFAULT_MEMBERS)
+    ]
+    sd = artifact.standardizer
+    return EnsembleSpec(members, int(hp["n_blocks"]), int(hp["kernel_size"]), sd.mean, sd.std, 1.0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

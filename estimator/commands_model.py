@@ -65,9 +65,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cohort", choices=("post_stroke", "unimpaired", "all"), default="all")
     p.add_argument(
         "--representation",
-        choices=("hidden", "inputs"),
+        choices=("hidden", "inputs", "ensemble"),
         default="hidden",
-        help="what is compared with the training data (default hidden)",
+        help="what is compared with the training data (default hidden); ensemble: also train the streamed "
+        "members whose disagreement is the confidence (docs/reproduction.md, minutes)",
+    )
+    p.add_argument(
+        "--members-from",
+        type=Path,
+        default=None,
+        help="ensemble: take the members of this model file (trained on the same trials with the same recipe) "
+        "and only calibrate them to MODEL",
     )
     p.set_defaults(func=_attach_confidence, parser=p)
 
@@ -298,7 +306,12 @@ def _attach_confidence(args: argparse.Namespace) -> int:
         from estimator.confidence import attach_confidence
 
         artifact, note = attach_confidence(
-            load_artifact(args.model), args.data, None if args.cohort == "all" else [args.cohort], args.representation
+            load_artifact(args.model),
+            args.data,
+            None if args.cohort == "all" else [args.cohort],
+            args.representation,
+            progress=True,
+            members_from=None if args.members_from is None else load_artifact(args.members_from),
         )
         out = artifact.save(args.out or args.model)
     except ValueError as exc:
@@ -322,6 +335,13 @@ def _reproduce(args: argparse.Namespace) -> int:
             from estimator import reproduce_real
 
             if args.real is None:
+    if "ensemble" in artifact.confidence:
+        e = artifact.confidence["ensemble"]
+        print(
+            f"wrote {out}: ensemble confidence from {note}; {len(e['members'])} members, stride RMSE ≈ "
+            f"{e['ratio']:.2f} × member spread (confidence 0.5 at a spread of {e['zero_at_nm_per_kg'] / 2:.3f} Nm/kg)"
+        )
+        return 0
                 return _fail("reproduce real needs --real DIR (the real dataset)")
             if args.model_out is not None:
                 return _fail(

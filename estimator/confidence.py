@@ -44,6 +44,10 @@ if TYPE_CHECKING:
     from estimator.artifact import ModelArtifact
 
 REPRESENTATIONS: tuple[str, ...] = ("hidden", "inputs")
+# What `exostride model attach-confidence --representation` fits: a PPCA representation, or "ensemble"
+# (the hidden PPCA statistics plus streamed members whose disagreement is the confidence,
+# estimator/confidence_ensemble.py).
+CONFIDENCE_KINDS: tuple[str, ...] = (*REPRESENTATIONS, "ensemble")
 DEFAULT_REPRESENTATION: str = "hidden"
 SMOOTHING_S: float = 0.5
 FULL_QUANTILE: float = 0.95
@@ -382,14 +386,21 @@ def attach_confidence(
     data_dir: Any,
     cohorts: Sequence[str] | None = None,
     representation: str = DEFAULT_REPRESENTATION,
+    progress: bool = False,
+    members_from: ModelArtifact | None = None,
 ) -> tuple[ModelArtifact, str]:
     """``artifact`` with confidence statistics fitted on a dataset, and a line saying on which trials.
 
     A model that lists its training trials uses those of them found in ``data_dir`` (an error if none
     is); an older model uses every trial of ``cohorts`` (all when None): pass its training data.
+    ``representation`` "ensemble" also trains the streamed members on those trials (minutes), or takes
+    them from ``members_from`` (an artifact whose members were trained on the same trials with the same
+    recipe) and only calibrates them to this model.
     """
     from estimator.training import load_trials
 
+    if representation not in CONFIDENCE_KINDS:
+        raise ValueError(f"confidence representation must be one of {CONFIDENCE_KINDS}, got {representation!r}")
     if artifact.kind not in ("tcn1out", "tcn2out"):
         raise ValueError(f"unsupported model kind {artifact.kind!r}")
     trials = load_trials(data_dir, cohorts, progress=False)
@@ -404,8 +415,22 @@ def attach_confidence(
         which = f" {'/'.join(cohorts)}" if cohorts else ""
         note = f"all {len(trials)}{which} trials of {data_dir} (the model lists no training trials)"
     source = f"{len(trials)} trials of {', '.join(sorted({t.participant_id for t in trials}))}"
-    stats = fit_confidence(artifact, [t.inputs(input_set) for t in trials], representation, source)
-    return dataclasses.replace(artifact, confidence=stats.to_dict()), note
+    ppca = DEFAULT_REPRESENTATION if representation == "ensemble" else representation
+    confidence = fit_confidence(artifact, [t.inputs(input_set) for t in trials], ppca, source).to_dict()
+    if representation == "ensemble":
+        from estimator.confidence_ensemble import ENSEMBLE_KEY, ensemble_of
+        from estimator.confidence_ensemble_fit import calibrate, fit_ensemble
+
+        if members_from is None:
+            spec = fit_ensemble(artifact, trials, source=source, progress=progress)
+        else:
+            given = ensemble_of(members_from.confidence)
+            if given is None:
+                raise ValueError(f"model {members_from.model_id} carries no ensemble members")
+            spec = calibrate(artifact, given, trials)
+        confidence[ENSEMBLE_KEY] = spec.to_dict()
+        note += "" if members_from is None else f"; members of {members_from.model_id}"
+    return dataclasses.replace(artifact, confidence=confidence), note
 
 
 def auroc(scores: np.ndarray, positive: np.ndarray) -> float | None:

@@ -12,7 +12,10 @@ confidence is: 1 up to the training q95, 0 at twice it):
 - ``hidden+inputs_used``, ``hidden+template_gap``: the lower of the two confidences;
 - ``stance_entropy``: uncertainty of the stance head, ``1 − |2p − 1|`` (TCN2OUT only; free at run time);
 - ``template_gap``: |estimate − the artifact's phase template| with the phase from the model's own
-  stance head (causal heel strikes), i.e. how far the estimate is from a typical stride.
+  stance head (causal heel strikes), i.e. how far the estimate is from a typical stride;
+- ``ensemble`` (models with streamed members, :mod:`estimator.confidence_ensemble`): the members' spread
+  σ(t) around the estimate, mapped by the ensemble's own calibration (0.5 where the predicted stride RMSE
+  is 0.15 Nm/kg), unsmoothed, as the streaming engine gives it.
 
 Conditions: ``clean`` and injected input faults (``rotation``: shank sensor mounted 30° off about its
 long and forward axes; ``gyro_bias``: +15 °/s on every shank and foot gyro axis; ``noise``: white noise
@@ -70,6 +73,8 @@ from estimator.confidence import (
     stride_separation,
     summarize_trial,
 )
+from estimator.confidence_ensemble import ensemble_of, member_sigma
+from estimator.confidence_ensemble_fit import member_estimates
 from estimator.evaluation import json_ready, model_target
 from estimator.tcn import TCNConfig
 from estimator.training import LoadedTrial, load_trials, model_from_weights, targets_of
@@ -82,6 +87,7 @@ CANDIDATES: tuple[str, ...] = (
     "stance_entropy",
     "template_gap",
     "hidden+template_gap",
+    "ensemble",
 )
 CONDITIONS: tuple[str, ...] = ("clean", "rotation", "gyro_bias", "noise", "slipped_strap")
 BOOTSTRAP_DRAWS: int = 500
@@ -162,6 +168,7 @@ class Scorer:
         used = used_channels(artifact)
         self.inputs_used = np.concatenate([used, used + n, used + 2 * n])
         self.stats: dict[str, ConfidenceStats] = {}
+        self.ensemble = ensemble_of(artifact.confidence)
 
     def outputs(self, x_raw: np.ndarray, time_s: np.ndarray) -> TrialOutputs:
         h = representation_features(self.artifact, x_raw, "hidden", self.model)
@@ -177,6 +184,8 @@ class Scorer:
             scores["stance_entropy"] = (1.0 - np.abs(2.0 * p - 1.0))[self.first :]
             if self.template is not None:
                 scores["template_gap"] = np.abs(torque - self.template.predict(time_s, p > 0.5))[self.first :]
+        if self.ensemble is not None:
+            scores["ensemble"] = member_sigma(member_estimates(self.ensemble, x_raw), torque)[self.first :]
         return TrialOutputs(torque, scores)
 
     def raw_scores(self, out: TrialOutputs) -> dict[str, np.ndarray]:
@@ -198,7 +207,8 @@ class Scorer:
         smoothed: dict[str, list[np.ndarray]] = {}
         for o in outs:
             for name, r in self.raw_scores(o).items():
-                smoothed.setdefault(name, []).append(smooth_distances(r))
+                if name != "ensemble":  # calibrated with its members, never smoothed
+                    smoothed.setdefault(name, []).append(smooth_distances(r))
         self.mapping = {}
         for name, parts in smoothed.items():
             full = float(np.quantile(np.concatenate(parts), FULL_QUANTILE))
@@ -210,9 +220,12 @@ class Scorer:
         n = len(out.torque)
         res: dict[str, np.ndarray] = {}
         for name, r in self.raw_scores(out).items():
-            full, zero = self.mapping[name]
             c = np.full(n, np.nan)
-            c[self.first :] = np.clip((zero - smooth_distances(r)) / (zero - full), 0.0, 1.0)
+            if name == "ensemble" and self.ensemble is not None:
+                c[self.first :] = self.ensemble.confidence_of(r)
+            else:
+                full, zero = self.mapping[name]
+                c[self.first :] = np.clip((zero - smooth_distances(r)) / (zero - full), 0.0, 1.0)
             res[name] = c
         for other in ("inputs_used", "template_gap"):
             if "hidden" in res and other in res:
@@ -333,8 +346,8 @@ def run_study(
     datasets: dict[str, list[LoadedTrial]] = {
         "sim_held_out": [t for t in load_trials(held_out_dir, progress=False) if t.file_sha256 not in trained]
     }
-    if real_dir is not None:
-        datasets["real"] = load_trials(real_dir, progress=False)
+    if real_dir is not None:  # held out: none of the model's training trials
+        datasets["real"] = [t for t in load_trials(real_dir, progress=False) if t.file_sha256 not in trained]
     results: dict[str, Any] = {}
     deltas: dict[str, Any] = {}
     for name, trials in datasets.items():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from bench.streaming import _random_ensemble
 from estimator import channels
 from estimator.artifact import ModelArtifact, load_artifact
 from estimator.confidence import (
@@ -22,6 +23,7 @@ from estimator.confidence import (
     stride_units,
     summarize_trial,
 )
+from estimator.confidence_ensemble import ENSEMBLE_KEY
 from estimator.confidence_study import CANDIDATES, inject_fault, main, run_study, used_channels
 from estimator.preprocess import Standardizer
 from estimator.tcn import TCN, TCNConfig
@@ -110,6 +112,8 @@ def test_study_runs_end_to_end_and_prints_the_table(tmp_path: Path, capsys: pyte
     art = load_artifact(DEFAULT_MODEL)
     assert used_channels(art).size == 6  # the sagittal channels the shipped model reads
     model = tmp_path / "m.npz"
+    if ENSEMBLE_KEY not in art.confidence:  # members with random weights: the candidate is still measured
+        art = dataclasses.replace(art, confidence={**art.confidence, ENSEMBLE_KEY: _random_ensemble(art).to_dict()})
     dataclasses.replace(art, training_trials=[]).save(model)
     train = write_dataset(tmp_path / "train", ["P01", "P02"], seed=0)
     held_out = write_dataset(tmp_path / "held", ["Q01", "Q02"], seed=7)

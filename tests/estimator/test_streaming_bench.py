@@ -23,13 +23,24 @@ def test_bench_streaming_json(capsys: pytest.CaptureFixture) -> None:
         assert isinstance(result[key], float) and result[key] > 0.0
     ratio = result["confidence_us_median"] / result["confidence_plain_us_median"]
     assert result["confidence_cost_ratio"] == pytest.approx(ratio, rel=0.01)
-    assert result["confidence_representation"] == "hidden"
     from estimator.artifact import default_model_path, load_artifact
+
+    shipped = load_artifact(default_model_path()).confidence
+    assert result["confidence_representation"] == ("ensemble" if "ensemble" in shipped else "hidden")
 
     # "model" when the shipped model carries confidence statistics, else "synthetic" (fitted for the run).
     assert result["confidence_stats"] == ("model" if load_artifact(default_model_path()).confidence else "synthetic")
     assert result["confidence_estimate_diff"] == 0.0
     assert 0.0 <= result["confidence_mean"] <= 1.0
+
+
+def test_bench_streaming_times_the_ensemble_within_five_plain_steps(capsys: pytest.CaptureFixture) -> None:
+    assert (
+        streaming.main(["--json", "--steps", "300", "--full-window-steps", "10", "--representation", "ensemble"]) == 0
+    )
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["confidence_representation"] == "ensemble" and result["confidence_estimate_diff"] == 0.0
+    assert result["confidence_cost_ratio"] <= 5.0  # issue 17: every member's cost counted
 
 
 def test_bench_streaming_rejects_tiny_runs() -> None:
