@@ -316,6 +316,13 @@ def _attach_confidence(args: argparse.Namespace) -> int:
         out = artifact.save(args.out or args.model)
     except ValueError as exc:
         return _fail(str(exc))
+    if "ensemble" in artifact.confidence:
+        e = artifact.confidence["ensemble"]
+        print(
+            f"wrote {out}: ensemble confidence from {note}; {len(e['members'])} members, stride RMSE ≈ "
+            f"{e['ratio']:.2f} × member spread (confidence 0.5 at a spread of {e['zero_at_nm_per_kg'] / 2:.3f} Nm/kg)"
+        )
+        return 0
     q = artifact.confidence["quantiles"]
     print(
         f"wrote {out}: {args.representation} confidence from {note}; smoothed distance q50 {q['q50']:.3f}, "
@@ -335,13 +342,6 @@ def _reproduce(args: argparse.Namespace) -> int:
             from estimator import reproduce_real
 
             if args.real is None:
-    if "ensemble" in artifact.confidence:
-        e = artifact.confidence["ensemble"]
-        print(
-            f"wrote {out}: ensemble confidence from {note}; {len(e['members'])} members, stride RMSE ≈ "
-            f"{e['ratio']:.2f} × member spread (confidence 0.5 at a spread of {e['zero_at_nm_per_kg'] / 2:.3f} Nm/kg)"
-        )
-        return 0
                 return _fail("reproduce real needs --real DIR (the real dataset)")
             if args.model_out is not None:
                 return _fail(
