@@ -4,7 +4,7 @@ the 152 of 844 px it took, and on every page change focus lands on the page's he
 from __future__ import annotations
 
 import pytest
-from playwright.sync_api import Browser, Page
+from playwright.sync_api import Browser, Page, ViewportSize
 
 from tests.helpers.browser import (
     OPERATOR,
@@ -17,8 +17,8 @@ from tests.helpers.browser import (
 
 pytestmark = pytest.mark.browser
 
-PHONE = {"width": 390, "height": 844}
-SMALL_PHONE = {"width": 360, "height": 740}
+PHONE: ViewportSize = {"width": 390, "height": 844}
+SMALL_PHONE: ViewportSize = {"width": 360, "height": 740}
 TOP_BAR_MAX_PX = 112  # was 152 on a 390×844 phone (issue 19); one row plus the links' strip
 MIN_TOUCH_PX = 44
 PAGES = ["participants", "setup", "live", "review"]

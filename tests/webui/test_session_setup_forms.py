@@ -64,7 +64,7 @@ def test_setup_offers_to_open_or_stop_the_running_session(
         r = api.post("/api/sessions", json={"participant_id": pid, "source": "simulated"})
         r.raise_for_status()
         sid = r.json()["id"]
-        api.post(f"/api/sessions/{sid}/start").raise_for_status()
+        api.post(f"/api/sessions/{sid}/start", timeout=30.0).raise_for_status()  # a loop process: seconds
     page, watch = open_page(OPERATOR)
     try:
         # Warned before any submit: the participant already has a running session.
