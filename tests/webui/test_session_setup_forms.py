@@ -71,7 +71,7 @@ def test_setup_offers_to_open_or_stop_the_running_session(
         page.goto(f"/#/sessions/new?participant={pid}")
         page.wait_for_selector("#running-offer")
         assert text_of(page, "#running-offer-title") == f"PS-RUN already has session {sid} running"
-        screenshots(page, "setup_running_offer")
+        screenshots(page, "setup_running_offer", docs=True)
 
         # This page's list is stale (the session started after it looked): the server's 409 brings the offer.
         watch.expect_http_error(409, "/api/sessions")
