@@ -13,6 +13,10 @@ standardization) and is redrawn for every chunk in every epoch:
   out-of-plane waves differ from the simulator's (real thigh roll runs opposite in phase), and this
   keeps the model from relying on their sign.
 - ``noise``: white noise on angles and gyros. ``bias``: a constant gyro offset per segment and axis.
+- ``encoder``: the ankle encoder as a real one reads it: an unknown zero (a constant offset per chunk,
+  N(0, ``encoder_offset_deg``)) and a small lag behind the IMUs (0 to ``encoder_lag_samples``
+  whole samples, the first value held). A gait lab's ankle angle and an exo's encoder differ from
+  the simulator's and from each other by exactly these.
 - ``warp``: a smooth time warp with fixed ends, ``s(τ) = τ + a·(L−1)/(2π)·(sin(2πτ/(L−1) + φ) − sin φ)``
   (local walking speed 1 ± a); angles and targets are resampled at ``s(τ)``, gyros are also scaled
   by ``ds/dτ`` because angular rates scale with speed.
@@ -33,9 +37,9 @@ from scipy.spatial.transform import Rotation
 from estimator import channels
 from estimator.windows import Chunks
 
-AUGMENTATIONS: tuple[str, ...] = ("rotation", "mirror", "noise", "bias", "warp")
+AUGMENTATIONS: tuple[str, ...] = ("rotation", "mirror", "noise", "bias", "warp", "encoder")
 # What ``--augment default`` switches on. Mirroring is measured separately (docs/reproduction.md).
-DEFAULT_AUGMENTATIONS: tuple[str, ...] = ("rotation", "noise", "bias", "warp")
+DEFAULT_AUGMENTATIONS: tuple[str, ...] = ("rotation", "noise", "bias", "warp", "encoder")
 OUT_OF_PLANE_AXES: tuple[str, ...] = ("x", "z")
 
 
@@ -50,6 +54,8 @@ class AugmentConfig:
     gyro_noise_dps: float = 3.0
     gyro_bias_dps: float = 3.0
     warp_amplitude: float = 0.1
+    encoder_offset_deg: float = 5.0
+    encoder_lag_samples: int = 3
 
     def __post_init__(self) -> None:
         unknown = [a for a in self.enabled if a not in AUGMENTATIONS]
@@ -57,18 +63,28 @@ class AugmentConfig:
             raise ValueError(
                 f"unknown augmentation(s) {', '.join(unknown)}; expected some of {', '.join(AUGMENTATIONS)}"
             )
-        for name in ("rotation_deg", "heading_deg", "angle_noise_deg", "gyro_noise_dps", "gyro_bias_dps"):
+        for name in (
+            "rotation_deg",
+            "heading_deg",
+            "angle_noise_deg",
+            "gyro_noise_dps",
+            "gyro_bias_dps",
+            "encoder_offset_deg",
+            "encoder_lag_samples",
+        ):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"augmentation {name} must be >= 0, got {getattr(self, name)}")
         if self.rotation_deg > 90.0 or self.heading_deg > 90.0:
             raise ValueError(
                 f"augmentation rotations must be <= 90 deg, got {self.rotation_deg} and {self.heading_deg}"
             )
+        if self.encoder_lag_samples > 20:
+            raise ValueError(f"encoder lag must be at most 20 samples, got {self.encoder_lag_samples}")
         if not 0.0 <= self.warp_amplitude < 0.5:
             raise ValueError(f"time-warp amplitude must be in [0, 0.5), got {self.warp_amplitude}")
 
     @classmethod
-    def from_names(cls, spec: str, **strengths: float) -> AugmentConfig | None:
+    def from_names(cls, spec: str, **strengths: Any) -> AugmentConfig | None:
         """``none`` → None; ``default``; ``all``; or a comma list such as ``rotation,warp``."""
         spec = spec.strip().lower()
         if spec == "none":
@@ -167,6 +183,15 @@ def _rows(x: np.ndarray, cols: list[int] | None) -> np.ndarray | None:
     return None if not cols else x[:, cols, :].transpose(0, 2, 1).reshape(-1, 3)
 
 
+def encoder_as_measured(encoder_deg: np.ndarray, config: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
+    """(N, L) encoder rows with one random zero offset and one random whole-sample lag per row."""
+    n, length = encoder_deg.shape
+    offset = rng.normal(0.0, config.encoder_offset_deg, size=(n, 1))
+    lag = np.asarray(rng.integers(0, config.encoder_lag_samples + 1, size=n)).reshape(n, 1)
+    source = np.clip(np.arange(length)[None, :] - lag, 0, length - 1)
+    return np.take_along_axis(encoder_deg, source, axis=1) + offset
+
+
 def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, rng: np.random.Generator) -> Chunks:
     """A freshly augmented copy of raw-input ``chunks`` whose channels are ``names``."""
     if chunks.x.shape[1] != len(names):
@@ -222,6 +247,10 @@ def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, 
         for seg in segments:
             if seg.gyro:
                 x[:, seg.gyro, :] += rng.normal(0.0, config.gyro_bias_dps, size=(n, 3, 1))
+    if "encoder" in on and channels.ENCODER in names:
+        x[:, list(names).index(channels.ENCODER), :] = encoder_as_measured(
+            x[:, list(names).index(channels.ENCODER), :], config, rng
+        )
     if angle_cols:
         x[:, angle_cols, :] = (x[:, angle_cols, :] + 180.0) % 360.0 - 180.0
     return Chunks(

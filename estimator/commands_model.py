@@ -45,6 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", type=Path, help="model artifact (.npz)")
     p.add_argument("data", type=Path, help="dataset folder, or a folder of datasets")
     p.add_argument("--cohort", choices=("post_stroke", "unimpaired", "all"), default="post_stroke")
+    p.add_argument(
+        "--encoder",
+        choices=("recorded", "segments", "foot_pitch"),
+        default="recorded",
+        help="encoder configuration scored: recorded (default, the loop's: the trial's encoder_angle_deg, the ankle "
+        "angle from foot and shank where empty), segments (that angle everywhere), foot_pitch (the former proxy)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_evaluate, parser=p)
 
@@ -82,8 +89,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II, or evaluate on real walking")
     p.add_argument(
         "table",
-        choices=("table1", "table2", "real"),
-        help="table1: feature importance; table2: model comparison; real: simulator-trained models, leave one real participant out",
+        choices=("table1", "table2", "real", "real-cv"),
+        help="table1: feature importance; table2: model comparison; real: simulator-trained models, leave one real "
+        "participant out; real-cv: simulator + real training, real participants held out by folds (docs/reproduction.md)",
     )
     p.add_argument(
         "--sim",
@@ -115,6 +123,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     g.add_argument(
         "--finetune-epochs", type=int, default=20, help="epochs of fine-tuning on the held-in real participant(s)"
+    )
+    g = p.add_argument_group("real-cv only (docs/reproduction.md, learning from real walking)")
+    g.add_argument("--folds", type=int, default=3, help="participant folds (each real participant held out once)")
+    g.add_argument("--real-repeat", type=int, default=3, help="times each real trial enters an epoch (augmented)")
+    g.add_argument("--seeds", default="0", help="comma list of training seeds per fold")
+    g.add_argument("--sim-every", type=int, default=1, help="keep every k-th simulated trial (cheaper runs)")
+    g.add_argument("--exclude", default="", help="comma list of real participants never trained on (still tested)")
+    g.add_argument(
+        "--val-participants",
+        default="",
+        help="with --model-out: train the shipped recipe on everything but these real participants, stopping on them",
     )
     _add_training_options(p)
     p.set_defaults(func=_reproduce, parser=p)
@@ -291,7 +310,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         artifact = load_artifact(args.model)
         cohorts = None if args.cohort == "all" else [args.cohort]
-        report = evaluate_model(artifact, args.data, cohorts)
+        report = evaluate_model(artifact, args.data, cohorts, encoder=args.encoder)
     except ValueError as exc:
         return _fail(str(exc))
     for warning in report["warnings"]:
@@ -331,6 +350,42 @@ def _attach_confidence(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) -> int:
+    """`reproduce real-cv`: the participant-fold study, and with --model-out the shipped recipe's model."""
+    from estimator import reproduce_real
+    from estimator.training import load_trials
+
+    if args.real is None:
+        return _fail("reproduce real-cv needs --real DIR (the real dataset)")
+    names = [v.strip() for v in args.val_participants.split(",") if v.strip()]
+    if args.model_out is not None:
+        if not names:
+            return _fail("--model-out needs --val-participants (real people to stop on, never trained on)")
+        sim = load_trials(args.data, progress=settings.progress)
+        real = load_trials(args.real, progress=settings.progress)
+        artifact = reproduce_real.fit_sim_real(
+            sim, real, settings, names, real_repeat=args.real_repeat, command=_command_line(args)
+        )
+        artifact.save(args.model_out)
+        print(f"wrote {args.model_out} ({artifact.model_id})")
+        return 0
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    table = reproduce_real.run_real_cv(
+        args.data,
+        args.real,
+        args.out,
+        settings,
+        n_folds=args.folds,
+        real_repeat=args.real_repeat,
+        seeds=seeds,
+        exclude=[e.strip() for e in args.exclude.split(",") if e.strip()],
+        sim_every=args.sim_every,
+        command=_command_line(args),
+    )
+    print(f"wrote {args.out}/real_cv.json in {table['wall_time_s']:.0f} s")
+    return 0
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     try:
         if args.max_folds is not None and args.max_folds < 1:
@@ -338,6 +393,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         settings = _settings(args)
         from estimator import reproduce
 
+        if args.table == "real-cv":
+            return _reproduce_real_cv(args, settings)
         if args.table == "real":
             from estimator import reproduce_real
 

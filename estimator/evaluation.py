@@ -32,7 +32,7 @@ from estimator.baselines import (
 )
 from estimator.confidence import StrideSummary, stride_separation, summarize_trial
 from estimator.delivery import delivered_estimate
-from estimator.metrics import summarize_folds, torque_metrics
+from estimator.metrics import stance_peak_errors, summarize_folds, summarize_peak_rows, torque_metrics
 
 METHODS: tuple[str, ...] = ("model", *BASELINES)
 # Speed of the normative fallback for a trial whose speed is unknown.
@@ -213,10 +213,23 @@ def overlap_check(artifact: ModelArtifact, trials: Sequence[Any], data_dir: str 
     return result
 
 
+# What each encoder source means in a report (``preprocess.ENCODER_SOURCES``).
+ENCODER_CONFIGURATIONS: dict[str, str] = {
+    "recorded": "the exo's configuration: encoder_angle_deg as recorded (an exo's encoder or a gait lab's ankle "
+    "angle), the ankle angle from the foot and shank orientations where a trial has none",
+    "segments": "the ankle angle from the foot and shank orientations (IMUs) in every trial",
+    "foot_pitch": "the former gait-lab proxy: the negated global foot pitch in every trial",
+}
+
+
 def evaluate_model(
-    artifact: ModelArtifact, data_dir: str | Path, cohorts: Sequence[str] | None = None
+    artifact: ModelArtifact,
+    data_dir: str | Path,
+    cohorts: Sequence[str] | None = None,
+    encoder: str = "recorded",
 ) -> dict[str, Any]:
-    """The model and both baselines per trial, per participant and overall (JSON-ready)."""
+    """The model and both baselines per trial, per participant and overall (JSON-ready); ``encoder``
+    picks the encoder configuration scored (default: the one the loop runs)."""
     from estimator.report import peak_error_report
     from estimator.streaming import StreamingEstimator
     from estimator.training import load_trials, targets_of
@@ -227,11 +240,12 @@ def evaluate_model(
     stored_template = PhaseTemplate.from_dict(stored) if stored else None
     engine = StreamingEstimator(artifact)
     first = engine.receptive_field - 1
-    trials = load_trials(data_dir, cohorts, progress=False)
+    trials = load_trials(data_dir, cohorts, progress=False, encoder=encoder)
     rows: list[dict[str, Any]] = []
     per_participant: dict[str, dict[str, tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]]] = {}
     fallback_speeds_mps: list[float] = []
     confidence_parts: list[StrideSummary] = []
+    push_off: dict[str, dict[str, dict[str, list[dict[str, float]]]]] = {}
     for t in trials:
         engine.reset()
         torque, p_stance, confidence = engine.run_with_confidence(t.inputs(input_set))
@@ -247,11 +261,15 @@ def evaluate_model(
         row: dict[str, Any] = {"participant_id": t.participant_id, "trial_id": t.trial_id}
         for method, est in estimates.items():
             part = {"truth": truth, "estimate": est, "stance": stance, "p_stance": p_stance, "scored": scored}
-            report = peak_error_report(
-                t.prepared.time_s, truth_now, est, stance, valid=scored_now, delivered=delivered_estimate(est)
-            )
+            delivered = delivered_estimate(est)
+            report = peak_error_report(t.prepared.time_s, truth_now, est, stance, valid=scored_now, delivered=delivered)
             with_stance = method == "model" and artifact.kind == "tcn2out"
             row[method] = _score([part], [report], with_stance)
+            stances = stance_peak_errors(truth_now, {"raw": est, "delivered": delivered}, stance, scored_now)
+            row[method]["push_off"] = {k: summarize_peak_rows(v) for k, v in stances.items()}
+            mine = push_off.setdefault(t.participant_id, {}).setdefault(method, {"raw": [], "delivered": []})
+            for k, v in stances.items():
+                mine[k].extend(v)
             parts, reports = per_participant.setdefault(t.participant_id, {}).setdefault(method, ([], []))
             parts.append(part)
             reports.append(report)
@@ -261,6 +279,10 @@ def evaluate_model(
         pid: {m: _score(*by_method[m], m == "model" and artifact.kind == "tcn2out") for m in METHODS}
         for pid, by_method in sorted(per_participant.items())
     }
+    for pid, by_method in participants.items():
+        for m, entry in by_method.items():
+            entry["push_off"] = {k: summarize_peak_rows(v) for k, v in push_off[pid][m].items()}
+            entry["push_off_rows"] = push_off[pid][m]
     summary = {}
     for m in METHODS:
         flats = [_flat(p[m]) for p in participants.values() if p[m]["n_samples"]]
@@ -281,6 +303,7 @@ def evaluate_model(
             "cohorts": list(cohorts) if cohorts else "all",
             "target": target,
             "lead_ms": lead * 1000.0 / channels.SAMPLE_RATE_HZ,
+            "encoder": {"source": encoder, "meaning": ENCODER_CONFIGURATIONS[encoder]},
             "methods": list(METHODS),
             "phase_template": {
                 "from": "model's training data" if stored_template else "normative fallback",
@@ -357,6 +380,7 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
     cohorts = report["cohorts"] if isinstance(report["cohorts"], str) else ", ".join(report["cohorts"])
     lines = [
         f"model {report['model_id']} on {report['data']} ({cohorts}); target {report['target']}, lead {report['lead_ms']:.0f} ms",
+        f"encoder: {report['encoder']['source']} ({report['encoder']['meaning']})",
         f"phase_template: {report['phase_template']['from']} — {report['phase_template']['source']}",
         "peak errors: mean |error|, raw estimate / delivered (7 Hz loop filter); magnitudes Nm/kg, timings % gait cycle",
         "",

@@ -130,3 +130,74 @@ def summarize_folds(folds: Sequence[Mapping[str, float]]) -> dict[str, dict[str,
 def format_mean_sd(entry: Mapping[str, float], digits: int = 2) -> str:
     """``0.74 ± 0.13`` style text of a summary entry."""
     return f"{entry['mean']:.{digits}f} ± {entry['sd']:.{digits}f}"
+
+
+# --- push-off peaks on the stance phases that the ground truth covers -----------------------------
+
+# A stance phase is scored when at least this many of its samples are valid in one run and the
+# true plantarflexion peak lies inside that run (not on its first or last PEAK_MARGIN samples).
+MIN_STANCE_RUN_SAMPLES: int = 30
+PEAK_MARGIN_SAMPLES: int = 3
+# Stride length used for % GC where a trial has no two heel strikes (about 1.1 s at 100 Hz).
+DEFAULT_STRIDE_SAMPLES: int = 110
+
+
+def stance_peak_errors(
+    truth: np.ndarray,
+    estimates: Mapping[str, np.ndarray],
+    stance: np.ndarray,
+    valid: np.ndarray,
+) -> dict[str, list[dict[str, float]]]:
+    """Per covered stance phase, PF (and, from a heel strike, DF) peak errors of each estimate.
+
+    Overground, the moment is known only while the foot stands on a plate, so whole valid strides are
+    rare; each maximal run of valid stance samples whose true PF peak lies inside it is one push-off.
+    Magnitudes are estimate − truth (Nm/kg) at each signal's own peak in the run; timings are the
+    peak-time difference in % of the trial's median stride (heel strike to heel strike). DF: the minimum
+    over the first 20 % of the stride, where the run starts at a heel strike. ``estimates`` maps a name
+    (e.g. raw, delivered) to a signal of the truth's length. Returns one list of rows per name.
+    """
+    y = np.asarray(truth, dtype=np.float64)
+    in_stance = np.asarray(stance) > 0.5
+    ok = np.asarray(valid, dtype=bool) & in_stance
+    strikes = np.flatnonzero(in_stance[1:] & ~in_stance[:-1]) + 1
+    stride = float(np.median(np.diff(strikes))) if strikes.size >= 2 else float(DEFAULT_STRIDE_SAMPLES)
+    edges = np.diff(np.concatenate(([0], ok.astype(np.int8), [0])))
+    runs = zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True)
+    out: dict[str, list[dict[str, float]]] = {name: [] for name in estimates}
+    for start, stop in runs:
+        if stop - start < MIN_STANCE_RUN_SAMPLES:
+            continue
+        i_true = start + int(np.argmax(y[start:stop]))
+        if not start + PEAK_MARGIN_SAMPLES <= i_true < stop - PEAK_MARGIN_SAMPLES:
+            continue
+        from_strike = bool(start in set(strikes.tolist()))
+        df_stop = min(stop, start + int(np.ceil(0.2 * stride)))
+        for name, signal in estimates.items():
+            e = np.asarray(signal, dtype=np.float64)
+            i_est = start + int(np.argmax(e[start:stop]))
+            row = {
+                "pf_magnitude_error": float(e[i_est] - y[i_true]),
+                "pf_timing_error": float(100.0 * (i_est - i_true) / stride),
+                "pf_truth": float(y[i_true]),
+            }
+            if from_strike:
+                j_true = start + int(np.argmin(y[start:df_stop]))
+                j_est = start + int(np.argmin(e[start:df_stop]))
+                row["df_magnitude_error"] = float(e[j_est] - y[j_true])
+                row["df_timing_error"] = float(100.0 * (j_est - j_true) / stride)
+            out[name].append(row)
+    return out
+
+
+def summarize_peak_rows(rows: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float | int | None]]:
+    """Mean |error|, bias (mean signed error) and count of each peak error over ``rows``."""
+    out: dict[str, dict[str, float | int | None]] = {}
+    for key in ("pf_magnitude_error", "pf_timing_error", "df_magnitude_error", "df_timing_error"):
+        v = np.array([r[key] for r in rows if key in r], dtype=np.float64)
+        out[key] = {
+            "mean_abs": float(np.abs(v).mean()) if v.size else None,
+            "bias": float(v.mean()) if v.size else None,
+            "n": int(v.size),
+        }
+    return out

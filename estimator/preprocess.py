@@ -1,5 +1,5 @@
 """Preprocessing as in the paper (docs/data-format.md): time alignment and resampling to 100 Hz, the unimpaired →
-post-stroke frame rotation, the encoder proxy, the ground-truth low-pass, channel selection and
+post-stroke frame rotation, the encoder channel (an ankle angle, shank to foot), the ground-truth low-pass, channel selection and
 standardization with training statistics only."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from estimator import channels
 from estimator.dataset import Participant
+from estimator.features import ankle_angle_from_segments
 from estimator.trial import TrialFormatError, row_label
 
 MOMENT_CUTOFF_HZ: float = 10.0
@@ -225,9 +226,33 @@ def rotate_unimpaired_to_poststroke(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def with_encoder_proxy(encoder_deg: np.ndarray, foot_pitch_deg: np.ndarray) -> np.ndarray:
-    """The encoder where measured, else the foot's sagittal angle (post-stroke frame, dorsiflexion up)."""
-    return np.where(np.isnan(encoder_deg), channels.ENCODER_PROXY_SIGN * foot_pitch_deg, encoder_deg)
+# Where the encoder channel comes from (docs/data-format.md, *Encoder*): ``recorded`` is the loop's
+# configuration (the exo's encoder, or a gait lab's ankle angle, as the trial holds it; derived from the
+# foot and shank orientations where the trial has none); ``segments`` always derives it from the IMUs;
+# ``foot_pitch`` is the old gait-lab proxy (the negated global foot pitch), kept for comparison only.
+ENCODER_SOURCES: tuple[str, ...] = ("recorded", "segments", "foot_pitch")
+DEFAULT_ENCODER_SOURCE: str = "recorded"
+
+
+def foot_pitch_proxy(foot_pitch_deg: np.ndarray) -> np.ndarray:
+    """The former gait-lab proxy: the negated global foot pitch (includes the shank's tilt)."""
+    return channels.ENCODER_PROXY_SIGN * np.asarray(foot_pitch_deg, dtype=np.float64)
+
+
+def encoder_channel(frame: pd.DataFrame, source: str = DEFAULT_ENCODER_SOURCE) -> np.ndarray:
+    """The encoder input of a post-stroke-frame trial for one of :data:`ENCODER_SOURCES`."""
+    if source not in ENCODER_SOURCES:
+        raise ValueError(f"encoder source must be one of {', '.join(ENCODER_SOURCES)}, got {source!r}")
+    if source == "foot_pitch":
+        return foot_pitch_proxy(frame[channels.ENCODER_PROXY].to_numpy(dtype=np.float64))
+    derived = ankle_angle_from_segments(
+        frame[_segment_columns("foot", "angle")].to_numpy(dtype=np.float64),
+        frame[_segment_columns("shank", "angle")].to_numpy(dtype=np.float64),
+    )
+    if source == "segments":
+        return derived
+    recorded = frame[channels.ENCODER].to_numpy(dtype=np.float64)
+    return np.where(np.isnan(recorded), derived, recorded)
 
 
 def lowpass_moment(
@@ -278,9 +303,9 @@ def select_channels(df: pd.DataFrame, names: Sequence[str]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PreparedTrial:
-    """Model-ready arrays of one trial (post-stroke frames, encoder proxied, moment low-passed)."""
+    """Model-ready arrays of one trial (post-stroke frames, encoder as an ankle angle, moment low-passed)."""
 
-    x_model: np.ndarray  # (T, 16) float32, channels.MODEL_CHANNELS order
+    x_model: np.ndarray  # (T, 16) float32, channels.MODEL_CHANNELS order (encoder: ankle dorsiflexion)
     x_imu27: np.ndarray  # (T, 27) float32, channels.ALL_IMU_CHANNELS order
     y_nm_per_kg: np.ndarray  # (T,) float32
     stance: np.ndarray  # (T,) float32
@@ -293,20 +318,21 @@ class PreparedTrial:
     y_biological_nm_per_kg: np.ndarray | None = None
 
 
-def to_poststroke_frames(df: pd.DataFrame, cohort: str) -> pd.DataFrame:
-    """The trial with IMU channels in post-stroke frames and the encoder proxy applied."""
+def to_poststroke_frames(df: pd.DataFrame, cohort: str, encoder: str = DEFAULT_ENCODER_SOURCE) -> pd.DataFrame:
+    """The trial with IMU channels in post-stroke frames and the encoder channel from ``encoder``
+    (:data:`ENCODER_SOURCES`; by default the recorded encoder, derived from the segments where empty)."""
     if cohort not in channels.COHORTS:
         raise ValueError(f"unknown cohort {cohort!r}; expected one of {', '.join(channels.COHORTS)}")
     out = rotate_unimpaired_to_poststroke(df) if cohort == "unimpaired" else df.copy()
-    out[channels.ENCODER] = with_encoder_proxy(
-        out[channels.ENCODER].to_numpy(dtype=np.float64), out[channels.ENCODER_PROXY].to_numpy(dtype=np.float64)
-    )
+    out[channels.ENCODER] = encoder_channel(out, encoder)
     return out
 
 
-def prepare_trial(df: pd.DataFrame, participant: Participant, trial_id: str = "") -> PreparedTrial:
-    """Apply the paper's preprocessing to one validated 100 Hz trial."""
-    frame = to_poststroke_frames(df, participant.cohort)
+def prepare_trial(
+    df: pd.DataFrame, participant: Participant, trial_id: str = "", encoder: str = DEFAULT_ENCODER_SOURCE
+) -> PreparedTrial:
+    """Apply the paper's preprocessing to one validated 100 Hz trial (``encoder``: :data:`ENCODER_SOURCES`)."""
+    frame = to_poststroke_frames(df, participant.cohort, encoder)
     moment = frame[channels.MOMENT].to_numpy(dtype=np.float64)
     assist = frame[channels.ASSIST].to_numpy(dtype=np.float64) if channels.ASSIST in frame.columns else 0.0
     gt_valid = channels.gt_valid_mask(frame)

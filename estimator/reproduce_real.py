@@ -87,6 +87,8 @@ def _entry(report: dict[str, Any], participant_id: str) -> dict[str, Any]:
             "pf_timing_error_delivered": delivered["pf_timing_error"]["mean"],
             "df_timing_error_delivered": delivered["df_timing_error"]["mean"],
             "pf_magnitude_error_delivered": delivered["pf_magnitude_error"]["mean"],
+            "push_off": e.get("push_off"),
+            "push_off_rows": e.get("push_off_rows"),
         }
     return out
 
@@ -268,3 +270,162 @@ def real_markdown(table: dict[str, Any]) -> str:
     )
     lines += ["", note]
     return "\n".join(lines) + "\n"
+
+
+# --- Learning from real walking: participant-grouped cross-validation --------------------------
+
+# Encoder configurations every held-out participant is scored in (preprocess.ENCODER_SOURCES).
+CV_ENCODERS: tuple[str, ...] = ("recorded", "foot_pitch")
+# A trial whose shank heading spans more than this is a turning trial (reported apart).
+TURNING_HEADING_DEG: float = 45.0
+
+
+def participant_folds(trials: Sequence[LoadedTrial], n_folds: int, masses: dict[str, float]) -> list[list[str]]:
+    """Participants dealt into ``n_folds`` folds in order of body mass (so adults and children are spread
+    over the folds); every participant is held out exactly once."""
+    ids = sorted(participants_of(trials), key=lambda p: (masses[p], p))
+    if n_folds < 2 or n_folds > len(ids):
+        raise ValueError(f"{len(ids)} real participants cannot form {n_folds} folds (need 2 to {len(ids)})")
+    return [ids[k::n_folds] for k in range(n_folds)]
+
+
+def is_turning(trial: LoadedTrial) -> bool:
+    """Whether the walking direction changes within the trial: the shank's heading spans > 45°."""
+    import numpy as np
+
+    from estimator import channels
+
+    yaw = trial.prepared.x_imu27[:, channels.ALL_IMU_CHANNELS.index(channels.imu_column("shank", "angle", "z"))]
+    heading = np.unwrap(np.radians(yaw.astype(np.float64)))
+    smooth = np.convolve(heading, np.ones(50) / 50.0, mode="valid") if heading.size > 50 else heading
+    return bool(np.degrees(smooth.max() - smooth.min()) > TURNING_HEADING_DEG)
+
+
+def _masses(real_dir: str | Path) -> dict[str, float]:
+    from estimator.dataset import Dataset
+    from estimator.training import dataset_dirs
+
+    return {p.participant_id: p.body_mass_kg for d in dataset_dirs(real_dir) for p in Dataset(d).participants}
+
+
+def run_real_cv(
+    sim_dir: str | Path,
+    real_dir: str | Path,
+    out_dir: str | Path,
+    settings: ReproduceSettings,
+    n_folds: int = 5,
+    real_repeat: int = 3,
+    seeds: Sequence[int] = (0,),
+    exclude: Sequence[str] = (),
+    sim_every: int = 1,
+    kind: str = "tcn2out",
+    command: str = "",
+) -> dict[str, Any]:
+    """Simulator + real training, validated and scored on real participants it never trained on.
+
+    Per fold and seed: one model trained from scratch on every simulated trial and the held-in real
+    participants (each real trial ``real_repeat`` times, augmented afresh each time), with early
+    stopping and the checkpoint chosen on the *next* fold's participants (never trained on, never
+    tested on in this fold), then scored through the streaming engine on the fold's held-out
+    participants in every :data:`CV_ENCODERS` configuration, beside both baselines. ``exclude``
+    names real participants left out of training (not of testing); ``sim_every`` = k keeps every k-th
+    simulated trial (a cheaper run). Writes ``real_cv.json``.
+    """
+    from estimator.evaluation import evaluate_model
+
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = load_trials(sim_dir, progress=settings.progress)[::sim_every]
+    real = load_trials(real_dir, progress=settings.progress)
+    masses = _masses(real_dir)
+    folds = participant_folds(real, n_folds, masses)
+    turning = {f"{t.participant_id}/{t.trial_id}": is_turning(t) for t in real}
+    tcn = settings.tcn(kind)
+    results: dict[str, Any] = {"folds": [], "turning_trials": sorted(k for k, v in turning.items() if v)}
+    for k, held_out in enumerate(folds):
+        val_ids = folds[(k + 1) % n_folds]
+        train_real = [t for t in real if t.participant_id not in held_out and t.participant_id not in exclude]
+        for seed in seeds:
+            cfg = replace(settings.train, seed=seed, progress=settings.progress, val_participants=tuple(val_ids))
+            t0 = time.perf_counter()
+            fitted = fit(tcn, [*sim, *train_real * real_repeat], cfg, desc=f"fold {k + 1}/{n_folds}, seed {seed}")
+            artifact = _light_artifact(fitted, {}, {"recipe": "cv"}, [*sim, *train_real])
+            artifact.save(out / "models" / f"fold{k}_seed{seed}.npz")
+            fold: dict[str, Any] = {
+                "fold": k,
+                "seed": seed,
+                "held_out": held_out,
+                "validation": val_ids,
+                "best_epoch": fitted.result.best_epoch,
+                "history": fitted.result.history,
+                "train_s": round(time.perf_counter() - t0, 1),
+                "scores": {},
+            }
+            for encoder in CV_ENCODERS:
+                report = evaluate_model(artifact, real_dir, encoder=encoder)
+                fold["scores"][encoder] = {
+                    "participants": {pid: _entry(report, pid) for pid in held_out if pid in report["participants"]},
+                    "trials": [
+                        {
+                            "trial": f"{row['participant_id']}/{row['trial_id']}",
+                            "turning": turning[f"{row['participant_id']}/{row['trial_id']}"],
+                            **{m: row[m].get("r2") for m in METHODS},
+                            "n_samples": row["model"]["n_samples"],
+                        }
+                        for row in report["trials"]
+                        if row["participant_id"] in held_out
+                    ],
+                }
+            results["folds"].append(fold)
+            _write_json(out / "real_cv.partial.json", results)
+    results.update(
+        settings={
+            **settings.describe(),
+            "n_folds": n_folds,
+            "real_repeat": real_repeat,
+            "seeds": list(seeds),
+            "sim_every": sim_every,
+        },
+        excluded_from_training=list(exclude),
+        wall_time_s=round(time.perf_counter() - started, 1),
+        command=command,
+    )
+    _write_json(out / "real_cv.json", results)
+    (out / "real_cv.partial.json").unlink(missing_ok=True)
+    return results
+
+
+def fit_sim_real(
+    sim: Sequence[LoadedTrial],
+    real: Sequence[LoadedTrial],
+    settings: ReproduceSettings,
+    val_participants: Sequence[str],
+    real_repeat: int = 3,
+    kind: str = "tcn2out",
+    command: str = "",
+) -> Any:
+    """The shipped recipe: every simulated trial and the real participants except ``val_participants``
+    (each real trial ``real_repeat`` times, augmented afresh), early stopping and checkpoint choice on
+    ``val_participants``. Returns the artifact with its phase template and confidence statistics."""
+    if not val_participants:
+        raise ValueError("the sim + real recipe needs validation participants (real people it does not train on)")
+    if real_repeat < 1:
+        raise ValueError(f"real_repeat must be >= 1, got {real_repeat}")
+    held = set(val_participants)
+    train_real = [t for t in real if t.participant_id not in held]
+    val_real = [t for t in real if t.participant_id in held]
+    cfg = replace(settings.train, val_participants=tuple(val_participants))
+    fitted = fit(settings.tcn(kind), [*sim, *train_real * real_repeat, *val_real], cfg, desc="sim + real")
+    provenance = {
+        "command": command,
+        "recipe": "sim_real",
+        "stage": "sim_real",
+        "protocol": f"every simulated trial and the real participants except {', '.join(val_participants)} (each real "
+        f"trial {real_repeat}x, augmented afresh); early stopping on {', '.join(val_participants)}",
+        "validation_participants": list(val_participants),
+        "real_repeat": real_repeat,
+    }
+    return to_artifact(
+        fitted, {"validation_mse": fitted.result.best_val_mse}, provenance, template_trials=[*sim, *train_real]
+    )

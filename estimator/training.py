@@ -69,6 +69,9 @@ class TrainConfig:
     lead_ms: float = 0.0
     inputs: str = "paper"
     augment: AugmentConfig | None = None
+    # Validation (early stopping, checkpoint choice) on these participants' trials, which are then
+    # not trained on; empty: a random ``val_fraction`` of the chunks (the paper's split).
+    val_participants: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
@@ -345,8 +348,14 @@ def dataset_dirs(data_dir: str | Path) -> list[Path]:
     return found
 
 
-def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, progress: bool = True) -> list[LoadedTrial]:
-    """Read and prepare every trial of the given cohorts (all when None) under ``data_dir``."""
+def load_trials(
+    data_dir: str | Path,
+    cohorts: Sequence[str] | None = None,
+    progress: bool = True,
+    encoder: str = "recorded",
+) -> list[LoadedTrial]:
+    """Read and prepare every trial of the given cohorts (all when None) under ``data_dir``;
+    ``encoder`` is where the encoder channel comes from (``preprocess.ENCODER_SOURCES``)."""
     from estimator.artifact import file_sha256
     from estimator.dataset import Dataset, Participant
     from estimator.preprocess import prepare_trial
@@ -366,7 +375,7 @@ def load_trials(data_dir: str | Path, cohorts: Sequence[str] | None = None, prog
     out = []
     for p, path in tqdm(jobs, desc="load trials", unit="trial", disable=not progress, leave=False):
         df = read_trial(path)
-        prepared = prepare_trial(df, p, trial_id_of(path))
+        prepared = prepare_trial(df, p, trial_id_of(path), encoder)
         speed_mps = float(np.median(df[channels.SPEED].to_numpy(dtype=np.float64)))
         out.append(LoadedTrial(prepared, p.cohort, file_sha256(path), speed_mps))
     return out
@@ -475,7 +484,8 @@ def fit(
     init: FittedModel | None = None,
     desc: str = "train",
 ) -> FittedModel:
-    """Train on ``trials`` with a random chunk-level train/validation split.
+    """Train on ``trials`` with a random chunk-level train/validation split, or, with
+    ``config.val_participants``, validate on those participants' trials and train on the others.
 
     From scratch the standardizer is fit on ``trials``. With ``init`` (fine-tuning) all weights start
     from the pretrained model and its standardizer is kept, so the inputs mean what they meant
@@ -489,13 +499,24 @@ def fit(
         raise ValueError("no training trials")
     names = channel_names(input_set)
     ignored = [names.index(c) for c in INPUT_MASKS[config.inputs] if c in names]
+    held = set(config.val_participants)
+    val_trials = [t for t in trials if t.participant_id in held]
+    if held and not val_trials:
+        raise ValueError(f"validation participant(s) {', '.join(sorted(held))} have no trials here")
+    if held:
+        trials = [t for t in trials if t.participant_id not in held]
+        if not trials:
+            raise ValueError("every trial belongs to a validation participant: nothing left to train on")
     standardizer = init.standardizer if init is not None else Standardizer.fit([t.inputs(input_set) for t in trials])
-    raw = make_chunks(
-        to_sequences(trials, None, input_set, config.target, config.lead_samples),
-        config.chunk_len,
-        tcn_config.receptive_field,
-    )
-    train_raw, val_raw = raw.split(config.val_fraction, np.random.default_rng(config.seed))
+
+    def raw_chunks(subset: Sequence[LoadedTrial]) -> Chunks:
+        sequences = to_sequences(subset, None, input_set, config.target, config.lead_samples)
+        return make_chunks(sequences, config.chunk_len, tcn_config.receptive_field)
+
+    if held:
+        train_raw, val_raw = raw_chunks(trials), raw_chunks(val_trials)
+    else:
+        train_raw, val_raw = raw_chunks(trials).split(config.val_fraction, np.random.default_rng(config.seed))
     epoch_chunks: Callable[[np.random.Generator], Chunks] | None = None
     if config.augment is not None:
         augment = config.augment

@@ -122,6 +122,26 @@ def test_noise_and_bias_have_the_stated_size() -> None:
     assert np.std(bias[:, gyro, 0]) == pytest.approx(4.0, rel=0.2)
 
 
+def test_encoder_gets_an_unknown_zero_and_a_small_lag_only() -> None:
+    chunks = _chunks(200)
+    enc = NAMES.index(channels.ENCODER)
+    chunks.x[:, enc, :] = 10.0 * np.sin(np.arange(L) / 8.0)
+    config = AugmentConfig(enabled=("encoder",), encoder_offset_deg=4.0, encoder_lag_samples=3)
+    out = augment_chunks(chunks, NAMES, config, np.random.default_rng(3))
+    others = [i for i in range(len(NAMES)) if i != enc]
+    np.testing.assert_array_equal(out.x[:, others, :], chunks.x[:, others, :])
+    lags, offsets = [], []
+    for i in range(len(out)):
+        fits = {lag: out.x[i, enc, 20:] - chunks.x[i, enc, 20 - lag : L - lag] for lag in range(4)}
+        lag = min(fits, key=lambda k: float(np.ptp(fits[k])))
+        assert np.ptp(fits[lag]) < 1e-4  # a pure shift plus a constant
+        lags.append(lag)
+        offsets.append(float(fits[lag].mean()))
+    assert set(lags) == {0, 1, 2, 3}
+    assert 3.0 < np.std(offsets) < 5.0 and abs(np.mean(offsets)) < 1.0
+    assert "encoder" in AugmentConfig().enabled  # part of --augment default
+
+
 def test_each_call_draws_anew() -> None:
     chunks, rng = _chunks(), np.random.default_rng(5)
     a, b = (augment_chunks(chunks, NAMES, AugmentConfig(), rng).x for _ in range(2))

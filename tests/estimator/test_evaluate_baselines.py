@@ -162,3 +162,22 @@ def test_evaluate_errors_are_clear(trained: tuple[Path, Path], tmp_path: Path, c
     report, _ = run_evaluate(model, all_invalid, capsys)
     assert report["participants"]["Q02"]["model"]["n_samples"] == 0
     assert report["summary"]["model"] == {} and report["verdict"]["beats_phase_template"] is False
+
+
+def test_stance_peak_errors_score_covered_push_offs_only() -> None:
+    from estimator.metrics import stance_peak_errors, summarize_peak_rows
+
+    n, stride = 440, 110
+    pct = (np.arange(n) % stride) / stride
+    stance = (pct < 0.6).astype(float)
+    truth = np.where(stance > 0, np.sin(np.pi * pct / 0.6) ** 3 * 1.5 - 0.1 * (pct < 0.12), 0.0)
+    late = np.roll(truth, 3) * 0.9  # 3 samples late, 10 % low
+    valid = np.zeros(n, bool)
+    valid[110:176] = True  # stride 2: the whole stance, from its heel strike
+    valid[220 + 25 : 220 + 66] = True  # stride 3: from mid-stance on, the PF peak inside
+    valid[330:350] = True  # stride 4: too short a run
+    rows = stance_peak_errors(truth, {"late": late}, stance, valid)["late"]
+    assert len(rows) == 2 and "df_magnitude_error" in rows[0] and "df_magnitude_error" not in rows[1]
+    s = summarize_peak_rows(rows)
+    assert s["pf_timing_error"]["bias"] == pytest.approx(100 * 3 / stride)
+    assert s["pf_magnitude_error"]["bias"] == pytest.approx(-0.15, abs=0.01) and s["df_timing_error"]["n"] == 1

@@ -1,4 +1,4 @@
-"""Preprocessing: resampling, frame rotation, encoder proxy, zero-phase low-pass, channels, standardizer."""
+"""Preprocessing: resampling, frame rotation, the encoder as an ankle angle, zero-phase low-pass, channels, standardizer."""
 
 from __future__ import annotations
 
@@ -143,23 +143,50 @@ def test_rotation_round_trips_random_orientations(make_trial) -> None:
     assert np.max((back * r_ps.inv()).magnitude()) < 1e-9
 
 
-def test_encoder_proxy_and_prepare_trial(make_trial) -> None:
+def _relative_dorsiflexion(foot_deg: np.ndarray, shank_deg: np.ndarray) -> np.ndarray:
+    """Reference: the foot's anterior axis in the shank frame, toes up positive (scipy rotations)."""
+    rel = Rotation.from_euler("xyz", shank_deg, degrees=True).inv() * Rotation.from_euler("xyz", foot_deg, degrees=True)
+    x = rel.apply([1.0, 0.0, 0.0])
+    return np.degrees(np.arctan2(x[:, 2], x[:, 0]))
+
+
+def test_encoder_is_the_ankle_angle_in_every_source(make_trial) -> None:
+    foot_cols = [f"foot_angle_{a}_deg" for a in "xyz"]
+    shank_cols = [f"shank_angle_{a}_deg" for a in "xyz"]
     df = make_trial(duration_s=5.0, exo=False)
     prepared = prepare_trial(df, PS, trial_id="cws1")
     enc = prepared.x_model[:, channels.MODEL_CHANNELS.index(channels.ENCODER)]
-    np.testing.assert_allclose(enc, channels.ENCODER_PROXY_SIGN * df[channels.ENCODER_PROXY].to_numpy(np.float32))
+    # No encoder recorded: the ankle angle from the foot relative to the shank, not the foot's global pitch.
+    expected = _relative_dorsiflexion(df[foot_cols].to_numpy(), df[shank_cols].to_numpy())
+    np.testing.assert_allclose(enc, expected, rtol=1e-5, atol=1e-4)
+    assert np.abs(enc - channels.ENCODER_PROXY_SIGN * df[channels.ENCODER_PROXY].to_numpy()).max() > 5.0
+    # In-plane: dorsiflexion is shank pitch − foot pitch (a forward shank over a flat foot is dorsiflexion).
+    flat = df.copy()
+    flat[[*foot_cols, *shank_cols]] = 0.0
+    flat["shank_angle_y_deg"], flat["foot_angle_y_deg"] = 12.0, -3.0
+    np.testing.assert_allclose(prepare_trial(flat, PS).x_model[:, -1], 15.0, atol=1e-4)
     assert prepared.x_model.shape == (500, 16) and prepared.x_model.dtype == np.float32
     assert prepared.x_imu27.shape == (500, 27) and prepared.y_nm_per_kg.dtype == np.float32
     assert (prepared.participant_id, prepared.trial_id) == ("PS01", "cws1")
-    with_exo = prepare_trial(make_trial(duration_s=5.0, exo=True), PS)
+    # A recorded encoder is taken as it is (its zero is unknown; augmentation covers it) ...
+    with_exo = make_trial(duration_s=5.0, exo=True)
     np.testing.assert_allclose(
-        with_exo.x_model[:, -1], df[channels.ENCODER_PROXY].to_numpy(np.float32) + 1.0, rtol=1e-6
+        prepare_trial(with_exo, PS).x_model[:, -1], with_exo[channels.ENCODER].to_numpy(np.float32), rtol=1e-6
     )
-    # For unimpaired participants the proxy is taken after the rotation: -z_u becomes post-stroke y.
+    # ... unless the segments are asked for, or the former foot-pitch proxy (kept for comparison).
+    np.testing.assert_allclose(prepare_trial(with_exo, PS, encoder="segments").x_model[:, -1], expected, atol=1e-4)
+    proxy = prepare_trial(with_exo, PS, encoder="foot_pitch").x_model[:, -1]
+    np.testing.assert_allclose(proxy, channels.ENCODER_PROXY_SIGN * df[channels.ENCODER_PROXY].to_numpy(np.float32))
+    with pytest.raises(ValueError, match="encoder source"):
+        prepare_trial(df, PS, encoder="pitch")
+    # For unimpaired participants the angle is taken after the rotation into post-stroke frames.
     unimpaired = prepare_trial(df, U)
-    foot_u = Rotation.from_euler("xyz", df[[f"foot_angle_{a}_deg" for a in "xyz"]].to_numpy(), degrees=True)
-    expected = (foot_u * Rotation.from_matrix(M.T)).as_euler("xyz", degrees=True)[:, 1]
-    np.testing.assert_allclose(unimpaired.x_model[:, -1], channels.ENCODER_PROXY_SIGN * expected, rtol=1e-5, atol=1e-4)
+    to_ps = Rotation.from_matrix(M.T)
+    foot_ps = (Rotation.from_euler("xyz", df[foot_cols].to_numpy(), degrees=True) * to_ps).as_euler("xyz", degrees=True)
+    shank_ps = (Rotation.from_euler("xyz", df[shank_cols].to_numpy(), degrees=True) * to_ps).as_euler(
+        "xyz", degrees=True
+    )
+    np.testing.assert_allclose(unimpaired.x_model[:, -1], _relative_dorsiflexion(foot_ps, shank_ps), atol=1e-3)
 
 
 def test_model_features_matches_prepare_trial(make_trial) -> None:
@@ -167,10 +194,10 @@ def test_model_features_matches_prepare_trial(make_trial) -> None:
     df.loc[::2, channels.ENCODER] = 3.0
     prepared = prepare_trial(df, PS)
     for i in (0, 1, 7):
-        np.testing.assert_allclose(model_features(df.iloc[i].to_dict()), prepared.x_model[i], rtol=1e-6)
+        np.testing.assert_allclose(model_features(df.iloc[i].to_dict()), prepared.x_model[i], rtol=1e-6, atol=1e-5)
     sample = df.iloc[1].to_dict()
     del sample[channels.ENCODER]
-    assert model_features(sample)[-1] == channels.ENCODER_PROXY_SIGN * sample[channels.ENCODER_PROXY]
+    np.testing.assert_allclose(model_features(sample)[-1], prepared.x_model[1, -1], atol=1e-5)
     with pytest.raises(KeyError, match="shank_gyro_y_dps"):
         model_features({k: v for k, v in sample.items() if k != "shank_gyro_y_dps"})
 

@@ -133,3 +133,26 @@ def test_reproduce_real_names_bad_input(sim: Path, tmp_path: Path, capsys: pytes
     with pytest.raises(ValueError, match="unknown variant.*nope"):
         parse_variants("paper,nope")
     assert parse_variants("all")[0] == "paper"
+
+
+@pytest.mark.slow
+def test_reproduce_real_cv_holds_out_and_stops_on_other_people(sim: Path, tmp_path: Path) -> None:
+    real = _real(tmp_path / "real", ids=("R01", "R02", "R03"))
+    out = tmp_path / "out"
+    base = ["reproduce", "real-cv", "--sim", str(sim), "--real", str(real), "--out", str(out), "--folds", "3"]
+    assert cli([*base, "--real-repeat", "2", *TINY]) == 0
+    table = json.loads((out / "real_cv.json").read_text())
+    assert sorted(p for f in table["folds"] for p in f["held_out"]) == ["R01", "R02", "R03"]
+    for k, fold in enumerate(table["folds"]):
+        assert not set(fold["validation"]) & set(fold["held_out"])
+        trained = set(load_artifact(out / "models" / f"fold{k}_seed0.npz").provenance["participants"])
+        assert not trained & (set(fold["held_out"]) | set(fold["validation"])) and "U01" in trained
+        for encoder in ("recorded", "foot_pitch"):
+            entry = fold["scores"][encoder]["participants"][fold["held_out"][0]]
+            assert entry["model"]["r2"] is not None and "delivered" in entry["model"]["push_off"]
+    model = tmp_path / "m.npz"
+    assert cli([*base, "--model-out", str(model), "--val-participants", "R02", *TINY]) == 0
+    shipped = load_artifact(model)
+    assert "R02" not in shipped.provenance["participants"] and "R01" in shipped.provenance["participants"]
+    assert shipped.provenance["validation_participants"] == ["R02"] and shipped.confidence
+    assert cli([*base, "--model-out", str(model), *TINY]) == 2

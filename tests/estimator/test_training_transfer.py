@@ -167,5 +167,21 @@ def test_augmented_training_redraws_each_epoch(make_trial) -> None:
     train(model, train_c, val_c, dataclasses.replace(TINY, epochs=3), epoch_chunks=epoch_chunks)
     assert len(calls) == 3 and len(set(calls)) == 3
     fitted = fit(TINY_TCN, trials, dataclasses.replace(TINY, augment=AugmentConfig()))
-    assert fitted.augment is not None and fitted.augment["enabled"] == ["rotation", "noise", "bias", "warp"]
+    assert fitted.augment is not None and fitted.augment["enabled"] == ["rotation", "noise", "bias", "warp", "encoder"]
     assert np.isfinite(fitted.result.best_val_mse)
+
+
+def test_validation_on_held_out_participants_never_trains_on_them(make_trial) -> None:
+    def person(pid: str, seed: int) -> LoadedTrial:
+        p = Participant(pid, "post_stroke", 70.0, 1.7, "left", 0.6)
+        return LoadedTrial(prepare_trial(make_trial(duration_s=8.0, exo=True, seed=seed), p, "t"), "post_stroke", pid)
+
+    trials = [person("A", 0), person("B", 1), person("C", 2)]
+    fitted = fit(TINY_TCN, trials, dataclasses.replace(TINY, val_participants=("C",)))
+    assert [p for p, _, _ in fitted.trained_on] == ["A", "B"]
+    # The validation MSE is C's: the kept epoch's value is the kept model's error on C's whole trial.
+    assert fitted.result.best_val_mse == pytest.approx(evaluate(fitted, trials[2:])["rmse"] ** 2, rel=1e-4)
+    with pytest.raises(ValueError, match="no trials here"):
+        fit(TINY_TCN, trials, dataclasses.replace(TINY, val_participants=("Z",)))
+    with pytest.raises(ValueError, match="nothing left to train on"):
+        fit(TINY_TCN, trials, dataclasses.replace(TINY, val_participants=("A", "B", "C")))

@@ -66,7 +66,8 @@ def test_replay_loops_with_increasing_time(tmp_path: Path) -> None:
     assert [s.imu27[shank] for s in samples[:7]] == [0, 1, 2, 3, 4, 0, 1]
     assert samples[4].ground_truth_nm_per_kg == 1.0
     foot_pitch = channels.IMU_COLUMNS.index(channels.ENCODER_PROXY)
-    assert samples[2].encoder_deg == samples[2].imu27[foot_pitch]  # the encoder proxy (no encoder)
+    # No encoder recorded: the ankle angle from the foot relative to the shank (in-plane: shank − foot pitch).
+    assert samples[2].encoder_deg == pytest.approx(samples[2].imu27[shank] - samples[2].imu27[foot_pitch], abs=1e-9)
 
 
 def test_replay_rotates_unimpaired_recordings_into_exo_frames(tmp_path: Path) -> None:
