@@ -22,7 +22,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, BrowserContext, Page, WebSocket
+from playwright.sync_api import Browser, BrowserContext, Page, ViewportSize, WebSocket
 
 from tests.helpers.browser import (
     OPERATOR,
@@ -45,8 +45,12 @@ WATCHDOG_S = 3.0  # Limits.dashboard_heartbeat_timeout_s (docs/safety.md): the s
 SHORT_OUTAGE_S = 1.5
 LONG_OUTAGE_S = 4.5
 TRIES = 3
-PHONE = {"width": 390, "height": 844}
-VIEWPORTS = {"landscape": TABLET_VIEWPORT, "portrait": TABLET_PORTRAIT_VIEWPORT, "phone": PHONE}
+PHONE: ViewportSize = {"width": 390, "height": 844}
+VIEWPORTS: dict[str, ViewportSize] = {
+    "landscape": TABLET_VIEWPORT,
+    "portrait": TABLET_PORTRAIT_VIEWPORT,
+    "phone": PHONE,
+}
 SLOTS = ("#arm", "#stop-session", "#pause")
 # The controls' boxes within the live view (the pending e-stop banner above it moves the whole view).
 SLOTS_JS = """(ids) => Object.fromEntries(ids.map((id) => {
@@ -220,6 +224,7 @@ def test_keyboard_estop_needs_the_chord_twice_and_reaches_every_running_session(
         told = page.wait_for_selector(
             "#toast:has-text('E-STOP sent'), #estop-pending[data-state='delivered']", timeout=5_000
         )
+        assert told is not None
         said = told.text_content() or ""
         assert f"PS-NET (session {flow.session_id})" in said and f"PS-NET2 (session {flow.other_id})" in said, said
         assert flow.state() == "faulted" and flow.state(flow.other_id) == "faulted"

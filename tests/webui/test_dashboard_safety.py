@@ -320,7 +320,8 @@ def test_one_tap_on_a_phone_stops_the_armed_session(
     assert box["hit"] and box["bottom"] <= box["vh"], box
     t_tap = time.monotonic()
     page.tap("#estop")
-    page.wait_for_selector("#toast:has-text('E-STOP sent')")
+    # Confirmed at once: a toast; an answer slower than 1 s: the pending banner, then its confirmation.
+    page.wait_for_selector("#toast:has-text('E-STOP sent'), #estop-pending[data-state='delivered']")
     tapped_s = time.monotonic() - t_tap
     assert session_json(live_server, flow.session_id)["state"] == "faulted"
     flow.page.wait_for_selector("#loop-state[data-state='faulted']")
