@@ -5,13 +5,36 @@ after the server's 409, offers to open it in Live or to stop it."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
+from playwright.sync_api import Page, Route
 
 from tests.helpers.browser import OPERATOR, LiveServer, OpenPage, Screenshots, api_client, text_of
 
 pytestmark = pytest.mark.browser
 
 ACTIVE_ID_JS = "() => document.activeElement.id"
+
+
+def answer_once(page: Page, method: str, query_part: str, respond: Callable[[Route], None]) -> list[str]:
+    """Answer the first ``method`` request to /api/sessions whose URL holds ``query_part`` (the
+    bare path when empty) with ``respond``; every other request goes on to the server. Returns the
+    list of URLs it answered (one at most)."""
+    answered: list[str] = []
+
+    def handler(route: Route) -> None:
+        url = route.request.url
+        bare = url.split("?")[0].endswith("/api/sessions")
+        wanted = query_part in url if query_part else "?" not in url
+        if answered or route.request.method != method or not bare or not wanted:
+            route.fallback()
+            return
+        answered.append(url)
+        respond(route)
+
+    page.route("**/api/sessions*", handler)
+    return answered
 
 
 def test_failed_submit_focuses_the_first_invalid_field(open_page: OpenPage, live_server: LiveServer) -> None:
@@ -75,17 +98,28 @@ def test_setup_offers_to_open_or_stop_the_running_session(
 
         # This page's list is stale (the session started after it looked): the server's 409 brings the offer.
         watch.expect_http_error(409, "/api/sessions")
-        page.route("**/api/sessions?*", lambda route: route.fulfill(json=[]), times=1)
+        answered = answer_once(page, "GET", "status=running", lambda route: route.fulfill(json=[]))
         page.tap("#start-session")
         page.wait_for_selector("#confirm[open]")
         page.tap("#confirm-ok")
         page.wait_for_selector("#setup-error:has-text('Not started')")
+        assert len(answered) == 1, answered
         assert text_of(page, "#setup-error") == f"Not started: PS-RUN already has session {sid} running."
         assert page.evaluate(ACTIVE_ID_JS) == "running-offer"
         assert "open it or stop it" in text_of(page, "#running-offer")  # the server's own words
         with api_client(live_server, OPERATOR) as api:
             running = api.get(f"/api/sessions?participant_id={pid}&status=running").json()
         assert [s["id"] for s in running] == [sid], running
+
+        # A plain 409 (a server without `running_session_id`): the page finds the running session itself.
+        listed = answer_once(page, "GET", "status=running", lambda route: route.fulfill(json=[]))
+        posted = answer_once(page, "POST", "", lambda route: route.fulfill(status=409, json={"detail": "busy"}))
+        page.tap("#start-session")
+        page.wait_for_selector("#confirm[open]")
+        page.tap("#confirm-ok")
+        page.wait_for_selector("#running-offer:has-text('busy')")
+        assert len(listed) == 1 and len(posted) == 1, (listed, posted)
+        assert text_of(page, "#running-offer-title") == f"PS-RUN already has session {sid} running"
 
         page.tap("#running-open")
         page.wait_for_url(f"**/#/live/{sid}")
