@@ -36,14 +36,15 @@ export function setLiveSession(id, participantCode = null) {
   renderReach();
 }
 
+/** Polls the running sessions; resolves to null, or to why they could not be read (the last list is kept). */
 async function refreshRunning() {
   try {
     const sessions = await get("/api/sessions");
     setRunningTargets((sessions || []).filter((s) => s.status === SessionStatus.RUNNING));
     renderReach();
-    return true;
-  } catch {
-    return false; // the connection indicator reports the failure; the last list is kept
+    return null;
+  } catch (err) {
+    return err.status === 401 ? "this tablet is not signed in" : "the server cannot be reached";
   }
 }
 
@@ -74,8 +75,9 @@ async function fire(button) {
   // Whatever the open dialog asked about (arm, gain, leave) must not go ahead after an e-stop.
   dismissDialog();
   if (!list.length) {
-    if (!(await refreshRunning())) {
-      showToast("E-STOP: the server cannot be reached to find the running sessions. Use the hardware e-stop.", "error", 10_000);
+    const failed = await refreshRunning();
+    if (failed) {
+      showToast(`E-STOP: ${failed}, so the running sessions are not known here. Use the hardware e-stop.`, "error", 10_000);
       return;
     }
     list = targets();
@@ -112,10 +114,14 @@ export function installEstop() {
   renderReach();
 }
 
-/** Starts (or stops, with false) polling for running sessions while signed in. */
+/** Starts (or stops, with false: signed out, nothing known any more) polling for running sessions. */
 export function trackRunningSessions(active) {
   clearInterval(pollTimer);
-  if (!active) return;
+  if (!active) {
+    setRunningTargets([]);
+    renderReach();
+    return;
+  }
   refreshRunning();
   pollTimer = setInterval(refreshRunning, RUNNING_POLL_MS);
 }
