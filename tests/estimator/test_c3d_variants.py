@@ -456,16 +456,19 @@ def test_events_before_the_recorded_frames_are_dropped(tmp_path: Path, base: Tri
     assert base["left"][channels.GT_VALID].iloc[crop : crop + first_event["left"]].all()  # known with the events
 
 
-def test_events_outside_the_trial_leave_stance_to_the_plates(tmp_path: Path) -> None:
+def test_events_outside_the_trial_leave_events_to_kinematics(tmp_path: Path) -> None:
+    """Events that all lie after the capture count as none: the events come from kinematics, as in a
+    file without events (docs/data-format.md, "c3d": "Events from kinematics")."""
     no_sides = events_relabelled({"Left": "General", "Right": "General"}, {})
-    plates_only, _ = import_both(make_variant(tmp_path, no_sides, "no_events.c3d"), tmp_path / "out")
+    no_events, no_event_results = import_both(make_variant(tmp_path, no_sides, "no_events.c3d"), tmp_path / "out")
     got, results = import_both(make_variant(tmp_path, events_shifted(10.0), "late_events.c3d"), tmp_path / "out")
     for side in SIDES:
-        pd.testing.assert_frame_equal(got[side], plates_only[side])
+        pd.testing.assert_frame_equal(got[side], no_events[side])
         assert (got[side][channels.STANCE] == 1).sum() > 40
     notes = _notes(results)
     assert "left: 5 gait event(s) outside the recorded frames 0-254 dropped (samples 1002, 1077" in notes
-    assert "left: no gait events; stance from the plates" in notes
+    assert "left: no gait events; events from kinematics (Zeni et al. 2008" in notes
+    assert "left: no gait events; events from kinematics (Zeni et al. 2008" in _notes(no_event_results)
 
 
 def test_stance_from_events_outside_the_range() -> None:

@@ -337,21 +337,35 @@ def test_moment_gap_ends_the_valid_ground_truth(tmp_path: Path, trials: dict) ->
     assert trials[(BTK.stem, "left")][channels.GT_VALID].to_numpy()[155:195].all()
 
 
-def test_without_events_stance_comes_from_the_plates(tmp_path: Path, trials: dict) -> None:
+def test_without_events_stance_comes_from_kinematics(tmp_path: Path, trials: dict) -> None:
+    """The btk file with its events taken away (contexts "General"): Zeni et al. 2008 events from the
+    heel and toe markers recover the labelled ones (2026-12-23: heel strikes 2-7 samples early, toe-offs
+    within 1 sample), the plates win where they disagree, and the swing between them is valid."""
+
     def forget_sides(c3d: dict) -> None:
         contexts = c3d["parameters"]["EVENT"]["CONTEXTS"]["value"]
         c3d["parameters"]["EVENT"]["CONTEXTS"]["value"] = ["General"] * len(contexts)
 
     result = import_c3d(_modified(tmp_path, "no_events.c3d", forget_sides), tmp_path / "out", sides=SIDES)
     for side, trial in zip(SIDES, result, strict=True):
-        df = read_trial(trial.trial_path)
-        stance = df[channels.STANCE].to_numpy() == 1
-        np.testing.assert_array_equal(stance, df[channels.GRF].to_numpy() > channels.STANCE_GRF_THRESHOLD_N)
+        df, labelled = read_trial(trial.trial_path), trials[(BTK.stem, side)]
+        stance, stance_labelled = (d[channels.STANCE].to_numpy() for d in (df, labelled))
+        labelled_span = np.flatnonzero(np.diff(stance_labelled) != 0)
+        first, last = labelled_span.min() - 10, labelled_span.max() + 10  # where the lab labelled events
+        for edge, (early, late) in ((1, (-8, 1)), (-1, (-2, 2))):  # heel strike, toe-off (samples)
+            got, want = (np.flatnonzero(np.diff(s) == edge) + 1 for s in (stance, stance_labelled))
+            got = got[(got >= first) & (got <= last)]
+            want = want[(want >= 5) & (want < len(stance) - 5)]  # an extremum at the very ends is not seen
+            assert want.size and got.size == want.size, (side, edge, got, want)
+            assert ((got - want >= early) & (got - want <= late)).all(), (side, edge, got - want)
         valid = channels.gt_valid_mask(df)
-        assert valid.sum() >= 60 and not (valid & ~stance).any()  # swing cannot be told from off-plate stance
-        with_events = trials[(BTK.stem, side)]
-        assert (valid & ~channels.gt_valid_mask(with_events)).sum() == 0
-        assert any("no gait events" in note for note in trial.notes)
+        swing_valid = valid & (stance == 0)
+        assert swing_valid.sum() >= 40
+        assert (swing_valid & (stance_labelled == 1)).sum() <= 1  # swing by kinematics is swing
+        stance_valid = valid & (stance == 1)
+        assert stance_valid.sum() >= 60 and (df[channels.GRF].to_numpy()[stance_valid] > 20.0).all()
+        assert any("events from kinematics (Zeni et al. 2008" in note for note in trial.notes)
+        assert any("kinematic events against" in note for note in trial.notes)
 
 
 def _at_200_hz(c3d: dict) -> None:

@@ -29,6 +29,7 @@ from estimator.importers.c3d.gaps import (
     fill_short_gaps,
     longest_run,
 )
+from estimator.importers.c3d.kinematic_events import plate_events_check, zeni_events
 from estimator.importers.c3d.plug_in_gait import (
     AXIS_POINTS,
     FOOTPRINT_MARKERS,
@@ -243,11 +244,21 @@ def _import_stretch(
             markers, toe_tip, plates, loaded, BELT_TOUCH_MARGIN_MM if treadmill.detected else TOUCH_MARGIN_MM
         )
 
-    def on_ground(s: Side) -> np.ndarray:
-        """Where a foot may bear weight: stance by its events, else where its heel or toe is slow."""
-        side_events = events_in_trial([(i - start, label) for i, label in rec.events[s]], n)
-        if side_events:
-            return stance_from_events(side_events, n, source)[0] > 0
+    def leg_events(s: Side) -> tuple[list[tuple[int, str]], bool]:
+        """A leg's events in the trial: the file's (which win), else from kinematics; and whether kinematic."""
+        in_file = events_in_trial([(i - start, label) for i, label in rec.events[s]], n)
+        if in_file:
+            return in_file, False
+        q = SIDE_PREFIX[s]
+        if f"{q}HEE" not in rec.points or f"{q}TOE" not in rec.points:
+            return [], False
+        found = zeni_events(
+            walk(rec.points[f"{q}HEE"]), walk(rec.points[f"{q}TOE"]), walk(pelvis), rate, treadmill=treadmill.detected
+        )
+        return found, bool(found)
+
+    def slow_foot(s: Side) -> np.ndarray:
+        """Where a foot may bear weight by its markers alone: its heel or toe moves slowly."""
         q = SIDE_PREFIX[s]
         markers = [fill_gaps_everywhere(rec.points[f"{q}{m}"]) for m in ("HEE", "TOE") if f"{q}{m}" in rec.points]
         if not markers:
@@ -261,7 +272,20 @@ def _import_stretch(
         ]
         return np.min(speeds, axis=0) / MM_PER_M < FOOT_ON_GROUND_MPS
 
+    def on_ground(s: Side) -> np.ndarray:
+        """Where a foot may bear weight: stance by its events (the file's or kinematic), else where it is slow."""
+        side_events, _ = leg_events(s)
+        return stance_from_events(side_events, n, source)[0] > 0 if side_events else slow_foot(s)
+
     contacts = contacts_of(side)
+    events, from_kinematics = leg_events(side)
+    if from_kinematics:
+        notes.append(
+            f"{side}: no gait events{' in the trial' if rec.events[side] else ''}; events from kinematics "
+            f"(Zeni et al. 2008: heel strike where the heel is furthest ahead of the pelvis, toe-off where the "
+            f"toe is furthest behind): {sum(k == 'Foot Strike' for _, k in events)} foot strikes, "
+            f"{sum(k == 'Foot Off' for _, k in events)} foot offs"
+        )
     if events:
         stance, known = stance_from_events(events, n, source)
     else:
@@ -272,12 +296,20 @@ def _import_stretch(
     touches = contacts.touches & on_ground(side)
     other_touches = contacts_of(other).touches & on_ground(other)
     alone_on = touches & ~other_touches  # (plates, n): this foot and no other on the plate
-    grf = np.where(alone_on, np.array([plate.vertical_force_n for plate in plates]), 0.0).sum(axis=0)
+    forces = np.array([plate.vertical_force_n for plate in plates])
+    grf = np.where(alone_on, forces, 0.0).sum(axis=0)
     if not events:
         stance = (grf > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
         if treadmill.detected:  # the belts' plates cover every step: a foot on none of them is in swing
             stance = np.maximum(stance, touches.any(axis=0))
             known = ~touches.any(axis=0) | (stance > 0)
+    plate_disagrees = np.zeros(n, dtype=bool)
+    if from_kinematics:
+        # The plates win: kinematic swing where a plate carries this foot alone is not valid swing.
+        plate_stance = np.where(contacts.touches & slow_foot(side) & ~other_touches, forces, 0.0).sum(axis=0)
+        plate_disagrees = plate_events_check(
+            events, plate_stance > channels.STANCE_GRF_THRESHOLD_N, stance > 0, rate, side, notes
+        )
     on_one_plate = (touches.sum(axis=0) == 1) & (alone_on & contacts.entirely_on).any(axis=0)
     pig_grf = rec.points.get(f"{p}GroundReactionForce")
     pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
@@ -290,7 +322,9 @@ def _import_stretch(
     valid_stance = (stance > 0) & on_one_plate & pig_used_plate
     if treadmill.detected:
         valid_stance = _treadmill_steps(stance > 0, valid_stance, touches.sum(axis=0) > 1, rate, side, notes)
-    gt_valid = ~moment_gap & ~missed_event_spans(events, n) & ((known & (stance == 0)) | valid_stance)
+    gt_valid = (
+        ~moment_gap & ~missed_event_spans(events, n) & ~plate_disagrees & ((known & (stance == 0)) | valid_stance)
+    )
 
     # Virtual IMUs.
     columns: dict[str, np.ndarray] = {channels.TIME: np.arange(n) / rate}

@@ -1,0 +1,150 @@
+"""Gait events from the markers where a file has none (Zeni et al. 2008, "Two simple methods for
+determining gait events during treadmill and overground walking using kinematic data").
+
+Heel strike is where the heel lies furthest ahead of the pelvis centre along the walking direction,
+toe-off where the toe lies furthest behind it. On a treadmill the walking direction is the trial's
+(from the pelvis axes); overground it is the pelvis' own direction of travel, low-passed below the
+stride rate, so that on a turning trial each step is measured along the way it goes
+(docs/data-format.md, "c3d": "Events from kinematics").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, find_peaks, sosfiltfilt
+
+from estimator import virtual_imu
+from estimator.importers.c3d.gaps import fill_gaps_everywhere
+from estimator.importers.c3d.recording import MM_PER_M
+
+# Two heel strikes (or two toe-offs) of one foot are at least this far apart: a stride lasts 0.6-3 s.
+MIN_STRIDE_S: float = 0.5
+# A heel strike (toe-off) stands out of the heel (toe) excursion by at least this much: about a
+# fifth of a child's stair step (the heel swings 250-450 mm either side of the pelvis in walking).
+MIN_PROMINENCE_MM: float = 60.0
+# The local walking direction: the pelvis' horizontal velocity, low-passed at this cutoff (below
+# the stride rate), where the pelvis moves faster than ``MIN_TRAVEL_MPS``; held elsewhere.
+HEADING_CUTOFF_HZ: float = 0.5
+MIN_TRAVEL_MPS: float = 0.2
+# An extremum this close to either end of the trial may be the filter's edge, not an event.
+EDGE_S: float = 0.03
+
+
+def local_heading_rad(pelvis_walk_mm: np.ndarray, rate_hz: float) -> np.ndarray:
+    """(n,) direction of travel of the pelvis in the walking frame (0 = its x axis), per sample.
+
+    Where the pelvis hardly moves (standing, or on a treadmill throughout) the nearest moving
+    sample's direction is held; with no moving sample at all it is the walking frame's x axis.
+    """
+    n = pelvis_walk_mm.shape[0]
+    xy = virtual_imu.lowpass_markers(fill_gaps_everywhere(pelvis_walk_mm[:, :2]), rate_hz)
+    velocity = np.gradient(xy, 1.0 / rate_hz, axis=0)
+    sos = butter(2, HEADING_CUTOFF_HZ, fs=rate_hz, output="sos")
+    velocity = sosfiltfilt(sos, velocity, axis=0, padlen=min(3 * (2 * len(sos) + 1), n - 1))
+    moving = np.flatnonzero(np.linalg.norm(velocity, axis=1) / MM_PER_M > MIN_TRAVEL_MPS)
+    if moving.size == 0:
+        return np.zeros(n)
+    angle = np.unwrap(np.arctan2(velocity[moving, 1], velocity[moving, 0]))
+    return np.interp(np.arange(n), moving, angle)
+
+
+def forward_of_pelvis_mm(point_walk_mm: np.ndarray, pelvis_walk_mm: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
+    """(n,) how far a point lies ahead of the pelvis centre along the (local) walking direction."""
+    rel = point_walk_mm[:, :2] - pelvis_walk_mm[:, :2]
+    return rel[:, 0] * np.cos(heading_rad) + rel[:, 1] * np.sin(heading_rad)
+
+
+def _extrema(signal: np.ndarray, present: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Sample indices of the maxima of ``signal`` that stand out, away from the ends and from gaps."""
+    peaks, _ = find_peaks(signal, distance=max(1, round(MIN_STRIDE_S * rate_hz)), prominence=MIN_PROMINENCE_MM)
+    edge = max(1, round(EDGE_S * rate_hz))
+    keep = (peaks >= edge) & (peaks < signal.size - edge) & present[peaks]
+    return peaks[keep]
+
+
+def zeni_events(
+    heel_walk_mm: np.ndarray,
+    toe_walk_mm: np.ndarray,
+    pelvis_walk_mm: np.ndarray,
+    rate_hz: float,
+    *,
+    treadmill: bool,
+) -> list[tuple[int, str]]:
+    """One foot's ``(sample, "Foot Strike"|"Foot Off")`` events, sorted, from its heel and toe markers.
+
+    All inputs are (n, 3) in the walking frame (NaN where a marker is missing). Heel strike: a
+    maximum of the heel's distance ahead of the pelvis centre; toe-off: a minimum of the toe's.
+    The markers are low-passed as for the virtual IMUs (gaps interpolated first); an extremum
+    inside a marker's gap is not an event. ``treadmill`` measures along the walking frame's x axis
+    (the belt's direction) instead of the pelvis' local direction of travel.
+    """
+    n = heel_walk_mm.shape[0]
+    if min(np.isfinite(p).all(axis=1).sum() for p in (heel_walk_mm, toe_walk_mm, pelvis_walk_mm)) < 4:
+        return []
+    heading = np.zeros(n) if treadmill else local_heading_rad(pelvis_walk_mm, rate_hz)
+
+    def smooth(points: np.ndarray) -> np.ndarray:
+        return virtual_imu.lowpass_markers(fill_gaps_everywhere(points), rate_hz)
+
+    pelvis = smooth(pelvis_walk_mm)
+    heel = forward_of_pelvis_mm(smooth(heel_walk_mm), pelvis, heading)
+    toe = forward_of_pelvis_mm(smooth(toe_walk_mm), pelvis, heading)
+    strikes = _extrema(heel, np.isfinite(heel_walk_mm).all(axis=1), rate_hz)
+    offs = _extrema(-toe, np.isfinite(toe_walk_mm).all(axis=1), rate_hz)
+    return sorted([(int(i), "Foot Strike") for i in strikes] + [(int(i), "Foot Off") for i in offs])
+
+
+def _nearest_offsets(edges: np.ndarray, events: np.ndarray, within: int) -> list[int]:
+    """For each plate edge, event − edge (samples) of the nearest event within ``within`` samples."""
+    out = []
+    for edge in edges:
+        if events.size:
+            d = events - edge
+            nearest = int(d[np.argmin(np.abs(d))])
+            if abs(nearest) <= within:
+                out.append(nearest)
+    return out
+
+
+def plate_events_check(
+    events: list[tuple[int, str]],
+    plate_loaded: np.ndarray,
+    in_stance: np.ndarray,
+    rate_hz: float,
+    side: str,
+    notes: list[str],
+) -> np.ndarray:
+    """Kinematic events against the plate loading of this foot alone (``plate_loaded``, (n,) bool).
+
+    Notes how far the kinematic heel strikes and toe-offs lie from the plate's loading onsets and
+    ends (contacts that start and end inside the trial), and returns where the two disagree in
+    the unsafe direction: kinematic swing while a plate carries the foot. There the plates win,
+    and the caller makes those samples invalid; kinematic stance off a loaded plate is not valid
+    stance anyway (docs/data-format.md, "c3d": "Events from kinematics").
+    """
+    n = plate_loaded.size
+    padded = np.concatenate([[False], plate_loaded, [False]]).astype(np.int8)
+    onsets, ends = np.flatnonzero(np.diff(padded) == 1), np.flatnonzero(np.diff(padded) == -1)
+    inside = (onsets > 0) & (ends < n)
+    within = round(MIN_STRIDE_S * rate_hz / 2)
+    strikes = np.array([i for i, k in events if k == "Foot Strike"], dtype=int)
+    offs = np.array([i for i, k in events if k == "Foot Off"], dtype=int)
+    hs = _nearest_offsets(onsets[inside], strikes, within)
+    to = _nearest_offsets(ends[inside], offs, within)
+    disagree = plate_loaded & ~in_stance
+    if hs or to or disagree.any():
+
+        def span(values: list[int]) -> str:
+            if not values:
+                return "none matched"
+            ms = 1000.0 / rate_hz
+            lo, hi = min(values), max(values)
+            both = f"{lo:+d}" if lo == hi else f"{lo:+d} to {hi:+d}"
+            return f"{both} samples ({lo * ms:+.0f}{'' if lo == hi else f' to {hi * ms:+.0f}'} ms)"
+
+        notes.append(
+            f"{side}: kinematic events against {int(inside.sum())} plate contact(s) of this foot alone: heel strikes "
+            f"{span(hs)} from the loading onsets, toe-offs {span(to)} from the unloading; "
+            f"{int(disagree.sum())} sample(s) of kinematic swing on a loaded plate made invalid (the plates win)"
+        )
+    return disagree
