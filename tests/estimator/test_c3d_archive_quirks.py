@@ -2,7 +2,7 @@
 capture, plate offsets, marker dropouts and axis flips (docs/data-format.md, "c3d").
 
 Each variant is made from the real btk file with ezc3d (as in test_c3d_variants.py). The shared
-archive (``../shared/data/real/archive``) is imported file by file where it is present.
+archive (``shared/data/real/archive`` beside the repository) is imported file by file where it is present.
 """
 
 from __future__ import annotations
