@@ -7,6 +7,12 @@ implausible duration, fold into the next): below ``threshold`` is a low stride. 
 consecutive low strides the scale drops to ``lowered_scale`` (0 by default: no assistance on an
 estimate the model itself does not trust); after ``strides`` consecutive good strides it returns to 1.
 
+With a model that carries the ensemble confidence (:mod:`estimator.confidence_ensemble`, the streamed
+members' spread around the estimate) the threshold has a meaning in Nm/kg: a stride's mean confidence
+is below 0.5 where the members predict a stride RMSE above 0.15 Nm/kg (``BAD_STRIDE_RMSE_NM_PER_KG``),
+the error at which a stride's estimate counts as unusable. Older models give the training-distance
+confidence of :mod:`estimator.confidence`.
+
 The scale multiplies the operator's gain target; the applied gain then moves there through the usual
 gain ramp (:class:`hardware.torque_command.GainRamp`, ``GAIN_RAMP_PER_S``), so neither change is a step.
 
