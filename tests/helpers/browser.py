@@ -184,8 +184,10 @@ def new_tablet_page(
 ) -> tuple[BrowserContext, Page, PageWatch]:
     """A fresh context (own cookies and storage) with touch, at tablet size unless ``viewport``
     says otherwise, and its watch."""
+    # bypass_csp: Playwright's string predicates (wait_for_function) are evaluated with eval, which
+    # the server's Content-Security-Policy forbids; the dashboard itself never evals.
     context = browser.new_context(
-        viewport=viewport or TABLET_VIEWPORT, has_touch=True, base_url=base_url, device_scale_factor=1
+        viewport=viewport or TABLET_VIEWPORT, has_touch=True, base_url=base_url, device_scale_factor=1, bypass_csp=True
     )
     watch = PageWatch()
 
