@@ -29,6 +29,7 @@ from tests.estimator.test_c3d_variants import (
     _labels,
     _notes,
     assert_same_trials,
+    events_relabelled,
     import_both,
     make_variant,
     plate_channels,
@@ -154,6 +155,27 @@ def test_treadmill_moment_agrees_with_the_belt_plates(treadmill: tuple[Trials, s
     rms = float(np.sqrt(np.mean((pig - plates) ** 2)))
     print(f"treadmill {side}: n={pig.size} r={r:.4f} RMS={rms:.3f} Nm/kg")
     assert r > 0.99 and rms < 0.08
+
+
+def test_a_treadmill_without_events_gets_them_from_kinematics_and_the_plates(tmp_path: Path) -> None:
+    """The split-belt copy with its events taken away: Zeni events (measured along the belt), moved
+    onto the belts' loading edges where a belt saw the contact, give the right stride valid heel
+    strike to heel strike, one sample from the labelled one (63-190)."""
+    belts, forget = on_treadmill(second_right_step=True), events_relabelled({"Left": "General", "Right": "General"}, {})
+
+    def change(c3d: ezc3d.c3d) -> None:
+        belts(c3d)
+        forget(c3d)
+
+    got, results = import_both(make_variant(tmp_path, change), tmp_path / "out")
+    notes = _notes(results)
+    assert "right: kinematic events moved onto the plates (the plates win): 2 of 2 loading onsets" in notes
+    assert "right: treadmill steps: 3, 2 clean (valid throughout), 0 onto the other belt's plate" in notes
+    right = got["right"]
+    strides, _, _ = segment_valid_strides(
+        right[channels.TIME].to_numpy(), right[channels.STANCE].to_numpy(), channels.gt_valid_mask(right)
+    )
+    assert [(s.start, s.end) for s in strides] == [(64, 191)]
 
 
 def test_a_step_onto_the_other_belt_is_invalid(tmp_path: Path) -> None:

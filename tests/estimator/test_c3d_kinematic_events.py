@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.importers.c3d.kinematic_events import plate_events_check, zeni_events
+from estimator.importers.c3d.kinematic_events import kinematic_swing_on_plates, snap_to_plates, zeni_events
 
 RATE_HZ = 100.0
 STRIDE_S = 1.1
@@ -70,20 +70,34 @@ def test_gaps_in_a_marker_give_no_event_inside_them() -> None:
     assert (262, "Foot Strike") in got and (42, "Foot Strike") in got
 
 
-def test_the_plates_win_over_kinematic_swing() -> None:
-    """Kinematic toe-off 3 samples before the plate unloads: those 3 samples of "swing" are invalid,
-    and the note gives the offsets from the plate's loading onset and end."""
-    n = 100
-    loaded = np.zeros(n, dtype=bool)
-    loaded[20:60] = True
-    events = [(17, "Foot Strike"), (57, "Foot Off")]
-    in_stance = np.zeros(n, dtype=bool)
-    in_stance[17:57] = True
+def test_the_plates_win_where_they_saw_the_contact() -> None:
+    """A plate loaded by this foot alone over samples 20-59: the kinematic heel strike 3 samples early
+    and toe-off 3 samples early move onto its edges; a heel strike off the plates (at 80) stays. Where
+    the other foot steps onto the plate (plate 1 loaded from 150 on while this foot is alone on it
+    from 120 to 149), that end is not the foot's toe-off, and the toe-off near it stays."""
+    n = 200
+    alone = np.zeros((2, n), dtype=bool)
+    loaded = np.zeros((2, n), dtype=bool)
+    alone[0, 20:60] = loaded[0, 20:60] = True
+    alone[1, 120:150] = True
+    loaded[1, 120:190] = True
+    events = [(17, "Foot Strike"), (57, "Foot Off"), (80, "Foot Strike"), (118, "Foot Strike"), (152, "Foot Off")]
     notes: list[str] = []
-    bad = plate_events_check(events, loaded, in_stance, RATE_HZ, "left", notes)
-    np.testing.assert_array_equal(np.flatnonzero(bad), [57, 58, 59])
+    got = snap_to_plates(events, alone, loaded, RATE_HZ, "left", notes)
+    assert got == [(20, "Foot Strike"), (60, "Foot Off"), (80, "Foot Strike"), (120, "Foot Strike"), (152, "Foot Off")]
     assert notes == [
-        "left: kinematic events against 1 plate contact(s) of this foot alone: heel strikes -3 samples "
-        "(-30 ms) from the loading onsets, toe-offs -3 samples (-30 ms) from the unloading; 3 sample(s) of "
-        "kinematic swing on a loaded plate made invalid (the plates win)"
+        "left: kinematic events moved onto the plates (the plates win): 2 of 2 loading onsets took a heel "
+        "strike -3 to -2 samples (-30 to -20 ms) from it, 1 of 1 unloadings a toe-off -3 samples (-30 ms) from it"
     ]
+
+
+def test_kinematic_swing_on_a_loaded_plate_is_invalid() -> None:
+    plate = np.zeros(50, dtype=bool)
+    plate[10:30] = True
+    in_stance = np.zeros(50, dtype=bool)
+    in_stance[10:27] = True
+    notes: list[str] = []
+    np.testing.assert_array_equal(
+        np.flatnonzero(kinematic_swing_on_plates(plate, in_stance, "right", notes)), [27, 28, 29]
+    )
+    assert notes == ["right: 3 sample(s) of kinematic swing on a loaded plate made invalid (the plates win)"]

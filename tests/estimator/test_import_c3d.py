@@ -340,7 +340,8 @@ def test_moment_gap_ends_the_valid_ground_truth(tmp_path: Path, trials: dict) ->
 def test_without_events_stance_comes_from_kinematics(tmp_path: Path, trials: dict) -> None:
     """The btk file with its events taken away (contexts "General"): Zeni et al. 2008 events from the
     heel and toe markers recover the labelled ones (2026-12-23: heel strikes 2-7 samples early, toe-offs
-    within 1 sample), the plates win where they disagree, and the swing between them is valid."""
+    within 1 sample); where a plate saw the contact its edges (20 N) win, up to 3 samples inside the
+    labelled events; the swing between them is valid."""
 
     def forget_sides(c3d: dict) -> None:
         contexts = c3d["parameters"]["EVENT"]["CONTEXTS"]["value"]
@@ -352,7 +353,7 @@ def test_without_events_stance_comes_from_kinematics(tmp_path: Path, trials: dic
         stance, stance_labelled = (d[channels.STANCE].to_numpy() for d in (df, labelled))
         labelled_span = np.flatnonzero(np.diff(stance_labelled) != 0)
         first, last = labelled_span.min() - 10, labelled_span.max() + 10  # where the lab labelled events
-        for edge, (early, late) in ((1, (-8, 1)), (-1, (-2, 2))):  # heel strike, toe-off (samples)
+        for edge, (early, late) in ((1, (-8, 1)), (-1, (-3, 2))):  # heel strike, toe-off (samples)
             got, want = (np.flatnonzero(np.diff(s) == edge) + 1 for s in (stance, stance_labelled))
             got = got[(got >= first) & (got <= last)]
             want = want[(want >= 5) & (want < len(stance) - 5)]  # an extremum at the very ends is not seen
@@ -361,11 +362,12 @@ def test_without_events_stance_comes_from_kinematics(tmp_path: Path, trials: dic
         valid = channels.gt_valid_mask(df)
         swing_valid = valid & (stance == 0)
         assert swing_valid.sum() >= 40
-        assert (swing_valid & (stance_labelled == 1)).sum() <= 1  # swing by kinematics is swing
+        # swing by kinematics is swing: at most the last samples of a labelled stance, under 20 N on the plate
+        assert (swing_valid & (stance_labelled == 1)).sum() <= 3
         stance_valid = valid & (stance == 1)
         assert stance_valid.sum() >= 60 and (df[channels.GRF].to_numpy()[stance_valid] > 20.0).all()
         assert any("events from kinematics (Zeni et al. 2008" in note for note in trial.notes)
-        assert any("kinematic events against" in note for note in trial.notes)
+        assert any("kinematic events moved onto the plates (the plates win)" in note for note in trial.notes)
 
 
 def _at_200_hz(c3d: dict) -> None:

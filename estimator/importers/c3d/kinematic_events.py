@@ -28,6 +28,12 @@ HEADING_CUTOFF_HZ: float = 0.5
 MIN_TRAVEL_MPS: float = 0.2
 # An extremum this close to either end of the trial may be the filter's edge, not an event.
 EDGE_S: float = 0.03
+# A kinematic heel strike from this long before to this long after a plate contact's onset, and a
+# toe-off within this long of its end, is that contact's event: the plate's timing replaces it.
+# Against the Nexus events heel strikes come 0-11 samples early and toe-offs -2 to +7 samples late
+# at 100 Hz; on stairs (a forefoot landing) heel strikes come 100-125 ms early.
+SNAP_STRIKE_S: tuple[float, float] = (0.15, 0.05)
+SNAP_OFF_S: float = 0.08
 
 
 def local_heading_rad(pelvis_walk_mm: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -94,57 +100,85 @@ def zeni_events(
     return sorted([(int(i), "Foot Strike") for i in strikes] + [(int(i), "Foot Off") for i in offs])
 
 
-def _nearest_offsets(edges: np.ndarray, events: np.ndarray, within: int) -> list[int]:
-    """For each plate edge, event − edge (samples) of the nearest event within ``within`` samples."""
-    out = []
+def plate_contact_edges(alone: np.ndarray, loaded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where a foot's plate contact truly starts and ends: ``(onsets, ends)`` sample indices.
+
+    ``alone`` (plates, n) is where the plate carries this foot alone, ``loaded`` (plates, n) where the
+    plate is loaded at all. An onset counts only where the plates it starts on were unloaded the
+    sample before (not where the other foot just stepped off), an end (the first sample after)
+    only where the plates it ends on are unloaded then (not where the other foot steps on), and
+    neither at the trial's ends.
+    """
+    n = alone.shape[1]
+    on_plate = alone.any(axis=0)
+    padded = np.diff(np.concatenate([[0], on_plate.astype(np.int8), [0]]))
+    onsets = [a for a in np.flatnonzero(padded == 1) if a > 0 and not loaded[alone[:, a], a - 1].any()]
+    ends = [b for b in np.flatnonzero(padded == -1) if b < n and not loaded[alone[:, b - 1], b].any()]
+    return np.array(onsets, dtype=int), np.array(ends, dtype=int)
+
+
+def _snap(events: np.ndarray, edges: np.ndarray, window: tuple[int, int]) -> tuple[np.ndarray, list[int]]:
+    """Each edge takes the nearest event with (event − edge) in ``window``; returns the moved events
+    and the offsets of those that moved."""
+    moved, offsets = events.copy(), []
     for edge in edges:
-        if events.size:
-            d = events - edge
-            nearest = int(d[np.argmin(np.abs(d))])
-            if abs(nearest) <= within:
-                out.append(nearest)
-    return out
+        d = events - edge
+        ok = np.flatnonzero((d >= window[0]) & (d <= window[1]))
+        if ok.size:
+            k = ok[np.argmin(np.abs(d[ok]))]
+            offsets.append(int(d[k]))
+            moved[k] = edge
+    return moved, offsets
 
 
-def plate_events_check(
+def snap_to_plates(
     events: list[tuple[int, str]],
-    plate_loaded: np.ndarray,
-    in_stance: np.ndarray,
+    alone: np.ndarray,
+    loaded: np.ndarray,
     rate_hz: float,
     side: str,
     notes: list[str],
-) -> np.ndarray:
-    """Kinematic events against the plate loading of this foot alone (``plate_loaded``, (n,) bool).
+) -> list[tuple[int, str]]:
+    """Kinematic events moved onto the plate's word where a plate saw the contact: the plates win.
 
-    Notes how far the kinematic heel strikes and toe-offs lie from the plate's loading onsets and
-    ends (contacts that start and end inside the trial), and returns where the two disagree in
-    the unsafe direction: kinematic swing while a plate carries the foot. There the plates win,
-    and the caller makes those samples invalid; kinematic stance off a loaded plate is not valid
-    stance anyway (docs/data-format.md, "c3d": "Events from kinematics").
+    A heel strike from ``SNAP_STRIKE_S`` before to its late end after a plate contact's true onset
+    (:func:`plate_contact_edges`) moves to the onset, a toe-off within ``SNAP_OFF_S`` of the end
+    moves to the end; the note gives how far they were (what kinematics alone would have given).
+    Contacts off the plates keep their kinematic events (docs/data-format.md, "c3d": "Events from
+    kinematics").
     """
-    n = plate_loaded.size
-    padded = np.concatenate([[False], plate_loaded, [False]]).astype(np.int8)
-    onsets, ends = np.flatnonzero(np.diff(padded) == 1), np.flatnonzero(np.diff(padded) == -1)
-    inside = (onsets > 0) & (ends < n)
-    within = round(MIN_STRIDE_S * rate_hz / 2)
+    onsets, ends = plate_contact_edges(alone, loaded)
     strikes = np.array([i for i, k in events if k == "Foot Strike"], dtype=int)
     offs = np.array([i for i, k in events if k == "Foot Off"], dtype=int)
-    hs = _nearest_offsets(onsets[inside], strikes, within)
-    to = _nearest_offsets(ends[inside], offs, within)
-    disagree = plate_loaded & ~in_stance
-    if hs or to or disagree.any():
+    strike_window = (-round(SNAP_STRIKE_S[0] * rate_hz), round(SNAP_STRIKE_S[1] * rate_hz))
+    off_window = (-round(SNAP_OFF_S * rate_hz), round(SNAP_OFF_S * rate_hz))
+    strikes, hs = _snap(strikes, onsets, strike_window)
+    offs, to = _snap(offs, ends, off_window)
+    if onsets.size or ends.size:
 
         def span(values: list[int]) -> str:
             if not values:
-                return "none matched"
+                return "none"
             ms = 1000.0 / rate_hz
             lo, hi = min(values), max(values)
             both = f"{lo:+d}" if lo == hi else f"{lo:+d} to {hi:+d}"
             return f"{both} samples ({lo * ms:+.0f}{'' if lo == hi else f' to {hi * ms:+.0f}'} ms)"
 
         notes.append(
-            f"{side}: kinematic events against {int(inside.sum())} plate contact(s) of this foot alone: heel strikes "
-            f"{span(hs)} from the loading onsets, toe-offs {span(to)} from the unloading; "
-            f"{int(disagree.sum())} sample(s) of kinematic swing on a loaded plate made invalid (the plates win)"
+            f"{side}: kinematic events moved onto the plates (the plates win): {len(hs)} of {onsets.size} "
+            f"loading onsets took a heel strike {span(hs)} from it, {len(to)} of {ends.size} unloadings "
+            f"a toe-off {span(to)} from it"
+        )
+    return sorted([(int(i), "Foot Strike") for i in strikes] + [(int(i), "Foot Off") for i in offs])
+
+
+def kinematic_swing_on_plates(
+    plate_loaded: np.ndarray, in_stance: np.ndarray, side: str, notes: list[str]
+) -> np.ndarray:
+    """(n,) bool: kinematic swing while a plate carries this foot alone; the caller makes it invalid."""
+    disagree = plate_loaded & ~in_stance
+    if disagree.any():
+        notes.append(
+            f"{side}: {int(disagree.sum())} sample(s) of kinematic swing on a loaded plate made invalid (the plates win)"
         )
     return disagree

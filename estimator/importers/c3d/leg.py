@@ -29,7 +29,7 @@ from estimator.importers.c3d.gaps import (
     fill_short_gaps,
     longest_run,
 )
-from estimator.importers.c3d.kinematic_events import plate_events_check, zeni_events
+from estimator.importers.c3d.kinematic_events import kinematic_swing_on_plates, snap_to_plates, zeni_events
 from estimator.importers.c3d.plug_in_gait import (
     AXIS_POINTS,
     FOOTPRINT_MARKERS,
@@ -278,6 +278,10 @@ def _import_stretch(
         return stance_from_events(side_events, n, source)[0] > 0 if side_events else slow_foot(s)
 
     contacts = contacts_of(side)
+    other_touches = contacts_of(other).touches & on_ground(other)
+    forces = np.array([plate.vertical_force_n for plate in plates])
+    # Where a plate carries this foot alone, by the plates and the foot's speed (not by its events).
+    plate_alone = contacts.touches & slow_foot(side) & ~other_touches
     events, from_kinematics = leg_events(side)
     if from_kinematics:
         notes.append(
@@ -286,6 +290,7 @@ def _import_stretch(
             f"toe is furthest behind): {sum(k == 'Foot Strike' for _, k in events)} foot strikes, "
             f"{sum(k == 'Foot Off' for _, k in events)} foot offs"
         )
+        events = snap_to_plates(events, plate_alone, loaded, rate, side, notes)
     if events:
         stance, known = stance_from_events(events, n, source)
     else:
@@ -293,10 +298,8 @@ def _import_stretch(
             f"{side}: no gait events{' in the trial' if rec.events[side] else ''}; stance from the plates (GRF > {channels.STANCE_GRF_THRESHOLD_N:g} N) only"
         )
         known = np.zeros(n, dtype=bool)
-    touches = contacts.touches & on_ground(side)
-    other_touches = contacts_of(other).touches & on_ground(other)
+    touches = contacts.touches & (stance > 0 if events else slow_foot(side))
     alone_on = touches & ~other_touches  # (plates, n): this foot and no other on the plate
-    forces = np.array([plate.vertical_force_n for plate in plates])
     grf = np.where(alone_on, forces, 0.0).sum(axis=0)
     if not events:
         stance = (grf > channels.STANCE_GRF_THRESHOLD_N).astype(np.float64)
@@ -304,12 +307,8 @@ def _import_stretch(
             stance = np.maximum(stance, touches.any(axis=0))
             known = ~touches.any(axis=0) | (stance > 0)
     plate_disagrees = np.zeros(n, dtype=bool)
-    if from_kinematics:
-        # The plates win: kinematic swing where a plate carries this foot alone is not valid swing.
-        plate_stance = np.where(contacts.touches & slow_foot(side) & ~other_touches, forces, 0.0).sum(axis=0)
-        plate_disagrees = plate_events_check(
-            events, plate_stance > channels.STANCE_GRF_THRESHOLD_N, stance > 0, rate, side, notes
-        )
+    if from_kinematics:  # the plates win: kinematic swing on a plate that carries this foot is not swing
+        plate_disagrees = kinematic_swing_on_plates(plate_alone.any(axis=0), stance > 0, side, notes)
     on_one_plate = (touches.sum(axis=0) == 1) & (alone_on & contacts.entirely_on).any(axis=0)
     pig_grf = rec.points.get(f"{p}GroundReactionForce")
     pig_used_plate = np.isfinite(pig_grf[crop]).all(axis=1) if pig_grf is not None else np.zeros(n, dtype=bool)
