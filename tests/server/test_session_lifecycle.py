@@ -27,6 +27,7 @@ import pytest
 from sqlalchemy import select
 
 from server.db.engine import Database
+from server.db.models import Session as SessionRow
 from server.db.models import SignalChunk
 from server.heartbeat import LoopHeartbeat
 from server.recording import SIGNAL_COLUMNS, SessionRecorder
@@ -156,49 +157,51 @@ def test_resends_of_one_tap_are_one_estop_and_a_faulted_session_says_so(api: Api
     assert _estop_rows(api, running)[-1]["request_id"] is None
 
 
-def test_a_late_estop_is_recorded_as_the_operators_with_tap_and_receipt_times(api: Api) -> None:
-    sid = _start(api)
-    _arm(api, sid)
-    r = api.client.delete(f"/api/sessions/{sid}/control", headers=api.auth("op1"))
+def test_a_late_estop_is_recorded_as_the_operators_with_tap_and_receipt_times(api: Api, running: int) -> None:
+    _arm(api, running)
+    r = api.client.delete(f"/api/sessions/{running}/control", headers=api.auth("op1"))
     assert r.status_code == 200
     # The network dropped; the dashboard watchdog zeroed torque; the tap arrives when the link is back.
-    wait_until(lambda: _session(api, sid)["state"] == "faulted", timeout_s=DASHBOARD_TIMEOUT_S + 5.0)
+    wait_until(lambda: _session(api, running)["state"] == "faulted", timeout_s=DASHBOARD_TIMEOUT_S + 5.0)
     tapped = datetime.now(UTC) - timedelta(seconds=4.2)
-    ack = _estop(api, sid, request_id="late-1", tapped_at=tapped.isoformat())
-    assert ack["ok"] and ack["message"].startswith("already faulted: torque was zero")
-    row = _estop_rows(api, sid)[-1]
+    ack = _estop(api, running, request_id="late-1", tapped_at=tapped.isoformat())
+    assert ack["ok"] and ack["message"].startswith("already faulted: torque was zero"), ack
+    row = _estop_rows(api, running)[-1]
     assert (row["username"], row["request_id"], row["message"]) == ("viewer1", "late-1", "tap")
     assert datetime.fromisoformat(row["tapped_at"]) == tapped
     assert f"tapped at {tapped:%H:%M:%S} UTC" in row["text"] and "received 4." in row["text"], row["text"]
-    _stop(api, sid)
-    # After the stop the same e-stop (a resend) is still one, and a new one answers 200: nothing runs.
-    assert _estop(api, sid, request_id="late-1")["message"].startswith("e-stop late-1 already received")
-    ended = _estop(api, sid, request_id="after-stop")
-    assert ended["message"] == f"session {sid} is already stopped: torque zero, nothing runs", ended
 
 
-def test_a_participant_has_one_running_session_at_a_time(api: Api) -> None:
+def test_a_participant_has_one_running_session_at_a_time(api: Api, running: int) -> None:
     c, op = api.client, api.auth("op1")
-    first = _start(api)
-    participant_id = _session(api, first)["participant_id"]
-    code = _session(api, first)["participant_code"]
+    participant_id, code = (_session(api, running)[k] for k in ("participant_id", "participant_code"))
     r = c.post("/api/sessions", json={"participant_id": participant_id}, headers=op)
     assert r.status_code == 409, r.text
     assert r.json() == {
-        "detail": f"participant {code} already has a running session ({first}); "
+        "detail": f"participant {code} already has a running session ({running}); "
         "open it or stop it before starting another",
-        "running_session_id": first,
+        "running_session_id": running,
     }
-    _stop(api, first)
-    # Two created sessions (made while none ran) cannot both run.
-    created = [
-        c.post("/api/sessions", json={"participant_id": participant_id}, headers=op).json()["id"] for _ in (0, 1)
-    ]
-    assert c.post(f"/api/sessions/{created[0]}/start", headers=op).status_code == 200
-    r = c.post(f"/api/sessions/{created[1]}/start", headers=op)
-    assert r.status_code == 409 and r.json()["running_session_id"] == created[0], r.text
-    assert _session(api, created[1])["status"] == "created"
-    _stop(api, created[0])
+    # A session created before (while none ran) cannot start beside it either.
+    with api.db.session() as db:
+        earlier = db.get(SessionRow, running)
+        assert earlier is not None
+        twin = SessionRow(
+            participant_id=participant_id,
+            model_id=earlier.model_id,
+            model_path=earlier.model_path,
+            source="simulated",
+            source_options={"seed": 2},
+            gain_fraction=0.2,
+            max_torque_nm=20.0,
+            body_mass_kg=70.0,
+        )
+        db.add(twin)
+        db.flush()
+        twin_id = twin.id
+    r = c.post(f"/api/sessions/{twin_id}/start", headers=op)
+    assert r.status_code == 409 and r.json()["running_session_id"] == running, r.text
+    assert _session(api, twin_id)["status"] == "created" and twin_id not in api.supervisor.live
 
 
 def test_estop_path_ids_are_checked(api: Api) -> None:
@@ -241,6 +244,11 @@ def test_stop_stops_a_faulted_loop_and_a_second_stop_tells_the_truth(api: Api) -
     second = _stop(api, sid)
     assert second["message"] == "already stopped; nothing runs" and second["session"]["status"] == "stopped"
     assert [e["action"] for e in _events(api, sid)].count("stop") == 1
+    # An e-stop on the ended session (a tap resent after the stop) is 200, and its resend is one.
+    ended = f"session {sid} is already stopped: torque zero, nothing runs"
+    assert _estop(api, sid, request_id="after-1")["message"] == ended
+    assert _estop(api, sid, request_id="after-1")["message"].startswith("e-stop after-1 already received")
+    assert [e["request_id"] for e in _estop_rows(api, sid)].count("after-1") == 1
 
 
 @pytest.mark.slow
