@@ -3,7 +3,8 @@
 One c3d file gives one trial per imported leg (``--side left|right|both``): virtual IMUs on the
 thigh, shank and foot from PiG's segment frames (:mod:`estimator.virtual_imu`), the PiG sagittal
 ankle moment as ground truth, the vertical GRF of the force plates that foot stands on alone,
-stance from the file's gait events, ``gt_valid`` (swing, or stance on one plate alone), the PiG
+stance from the file's gait events (else from kinematics, Zeni et al. 2008,
+:mod:`.kinematic_events`), ``gt_valid`` (swing, or stance on one plate alone), the PiG
 ankle angle as the encoder, and the walking speed from the pelvis markers. A right leg is
 mirrored into a left-leg trial. Every choice is documented in docs/data-format.md ("c3d").
 """
