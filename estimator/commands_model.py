@@ -189,6 +189,12 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
         default=15.0,
         help="largest random sensor-mounting rotation per segment (default 15)",
     )
+    g.add_argument(
+        "--encoder-offset-deg",
+        type=float,
+        default=5.0,
+        help="SD of the random encoder zero drawn per chunk by the encoder augmentation (default 5)",
+    )
 
 
 def _settings(args: argparse.Namespace) -> ReproduceSettings:
@@ -214,7 +220,9 @@ def _settings(args: argparse.Namespace) -> ReproduceSettings:
         target=args.target,
         lead_ms=args.lead_ms,
         inputs=args.inputs,
-        augment=AugmentConfig.from_names(args.augment, rotation_deg=args.rotation_deg),
+        augment=AugmentConfig.from_names(
+            args.augment, rotation_deg=args.rotation_deg, encoder_offset_deg=args.encoder_offset_deg
+        ),
     )
     overrides = {}
     if args.hidden_channels is not None:
