@@ -372,4 +372,4 @@ def test_every_file_of_the_shared_archive_imports(tmp_path: Path) -> None:
             df = read_trial(result.trial_path)
             valid += int(channels.gt_valid_mask(df).sum())
             assert np.isfinite(df[list(channels.IMU_COLUMNS)].to_numpy()).all()
-    assert valid > 5900  # 5,955 on 2026-12-23
+    assert valid > 7000  # 7,114 on 2026-12-23 (5,955 before events from kinematics)

@@ -19,8 +19,9 @@ from estimator.importers.c3d.recording import MM_PER_M
 
 # Two heel strikes (or two toe-offs) of one foot are at least this far apart: a stride lasts 0.6-3 s.
 MIN_STRIDE_S: float = 0.5
-# A heel strike (toe-off) stands out of the heel (toe) excursion by at least this much: about a
-# fifth of a child's stair step (the heel swings 250-450 mm either side of the pelvis in walking).
+# A heel strike (toe-off) stands out of the heel (toe) excursion by at least this much: well under
+# the heel's swing either side of the pelvis (about 250-450 mm in walking, less in children and on
+# stairs), well over the markers' noise and the pelvis' sway.
 MIN_PROMINENCE_MM: float = 60.0
 # The local walking direction: the pelvis' horizontal velocity, low-passed at this cutoff (below
 # the stride rate), where the pelvis moves faster than ``MIN_TRAVEL_MPS``; held elsewhere.
