@@ -182,7 +182,7 @@ def test_a_step_onto_the_other_belt_is_invalid(tmp_path: Path) -> None:
     got, results = import_both(make_variant(tmp_path, on_treadmill(boundary_under_right_foot=True)), tmp_path / "out")
     assert "right: treadmill steps: 2, 0 clean (valid throughout), 1 onto the other belt's plate" in _notes(results)
     right = got["right"]
-    assert not (channels.gt_valid_mask(right) & (right[channels.STANCE] == 1)).to_numpy()[63:146].any()
+    assert not (channels.gt_valid_mask(right) & (right[channels.STANCE].to_numpy() == 1))[63:146].any()
 
 
 def test_split_belts_at_two_speeds_give_each_leg_its_own(tmp_path: Path) -> None:
