@@ -395,6 +395,10 @@ def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) ->
 
 
 def _reproduce(args: argparse.Namespace) -> int:
+    from estimator.distributed import launched_by_torchrun
+
+    if launched_by_torchrun():  # every rank would run the whole protocol and write the same files
+        return _fail("reproduce runs as one process; under torchrun only `exostride train` trains data-parallel")
     try:
         if args.max_folds is not None and args.max_folds < 1:
             return _fail(f"--max-folds must be >= 1, got {args.max_folds}")

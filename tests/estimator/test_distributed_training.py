@@ -72,3 +72,9 @@ def test_plain_runs_stay_single_process(monkeypatch: pytest.MonkeyPatch) -> None
     import torch
 
     assert backend_for(torch.device("cpu")) == "gloo" and backend_for(torch.device("cuda", 0)) == "nccl"
+
+
+def test_reproduce_refuses_to_run_once_per_rank(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    assert cli(["reproduce", "table2", "--data", "nowhere", "--out", "nowhere"]) == 2
+    assert "only `exostride train`" in capsys.readouterr().err
