@@ -5,9 +5,11 @@ matrix-vector product per dilated convolution). Buffers start at zero, which is 
 per-layer causal zero padding the torch model applies from the start of a sequence, so the first
 56 outputs (the warm-up) equal what the model computes at the start of a trial.
 
-:meth:`StreamingEstimator.step_with_confidence` adds the run-time confidence of
-:mod:`estimator.confidence` (distance of the last hidden layer, or of the recent inputs, to the
-training data) at the cost of one small extra matrix-vector product.
+:meth:`StreamingEstimator.step_with_confidence` adds the run-time confidence: for a model with
+ensemble members, their spread around the estimate (:mod:`estimator.confidence_ensemble`, the members
+streamed side by side, about the cost of one more plain step); otherwise the distance of the last
+hidden layer, or of the recent inputs, to the training data (:mod:`estimator.confidence`, one small
+extra matrix-vector product).
 """
 
 from __future__ import annotations
