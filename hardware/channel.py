@@ -136,6 +136,12 @@ class LoopHealth:
     skipped_ticks: int = 0
     estop_latency_ms_p99: float = math.nan
     estops_measured: int = 0
+    # Which actuator runs (hardware.actuators.base.ActuatorName) and its health: temperature (NaN:
+    # not reported, as by the ExoStride MCU), latched fault bits ("" none), a reply within 25 ms.
+    actuator: str = "exostride"
+    actuator_temperature_c: float = math.nan
+    actuator_fault: str = ""
+    actuator_link_ok: bool = False
 
 
 @dataclass(frozen=True)
@@ -245,3 +251,7 @@ class LoopConfig:
     swing_df_floor_nm: float | None = None
     # Where a loop that loses its server writes ``loop-exit-<session>.json`` (None: nowhere).
     exit_record_dir: str | None = None
+    # The actuator (hardware.actuators.base.ActuatorName; "" = the EXOSTRIDE_ACTUATOR setting, else
+    # "exostride") and its options (transmission ratio, zero offset, CAN id, AK model: docs/actuators.md).
+    actuator: str = ""
+    actuator_options: dict[str, Any] = field(default_factory=dict)

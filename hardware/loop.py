@@ -25,14 +25,13 @@ import numpy as np
 
 from estimator import channels
 from estimator.features import model_features
+from hardware.actuators.base import Actuator
 from hardware.can.codec import (
-    MCU_FAULT_SIGNALS,
     DecodedFrame,
     EStopReason,
     HostState,
     McuState,
 )
-from hardware.can.host_link import HostLink
 from hardware.channel import (
     Ack,
     Command,
@@ -190,14 +189,15 @@ class TimingStats:
 
 
 class ControlLoop:
-    """One assistance loop: a source, an estimator, the torque commander, the CAN link, the supervisor."""
+    """One assistance loop: a source, an estimator, the torque commander, the actuator on CAN
+    (:mod:`hardware.actuators`; the ExoStride MCU by default), the supervisor."""
 
     def __init__(
         self,
         source: SensorSource,
         estimator: Estimator,
         commander: TorqueCommander,
-        link: HostLink,
+        link: Actuator,
         clock: SimulatedClock | MonotonicClock,
         supervisor: SafetySupervisor | None = None,
         device: SimulatedDevice | None = None,
@@ -236,7 +236,7 @@ class ControlLoop:
             if self.state != LoopState.STOPPED:
                 return Ack(name, False, f"already started ({self.state})", self.state)
             self._reset_signal_chain()
-            self.link.listener.clear()
+            self.link.clear_status()
             self.link.clear_errors()
             self._started_s = now
             self.state = LoopState.FAULTED if self.safety.latched else LoopState.DISARMED
@@ -464,7 +464,7 @@ class ControlLoop:
             return
         if self.safety.latched:
             return  # the MCU was e-stopped by us; its bits are checked again by the arm sequence
-        bits = [b for b in MCU_FAULT_SIGNALS if status is not None and status.signals[b]]
+        bits = [b for b in self.link.fault_signals if status is not None and status.signals[b]]
         self.safety.check_mcu_status(age_s, bits, now)
 
     def _check_arming(self, status: DecodedFrame | None, arming_since_s: float, age_s: float, now: float) -> None:
@@ -472,7 +472,7 @@ class ControlLoop:
             status is not None
             and status.timestamp_s >= arming_since_s
             and status.signals["mcu_state"] == McuState.ARMED
-            and not any(status.signals[b] for b in MCU_FAULT_SIGNALS)
+            and not any(status.signals[b] for b in self.link.fault_signals)
         )
         if confirmed:
             self._arming_since_s = None
@@ -541,13 +541,18 @@ class ControlLoop:
 
     # -- reporting -----------------------------------------------------------------------------------
     def health(self) -> LoopHealth:
+        actuator = self.link.readback(self.clock.now())
         return LoopHealth(
             period_jitter_us_p99=self.timing.p99_us(self.timing.jitter_s),
             compute_us_p99=self.timing.p99_us(self.timing.compute_s),
             deadline_misses=self.timing.deadline_misses,
-            can_errors=self.link.send_failures + self.link.listener.error_frames + self.link.listener.bad_frames,
+            can_errors=self.link.error_count,
             overruns=sum(1 for r in self.safety.history if r.code == FaultCode.LOOP_OVERRUN),
             ticks=self.timing.ticks,
+            actuator=actuator.name,
+            actuator_temperature_c=actuator.temperature_c,
+            actuator_fault=actuator.fault,
+            actuator_link_ok=actuator.link_ok,
         )
 
     def new_faults(self) -> list[FaultRecord]:

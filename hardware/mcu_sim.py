@@ -65,6 +65,12 @@ class SimulatedMcu:
         self.measured_torque_nm = 0.0
         self.load_cell_bias_nm = 0.0
         self.hung = False
+        # Faults of the actuator fault matrix (tests/hardware/test_actuator_faults.py): the cable cut
+        # (frames lost both ways, the firmware runs on), status frames lost on the way to the host,
+        # and status frames that arrive corrupted (a bad checksum).
+        self.link_lost = False
+        self.status_muted = False
+        self.corrupt_status = False
         self._encoder_deg = math.nan
         self._command_nm = 0.0
         self._mode = TorqueMode.ZERO
@@ -97,7 +103,8 @@ class SimulatedMcu:
         if self.hung:
             return
         while receive and (msg := self.bus.recv(timeout=0.0)) is not None:
-            self._receive(msg)
+            if not self.link_lost:
+                self._receive(msg)
         if self.state == McuState.ARMED:
             if self.time_s - self._last_command_s > cfg.command_timeout_s:
                 self._fault("fault_cmd_timeout")
@@ -114,7 +121,7 @@ class SimulatedMcu:
         self.measured_torque_nm = self.actual_torque_nm + noise + self.load_cell_bias_nm
         if abs(self.measured_torque_nm) > cfg.torque_limit_nm + cfg.overtorque_margin_nm:
             self._fault("fault_overtorque")
-        if self._steps % cfg.status_every_steps == 0:
+        if self._steps % cfg.status_every_steps == 0 and not (self.link_lost or self.status_muted):
             self._send_status()
 
     def _receive(self, msg: can.Message) -> None:
@@ -185,4 +192,7 @@ class SimulatedMcu:
         }
         for bit in MCU_FAULT_SIGNALS:
             signals[bit] = int(bit in self.faults)
-        self.bus.send(self.codec.encode("McuStatus", signals))
+        msg = self.codec.encode("McuStatus", signals)
+        if self.corrupt_status:
+            msg.data[7] ^= 0xFF
+        self.bus.send(msg)

@@ -5,6 +5,9 @@
   so the world advances in lock-step with the loop) and the simulated participant or the trial.
 * hardware: the configured python-can interface (socketcan, ...) to the exo's own MCU, and Xsens
   IMUs on serial ports.
+* the actuator (``LoopConfig.actuator``, else ``EXOSTRIDE_ACTUATOR``, else the ExoStride MCU): moteus
+  or AK MIT mode instead of the MCU, with their simulated devices on the virtual bus in the
+  simulated world (:mod:`hardware.actuators`, docs/actuators.md).
 
 Sources come from :data:`SOURCES`, a registry from :class:`~hardware.channel.SourceName` to how to
 build one and what options it needs.
@@ -22,10 +25,13 @@ import can
 
 from estimator.artifact import default_model_path, load_artifact
 from estimator.streaming import StreamingEstimator
+from hardware.actuators.base import Actuator, ActuatorName
+from hardware.actuators.exostride import ExoStrideActuator
+from hardware.actuators.factory import build_host_guarded, resolve_actuator, validate_actuator_options
+from hardware.actuators.sim_base import SimulatedDriver
 from hardware.assistance_profile import STANCE_AWARE, StanceAwareProfile, validate_profile
 from hardware.can.bus import open_bus
 from hardware.can.codec import CanCodec
-from hardware.can.host_link import HostLink
 from hardware.can.listener import LatestValueListener
 from hardware.can.tap import BusTap
 from hardware.channel import LoopConfig, SourceName
@@ -42,15 +48,17 @@ from hardware.torque_command import GainRamp, TorqueCommander, TorqueLimits, val
 
 @dataclass
 class LoopRig:
-    """A loop and what it owns (buses, notifiers, the simulated MCU, the bus tap)."""
+    """A loop and what it owns (buses, notifiers, the simulated MCU or driver, the bus tap)."""
 
     loop: ControlLoop
     buses: list[can.BusABC]
     notifiers: list[can.Notifier]
-    mcu: SimulatedMcu | None
+    mcu: SimulatedMcu | None  # the simulated ExoStride MCU (None with another actuator)
     tap: BusTap | None
     tap_bus: can.BusABC | None
     channel: str
+    actuator: ActuatorName = ActuatorName.EXOSTRIDE
+    driver: SimulatedDriver | None = None  # the simulated moteus or AK
 
     def close(self) -> None:
         for notifier in self.notifiers:
@@ -84,27 +92,27 @@ def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
 class SourceSpec:
     """How to build one kind of sensor source from its ``source_options``."""
 
-    build: Callable[[Mapping[str, Any], SimulatedMcu | None], SensorSource]
+    build: Callable[[Mapping[str, Any], SimulatedMcu | SimulatedDriver | None], SensorSource]
     # Options it cannot do without: name -> what it is, for the error message.
     required_options: Mapping[str, str]
     # Walks against the simulated MCU on a per-process virtual bus (else: the configured interface).
     simulated_world: bool
 
 
-def _simulated(options: Mapping[str, Any], mcu: SimulatedMcu | None) -> SensorSource:
+def _simulated(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
     if mcu is None:
         raise ValueError("the simulated source walks against the simulated MCU, and none was built")
     exo = mcu
     return SimulatedSource.from_options(dict(options), assist_torque_nm=lambda: exo.measured_torque_nm)
 
 
-def _replay(options: Mapping[str, Any], mcu: SimulatedMcu | None) -> SensorSource:
+def _replay(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
     return ReplaySource(
         options["path"], loop=bool(options.get("loop", True)), cohort=str(options.get("cohort", "post_stroke"))
     )
 
 
-def _hardware(options: Mapping[str, Any], mcu: SimulatedMcu | None) -> SensorSource:
+def _hardware(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
     return XsensSource.from_options(dict(options))
 
 
@@ -133,6 +141,7 @@ def validate_config(config: LoopConfig) -> None:
     safety_limits(config)
     validate_strides(config.unsure_strides)
     validate_profile(config.assistance_profile, config.swing_df_floor_nm)
+    validate_actuator_options(resolve_actuator(config.actuator), config.actuator_options)
 
 
 def safety_limits(config: LoopConfig) -> SafetyLimits:
@@ -151,33 +160,53 @@ def build_rig(
     model: Estimator = estimator if estimator is not None else _load_estimator(config.model_path)
     check_model_supports(config, model)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
+    actuator = resolve_actuator(config.actuator)
+    validate_actuator_options(actuator, config.actuator_options)
     codec = CanCodec()
     simulated_world = SOURCES[config.source].simulated_world
     # virtual buses are per process; a unique name keeps several rigs in one process apart
     channel = f"{config.can_channel}-{os.getpid()}-{id(codec):x}" if simulated_world else config.can_channel
     interface = "virtual" if simulated_world else config.can_interface
-    host_bus = open_bus(interface, channel)
+    # moteus speaks CAN-FD (docs/actuators.md); python-can's virtual bus carries FD frames as they are
+    bus_options: dict[str, Any] = {"fd": True} if actuator == ActuatorName.MOTEUS and not simulated_world else {}
+    host_bus = open_bus(interface, channel, **bus_options)
     buses: list[can.BusABC] = [host_bus]
     notifiers: list[can.Notifier] = []
     listener = LatestValueListener(codec, clock=clock.now)
-    if realtime and not simulated_world:
+    if realtime and not simulated_world and actuator == ActuatorName.EXOSTRIDE:
         # a real MCU sends asynchronously: a Notifier thread receives and timestamps its frames. The
         # simulated MCU runs in the loop thread, so its frames are received synchronously instead.
+        # (moteus and AK reply to each command; the loop drains their replies at the next tick.)
         notifiers.append(can.Notifier(host_bus, [listener], timeout=0.1))
-    link = HostLink(host_bus, codec, listener, notifiers[0] if notifiers else None)
-    mcu = None
-    if simulated_world:
-        mcu_bus = open_bus("virtual", channel)
-        buses.append(mcu_bus)
-        mcu = SimulatedMcu(mcu_bus, codec, seed=int(config.source_options.get("seed", 0)))
+    mcu: SimulatedMcu | None = None
+    driver: SimulatedDriver | None = None
+    torque_of = None
+    device_bus = open_bus("virtual", channel) if simulated_world else None
+    if device_bus is not None:
+        buses.append(device_bus)
+    link: Actuator
+    if actuator == ActuatorName.EXOSTRIDE:
+        link = ExoStrideActuator(host_bus, codec, listener, notifiers[0] if notifiers else None)
+        if device_bus is not None:
+            mcu = SimulatedMcu(device_bus, codec, seed=int(config.source_options.get("seed", 0)))
+    else:
+        built = build_host_guarded(
+            actuator,
+            config.actuator_options,
+            host_bus,
+            clock.now,
+            device_bus,
+            int(config.source_options.get("seed", 0)),
+        )
+        link, driver, torque_of = built.actuator, built.device, built.torque_of
     tap: BusTap | None = None
     tap_bus: can.BusABC | None = None
     try:
-        tap_bus = open_bus(interface, channel)
+        tap_bus = open_bus(interface, channel, **bus_options)
     except can.CanInitializationError:
         pass  # an interface that cannot be opened twice: no independent tap
     else:
-        tap = BusTap(codec, clock=clock.now)
+        tap = BusTap(codec, clock=clock.now, torque_of=torque_of)
         buses.append(tap_bus)
         if realtime:  # an independent observer of the wire
             notifiers.append(can.Notifier(tap_bus, [tap], timeout=0.1))
@@ -186,14 +215,14 @@ def build_rig(
         config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp(config.gain_fraction), profile
     )
     loop = ControlLoop(
-        source=source or SOURCES[config.source].build(config.source_options, mcu),
+        source=source or SOURCES[config.source].build(config.source_options, mcu or driver),
         estimator=model,
         commander=commander,
         link=link,
         clock=clock,
         supervisor=SafetySupervisor(safety_limits(config)),
-        device=mcu,
+        device=mcu or driver,
         on_estop_sent=tap.expect_zero if tap is not None else None,
         confidence_gain=ConfidenceGain(config.unsure_strides) if config.lower_gain_when_unsure else None,
     )
-    return LoopRig(loop, buses, notifiers, mcu, tap, tap_bus, channel)
+    return LoopRig(loop, buses, notifiers, mcu, tap, tap_bus, channel, actuator, driver)

@@ -1,7 +1,8 @@
 """A passive listener on the bus that timestamps the torque commands actually seen on the wire.
 
 It measures e-stop latency (from a request to the first zero-torque frame) without trusting the
-sender's own bookkeeping.
+sender's own bookkeeping. For an actuator other than the ExoStride MCU, ``torque_of`` reads the
+set-point out of that driver's frames (:mod:`hardware.actuators.factory`).
 """
 
 from __future__ import annotations
@@ -28,8 +29,15 @@ class TappedCommand:
 class BusTap(can.Listener):
     """Records TorqueCommand frames (time on ``clock``) and resolves pending zero-torque waits."""
 
-    def __init__(self, codec: CanCodec, clock: Callable[[], float] = time.monotonic, keep: int = 100_000) -> None:
+    def __init__(
+        self,
+        codec: CanCodec,
+        clock: Callable[[], float] = time.monotonic,
+        keep: int = 100_000,
+        torque_of: Callable[[can.Message], float | None] | None = None,
+    ) -> None:
         self._codec = codec
+        self._torque_of = torque_of
         self._clock = clock
         self._torque_id = codec.frame_id("TorqueCommand")
         self._lock = threading.Lock()
@@ -38,6 +46,11 @@ class BusTap(can.Listener):
         self.latencies_s: list[float] = []
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self._torque_of is not None:
+            torque = self._torque_of(msg)
+            if torque is not None:
+                self._record(TappedCommand(self._clock(), torque, int(torque != 0.0), -1))
+            return
         if msg.arbitration_id != self._torque_id:
             return
         now = self._clock()
@@ -46,6 +59,10 @@ class BusTap(can.Listener):
         except FrameError:
             return
         cmd = TappedCommand(now, signals["torque_cmd_nm"], int(signals["torque_mode"]), int(signals["torque_counter"]))
+        self._record(cmd)
+
+    def _record(self, cmd: TappedCommand) -> None:
+        now = cmd.time_s
         with self._lock:
             self.commands.append(cmd)
             if cmd.torque_nm == 0.0 and self._pending:

@@ -22,6 +22,7 @@ import can
 import pytest
 
 from hardware import safety
+from hardware.actuators.exostride import ExoStrideActuator
 from hardware.channel import EStop, FaultCode, Rearm, SetGain
 from hardware.mcu_sim import McuConfig
 from tests.helpers.hardware import SimRig
@@ -49,11 +50,16 @@ class FlakyBus(can.BusABC):
         return self._bus.recv(timeout)
 
 
+def mcu_link(r: SimRig) -> ExoStrideActuator:
+    """The loop's actuator: the ExoStride MCU's host link in these tests."""
+    return cast(ExoStrideActuator, r.loop.link)
+
+
 def make_flaky(r: SimRig, failures: int) -> None:
     """Put a :class:`FlakyBus` between the loop and its bus; the rig shuts it down with its own buses."""
-    flaky = FlakyBus(r.loop.link.bus, failures)
+    flaky = FlakyBus(mcu_link(r).bus, failures)
     r.rig.buses.append(flaky)
-    r.loop.link.bus = flaky
+    mcu_link(r).bus = flaky
 
 
 @dataclass(frozen=True)
@@ -83,7 +89,7 @@ def _overrun(r: SimRig) -> None:
 
 
 def _mcu_heartbeat_loss(r: SimRig) -> None:
-    r.loop.link.heartbeat_enabled = False
+    mcu_link(r).heartbeat_enabled = False
 
 
 def _flaky(r: SimRig) -> None:
@@ -122,7 +128,7 @@ FAULTS: dict[str, Fault] = {
     ),
     "can_send_failure": Fault(FaultCode.CAN_SEND_FAILED, _flaky, _noop),
     "can_bus_error": Fault(
-        FaultCode.CAN_BUS_ERROR, lambda r: r.loop.link.listener.on_error(can.CanOperationError("bus-off")), _noop
+        FaultCode.CAN_BUS_ERROR, lambda r: mcu_link(r).listener.on_error(can.CanOperationError("bus-off")), _noop
     ),
     "mcu_silence": Fault(
         FaultCode.MCU_TIMEOUT, lambda r: setattr(r.mcu, "hung", True), lambda r: setattr(r.mcu, "hung", False)
@@ -135,7 +141,7 @@ FAULTS: dict[str, Fault] = {
     "host_heartbeat_loss_at_mcu": Fault(
         FaultCode.MCU_FAULT,
         _mcu_heartbeat_loss,
-        lambda r: setattr(r.loop.link, "heartbeat_enabled", True),
+        lambda r: setattr(mcu_link(r), "heartbeat_enabled", True),
         detection_delay_s=McuConfig().heartbeat_timeout_s,
     ),
     "estop": Fault(FaultCode.ESTOP, _estop("operator"), _noop),
