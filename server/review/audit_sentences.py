@@ -64,22 +64,37 @@ def _estop_code(event: Event) -> FaultCode | None:
     return FaultCode.ESTOP
 
 
+def _latched_at(event: Event) -> datetime | None:
+    """When the loop latched a fault it recorded (the UTC time in its message's stamp); None for a
+    row that is not a loop's fault record (the operator's or the watchdog's own rows)."""
+    stamp = _LOOP_STAMP.search(event.message or "") if event.kind == "fault" else None
+    if stamp is None:
+        return None
+    _, _, wall = stamp.group(0).rstrip(") ").partition(", ")
+    try:
+        return _utc(datetime.fromisoformat(wall.replace("Z", "+00:00")))
+    except ValueError:
+        return _utc(event.at)
+
+
 def fold_faults(events: Iterable[Event]) -> list[Event]:
     """Each fault once: the loop's ``estop`` and ``dashboard_lost`` fault records restate the
-    e-stop row that caused them (the operator's tap, the watchdog's stop), so a record within
-    ``SAME_FAULT_S`` of such a row is left out; the rows stay stored (``?raw=true``)."""
+    e-stop row that caused them (the operator's tap, the watchdog's stop), so a record latched
+    within ``SAME_FAULT_S`` of such a row is left out; the rows stay stored (``?raw=true``)."""
     rows = list(events)
     causes = [(code, _utc(e.at)) for e in rows if (code := _estop_code(e)) is not None]
     kept: list[Event] = []
     used: set[int] = set()
     for event in rows:
-        if event.kind == "fault" and event.action in (FaultCode.ESTOP, FaultCode.DASHBOARD_LOST):
-            at = _utc(event.at)
+        latched = _latched_at(event) if event.action in (FaultCode.ESTOP, FaultCode.DASHBOARD_LOST) else None
+        if latched is not None:
             match = next(
                 (
                     i
                     for i, (code, cause_at) in enumerate(causes)
-                    if i not in used and code == event.action and abs((at - cause_at).total_seconds()) <= SAME_FAULT_S
+                    if i not in used
+                    and code == event.action
+                    and abs((latched - cause_at).total_seconds()) <= SAME_FAULT_S
                 ),
                 None,
             )

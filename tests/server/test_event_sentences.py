@@ -141,20 +141,25 @@ def test_each_fault_is_told_once() -> None:
     def event(action: str, kind: str, seconds: float, username: str | None = None, message: str = "") -> Event:
         return Event(action=action, kind=kind, at=at + timedelta(seconds=seconds), username=username, message=message)
 
+    def stamp(seconds: float) -> str:  # the recorder's suffix, with the loop's latch time
+        return f" (loop t={seconds + 12:.2f} s, {(at + timedelta(seconds=seconds)).isoformat(timespec='milliseconds')})"
+
     events = [
         event("estop", "audit", 0.0, "op1", "strap"),
-        event("estop", "fault", 0.5, message="e-stop: operator (op1) (loop t=12.30 s, …)"),  # the same stop
-        event("estop", "fault", 60.0, None, "dashboard_lost: controller op1's dashboard sent no heartbeat"),
-        event("dashboard_lost", "fault", 60.4, message="e-stop: dashboard_lost (loop t=72.10 s, …)"),  # the same
-        event("sensor_stale", "fault", 90.0, message="no new sensor sample for 120 ms (loop t=102.00 s, …)"),
-        event("estop", "fault", 200.0, message="e-stop: operator (op2) (loop t=212.00 s, …)"),  # no row of its own
+        # The watchdog's own row, a second later: a cause, never folded into the operator's.
+        event("estop", "fault", 1.0, None, "dashboard_lost: controller op1's dashboard sent no heartbeat"),
+        # The loop's records of both, written with a chunk up to seconds later, latched at once.
+        event("estop", "fault", 6.0, message="e-stop: operator (op1)" + stamp(0.01)),
+        event("dashboard_lost", "fault", 6.0, message="e-stop: dashboard_lost" + stamp(1.01)),
+        event("sensor_stale", "fault", 90.0, message="no new sensor sample for 120 ms" + stamp(90.0)),
+        event("estop", "fault", 200.0, message="e-stop: operator (op2)" + stamp(200.0)),  # no row of its own
     ]
     kept = fold_faults(events)
-    assert [(e.action, e.kind) for e in kept] == [
-        ("estop", "audit"),
-        ("estop", "fault"),
-        ("sensor_stale", "fault"),
-        ("estop", "fault"),
+    assert [(e.action, e.kind, e.message[:14]) for e in kept] == [
+        ("estop", "audit", "strap"),
+        ("estop", "fault", "dashboard_lost"),
+        ("sensor_stale", "fault", "no new sensor "),
+        ("estop", "fault", "e-stop: operat"),
     ]
     assert event_text(kept[2]).startswith("Sensor signal lost at 10:01:30 UTC: ")
     assert "loop t=" not in " ".join(event_text(e) for e in kept)

@@ -173,7 +173,9 @@ def test_dashboard_silence_estops_with_dashboard_lost(walk: Walk) -> None:
     assert np.all(np.abs(measured[-10:]) < 1.0)
     events = walk.api.client.get(f"/api/sessions/{walk.session_id}/events", headers=walk.api.auth("viewer1")).json()
     lost = [e for e in events if "dashboard_lost" in e["message"]]
-    assert lost and lost[0]["kind"] == "fault" and lost[0]["action"] == "estop"
+    assert lost and lost[0]["kind"] == "fault" and lost[0]["action"] == "estop", [
+        (e["kind"], e["action"], e["message"][:50]) for e in events[5:]
+    ]
 
 
 def test_estop_gives_zero_torque_on_the_bus(walk: Walk) -> None:
