@@ -131,7 +131,11 @@ def plot_push_off(
         edges = np.diff(np.concatenate(([0], ok.astype(np.int8), [0])))
         starts, stops = np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()
         windows.extend((t, a, b) for a, b in zip(starts, stops, strict=True) if b - a >= 40)
-    windows = windows[:: max(1, len(windows) // n_max)][:n_max]
+    by_person: dict[str, list[tuple[Any, int, int]]] = {}
+    for w in windows:
+        by_person.setdefault(w[0].participant_id, []).append(w)
+    # Round robin over participants, so that every person shows before anyone's second stance.
+    windows = [w for rank in range(n_max) for ws in by_person.values() if rank < len(ws) for w in [ws[rank]]][:n_max]
     fig, axes = plt.subplots(1, len(windows), figsize=(2.6 * len(windows), 3.2), sharey=True, squeeze=False)
     for ax, (t, a, b) in zip(axes[0], windows, strict=True):
         lo, hi = max(int(a) - 20, 0), min(int(b) + 20, len(t.prepared.time_s))
@@ -150,6 +154,43 @@ def plot_push_off(
     axes[0][0].set_ylabel("ankle moment (Nm/kg)")
     axes[0][0].legend(fontsize=6)
     fig.suptitle(f"Push-off on real stance phases with ground truth (grey), encoder: {encoder}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_card(card: Mapping[str, Any], path: Path) -> None:
+    """R² per participant of every data set and encoder configuration in a :func:`card_table` result:
+    the previous model, the new seeds (mean ± SD) and the phase template of the first new model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(card)
+    previous, new = labels[0], labels[1:]
+    keys = list(card[previous]["data"])
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.0 * len(keys), 3.6), sharey=True, squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        pids = list(card[previous]["data"][key]["participants"])
+        x = np.arange(len(pids))
+
+        def r2(label: str, pid: str, method: str = "model", key: str = key) -> float:
+            value = card[label]["data"][key]["participants"][pid][method]["r2"]
+            return float("nan") if value is None else float(value)
+
+        seeds = np.array([[r2(label, p) for p in pids] for label in new])
+        ax.bar(x - 0.27, [r2(previous, p) for p in pids], 0.27, label=previous, color="C0")
+        ax.bar(x, seeds.mean(axis=0), 0.27, yerr=seeds.std(axis=0), capsize=2, label="new (seeds)", color="C1")
+        ax.bar(x + 0.27, [r2(new[0], p, "phase_template") for p in pids], 0.27, label="phase_template", color="0.6")
+        ax.set_xticks(x, pids, rotation=45, ha="right", fontsize=7)
+        data, encoder = key.split("|")
+        ax.set_title(f"{data}\nencoder {encoder}", fontsize=7)
+        ax.set_ylim(-0.5, 1.0)
+        ax.axhline(0.85, color="k", lw=0.6, ls="--")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("R² (clipped at −0.5)")
+    axes[0][0].legend(fontsize=6, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
