@@ -1,4 +1,4 @@
-"""Subcommands of the server layer (see server/cli.py): serve, demo, user add, db upgrade."""
+"""Subcommands of the server layer (see server/cli.py): serve, demo, user add, db upgrade, export c3d."""
 
 from __future__ import annotations
 
@@ -232,6 +232,32 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_c3d(args: argparse.Namespace) -> int:
+    from server.db.engine import Database
+    from server.db.models import Session as SessionRow
+    from server.review.c3d_export import session_c3d_bytes
+    from server.review.errors import ReviewError
+
+    settings = settings_from(args)
+    prepare(settings)
+    database = Database(settings.db_url)
+    try:
+        with database.session() as db:
+            session = db.get(SessionRow, args.session)
+            if session is None:
+                print(f"exostride export c3d: no session {args.session}", file=sys.stderr)
+                return 2
+            content = session_c3d_bytes(db, session)
+    except ReviewError as exc:
+        print(f"exostride export c3d: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        database.dispose()
+    Path(args.out).write_bytes(content)
+    print(f"session {args.session} written to {args.out} ({len(content)} bytes)")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this layer's subcommands to the `exostride` parser."""
     p = sub.add_parser("serve", help="run the server (no demo account; sources as configured)")
@@ -256,3 +282,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = db_sub.add_parser("upgrade", help="apply the Alembic migrations")
     _data_options(p)
     p.set_defaults(func=cmd_db_upgrade)
+
+    export = sub.add_parser("export", help="export recorded sessions")
+    export_sub = export.add_subparsers(dest="export_command", metavar="FORMAT", required=True)
+    p = export_sub.add_parser("c3d", help="a session as c3d (docs/data-format.md, Sessions as c3d)")
+    p.add_argument("session", type=int, help="session id")
+    p.add_argument("--out", required=True, help="the .c3d file to write")
+    _data_options(p)
+    p.set_defaults(func=cmd_export_c3d)

@@ -1,4 +1,4 @@
-"""Review of recorded sessions: report (JSON and PDF), CSV export, events and ground-truth upload."""
+"""Review of recorded sessions: report (JSON and PDF), CSV and c3d export, events and ground-truth upload."""
 
 from __future__ import annotations
 
@@ -104,6 +104,24 @@ def export_csv(
         rows(),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="session-{session_id}.csv"'},
+    )
+
+
+@router.get(
+    "/{session_id}/export.c3d", response_class=Response, responses={200: {"content": {"application/octet-stream": {}}}}
+)
+def export_c3d(db: DbSession, user: CurrentUser, session_id: RowId) -> Response:
+    """The recording as c3d for Mokka, Nexus, Visual3D (docs/data-format.md, "Sessions as c3d"); 409 when nothing was recorded."""
+    from server.review.c3d_export import session_c3d_bytes
+
+    try:
+        content = session_c3d_bytes(db, get_session(db, session_id))
+    except ReviewError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    return Response(
+        content,
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.c3d"'},
     )
 
 
