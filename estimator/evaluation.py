@@ -395,6 +395,18 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
                 f"{peak(e, 'df_magnitude_error', 2):>14}{peak(e, 'pf_magnitude_error', 2):>14}"
                 f"{peak(e, 'df_timing_error', 1):>14}{peak(e, 'pf_timing_error', 1):>14}"
             )
+    lines += ["", "push-off on covered stance phases (model; mean |error| raw/delivered, n stances):"]
+    for pid, by_method in report["participants"].items():
+        po = by_method["model"].get("push_off")
+        if not po:
+            continue
+        raw, dlv = po["raw"], po["delivered"]
+        lines.append(
+            f"  {pid:<14}PF magnitude {num(raw['pf_magnitude_error']['mean_abs'], 2)}/"
+            f"{num(dlv['pf_magnitude_error']['mean_abs'], 2)} Nm/kg, PF timing "
+            f"{num(raw['pf_timing_error']['mean_abs'], 1)}/{num(dlv['pf_timing_error']['mean_abs'], 1)} % GC "
+            f"(n {raw['pf_timing_error']['n']})"
+        )
     lines += ["", f"mean ± SD over {len(report['participants'])} participant(s):"]
     for m in METHODS:
         s = report["summary"][m]
