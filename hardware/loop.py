@@ -225,6 +225,8 @@ class ControlLoop:
         self._arming_by = "Rearm"  # the command whose Ack the arm confirmation answers
         self._pause_target: float | None = None  # the operator's gain target while pausing or paused
         self._ticks = 0
+        # Beside the loop, after each tick (hardware.lsl's bridge): may fill what the tick lacked, must not raise.
+        self.tick_tap: Callable[[TickRecord], TickRecord] | None = None
 
     # -- commands ---------------------------------------------------------------------------------
     def handle(self, command: Command, requested_s: float | None = None) -> Ack | None:
@@ -407,7 +409,7 @@ class ControlLoop:
                 self.commander.gain.set_scale(scale)
         measured = status.signals["measured_torque_nm"] if status is not None else math.nan
         self._advance_world()
-        return TickRecord(
+        record = TickRecord(
             time_s=sample.time_s if sample is not None else math.nan,
             estimate_nm_per_kg=estimate,
             filtered_nm_per_kg=filtered,
@@ -425,6 +427,7 @@ class ControlLoop:
             stride=stride,
             confidence=confidence,
         )
+        return record if self.tick_tap is None else self.tick_tap(record)
 
     def _read_sample(self, now: float) -> SensorSample | None:
         try:
