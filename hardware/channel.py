@@ -23,6 +23,7 @@ import numpy as np
 
 from estimator.channels import SAMPLE_PERIOD_S
 from estimator.gait_cycle import StridePeaks
+from estimator.leg_side import LegSide
 
 DEFAULT_UNSURE_STRIDES: int = 3  # "lower assistance when unsure" acts after this many low strides
 
@@ -233,6 +234,9 @@ class LoopConfig:
     source: SourceName
     # The source's own options (``hardware.rig.SOURCES`` documents each source's).
     source_options: dict[str, Any] = field(default_factory=dict)
+    # The leg the exo and its sensors are worn on (the participant's paretic side, left when none):
+    # a right leg's as-worn rows are mirrored into the models' left-leg convention (hardware.sources.leg_side).
+    leg_side: LegSide = "left"
     can_interface: str = "virtual"
     can_channel: str = "exostride"
     realtime: bool = True

@@ -29,6 +29,7 @@ from typing import TypeVar
 
 from sqlalchemy.orm import Session as OrmSession
 
+from estimator.leg_side import instrumented_leg
 from hardware.channel import (
     Ack,
     Command,
@@ -287,6 +288,7 @@ class Supervisor:
             model_path=session.model_path,
             source=SourceName(session.source),
             source_options=dict(session.source_options),
+            leg_side=instrumented_leg(participant.paretic_side),  # a right leg's rows are mirrored for the model
             exit_record_dir=str(self.exit_record_dir),
             can_interface=self.settings.can_interface,
             can_channel=self.settings.can_channel,
@@ -304,6 +306,7 @@ class Supervisor:
             "swing_df_floor_nm": config.swing_df_floor_nm,
             "lower_gain_when_unsure": config.lower_gain_when_unsure,
             "unsure_strides": config.unsure_strides,
+            "leg_side": config.leg_side,  # recordings are in the left-leg convention (docs/data-format.md)
         }
         loop = asyncio.get_running_loop()
         try:

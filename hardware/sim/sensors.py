@@ -167,27 +167,6 @@ class Imu:
         return euler, gyro, acc
 
 
-# A right leg's readings in the left-leg convention (R' = S·R·S, S = diag(1, −1, 1)), exo-lab frames:
-# Euler roll and yaw and the x/z gyros change sign (ω' = diag(−1, 1, −1)·ω), the lateral specific force
-# too (f' = S·f); pitch, the sagittal gyro and the other accelerations keep theirs.
-EULER_MIRROR = np.array([-1.0, 1.0, -1.0])
-GYRO_MIRROR = np.array([-1.0, 1.0, -1.0])
-ACC_MIRROR = np.array([1.0, -1.0, 1.0])
-
-
-def mirror_to_left_leg(
-    euler_deg: np.ndarray, gyro_dps: np.ndarray, acc_mps2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A right leg's (euler "xyz", gyro, specific force), each (n, 3), as a left leg's would read.
-
-    The reflection in the sagittal plane that the c3d importer applies to right legs
-    (docs/data-format.md, "Trial frame"), for sensors in the exo-lab (post-stroke) frames: the
-    orientation becomes ``S·R·S``, so extrinsic "xyz" angles (a, b, c) become (−a, b, −c).
-    Applying it twice gives the readings back.
-    """
-    return euler_deg * EULER_MIRROR, gyro_dps * GYRO_MIRROR, acc_mps2 * ACC_MIRROR
-
-
 def heel_strike_impact_mps2(time_since_contact_s: np.ndarray, speed_mps: float) -> np.ndarray:
     """(3 segments, n) impact acceleration magnitude after initial contact, growing with speed."""
     t = np.asarray(time_since_contact_s)

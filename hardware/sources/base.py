@@ -55,6 +55,11 @@ class SourceExhausted(Exception):
 class SensorSource(abc.ABC):
     """A stream of aligned samples at 100 Hz."""
 
+    # Whether the rows are already in the trial format's left-leg convention (a right leg mirrored,
+    # docs/data-format.md, *Leg side*). False: the sensors' readings as worn, which is what real IMUs
+    # give; ``hardware.sources.leg_side.in_left_leg_convention`` then mirrors a right leg's rows.
+    rows_in_left_leg_convention: bool = False
+
     @abc.abstractmethod
     def read(self) -> SensorSample:
         """The next sample. Live sources return the latest one; raise on an unrecoverable error."""

@@ -2,6 +2,11 @@
 
 Rows go through DATA's ``to_poststroke_frames`` first: unimpaired (gait-lab) recordings are rotated
 into the exo-lab sensor frames the models use, and a missing encoder gets its proxy.
+
+A trial file is in the left-leg convention (docs/data-format.md, *Leg side*: importers and the
+simulator mirror right legs), so its rows are not mirrored again. A recording of a right leg's
+sensors as worn (``as_worn=True``) is mirrored by the rig like any real IMU source
+(``hardware.sources.leg_side``).
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ from hardware.sources.base import SensorSample, SensorSource, SourceExhausted
 class ReplaySource(SensorSource):
     """Plays a trial row by row. When looping, time keeps increasing across repetitions."""
 
-    def __init__(self, path: str | Path, loop: bool = True, cohort: str = "post_stroke") -> None:
+    def __init__(self, path: str | Path, loop: bool = True, cohort: str = "post_stroke", as_worn: bool = False) -> None:
+        self.rows_in_left_leg_convention = not as_worn
         df = to_poststroke_frames(read_trial(path), cohort)
         self.path = Path(path)
         self.loop = loop

@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from estimator import channels
+from estimator.leg_side import leg_side as checked_leg_side
 from hardware.sim.participant import sample_profile
 from hardware.sim.speed_schedule import constant_speed
 from hardware.sim.walker import SimulatedWalker
@@ -33,7 +34,12 @@ def sample_from_row(row: Mapping[str, float]) -> SensorSample:
 
 
 class SimulatedSource(SensorSource):
-    """Streams :class:`hardware.sim.walker.SimulatedWalker` rows; each read is one 10 ms step."""
+    """Streams :class:`hardware.sim.walker.SimulatedWalker` rows; each read is one 10 ms step.
+
+    A right-leg walker simulates the leg as worn and mirrors its rows into the left-leg convention
+    itself (``hardware.sim.walker``), so they are never mirrored again."""
+
+    rows_in_left_leg_convention = True
 
     def __init__(self, walker: SimulatedWalker, assist_torque_nm: Callable[[], float] = lambda: 0.0) -> None:
         self.walker = walker
@@ -41,9 +47,13 @@ class SimulatedSource(SensorSource):
 
     @classmethod
     def from_options(
-        cls, options: Mapping[str, str | int | float | bool], assist_torque_nm: Callable[[], float] = lambda: 0.0
+        cls,
+        options: Mapping[str, str | int | float | bool],
+        assist_torque_nm: Callable[[], float] = lambda: 0.0,
+        leg_side: str = "left",
     ) -> SimulatedSource:
-        """Build a walker from ``source_options``.
+        """Build a walker from ``source_options``, instrumented on the ``leg_side`` leg (the
+        participant's, ``LoopConfig.leg_side``).
 
         Keys: ``cohort`` ("post_stroke"), ``participant_id`` ("SIM01"), ``seed`` (0),
         ``speed_mps`` (the profile's comfortable speed), ``exo_active`` (True).
@@ -54,8 +64,18 @@ class SimulatedSource(SensorSource):
         cohort = str(options.get("cohort", "post_stroke"))
         if cohort not in channels.COHORTS:
             raise ValueError(f"cohort must be one of {channels.COHORTS}, got {cohort!r}")
+        side = checked_leg_side(leg_side)
+        if cohort == "unimpaired" and side == "right":
+            raise ValueError(
+                "the simulated unimpaired walker is instrumented on the left leg; a right leg needs cohort 'post_stroke'"
+            )
         seed = int(options.get("seed", 0))
-        profile = sample_profile(cohort, str(options.get("participant_id", "SIM01")), np.random.default_rng(seed))
+        profile = sample_profile(
+            cohort,
+            str(options.get("participant_id", "SIM01")),
+            np.random.default_rng(seed),
+            paretic_side=side if cohort == "post_stroke" else None,
+        )
         speed = float(options.get("speed_mps", profile.comfortable_speed_mps))
         walker = SimulatedWalker(
             profile, constant_speed(speed), seed=seed, exo_active=bool(options.get("exo_active", True))

@@ -319,9 +319,12 @@ class XsensSource(SensorSource):
     The MTis must share a sync line (or an Awinda master) so that equal counters are equal times.
     ``read`` returns the newest complete sample; when none is new the same one comes back and the
     safety supervisor's stale check fires. The encoder comes from the MCU status, so ``encoder_deg``
-    is NaN here; ground truth and stance are unknown on hardware.
+    is NaN here; ground truth and stance are unknown on hardware. The rows are the leg as worn
+    (``rows_in_left_leg_convention`` False): on a right leg the rig mirrors them
+    (``hardware.sources.leg_side``).
     """
 
+    rows_in_left_leg_convention = False
     imus: Mapping[str, XsensImu]
     aligner: SampleAligner = field(default_factory=lambda: SampleAligner(channels.SEGMENTS))
     _latest: SensorSample | None = None

@@ -9,9 +9,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from estimator import channels
+from estimator.leg_side import mirror_to_left_leg
 from hardware.sim.cohort import paretic_sides, sample_participants
 from hardware.sim.participant import sample_profile
-from hardware.sim.sensors import mirror_to_left_leg
 from hardware.sim.walker import SimulatedWalker, constant_speed
 
 S = np.diag([1.0, -1.0, 1.0])

@@ -12,6 +12,7 @@ from estimator import channels, virtual_imu
 from estimator.importers.c3d.plug_in_gait import PELVIS_MARKERS
 from estimator.importers.c3d.recording import MM_PER_M, C3dRecording
 from estimator.importers.common import ImportFormatError
+from estimator.leg_side import SAGITTAL_MIRROR
 
 # The trial is walking only if the pelvis moves at least this far.
 MIN_WALK_DISTANCE_MM: float = 500.0
@@ -24,7 +25,7 @@ def walking_frame(pelvis_mm: np.ndarray, mirror: bool, source: str, heading_rad:
 
     The walking direction is ``heading_rad`` (a treadmill's, from the pelvis axes) or else the
     pelvis' mean walking direction over the trial. ``mirror`` also reflects the lateral axis
-    (y → −y), which turns a right leg into a left one.
+    (y → −y, ``estimator.leg_side.SAGITTAL_MIRROR``), which turns a right leg into a left one.
     """
     if heading_rad is None:
         present = np.flatnonzero(np.isfinite(pelvis_mm).all(axis=1))
@@ -39,7 +40,7 @@ def walking_frame(pelvis_mm: np.ndarray, mirror: bool, source: str, heading_rad:
             )
         heading_rad = math.atan2(travel[1], travel[0])
     lab_to_walk = Rotation.from_euler("z", -heading_rad).as_matrix()
-    return np.diag([1.0, -1.0, 1.0]) @ lab_to_walk if mirror else lab_to_walk
+    return SAGITTAL_MIRROR @ lab_to_walk if mirror else lab_to_walk
 
 
 def pelvis_centre_mm(rec: C3dRecording) -> np.ndarray:
