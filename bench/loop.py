@@ -7,6 +7,11 @@ runs from the moment the command is sent to the first zero-torque TorqueCommand 
 bus tap in the loop process (both on CLOCK_MONOTONIC). Jitter, compute time and deadline misses
 are the loop's own statistics over its last 60 s. ``samples_lost`` counts ticks whose telemetry
 never reached this process plus ticks the loop skipped after falling more than a period behind.
+
+``--actuator NAME`` runs the loop against that actuator's simulated device (docs/actuators.md):
+``exostride`` (the default, the ExoStride MCU), ``moteus``, ``ak``, or ``all``: each in turn in one
+run, reported side by side under ``actuators``. ``faults_ending_at_zero`` counts the e-stops after
+which the measured ankle torque fell under 1 Nm before the re-arm.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from dataclasses import dataclass
 from multiprocessing.queues import Queue
 from typing import Any
 
-from hardware.channel import EStop, LoopConfig, Rearm, SourceName, Start, Stop, Telemetry
+from hardware.actuators.base import ActuatorName
+from hardware.channel import EStop, LoopConfig, LoopState, Rearm, SourceName, Start, Stop, Telemetry
 from hardware.loop_handle import LoopProcess
 
 HEARTBEAT_PERIOD_S = 0.05
@@ -47,6 +53,12 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument(
         "--baseline", action="store_true", help="first time a bare 100 Hz timer for 3 s (the machine's own jitter)"
     )
+    p.add_argument(
+        "--actuator",
+        choices=[*(str(n) for n in ActuatorName), "all"],
+        default=str(ActuatorName.EXOSTRIDE),
+        help="the simulated actuator the loop drives (default exostride; all: each in turn, side by side)",
+    )
     args = p.parse_args(list(argv))
     if not (math.isfinite(args.seconds) and args.seconds >= 2.0):
         p.error("--seconds must be >= 2")
@@ -54,6 +66,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
         p.error("--estop-every must be >= 1 s (each e-stop is followed by a re-arm and warm-up)")
     if args.viewers < 0:
         p.error("--viewers must be >= 0")
+    if args.viewers and args.actuator != ActuatorName.EXOSTRIDE:
+        p.error("--viewers runs the server's default actuator: use it with --actuator exostride")
     return args
 
 
@@ -84,11 +98,34 @@ def timer_baseline_us_p99(seconds: float = 3.0) -> float:
     return round(value, 1)
 
 
-def measure_loop(seconds: float, estop_every_s: float = 2.0, model_path: str = "") -> dict[str, Any]:
+ZERO_NM = 1.0  # "zero torque" at the ankle after a fault
+
+
+def faults_ending_at_zero(batches: Sequence[Telemetry]) -> tuple[int, int]:
+    """(fault episodes whose last measured ankle torques were all under :data:`ZERO_NM`, episodes).
+
+    An episode is a run of consecutive ``faulted`` batches; the check is on its last 5 ticks (the
+    actuator settled, before the re-arm)."""
+    episodes = zeroed = 0
+    measured: list[float] | None = None
+    for batch in [*batches, None]:
+        if batch is not None and batch.state == LoopState.FAULTED:
+            measured = (measured or []) + [float(v) for v in batch.measured_nm]
+        elif measured is not None:
+            episodes += 1
+            tail = measured[-5:]
+            zeroed += int(bool(tail) and all(math.isfinite(v) and abs(v) < ZERO_NM for v in tail))
+            measured = None
+    return zeroed, episodes
+
+
+def measure_loop(
+    seconds: float, estop_every_s: float = 2.0, model_path: str = "", actuator: str = ""
+) -> dict[str, Any]:
     """Run the loop process for ``seconds`` of real time and return the docs/benchmarks.md measures."""
     config = LoopConfig(
         session_id=0, body_mass_kg=70.0, gain_fraction=0.3, max_torque_nm=30.0, model_path=model_path,
-        source=SourceName.SIMULATED, source_options={"seed": 0}, realtime=True,
+        source=SourceName.SIMULATED, source_options={"seed": 0}, realtime=True, actuator=actuator,
     )  # fmt: skip
     loop = LoopProcess.spawn(config)
     batches: list[Telemetry] = []
@@ -127,7 +164,9 @@ def measure_loop(seconds: float, estop_every_s: float = 2.0, model_path: str = "
     health = last.health
     received = sum(len(b.time_s) for b in batches)
     faults = [f for b in batches for f in b.faults]
+    zeroed, episodes = faults_ending_at_zero(batches)
     return {
+        "actuator": health.actuator,
         "period_jitter_us_p99": round(health.period_jitter_us_p99, 1),
         "compute_us_p99": round(health.compute_us_p99, 1),
         "deadline_misses": health.deadline_misses,
@@ -143,6 +182,10 @@ def measure_loop(seconds: float, estop_every_s: float = 2.0, model_path: str = "
         "can_errors": health.can_errors,
         "telemetry_batches_dropped": last.dropped_batches,
         "loop_scheduling": loop.scheduling,
+        "faults_ending_at_zero": zeroed,
+        "fault_episodes": episodes,
+        "actuator_temperature_c": None if math.isnan(health.actuator_temperature_c) else health.actuator_temperature_c,
+        "actuator_link_ok": health.actuator_link_ok,
     }
 
 
@@ -387,10 +430,17 @@ def measure_with_viewers(
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     baseline = timer_baseline_us_p99() if args.baseline else None
+    result: dict[str, Any]
     if args.viewers:
         result = measure_with_viewers(args.seconds, args.viewers, args.estop_every, args.model)
+    elif args.actuator == "all":
+        result = {
+            "actuators": {
+                str(n): measure_loop(args.seconds, args.estop_every, args.model, str(n)) for n in ActuatorName
+            }
+        }
     else:
-        result = measure_loop(args.seconds, args.estop_every, args.model)
+        result = measure_loop(args.seconds, args.estop_every, args.model, args.actuator)
     if baseline is not None:
         result["timer_baseline_jitter_us_p99"] = baseline
     if args.json:

@@ -8,6 +8,7 @@ AK10-9). The moteus package is imported only when moteus is chosen (optional ext
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from hardware.actuators.base import DEFAULT_HOST_LIMIT_NM, ActuatorName, HostGua
 from hardware.actuators.sim_base import SimulatedDriver
 
 ACTUATOR_ENV = "EXOSTRIDE_ACTUATOR"
+ACTUATOR_OPTIONS_ENV = "EXOSTRIDE_ACTUATOR_OPTIONS"
 # Defaults of the simulated exos: reductions that give each driver the ExoStride exo's ~45 Nm.
 DEFAULT_RATIO: dict[ActuatorName, float] = {ActuatorName.MOTEUS: 12.0, ActuatorName.AK: 2.5}
 _OPTIONS = frozenset({"ratio", "zero_offset_deg", "sign", "can_id", "limit_nm", "watchdog_s", "model"})
@@ -32,6 +34,22 @@ def resolve_actuator(name: str) -> ActuatorName:
     except ValueError:
         known = ", ".join(str(n) for n in ActuatorName)
         raise ValueError(f"actuator must be one of {known}, got {chosen!r}") from None
+
+
+def resolve_actuator_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``options``, else the JSON object in ``EXOSTRIDE_ACTUATOR_OPTIONS`` (e.g. ``{"ratio": 12}``), else none."""
+    if options:
+        return dict(options)
+    text = os.environ.get(ACTUATOR_OPTIONS_ENV, "").strip()
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{ACTUATOR_OPTIONS_ENV} is not JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{ACTUATOR_OPTIONS_ENV} must be a JSON object, got {text!r}")
+    return value
 
 
 def transmission_of(name: ActuatorName, options: Mapping[str, Any]) -> Transmission:

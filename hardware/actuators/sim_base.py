@@ -15,6 +15,9 @@ import numpy as np
 
 from hardware.actuators.base import Transmission
 
+# The torque reading's noise at the ankle: the ExoStride MCU's load cell's (hardware.mcu_sim.McuConfig).
+ANKLE_NOISE_NM: float = 0.15
+
 
 class SimulatedDriver(ABC):
     """A simulated off-the-shelf driver on its own bus handle; :meth:`advance` runs whole 1 ms steps."""
@@ -22,7 +25,9 @@ class SimulatedDriver(ABC):
     step_s: float = 0.001
     time_constant_s: float = 0.015  # as the ExoStride MCU simulation (hardware.mcu_sim.McuConfig)
 
-    def __init__(self, bus: can.BusABC, transmission: Transmission, seed: int = 0, noise_nm: float = 0.05) -> None:
+    def __init__(
+        self, bus: can.BusABC, transmission: Transmission, seed: int = 0, ankle_noise_nm: float = ANKLE_NOISE_NM
+    ) -> None:
         self.bus = bus
         self.transmission = transmission
         self.time_s = 0.0
@@ -35,7 +40,7 @@ class SimulatedDriver(ABC):
         self.nan_replies = False
         self.link_lost = False  # the cable is cut: frames are lost both ways
         self.replies_muted = False  # replies lost on the way to the host (commands still arrive)
-        self._noise_nm = noise_nm
+        self._noise_nm = ankle_noise_nm / transmission.ratio  # at the actuator output
         self._rng = np.random.default_rng(seed)
 
     # -- the simulated world ---------------------------------------------------------------------------
