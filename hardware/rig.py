@@ -24,15 +24,11 @@ from typing import Any
 import can
 
 from estimator.artifact import default_model_path, load_artifact
+from estimator.leg_side import LegSide, leg_side
 from estimator.streaming import StreamingEstimator
 from hardware.actuators.base import Actuator, ActuatorName
 from hardware.actuators.exostride import ExoStrideActuator
-from hardware.actuators.factory import (
-    build_host_guarded,
-    resolve_actuator,
-    resolve_actuator_options,
-    validate_actuator_options,
-)
+from hardware.actuators.factory import build_host_guarded, resolve_actuator, validate_actuator_options
 from hardware.actuators.sim_base import SimulatedDriver
 from hardware.assistance_profile import STANCE_AWARE, StanceAwareProfile, validate_profile
 from hardware.can.bus import open_bus
@@ -45,6 +41,7 @@ from hardware.loop import ControlLoop, Estimator, MonotonicClock, SimulatedClock
 from hardware.mcu_sim import SimulatedMcu
 from hardware.safety import SafetyLimits, SafetySupervisor
 from hardware.sources.base import SensorSource
+from hardware.sources.leg_side import in_left_leg_convention
 from hardware.sources.replay import ReplaySource
 from hardware.sources.simulated import SimulatedSource
 from hardware.sources.xsens import XsensSource
@@ -97,27 +94,31 @@ def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
 class SourceSpec:
     """How to build one kind of sensor source from its ``source_options``."""
 
-    build: Callable[[Mapping[str, Any], SimulatedMcu | SimulatedDriver | None], SensorSource]
+    # (options, the simulated MCU or driver, the leg worn on) -> the source
+    build: Callable[[Mapping[str, Any], SimulatedMcu | SimulatedDriver | None, LegSide], SensorSource]
     # Options it cannot do without: name -> what it is, for the error message.
     required_options: Mapping[str, str]
     # Walks against the simulated MCU on a per-process virtual bus (else: the configured interface).
     simulated_world: bool
 
 
-def _simulated(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
+def _simulated(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None, leg: LegSide) -> SensorSource:
     if mcu is None:
         raise ValueError("the simulated source walks against the simulated MCU, and none was built")
     exo = mcu
-    return SimulatedSource.from_options(dict(options), assist_torque_nm=lambda: exo.measured_torque_nm)
+    return SimulatedSource.from_options(dict(options), assist_torque_nm=lambda: exo.measured_torque_nm, leg_side=leg)
 
 
-def _replay(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
+def _replay(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None, leg: LegSide) -> SensorSource:
     return ReplaySource(
-        options["path"], loop=bool(options.get("loop", True)), cohort=str(options.get("cohort", "post_stroke"))
+        options["path"],
+        loop=bool(options.get("loop", True)),
+        cohort=str(options.get("cohort", "post_stroke")),
+        as_worn=bool(options.get("as_worn", False)),
     )
 
 
-def _hardware(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None) -> SensorSource:
+def _hardware(options: Mapping[str, Any], mcu: SimulatedMcu | SimulatedDriver | None, leg: LegSide) -> SensorSource:
     return XsensSource.from_options(dict(options))
 
 
@@ -135,6 +136,7 @@ def validate_config(config: LoopConfig) -> None:
     for option, what in SOURCES[config.source].required_options.items():
         if option not in config.source_options:
             raise ValueError(f"{config.source} source needs source_options[{option!r}] ({what})")
+    leg_side(config.leg_side)
     validate_gain_fraction(config.gain_fraction)
     TorqueCommander(config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp())
     if config.model_path and not Path(config.model_path).is_file():
@@ -146,7 +148,7 @@ def validate_config(config: LoopConfig) -> None:
     safety_limits(config)
     validate_strides(config.unsure_strides)
     validate_profile(config.assistance_profile, config.swing_df_floor_nm)
-    validate_actuator_options(resolve_actuator(config.actuator), resolve_actuator_options(config.actuator_options))
+    validate_actuator_options(resolve_actuator(config.actuator), config.actuator_options)
 
 
 def safety_limits(config: LoopConfig) -> SafetyLimits:
@@ -166,8 +168,7 @@ def build_rig(
     check_model_supports(config, model)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
     actuator = resolve_actuator(config.actuator)
-    actuator_options = resolve_actuator_options(config.actuator_options)
-    validate_actuator_options(actuator, actuator_options)
+    validate_actuator_options(actuator, config.actuator_options)
     codec = CanCodec()
     simulated_world = SOURCES[config.source].simulated_world
     # virtual buses are per process; a unique name keeps several rigs in one process apart
@@ -198,7 +199,7 @@ def build_rig(
     else:
         built = build_host_guarded(
             actuator,
-            actuator_options,
+            config.actuator_options,
             host_bus,
             clock.now,
             device_bus,
@@ -221,7 +222,11 @@ def build_rig(
         config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp(config.gain_fraction), profile
     )
     loop = ControlLoop(
-        source=source or SOURCES[config.source].build(config.source_options, mcu or driver),
+        # one place where a right leg's as-worn rows become the models' left-leg convention
+        source=in_left_leg_convention(
+            source or SOURCES[config.source].build(config.source_options, mcu or driver, config.leg_side),
+            config.leg_side,
+        ),
         estimator=model,
         commander=commander,
         link=link,
