@@ -28,7 +28,12 @@ from estimator.leg_side import LegSide, leg_side
 from estimator.streaming import StreamingEstimator
 from hardware.actuators.base import Actuator, ActuatorName
 from hardware.actuators.exostride import ExoStrideActuator
-from hardware.actuators.factory import build_host_guarded, resolve_actuator, validate_actuator_options
+from hardware.actuators.factory import (
+    build_host_guarded,
+    resolve_actuator,
+    resolve_actuator_options,
+    validate_actuator_options,
+)
 from hardware.actuators.sim_base import SimulatedDriver
 from hardware.assistance_profile import STANCE_AWARE, StanceAwareProfile, validate_profile
 from hardware.can.bus import open_bus
@@ -148,7 +153,7 @@ def validate_config(config: LoopConfig) -> None:
     safety_limits(config)
     validate_strides(config.unsure_strides)
     validate_profile(config.assistance_profile, config.swing_df_floor_nm)
-    validate_actuator_options(resolve_actuator(config.actuator), config.actuator_options)
+    validate_actuator_options(resolve_actuator(config.actuator), resolve_actuator_options(config.actuator_options))
 
 
 def safety_limits(config: LoopConfig) -> SafetyLimits:
@@ -168,7 +173,8 @@ def build_rig(
     check_model_supports(config, model)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
     actuator = resolve_actuator(config.actuator)
-    validate_actuator_options(actuator, config.actuator_options)
+    actuator_options = resolve_actuator_options(config.actuator_options)
+    validate_actuator_options(actuator, actuator_options)
     codec = CanCodec()
     simulated_world = SOURCES[config.source].simulated_world
     # virtual buses are per process; a unique name keeps several rigs in one process apart
@@ -199,7 +205,7 @@ def build_rig(
     else:
         built = build_host_guarded(
             actuator,
-            config.actuator_options,
+            actuator_options,
             host_bus,
             clock.now,
             device_bus,
