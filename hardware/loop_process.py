@@ -45,6 +45,7 @@ import numpy as np
 from estimator import channels
 from hardware.channel import Ack, FaultCode, FaultRecord, LoopConfig, LoopHealth, LoopState, Shutdown, Telemetry
 from hardware.loop import PERIOD_S, ControlLoop, MonotonicClock, SimulatedClock, TickRecord
+from hardware.lsl import bridge_from_env
 from hardware.realtime_priority import enable_realtime_priority
 from hardware.rig import build_rig
 
@@ -173,6 +174,10 @@ class LoopChild:
         signal.signal(signal.SIGTERM, self._on_sigterm)
         self.rig = build_rig(config)
         self.loop = self.rig.loop
+        # Optional LSL (EXOSTRIDE_LSL; docs/lsl.md): None unless on and pylsl loads; never faults the loop.
+        self.lsl = bridge_from_env(config.session_id, config.body_mass_kg)
+        if self.lsl is not None:
+            self.loop.tick_tap = self.lsl.on_tick
         gc.freeze()  # everything built so far never needs scanning: keeps collector pauses short
         # Real-time precedence only once the rig is built: loading the model and the simulated world
         # at SCHED_FIFO would starve the server (and its heartbeat thread) on a 2-core machine.
@@ -378,6 +383,8 @@ class LoopChild:
         )
 
     def close(self) -> None:
+        if self.lsl is not None:
+            self.lsl.close()
         self.rig.close()
 
 
