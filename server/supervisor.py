@@ -175,6 +175,11 @@ def telemetry_frame(session_id: int, batch: Telemetry) -> dict[str, object]:
             "overruns": int(health.overruns),
             "estop_latency_ms_p99": json_floats([health.estop_latency_ms_p99], 3)[0],
             "dropped_batches": int(batch.dropped_batches),
+            # which actuator runs and its health (hardware.channel.LoopHealth, docs/actuators.md)
+            "actuator": str(health.actuator),
+            "actuator_temperature_c": json_floats([health.actuator_temperature_c], 1)[0],
+            "actuator_fault": str(health.actuator_fault),
+            "actuator_link_ok": bool(health.actuator_link_ok),
         },
         "strides": [
             {

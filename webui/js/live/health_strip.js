@@ -57,6 +57,7 @@ export function createHealthStrip() {
       metric("CAN errors", known ? fmt(hl.can_errors, 0) : "—", hl.can_errors > 0, "h-can"),
       metric("Overruns", known ? fmt(hl.overruns, 0) : "—", hl.overruns > 0, "h-overruns"),
       metric("E-stop latency p99", known && hl.estop_latency_ms_p99 != null ? `${fmt(hl.estop_latency_ms_p99, 1)} ms` : "—", false, "h-estop"),
+      metric("Actuator", known ? `${hl.actuator ?? "—"}${hl.actuator_temperature_c != null ? ` ${fmt(hl.actuator_temperature_c, 0)} °C` : ""}${hl.actuator_fault ? ` ${hl.actuator_fault}` : ""}${hl.actuator_link_ok === false ? " no link" : ""}` : "—", Boolean(hl.actuator_fault) || hl.actuator_link_ok === false, "h-actuator"),
       metric("Faults", String(faults.length), faults.length > 0, "h-faults"),
       metric("Display", `${fmt(fps, 0)} fps`, false, "h-fps"),
     );
