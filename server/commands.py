@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import getpass
+import os
 import secrets
 import sys
 from dataclasses import dataclass
@@ -38,6 +39,12 @@ def _server_options(parser: argparse.ArgumentParser) -> None:
         "--insecure-http",
         action="store_true",
         help="allow plain HTTP on an address other than loopback (passwords and tokens cross the network in clear)",
+    )
+    parser.add_argument(
+        "--lsl",
+        action="store_true",
+        help="stream the loop's signals on LSL and take a lab's moment stream as ground truth "
+        "(docs/lsl.md; the lsl extra; env EXOSTRIDE_LSL)",
     )
 
 
@@ -84,6 +91,10 @@ def settings_from(args: argparse.Namespace) -> Settings:
             overrides[field] = value
     if "data_dir" in overrides and "db_url" not in overrides:
         overrides["db_url"] = ""  # re-derive the SQLite default inside the new data directory
+    if getattr(args, "lsl", False):
+        from hardware.lsl import LSL_ENV
+
+        os.environ[LSL_ENV] = "1"  # read by each loop process it spawns (hardware/lsl)
     return Settings(**overrides)
 
 
