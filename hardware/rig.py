@@ -11,6 +11,8 @@
 
 Sources come from :data:`SOURCES`, a registry from :class:`~hardware.channel.SourceName` to how to
 build one and what options it needs.
+A source is built for ``LoopConfig.leg_side`` and, where its rows are the right leg as worn, wrapped
+once by :mod:`hardware.sources.leg_side` into the models' left-leg convention (docs/data-format.md).
 """
 
 from __future__ import annotations
