@@ -45,7 +45,7 @@ import numpy as np
 from estimator import channels
 from hardware.channel import Ack, FaultCode, FaultRecord, LoopConfig, LoopHealth, LoopState, Shutdown, Telemetry
 from hardware.loop import PERIOD_S, ControlLoop, MonotonicClock, SimulatedClock, TickRecord
-from hardware.lsl import bridge_from_env
+from hardware.lsl.settings import bridge_from_env
 from hardware.realtime_priority import enable_realtime_priority
 from hardware.rig import build_rig
 

@@ -92,7 +92,7 @@ def settings_from(args: argparse.Namespace) -> Settings:
     if "data_dir" in overrides and "db_url" not in overrides:
         overrides["db_url"] = ""  # re-derive the SQLite default inside the new data directory
     if getattr(args, "lsl", False):
-        from hardware.lsl import LSL_ENV
+        from hardware.lsl.settings import LSL_ENV
 
         os.environ[LSL_ENV] = "1"  # read by each loop process it spawns (hardware/lsl)
     return Settings(**overrides)

@@ -18,8 +18,8 @@ import pytest
 from estimator import channels
 from hardware.channel import Start
 from hardware.loop import TickRecord
-from hardware.lsl import LSL_ENV, bridge_from_env
 from hardware.lsl.bridge import LslBridge
+from hardware.lsl.settings import LSL_ENV, bridge_from_env
 from hardware.rig import build_rig
 from hardware.sources.base import SensorSample
 from tests.helpers.hardware import BODY_MASS_KG, ScriptedEstimator, SyntheticSource, immediate_ack, make_config
