@@ -97,4 +97,4 @@ class MomentInlet:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=0.5)  # a daemon thread: one stuck in liblsl does not hold the exit

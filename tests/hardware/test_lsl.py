@@ -190,3 +190,13 @@ def test_lsl_is_off_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
     assert per_kg_factor("Nm", 70.0) == pytest.approx(1 / 70.0) and per_kg_factor("N m/kg", 70.0) == 1.0
     with pytest.raises(ValueError, match="neither Nm/kg nor Nm"):
         per_kg_factor("lbf*ft", 70.0)
+
+
+def test_exostride_lsl_on_opens_outlets_and_inlet(pylsl: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(LSL_ENV, "1")
+    bridge = bridge_from_env(77, BODY_MASS_KG)
+    assert bridge is not None and bridge.outlets is not None and bridge.inlet is not None
+    try:
+        assert pylsl.resolve_byprop("source_id", "exostride-session-77-command", 1, 3.0)
+    finally:
+        bridge.close()
