@@ -101,8 +101,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, object]:
-        """Liveness without authentication: status and the number of live sessions."""
-        return {"status": "ok", "live_sessions": len(supervisor.live)}
+        """Liveness without authentication: status, the number of live sessions, and the dashboard
+        watchdog's configured timeout, which the dashboard counts down to when its link is lost."""
+        return {
+            "status": "ok",
+            "live_sessions": len(supervisor.live),
+            "dashboard_heartbeat_timeout_s": settings.limits.dashboard_heartbeat_timeout_s,
+        }
 
     for module in (auth, participants, calibration, models, sessions, review, documentation, live, leg_view):
         app.include_router(module.router)

@@ -1,7 +1,8 @@
 """The dashboard through network drops (browser offline emulation, ``context.set_offline``), on one
 armed simulated session: ARM, Stop and Pause/Resume keep their slots in every state and viewport,
 with the gain card beside the state badge in portrait; the E-STOP says whom it reaches (a second
-participant's session runs for the first two tests) and has a keyboard shortcut (Ctrl+Shift+E
+participant's session runs for the first three tests, and the Live picker names both sessions:
+participant, state and controller) and has a keyboard shortcut (Ctrl+Shift+E
 twice) that one press or a held key does not fire; an E-STOP tapped while offline stays pending
 behind a red banner and is delivered once the link is back, every try, before the server's
 dashboard watchdog would have acted, as exactly one e-stop; meanwhile the live view dims what is
@@ -28,6 +29,7 @@ from tests.helpers.browser import (
     OPERATOR,
     TABLET_PORTRAIT_VIEWPORT,
     TABLET_VIEWPORT,
+    VIEWER,
     LiveServer,
     PageWatch,
     Screenshots,
@@ -85,7 +87,7 @@ class NetworkFlow:
     watch: PageWatch
     session_id: int
     code: str
-    other_id: int  # a second participant's session, running for the first two tests
+    other_id: int  # a second participant's session, running for the first three tests
     api: httpx.Client  # signed in as the operator, beside the browser
     heartbeats: list[float] = field(default_factory=list)  # wall clock of each heartbeat the page sent
     slots: dict[str, dict[str, list[int]]] = field(default_factory=dict)  # viewport → slot → box
@@ -199,6 +201,33 @@ def test_controls_keep_their_slots_and_the_estop_names_its_reach(flow: NetworkFl
     page.wait_for_selector("#confirm[open]")
     page.tap("#confirm-ok")
     page.wait_for_selector("#loop-state[data-state='armed']")
+
+
+def test_live_picker_names_participant_state_and_controller(
+    flow: NetworkFlow, browser: Browser, live_server: LiveServer
+) -> None:
+    """With two sessions running, the Live page's picker names each one's participant, loop state and
+    controller (not just "Session 7"), here for a viewer on a second tablet."""
+    context, page, watch = new_tablet_page(browser, live_server.base_url)
+    try:
+        sign_in_as(page, VIEWER)
+        page.goto("/#/live")
+        page.wait_for_selector("#live-picker")
+        entries = {
+            int(e.get_attribute("data-session-id") or 0): e.inner_text()
+            for e in page.query_selector_all("#live-picker .picker-session")
+        }
+        assert (
+            entries.get(flow.session_id)
+            == f"PS-NET · session {flow.session_id}\nARMED · assisting\ncontrolled by {OPERATOR[0]}"
+        ), entries
+        assert (
+            entries.get(flow.other_id)
+            == f"PS-NET2 · session {flow.other_id}\nDISARMED · zero torque\nno one in control"
+        ), entries
+        assert not watch.unexpected_errors(), watch.errors
+    finally:
+        context.close()
 
 
 def test_keyboard_estop_needs_the_chord_twice_and_reaches_every_running_session(flow: NetworkFlow) -> None:

@@ -27,12 +27,30 @@ function render() {
 
 let healthTimer = null;
 
+/** Used only until the server has said its own timeout (a server from before it did): the
+ * default of server/settings.py Limits.dashboard_heartbeat_timeout_s. */
+const FALLBACK_DASHBOARD_TIMEOUT_S = 3;
+let serverDashboardTimeoutS = null;
+
+/** How long the server waits without an operator dashboard's heartbeat before it zeroes torque:
+ * the configured value from GET /api/health, kept while the server is unreachable. */
+export function dashboardTimeoutS() {
+  return serverDashboardTimeoutS ?? FALLBACK_DASHBOARD_TIMEOUT_S;
+}
+
+/** Keeps the health answer's watchdog timeout; one that is absent or not a positive number is none. */
+function noteHealth(health) {
+  const timeoutS = Number(health?.dashboard_heartbeat_timeout_s);
+  serverDashboardTimeoutS = Number.isFinite(timeoutS) && timeoutS > 0 ? timeoutS : null;
+}
+
 /** Polls GET /api/health so that the indicator shows a lost server on every page. */
 export function watchServer(intervalMs = 3000) {
   const check = async () => {
     try {
       const response = await fetch("/api/health", { cache: "no-store" });
       if (!response.ok) throw new Error(String(response.status));
+      noteHealth(await response.json().catch(() => null));
       setConnection("server", "online", "Server online");
     } catch {
       setConnection("server", "offline", "Offline: server unreachable");

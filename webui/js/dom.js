@@ -25,9 +25,33 @@ export function fmt(value, decimals = 2) {
     : Number(value).toFixed(decimals);
 }
 
-/** Formats an ISO timestamp in the tablet's locale. */
-export function fmtTime(iso) {
-  if (!iso) return "—";
-  const d = new Date(iso);
-  return Number.isNaN(d.getTime()) ? String(iso) : d.toLocaleString();
+// Every time the dashboard shows is UTC with the zone said, as the server's audit sentences and the
+// PDF report write them (docs/dashboard.md, Times): one zone on every page and on paper.
+const NO_ZONE = /T\d{2}:\d{2}(:\d{2}(\.\d+)?)?$/; // a date-time without "Z" or an offset
+
+/** "2026-12-23T16:05:16.250Z" of an ISO string (one without a zone is UTC, as the server means it),
+ * epoch milliseconds or a Date; null when it is not a time. */
+function utcIso(value) {
+  if (value === null || value === undefined || value === "") return null;
+  const d = new Date(typeof value === "string" && NO_ZONE.test(value) ? `${value}Z` : value);
+  return Number.isNaN(d.getTime()) ? null : d.toISOString();
+}
+
+/** A date and time in UTC, "2026-12-23 16:05:16 UTC"; an em dash when missing. */
+export function fmtTime(value) {
+  if (value === null || value === undefined || value === "") return "—";
+  const iso = utcIso(value);
+  return iso === null ? String(value) : `${iso.slice(0, 10)} ${iso.slice(11, 19)} UTC`;
+}
+
+/** A time of day in UTC, "16:05:16 UTC", for events within today's session. */
+export function fmtClock(value) {
+  const iso = utcIso(value);
+  return iso === null ? "—" : `${iso.slice(11, 19)} UTC`;
+}
+
+/** A UTC calendar date, "2026-12-23". */
+export function fmtDate(value) {
+  const iso = utcIso(value);
+  return iso === null ? "—" : iso.slice(0, 10);
 }

@@ -1,7 +1,7 @@
 // The live WebSocket, held by a dedicated worker so that its heartbeat does not wait for the page's
 // main thread. That thread is shared with the same-origin 3D view, and a busy frame, a multi-second
 // load of the 3D view's scripts or a throttled background timer must not look like a lost dashboard
-// to the server's watchdog (which zeroes torque after 3 s without a heartbeat).
+// to the server's watchdog (which zeroes torque after its dashboard timeout, 3 s by default, without a heartbeat).
 // A page that has truly hung must still lose the session: the page posts {type: "alive"} from its
 // own timer, and the worker stops heartbeating once it has not heard that for MAIN_THREAD_STALL_MS.
 //

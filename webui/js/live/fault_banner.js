@@ -3,13 +3,13 @@
 // each latched fault means and what to check before RE-ARM (the vocabulary's explanation), whether
 // it latched before assistance was ever armed, and how to re-arm. The codes stay in small type,
 // and in `data-codes` for the tests.
-import { h, fmt } from "../dom.js";
+import { h, fmt, fmtClock } from "../dom.js";
 import { LoopState, REARM_ADVICE, faultHeadline, faultText } from "../vocabulary.js";
 import { distinctFaults } from "./fault_cause.js";
 
 const SHOWN_FAULTS = 3;
 
-const when = (f) => (f.wall_time_utc ? new Date(f.wall_time_utc).toLocaleTimeString([], { hour12: false }) : `t = ${fmt(f.time_s, 2)} s`);
+const when = (f) => (f.wall_time_utc ? fmtClock(f.wall_time_utc) : `t = ${fmt(f.time_s, 2)} s`);
 
 /** Whether a fault latched while nothing had been armed: no torque had been applied. */
 const beforeArming = (f) => f.beforeArming || f.whileState === LoopState.DISARMED;

@@ -1,7 +1,29 @@
-// The Live page without a session: straight to the one running session, else a choice among them.
+// The Live page without a session: straight to the one running session, else a choice among them,
+// each named by participant, loop state and controller so that two sessions cannot be confused.
 import { get } from "../api.js";
 import { h } from "../dom.js";
-import { SessionStatus } from "../vocabulary.js";
+import { currentUser } from "../session_user.js";
+import { SessionStatus, stateLabel } from "../vocabulary.js";
+
+/** Who controls a session, for the picker ("you", "op2", "no one"). */
+function controllerText(controller) {
+  if (!controller) return "no one in control";
+  return controller === currentUser()?.username ? "controlled by you" : `controlled by ${controller}`;
+}
+
+/** One running session's entry, on three lines: participant code and session, state, controller. */
+function sessionEntry(s) {
+  return h(
+    "a",
+    { class: "btn btn-primary picker-session", href: `#/live/${s.id}`, "data-session-id": String(s.id), "data-state": s.state },
+    h("b", {}, s.participant_code),
+    ` · session ${s.id}`,
+    h("br"),
+    h("span", { class: "picker-state" }, stateLabel(s.state)),
+    h("br"),
+    h("small", { class: "picker-controller" }, controllerText(s.controller)),
+  );
+}
 
 export async function pickSession(container) {
   const sessions = await get("/api/sessions");
@@ -13,7 +35,7 @@ export async function pickSession(container) {
   container.append(
     h("h1", {}, "Live sessions"),
     running.length
-      ? h("div", { class: "row" }, ...running.map((s) => h("a", { class: "btn btn-primary", href: `#/live/${s.id}` }, `Session ${s.id}`)))
+      ? h("div", { class: "row", id: "live-picker" }, ...running.map(sessionEntry))
       : h("p", {}, "No session is running. ", h("a", { href: "#/sessions/new" }, "Start one"), "."),
   );
 }

@@ -1,12 +1,9 @@
 // The live view's state badge: the loop's state in words while data arrives, and never the last
 // state seen as the present one once the link is down: then what the server does meanwhile.
+import { dashboardTimeoutS } from "../connection.js";
 import { h } from "../dom.js";
 import { canControl } from "../session_user.js";
 import { LoopState, PAUSING_LABEL, stateLabel } from "../vocabulary.js";
-
-/** The server e-stops the session when no operator dashboard's heartbeat has arrived for this long
- * (server/settings.py Limits.dashboard_heartbeat_timeout_s); the server remains authoritative. */
-const SERVER_DASHBOARD_TIMEOUT_S = 3;
 
 /** What the server does while this page gets no data, `lostS` seconds after the last frame, for
  * whoever is looking. Whatever the link's failure (a closed socket, or a half-open Wi-Fi link that
@@ -16,15 +13,18 @@ function lossNote(state, lostS) {
   const { me } = state;
   // Operators last seen beside this page: the server's watchdog counts their heartbeats too.
   const others = state.viewers.filter((v) => canControl(v) && v.username !== me.username).map((v) => v.username);
-  const timeout = `${SERVER_DASHBOARD_TIMEOUT_S} s`;
+  // The server e-stops the session when no operator dashboard's heartbeat has arrived for this long
+  // (its configured Limits.dashboard_heartbeat_timeout_s, from GET /api/health); it stays authoritative.
+  const timeoutS = dashboardTimeoutS();
+  const timeout = `${timeoutS} s`;
   if (state.loopState !== LoopState.ARMED) return "present state unknown until the link is back";
   if (!state.operator) {
     return others.length
       ? `assistance goes on while ${others.join(", ")}'s dashboard is connected`
       : `torque zeroed by the server after ${timeout} without an operator dashboard`;
   }
-  if (lostS < SERVER_DASHBOARD_TIMEOUT_S) {
-    return `the server zeroes torque in ${Math.ceil(SERVER_DASHBOARD_TIMEOUT_S - lostS)} s unless another operator dashboard is connected`;
+  if (lostS < timeoutS) {
+    return `the server zeroes torque in ${Math.ceil(timeoutS - lostS)} s unless another operator dashboard is connected`;
   }
   if (others.length) return `torque zeroed by the server unless ${others.join(", ")}'s dashboard is still connected`;
   return `torque zeroed by the server (no operator dashboard heartbeat for ${timeout})`;

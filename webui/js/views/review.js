@@ -8,10 +8,11 @@ import { SessionStatus } from "../vocabulary.js";
 
 const LIST_LIMIT = 1000; // the API's maximum page
 
-/** A local calendar date (yyyy-mm-dd) as the UTC instant of its midnight; ``days`` moves it. */
-function localMidnightIso(date, days = 0) {
+/** A calendar date (yyyy-mm-dd) as the instant of its midnight in UTC, the zone of every time the
+ * dashboard shows (docs/dashboard.md, Times); ``days`` moves it. */
+function utcMidnightIso(date, days = 0) {
   const [y, m, d] = date.split("-").map(Number);
-  return new Date(y, m - 1, d + days).toISOString();
+  return new Date(Date.UTC(y, m - 1, d + days)).toISOString();
 }
 
 /** The list request for the filters, or an error message when the dates contradict each other. */
@@ -19,8 +20,8 @@ export function sessionsQuery({ participantId, from, to }) {
   if (from && to && from > to) return { error: `The "From" date (${from}) is after the "To" date (${to}).` };
   const q = new URLSearchParams({ limit: String(LIST_LIMIT) });
   if (participantId) q.set("participant_id", participantId);
-  if (from) q.set("created_from", localMidnightIso(from));
-  if (to) q.set("created_to", localMidnightIso(to, 1)); // the API's end is exclusive: up to the end of that day
+  if (from) q.set("created_from", utcMidnightIso(from));
+  if (to) q.set("created_to", utcMidnightIso(to, 1)); // the API's end is exclusive: up to the end of that day
   return { path: `/api/sessions?${q}` };
 }
 
@@ -100,8 +101,8 @@ export async function mount(container, params) {
       "div",
       { class: "filters card" },
       h("div", { class: "field" }, h("label", { for: "filter-participant" }, "Participant"), participantFilter),
-      h("div", { class: "field" }, h("label", { for: "filter-from" }, "Created from (date)"), from),
-      h("div", { class: "field" }, h("label", { for: "filter-to" }, "Created to (date, inclusive)"), to),
+      h("div", { class: "field" }, h("label", { for: "filter-from" }, "Created from (date, UTC)"), from),
+      h("div", { class: "field" }, h("label", { for: "filter-to" }, "Created to (date, UTC, inclusive)"), to),
       h("button", { type: "button", class: "btn btn-secondary", id: "filter-clear", onclick: () => { participantFilter.value = ""; from.value = ""; to.value = ""; render(); } }, "Clear filters"),
       count,
       filterError,

@@ -3,7 +3,7 @@
 // clinically important difference), so day-to-day noise is not autoscaled into drama.
 /* global uPlot */
 import { get } from "../api.js";
-import { h, fmt, fmtTime } from "../dom.js";
+import { h, fmt, fmtDate, fmtTime } from "../dom.js";
 import { toPercent } from "../assistance.js";
 
 /** A y-range covering the data and every hint given (``[y_min, y_max]`` from GET …/trends ``axes``). */
@@ -34,13 +34,14 @@ function trendChart(mount, title, yLabel, xs, series, hints = []) {
       height: 220,
       cursor: { show: false },
       legend: { show: true, live: false },
+      tzDate: (ts) => uPlot.tzDate(new Date(ts * 1e3), "Etc/UTC"), // axis dates in UTC, as every time shown
       scales: { x: { time: true, range: dateRange }, y: hints.length ? { range: hintedRange(hints) } : {} },
       axes: [
-        { label: "session date", size: 50, font: "14px system-ui", labelFont: "700 14px system-ui" },
+        { label: "session date (UTC)", size: 50, font: "14px system-ui", labelFont: "700 14px system-ui" },
         { label: yLabel, size: 60, font: "14px system-ui", labelFont: "700 14px system-ui" },
       ],
       series: [
-        { value: (_u, v) => (v === null ? "—" : new Date(v * 1000).toLocaleDateString()) },
+        { value: (_u, v) => (v === null ? "—" : fmtDate(v * 1000)) },
         ...series.map((s) => ({ label: s.label, stroke: s.stroke, dash: s.dash, width: 2.5, points: { show: true, size: 10, fill: s.stroke } })),
       ],
     },
