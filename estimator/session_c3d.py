@@ -3,7 +3,9 @@
 Pure data, no database: the server gathers a session's samples (server/review/c3d_export.py) and
 this module writes them; :func:`read_session_c3d` reads such a file back and :func:`trial_frame`
 rebuilds the trial columns of docs/data-format.md from it. Layout (docs/data-format.md, "Sessions
-as c3d"): no points; one analog sample per frame, ``ANALOG:RATE`` = ``POINT:RATE`` = 100 Hz;
+as c3d"): no points; ``ANALOG:RATE`` 100 Hz (the loop's samples) at ten analog samples per
+frame (``POINT:RATE`` 10 Hz: the header counts frames in 16 bits, so 100 Hz frames would end a file
+at 65,535 frames, 10.9 min; 10 Hz frames hold 109 min), the last frame padded with NaN;
 labels are the trial format's column names, ``ANALOG:UNITS`` their units, stored as float32 with
 scale 1 and offset 0 (so a value reads back bit for bit as recorded, NaN included); Nexus's
 ``Foot Strike``/``Foot Off`` events in the context of the exo's leg; ``SUBJECTS`` and
@@ -26,6 +28,12 @@ from estimator.importers.c3d.gait_events import EVENT_CONTEXT, read_events
 from estimator.importers.c3d.parameters import parameter_value, positive_scalar, strings_of
 
 RATE_HZ = channels.SAMPLE_RATE_HZ
+SAMPLES_PER_FRAME = 10
+POINT_RATE_HZ = RATE_HZ / SAMPLES_PER_FRAME
+MAX_FRAMES = 65535  # the c3d header's 16-bit frame count
+# A parameter's dimensions are single bytes: EVENT holds at most 255 events (~2.3 min of walking at
+# two events a stride); the later ones are left out and PROCESSING:EventsTotal says how many there were.
+MAX_EVENTS = 255
 FOOT_STRIKE, FOOT_OFF = "Foot Strike", "Foot Off"
 # Channels besides the trial format's: the delivered command and the estimator's stance probability.
 COMMAND = "command_nm"
@@ -108,7 +116,13 @@ def write_session_c3d(session: SessionC3d, path: str | Path) -> None:
     """Write the session to ``path``; channels must all have ``n_frames`` values."""
     n = session.n_frames
     if n == 0:
-        raise ValueError("a c3d export needs at least one frame")
+        raise ValueError("a c3d export needs at least one sample")
+    frames = -(-n // SAMPLES_PER_FRAME)
+    if frames > MAX_FRAMES:
+        raise ValueError(
+            f"{n} samples ({n / RATE_HZ / 60:.0f} min) exceed what one c3d file holds "
+            f"({MAX_FRAMES * SAMPLES_PER_FRAME / RATE_HZ / 60:.0f} min)"
+        )
     labels = list(session.columns)
     if any(len(v) != n for v in session.columns.values()):
         raise ValueError("every c3d channel needs one value a frame")
@@ -117,15 +131,15 @@ def write_session_c3d(session: SessionC3d, path: str | Path) -> None:
         raise ValueError(f"no unit known for channel(s) {', '.join(unknown)}")
     p = session.parameters
     c3d = ezc3d.c3d()
-    c3d["parameters"]["POINT"]["RATE"]["value"] = [RATE_HZ]
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [POINT_RATE_HZ]
     c3d["parameters"]["ANALOG"]["RATE"]["value"] = [RATE_HZ]
     c3d["parameters"]["ANALOG"]["LABELS"]["value"] = labels
     c3d["parameters"]["ANALOG"]["UNITS"]["value"] = [UNITS[c] for c in labels]
     c3d["parameters"]["ANALOG"]["DESCRIPTIONS"]["value"] = [DESCRIPTIONS.get(c, "") for c in labels]
-    c3d["data"]["points"] = np.zeros((4, 0, n))
-    c3d["data"]["analogs"] = np.stack([np.asarray(session.columns[c], dtype=np.float32) for c in labels])[None].astype(
-        np.float64
-    )
+    c3d["data"]["points"] = np.zeros((4, 0, frames))
+    analogs = np.full((1, len(labels), frames * SAMPLES_PER_FRAME), np.nan)
+    analogs[0, :, :n] = np.stack([np.asarray(session.columns[c], dtype=np.float32) for c in labels])
+    c3d["data"]["analogs"] = analogs
     c3d.add_parameter("SUBJECTS", "NAMES", [p.subject])
     c3d.add_parameter("SUBJECTS", "USED", [1])
     c3d.add_parameter("SUBJECTS", "IS_STATIC", [0])
@@ -140,6 +154,7 @@ def write_session_c3d(session: SessionC3d, path: str | Path) -> None:
     ):
         c3d.add_parameter("PROCESSING", name, [text])
     c3d.add_parameter("PROCESSING", "SessionId", [int(p.session_id)])
+    c3d.add_parameter("PROCESSING", "Samples", [n])  # the samples before the last frame's padding
     c3d.add_parameter("PROCESSING", "Simulated", [int(p.simulated)])
     _write_events(c3d, session.events, EVENT_CONTEXT[p.event_side], p.subject)
     c3d.write(str(path))
@@ -147,6 +162,8 @@ def write_session_c3d(session: SessionC3d, path: str | Path) -> None:
 
 def _write_events(c3d: ezc3d.c3d, events: Sequence[tuple[int, str]], context: str, subject: str) -> None:
     """The EVENT group in one go (ezc3d's add_event rebuilds the group on every call)."""
+    c3d.add_parameter("PROCESSING", "EventsTotal", [len(events)])
+    events = events[:MAX_EVENTS]
     if not events:
         return
     k = len(events)
@@ -167,10 +184,15 @@ def read_session_c3d(path: str | Path) -> SessionC3d:
     c3d = ezc3d.c3d(str(path))
     parameters = c3d["parameters"]
     rate = positive_scalar(parameter_value(parameters, "ANALOG", "RATE"))
-    if rate != RATE_HZ or positive_scalar(parameter_value(parameters, "POINT", "RATE")) != RATE_HZ:
-        raise ValueError(f"{path}: not an ExoStride session export (analog and point rate must be {RATE_HZ:g} Hz)")
+    if rate != RATE_HZ or positive_scalar(parameter_value(parameters, "POINT", "RATE")) != POINT_RATE_HZ:
+        raise ValueError(
+            f"{path}: not an ExoStride session export (analog rate {RATE_HZ:g} Hz, point rate {POINT_RATE_HZ:g} Hz)"
+        )
     labels = strings_of(parameter_value(parameters, "ANALOG", "LABELS"))
-    analogs = np.asarray(c3d["data"]["analogs"], dtype=np.float64)[0]
+    samples = positive_scalar(parameter_value(parameters, "PROCESSING", "Samples"))
+    if samples is None:
+        raise ValueError(f"{path}: PROCESSING:Samples is missing (not an ExoStride session export)")
+    analogs = np.asarray(c3d["data"]["analogs"], dtype=np.float64)[0][:, : int(samples)]
     columns = {label: analogs[j] for j, label in enumerate(labels)}
 
     def text(name: str) -> str:
@@ -199,7 +221,8 @@ def read_session_c3d(path: str | Path) -> SessionC3d:
         ground_truth=text("GroundTruth"),
     )
     n = analogs.shape[1]
-    by_side, _notes = read_events(parameters, RATE_HZ, int(c3d["header"]["points"]["first_frame"]), n, path)
+    first_sample = int(c3d["header"]["points"]["first_frame"]) * SAMPLES_PER_FRAME
+    by_side, _notes = read_events(parameters, RATE_HZ, first_sample, n, path)
     return SessionC3d(columns, sorted(by_side[params.event_side]), params)
 
 

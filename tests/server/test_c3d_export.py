@@ -4,6 +4,7 @@ read back with ezc3d and with estimator.session_c3d, every channel and event com
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import ezc3d
 import numpy as np
@@ -12,12 +13,28 @@ import pytest
 
 from estimator import channels
 from estimator.importers.c3d.gait_events import stance_from_events
-from estimator.session_c3d import COMMAND, FOOT_OFF, FOOT_STRIKE, P_STANCE, read_session_c3d, trial_frame
+from estimator.session_c3d import (
+    COMMAND,
+    FOOT_OFF,
+    FOOT_STRIKE,
+    MAX_EVENTS,
+    P_STANCE,
+    SessionC3d,
+    SessionParameters,
+    read_session_c3d,
+    stance_events,
+    trial_frame,
+    write_session_c3d,
+)
 from estimator.trial import read_trial
 from server.cli import main as cli_main
 from server.recording import load_recording
 from tests.helpers.estimator import synthetic_trial
 from tests.helpers.server import Api, record_stopped_session
+
+
+def processing_samples(par: dict[str, Any]) -> int:
+    return int(par["PROCESSING"]["Samples"]["value"][0])
 
 
 def _walk(seed: int) -> pd.DataFrame:
@@ -68,11 +85,14 @@ def test_simulated_session_round_trips_through_c3d(api: Api, tmp_path: Path) -> 
     par = raw["parameters"]
     labels = par["ANALOG"]["LABELS"]["value"]
     assert raw["header"]["points"]["size"] == 0
-    assert par["ANALOG"]["RATE"]["value"][0] == par["POINT"]["RATE"]["value"][0] == 100.0
+    assert par["ANALOG"]["RATE"]["value"][0] == 100.0 and par["POINT"]["RATE"]["value"][0] == 10.0
     units = dict(zip(labels, par["ANALOG"]["UNITS"]["value"], strict=True))
     assert units[channels.MOMENT] == "Nm/kg" and units[COMMAND] == "Nm" and units["shank_gyro_y_dps"] == "deg/s"
+    n = len(stored[channels.TIME])
     analogs = raw["data"]["analogs"][0]
-    assert analogs.shape[1] == len(stored[channels.TIME])
+    assert analogs.shape[1] == -(-n // 10) * 10 and np.isnan(analogs[:, n:]).all()  # the last frame padded
+    analogs = analogs[:, :n]
+    assert processing_samples(par) == n
     recorded_as = {channels.ASSIST: "measured_nm", channels.MOMENT: "ground_truth_nm_per_kg", COMMAND: "command_nm"}
     for j, label in enumerate(labels):
         expect = stored[recorded_as.get(label, label)]
@@ -141,3 +161,19 @@ def test_session_without_ground_truth_exports_without_a_moment(api: Api, tmp_pat
     assert created.status_code == 201, created.text
     r = api.client.get(f"/api/sessions/{created.json()['id']}/export.c3d", headers=api.auth("viewer1"))
     assert r.status_code == 409 and "no recorded data" in r.text
+
+
+def test_a_long_session_fits_and_events_stop_at_the_c3d_limit(tmp_path: Path) -> None:
+    """70,003 samples (past the header's 65,535 frames at 100 Hz frames) come back whole; EVENT keeps 255."""
+    n = 70_003  # not a whole number of frames: the last one is padded
+    stance = ((np.arange(n) % 110) < 66).astype(float)  # 1.1 s strides: 1,272 events
+    columns = {channels.TIME: np.arange(n) * 0.01, channels.STANCE: stance}
+    parameters = SessionParameters("PS-LONG", 70.0, None, "none", 9, "m", "hardware", "unknown")
+    write_session_c3d(SessionC3d(columns, stance_events(stance), parameters), tmp_path / "long.c3d")
+    back = read_session_c3d(tmp_path / "long.c3d")
+    np.testing.assert_array_equal(back.columns[channels.TIME], columns[channels.TIME].astype(np.float32))
+    np.testing.assert_array_equal(back.columns[channels.STANCE], stance)
+    assert back.events == stance_events(stance)[:MAX_EVENTS] and back.parameters.height_m is None
+    raw = ezc3d.c3d(str(tmp_path / "long.c3d"))["parameters"]
+    assert raw["PROCESSING"]["EventsTotal"]["value"][0] == len(stance_events(stance)) > MAX_EVENTS
+    assert raw["EVENT"]["CONTEXTS"]["value"][0] == "Left"  # no paretic side: the left leg, as calibration
