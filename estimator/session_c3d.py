@@ -1,6 +1,6 @@
 """A recorded session as a c3d file (ezc3d) and back: analog channels, gait events, subject parameters.
 
-Pure data, no database: the server gathers a session's samples (server/review/c3d_export.py) and
+Pure data, no database: the server layer gathers a session's samples and
 this module writes them; :func:`read_session_c3d` reads such a file back and :func:`trial_frame`
 rebuilds the trial columns of docs/data-format.md from it. Layout (docs/data-format.md, "Sessions
 as c3d"): no points; ``ANALOG:RATE`` 100 Hz (the loop's samples) at ten analog samples per

@@ -79,5 +79,8 @@ def session_c3d_bytes(db: OrmSession, session: Session) -> bytes:
     content = session_c3d(db, session)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "session.c3d"
-        write_session_c3d(content, path)
+        try:
+            write_session_c3d(content, path)
+        except ValueError as exc:  # longer than one c3d file holds
+            raise ReviewError(f"session {session.id}: {exc}") from exc
         return path.read_bytes()
