@@ -131,10 +131,18 @@ def measure_loop(
     batches: list[Telemetry] = []
     estops = rearm_failures = 0
     try:
-        for command in (Start(), Rearm()):
-            ack = loop.send(command)
-            if not ack.ok:
-                raise RuntimeError(f"{type(command).__name__} failed: {ack.message}")
+        ack = loop.send(Start())
+        if not ack.ok:
+            raise RuntimeError(f"Start failed: {ack.message}")
+        # A first tick descheduled on a loaded machine can fault (loop_overrun) before the arm is
+        # confirmed: re-arm up to 3 times; the fault stays in the telemetry (``unexpected_faults``).
+        for attempt in range(3):
+            ack = loop.send(Rearm())
+            if ack.ok:
+                break
+            if attempt == 2:
+                raise RuntimeError(f"Rearm failed: {ack.message}")
+            time.sleep(0.2)
         start = time.monotonic()
         next_estop = start + estop_every_s / 2
         rearm_at = math.inf
