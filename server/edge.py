@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -233,24 +233,18 @@ class ForwardedFor:
         await self.app(scope, receive, send)
 
 
-class SecurityHeaders:
-    """CSP with ``frame-ancestors 'self'``, ``X-Frame-Options: SAMEORIGIN``, ``nosniff`` and a
-    same-origin referrer on every HTTP response, refusals of the edge included."""
+class ResponseHeaders:
+    """Appends fixed headers to every HTTP response, refusals of the edge included."""
 
-    def __init__(self, app: ASGIApp) -> None:
+    def __init__(self, app: ASGIApp, headers_for: Callable[[Scope], list[tuple[bytes, bytes]]]) -> None:
         self.app = app
+        self._headers_for = headers_for
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        policy = CSP_LEG_VIEW if scope["path"].startswith(LEG_VIEW_PREFIX) else CSP_DASHBOARD
-        added = [
-            (b"content-security-policy", policy.encode()),
-            (b"x-frame-options", b"SAMEORIGIN"),
-            (b"x-content-type-options", b"nosniff"),
-            (b"referrer-policy", b"same-origin"),
-        ]
+        added = self._headers_for(scope)
 
         async def with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":
@@ -260,26 +254,29 @@ class SecurityHeaders:
         await self.app(scope, receive, with_headers)
 
 
-class Hsts:
+class SecurityHeaders(ResponseHeaders):
+    """CSP with ``frame-ancestors 'self'``, ``X-Frame-Options: SAMEORIGIN``, ``nosniff`` and a
+    same-origin referrer; the 3D view gets its own script policy (``CSP_LEG_VIEW``)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        super().__init__(app, self._security_headers)
+
+    @staticmethod
+    def _security_headers(scope: Scope) -> list[tuple[bytes, bytes]]:
+        policy = CSP_LEG_VIEW if scope["path"].startswith(LEG_VIEW_PREFIX) else CSP_DASHBOARD
+        return [
+            (b"content-security-policy", policy.encode()),
+            (b"x-frame-options", b"SAMEORIGIN"),
+            (b"x-content-type-options", b"nosniff"),
+            (b"referrer-policy", b"same-origin"),
+        ]
+
+
+class Hsts(ResponseHeaders):
     """``Strict-Transport-Security`` on every response (only installed under TLS)."""
 
     def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-
-        async def with_hsts(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                message = {
-                    **message,
-                    "headers": [*message.get("headers", []), (b"strict-transport-security", HSTS_VALUE)],
-                }
-            await send(message)
-
-        await self.app(scope, receive, with_hsts)
+        super().__init__(app, lambda _scope: [(b"strict-transport-security", HSTS_VALUE)])
 
 
 _SECRET_QUERY = re.compile(r"((?:^|[?&;])(?:access_token|token|ticket)=)[^&#\s\"]*", re.IGNORECASE)
