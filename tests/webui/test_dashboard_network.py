@@ -208,23 +208,28 @@ def test_live_picker_names_participant_state_and_controller(
 ) -> None:
     """With two sessions running, the Live page's picker names each one's participant, loop state and
     controller (not just "Session 7"), here for a viewer on a second tablet."""
+    flow.api.delete(f"/api/sessions/{flow.other_id}/control").raise_for_status()  # its start took the lease
     context, page, watch = new_tablet_page(browser, live_server.base_url)
     try:
         sign_in_as(page, VIEWER)
         page.goto("/#/live")
         page.wait_for_selector("#live-picker")
         entries = {
-            int(e.get_attribute("data-session-id") or 0): e.inner_text()
+            int(e.get_attribute("data-session-id") or 0): [
+                line.strip() for line in e.inner_text().splitlines() if line.strip()
+            ]
             for e in page.query_selector_all("#live-picker .picker-session")
         }
-        assert (
-            entries.get(flow.session_id)
-            == f"PS-NET · session {flow.session_id}\nARMED · assisting\ncontrolled by {OPERATOR[0]}"
-        ), entries
-        assert (
-            entries.get(flow.other_id)
-            == f"PS-NET2 · session {flow.other_id}\nDISARMED · zero torque\nno one in control"
-        ), entries
+        assert entries.get(flow.session_id) == [
+            f"PS-NET · session {flow.session_id}",
+            "ARMED · assisting",
+            f"controlled by {OPERATOR[0]}",
+        ], entries
+        assert entries.get(flow.other_id) == [
+            f"PS-NET2 · session {flow.other_id}",
+            "DISARMED · zero torque",
+            "no one in control",
+        ], entries
         assert not watch.unexpected_errors(), watch.errors
     finally:
         context.close()

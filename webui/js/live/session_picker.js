@@ -16,12 +16,9 @@ function sessionEntry(s) {
   return h(
     "a",
     { class: "btn btn-primary picker-session", href: `#/live/${s.id}`, "data-session-id": String(s.id), "data-state": s.state },
-    h("b", {}, s.participant_code),
-    ` · session ${s.id}`,
-    h("br"),
+    h("span", {}, h("b", {}, s.participant_code), ` · session ${s.id}`),
     h("span", { class: "picker-state" }, stateLabel(s.state)),
-    h("br"),
-    h("small", { class: "picker-controller" }, controllerText(s.controller)),
+    h("span", { class: "picker-controller" }, controllerText(s.controller)),
   );
 }
 
