@@ -46,6 +46,11 @@ def _server_options(parser: argparse.ArgumentParser) -> None:
         help="stream the loop's signals on LSL and take a lab's moment stream as ground truth "
         "(docs/lsl.md; the lsl extra; env EXOSTRIDE_LSL)",
     )
+    parser.add_argument(
+        "--actuator",
+        choices=["exostride", "moteus", "ak"],
+        help="the actuator the loops drive (docs/actuators.md; env EXOSTRIDE_ACTUATOR, default exostride)",
+    )
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,10 @@ def settings_from(args: argparse.Namespace) -> Settings:
         from hardware.lsl.settings import LSL_ENV
 
         os.environ[LSL_ENV] = "1"  # read by each loop process it spawns (hardware/lsl)
+    if getattr(args, "actuator", None):
+        from hardware.actuators.factory import ACTUATOR_ENV
+
+        os.environ[ACTUATOR_ENV] = args.actuator  # read by each loop process it spawns (hardware/actuators)
     return Settings(**overrides)
 
 

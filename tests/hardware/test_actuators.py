@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import os
+from pathlib import Path
 
 import can
 import pytest
@@ -158,3 +161,14 @@ def test_the_actuator_comes_from_the_config_then_the_setting(monkeypatch: pytest
     with pytest.raises(ValueError, match="model"):
         validate_config(make_config(actuator="ak", actuator_options={"model": "AK60-6"}))
     assert math.isfinite(Transmission(ratio=2.5).ratio)
+
+
+def test_serve_actuator_flag_sets_the_setting_its_loops_read(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from server.commands import settings_from
+
+    monkeypatch.setenv(ACTUATOR_ENV, "")  # recorded, so the flag's write is undone after the test
+    monkeypatch.delenv(ACTUATOR_ENV)
+    settings_from(argparse.Namespace(data_dir=str(tmp_path), actuator=None))
+    assert ACTUATOR_ENV not in os.environ  # the default demo stays on the ExoStride MCU
+    settings_from(argparse.Namespace(data_dir=str(tmp_path), actuator="moteus"))
+    assert resolve_actuator("") == ActuatorName.MOTEUS
