@@ -290,6 +290,8 @@ def test_estop_tapped_offline_is_delivered_once_the_link_is_back_every_try(
         context.set_offline(True)
         page.tap("#estop")
         page.wait_for_selector("#estop-pending[data-state='pending']", timeout=1_500)
+        # The strip follows the network at once (offline event) and at 5 Hz; allow one slow render.
+        page.wait_for_function("document.querySelector('#health-status').dataset.level !== 'ok'", timeout=1_000)
         seen = page.evaluate(LOSS_JS)
         boxes = slot_boxes(page)
         page.wait_for_timeout(max(0.0, SHORT_OUTAGE_S - (time.monotonic() - offline_at)) * 1000)

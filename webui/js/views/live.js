@@ -141,6 +141,9 @@ export async function mount(container, params) {
   }
 
   const stopFrames = startFrameLoop({ everyFrame: charts.renderIfDirty, slow: renderSlow });
+  // Losing or regaining the network shows at once, not at the next animation frame (a busy tablet skips frames).
+  window.addEventListener("offline", renderSlow);
+  window.addEventListener("online", renderSlow);
 
   // ---- the stream ----
   function onTelemetry(msg) {
@@ -198,6 +201,8 @@ export async function mount(container, params) {
 
   const unmount = () => {
     stopFrames();
+    window.removeEventListener("offline", renderSlow);
+    window.removeEventListener("online", renderSlow);
     legPanel.destroy();
     socket.stop();
     charts.destroy();
