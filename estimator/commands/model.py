@@ -52,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="encoder configuration scored: recorded (default, the loop's: the trial's encoder_angle_deg, the ankle "
         "angle from foot and shank where empty), segments (that angle everywhere), foot_pitch (the former proxy)",
     )
+    p.add_argument("--participants", default=None, help="comma list: score only these participants' trials")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_evaluate, parser=p)
 
@@ -132,6 +133,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--seeds", default="0", help="comma list of training seeds per fold")
     g.add_argument("--sim-every", type=int, default=1, help="keep every k-th simulated trial (cheaper runs)")
     g.add_argument("--exclude", default="", help="comma list of real participants never trained on (still tested)")
+    g.add_argument(
+        "--confidence-epochs",
+        type=int,
+        default=0,
+        help="also train each fold model's ensemble confidence members this many epochs and score the confidence on "
+        "the held-out people (0: no confidence)",
+    )
     g.add_argument(
         "--val-participants",
         default="",
@@ -322,7 +330,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         artifact = load_artifact(args.model)
         cohorts = None if args.cohort == "all" else [args.cohort]
-        report = evaluate_model(artifact, args.data, cohorts, encoder=args.encoder)
+        wanted = None if args.participants is None else [p for p in args.participants.split(",") if p]
+        report = evaluate_model(artifact, args.data, cohorts, encoder=args.encoder, participants=wanted)
     except ValueError as exc:
         return _fail(str(exc))
     for warning in report["warnings"]:
@@ -393,6 +402,7 @@ def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) ->
         exclude=[e.strip() for e in args.exclude.split(",") if e.strip()],
         sim_every=args.sim_every,
         command=_command_line(args),
+        confidence_epochs=args.confidence_epochs,
     )
     print(f"wrote {args.out}/real_cv.json in {table['wall_time_s']:.0f} s")
     return 0

@@ -16,7 +16,7 @@ whole set (the evaluated trials, a cohort, or every trial of the data folder).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -221,9 +221,11 @@ def evaluate_model(
     data_dir: str | Path,
     cohorts: Sequence[str] | None = None,
     encoder: str = "recorded",
+    participants: Collection[str] | None = None,
 ) -> dict[str, Any]:
     """The model and both baselines per trial, per participant and overall (JSON-ready); ``encoder``
-    picks the encoder configuration scored (default: the one the loop runs)."""
+    picks the encoder configuration scored (default: the one the loop runs), ``participants`` (all
+    when None) which participants' trials."""
 
     input_set = _input_set(artifact)
     target, lead = model_target(artifact)
@@ -232,6 +234,14 @@ def evaluate_model(
     engine = StreamingEstimator(artifact)
     first = engine.receptive_field - 1
     trials = load_trials(data_dir, cohorts, progress=False, encoder=encoder)
+    if participants is not None:
+        wanted = set(participants)
+        if not wanted:
+            raise ValueError("no participants named to evaluate")
+        missing = sorted(wanted - {t.participant_id for t in trials})
+        if missing:
+            raise ValueError(f"{data_dir}: no trials of participant(s) {', '.join(missing)}")
+        trials = [t for t in trials if t.participant_id in wanted]
     rows: list[dict[str, Any]] = []
     per_participant: dict[str, dict[str, tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]]] = {}
     fallback_speeds_mps: list[float] = []

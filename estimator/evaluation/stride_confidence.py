@@ -89,7 +89,6 @@ def stride_separation(parts: Sequence[StrideSummary]) -> dict[str, Any]:
     of (1 − mean stride confidence) and stride RMSE; ``flagged_bad`` / ``flagged_good``: the fraction of
     bad / usable strides with a mean confidence below :data:`LOW_CONFIDENCE`.
     """
-    from scipy.stats import spearmanr
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(p, name) for p in parts]) if parts else np.empty(0)
@@ -102,20 +101,31 @@ def stride_separation(parts: Sequence[StrideSummary]) -> dict[str, Any]:
         if known.any()
         else None
     )
-    sc, sr = cat("stride_confidence"), cat("stride_rmse_nm_per_kg")
-    keep = np.isfinite(sc)
+    out.update(stride_measures(cat("stride_confidence"), cat("stride_rmse_nm_per_kg")))
+    return out
+
+
+def stride_measures(stride_confidence: np.ndarray, stride_rmse_nm_per_kg: np.ndarray) -> dict[str, Any]:
+    """The stride-level measures of :func:`stride_separation` from each stride's mean confidence and RMSE,
+    with those per-stride values themselves (``strides``), so that strides of several reports pool."""
+    from scipy.stats import spearmanr
+
+    sc, sr = np.asarray(stride_confidence, np.float64), np.asarray(stride_rmse_nm_per_kg, np.float64)
+    if sc.shape != sr.shape:
+        raise ValueError(f"stride confidences and RMSEs differ in shape: {sc.shape} vs {sr.shape}")
+    keep = np.isfinite(sc) & np.isfinite(sr)
     sc, sr = sc[keep], sr[keep]
     bad = sr > BAD_STRIDE_RMSE_NM_PER_KG
-    out.update(
-        n_strides=int(sc.size),
-        bad_strides=int(bad.sum()),
-        bad_stride_rmse_nm_per_kg=BAD_STRIDE_RMSE_NM_PER_KG,
-        stride_auroc=auroc(1.0 - sc, bad) if sc.size else None,
-        stride_spearman=float(spearmanr(1.0 - sc, sr).statistic) if sc.size > 2 and np.ptp(sc) > 0 else None,
-        flagged_bad=float(np.mean(sc[bad] < LOW_CONFIDENCE)) if bad.any() else None,
-        flagged_good=float(np.mean(sc[~bad] < LOW_CONFIDENCE)) if (~bad).any() else None,
-    )
-    return out
+    return {
+        "n_strides": int(sc.size),
+        "bad_strides": int(bad.sum()),
+        "bad_stride_rmse_nm_per_kg": BAD_STRIDE_RMSE_NM_PER_KG,
+        "stride_auroc": auroc(1.0 - sc, bad) if sc.size else None,
+        "stride_spearman": float(spearmanr(1.0 - sc, sr).statistic) if sc.size > 2 and np.ptp(sc) > 0 else None,
+        "flagged_bad": float(np.mean(sc[bad] < LOW_CONFIDENCE)) if bad.any() else None,
+        "flagged_good": float(np.mean(sc[~bad] < LOW_CONFIDENCE)) if (~bad).any() else None,
+        "strides": {"confidence": sc.tolist(), "rmse_nm_per_kg": sr.tolist()},
+    }
 
 
 def confidence_separation(confidence: np.ndarray, abs_error_nm_per_kg: np.ndarray) -> dict[str, Any]:

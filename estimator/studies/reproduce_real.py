@@ -28,6 +28,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from estimator.data.augment import AugmentConfig
 from estimator.data.loaded_trials import LoadedTrial, load_trials, participants_of
 from estimator.studies.reproduce import ReproduceSettings, _data_summary
@@ -315,6 +317,7 @@ def run_real_cv(
     sim_every: int = 1,
     kind: str = "tcn2out",
     command: str = "",
+    confidence_epochs: int = 0,
 ) -> dict[str, Any]:
     """Simulator + real training, validated and scored on real participants it never trained on.
 
@@ -324,10 +327,15 @@ def run_real_cv(
     tested on in this fold), then scored through the streaming engine on the fold's held-out
     participants in every :data:`CV_ENCODERS` configuration, beside both baselines. ``exclude``
     names real participants left out of training (not of testing); ``sim_every`` = k keeps every k-th
-    simulated trial (a cheaper run). Writes ``real_cv.json``.
+    simulated trial (a cheaper run). ``confidence_epochs`` > 0 also gives each fold model the shipped
+    kind of ensemble confidence (members trained that many epochs on the fold's training trials,
+    stopped on its validation people, calibrated on its training trials) and scores it on the held-out
+    people, per fold and pooled over folds (``confidence``). Writes ``real_cv.json``.
     """
     from estimator.evaluation.evaluate import evaluate_model
 
+    if confidence_epochs < 0:
+        raise ValueError(f"confidence epochs must be >= 0, got {confidence_epochs}")
     started = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -346,6 +354,11 @@ def run_real_cv(
             t0 = time.perf_counter()
             fitted = fit(tcn, [*sim, *train_real * real_repeat], cfg, desc=f"fold {k + 1}/{n_folds}, seed {seed}")
             artifact = _light_artifact(fitted, {}, {"recipe": "cv"}, [*sim, *train_real])
+            if confidence_epochs:
+                val_real = [t for t in real if t.participant_id in val_ids]
+                artifact.confidence = _fold_confidence(
+                    artifact, [*sim, *train_real], val_real, val_ids, confidence_epochs, settings.progress
+                )
             artifact.save(out / "models" / f"fold{k}_seed{seed}.npz")
             fold: dict[str, Any] = {
                 "fold": k,
@@ -358,7 +371,9 @@ def run_real_cv(
                 "scores": {},
             }
             for encoder in CV_ENCODERS:
-                report = evaluate_model(artifact, real_dir, encoder=encoder)
+                report = evaluate_model(artifact, real_dir, encoder=encoder, participants=held_out)
+                if confidence_epochs and encoder == "recorded":
+                    fold["confidence"] = report["confidence"]
                 fold["scores"][encoder] = {
                     "participants": {pid: _entry(report, pid) for pid in held_out if pid in report["participants"]},
                     "trials": [
@@ -374,6 +389,8 @@ def run_real_cv(
                 }
             results["folds"].append(fold)
             _write_json(out / "real_cv.partial.json", results)
+    if confidence_epochs:
+        results["confidence"] = pooled_stride_confidence(results["folds"])
     results.update(
         settings={
             **settings.describe(),
@@ -381,6 +398,7 @@ def run_real_cv(
             "real_repeat": real_repeat,
             "seeds": list(seeds),
             "sim_every": sim_every,
+            "confidence_epochs": confidence_epochs,
         },
         excluded_from_training=list(exclude),
         wall_time_s=round(time.perf_counter() - started, 1),
@@ -389,6 +407,42 @@ def run_real_cv(
     _write_json(out / "real_cv.json", results)
     (out / "real_cv.partial.json").unlink(missing_ok=True)
     return results
+
+
+def _fold_confidence(
+    artifact: Any,
+    train_trials: Sequence[LoadedTrial],
+    val_trials: Sequence[LoadedTrial],
+    val_ids: Sequence[str],
+    epochs: int,
+    progress: bool,
+) -> dict[str, Any]:
+    """The fold model's confidence entry like the shipped one's: training-distance statistics and an
+    ensemble (see :func:`run_real_cv`)."""
+    from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY
+    from estimator.training.confidence_fit import fit_confidence
+    from estimator.training.ensemble_fit import calibrate, input_set_of, train_members
+
+    members = train_members(
+        artifact,
+        [*train_trials, *val_trials],
+        epochs=epochs,
+        val_participants=val_ids,
+        progress=progress,
+        source=f"{len(train_trials)} training trials of the fold",
+    )
+    stats = fit_confidence(artifact, [t.inputs(input_set_of(artifact)) for t in train_trials], source=members.source)
+    return {**stats.to_dict(), ENSEMBLE_KEY: calibrate(artifact, members, train_trials).to_dict()}
+
+
+def pooled_stride_confidence(folds: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The stride-level confidence measures over every fold's held-out strides together."""
+    from estimator.evaluation.stride_confidence import stride_measures
+
+    parts = [f["confidence"]["strides"] for f in folds if f.get("confidence", {}).get("strides")]
+    conf = [c for part in parts for c in part["confidence"]]
+    rmse = [r for part in parts for r in part["rmse_nm_per_kg"]]
+    return stride_measures(np.asarray(conf), np.asarray(rmse))
 
 
 def fit_sim_real(

@@ -11,8 +11,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from estimator.runtime import channels
-
 if TYPE_CHECKING:
     from estimator.runtime.artifact import ModelArtifact
 from estimator.runtime.confidence import (
@@ -205,13 +203,14 @@ def attach_confidence(
     recipe) and only calibrates them to this model.
     """
     from estimator.data.loaded_trials import load_trials
+    from estimator.training.ensemble_fit import calibrate, fit_ensemble, input_set_of
 
     if representation not in CONFIDENCE_KINDS:
         raise ValueError(f"confidence representation must be one of {CONFIDENCE_KINDS}, got {representation!r}")
     if artifact.kind not in ("tcn1out", "tcn2out"):
         raise ValueError(f"unsupported model kind {artifact.kind!r}")
     trials = load_trials(data_dir, cohorts, progress=False)
-    input_set = "model" if len(artifact.channels) == len(channels.MODEL_CHANNELS) else "imu27"
+    input_set = input_set_of(artifact)
     if artifact.training_trials:
         trained = {e["sha256"] for e in artifact.training_trials}
         trials = [t for t in trials if t.file_sha256 in trained]
@@ -226,7 +225,6 @@ def attach_confidence(
     confidence = fit_confidence(artifact, [t.inputs(input_set) for t in trials], ppca, source).to_dict()
     if representation == "ensemble":
         from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY, ensemble_of
-        from estimator.training.ensemble_fit import calibrate, fit_ensemble
 
         if members_from is None:
             spec = fit_ensemble(artifact, trials, source=source, progress=progress)

@@ -93,7 +93,7 @@ def train_members(
         train = TrainConfig(epochs=epochs, seed=first_seed + i, progress=False, device="cpu", **recipe)
         if val_participants:  # stop and select on these participants, as the model did
             train = dataclasses.replace(train, val_participants=tuple(val_participants))
-        fitted = fit(config, trials, train, input_set=_input_set(artifact), desc=f"member {i + 1}")
+        fitted = fit(config, trials, train, input_set=input_set_of(artifact), desc=f"member {i + 1}")
         members.append(state_to_numpy(fitted.model))
         standardizer = fitted.standardizer
     assert standardizer is not None
@@ -122,7 +122,7 @@ def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[Load
         raise ValueError(
             f"ensemble members read {spec.n_inputs} inputs, the model {artifact.hyperparameters['n_inputs']}"
         )
-    ratio, n_strides = _fit_ratio(artifact, spec, trials, _input_set(artifact), recipe_of(artifact))
+    ratio, n_strides = _fit_ratio(artifact, spec, trials, input_set_of(artifact), recipe_of(artifact))
     return dataclasses.replace(
         spec, ratio=ratio, fit={**(spec.fit or {}), "ratio_strides": n_strides, "calibrated_on": artifact.model_id}
     )
@@ -133,7 +133,8 @@ def fit_ensemble(artifact: ModelArtifact, trials: Sequence[LoadedTrial], **optio
     return calibrate(artifact, train_members(artifact, trials, **options), trials)
 
 
-def _input_set(artifact: ModelArtifact) -> str:
+def input_set_of(artifact: ModelArtifact) -> str:
+    """The trial input set the model reads: the model channels, or all 27 IMU channels."""
     return "model" if len(artifact.channels) == len(channels.MODEL_CHANNELS) else "imu27"
 
 

@@ -11,7 +11,13 @@ import pytest
 import torch
 
 from bench.streaming import _random_ensemble
-from estimator.evaluation.stride_confidence import MIN_STRIDE_SAMPLES, stride_separation, stride_units, summarize_trial
+from estimator.evaluation.stride_confidence import (
+    MIN_STRIDE_SAMPLES,
+    stride_measures,
+    stride_separation,
+    stride_units,
+    summarize_trial,
+)
 from estimator.runtime import channels
 from estimator.runtime.artifact import ModelArtifact, load_artifact
 from estimator.runtime.confidence import BAD_STRIDE_RMSE_NM_PER_KG
@@ -78,6 +84,13 @@ def test_strides_and_their_separation_on_a_known_case() -> None:
     assert sep["n_strides"] == 3 and sep["bad_strides"] == 1
     assert sep["stride_auroc"] == 1.0 and sep["flagged_bad"] == 1.0 and sep["flagged_good"] == 0.0
     assert sep["auroc_p75"] is not None and sep["auroc_norm_p75"] is not None
+    # Strides of several reports pool: the per-stride values they carry give the same measures together.
+    strides = sep["strides"]
+    assert strides["confidence"] == pytest.approx([1.0, 0.2, 1.0])
+    pooled = stride_measures(np.r_[strides["confidence"], 1.0], np.r_[strides["rmse_nm_per_kg"], 0.3])
+    assert pooled["n_strides"] == 4 and pooled["bad_strides"] == 2 and pooled["stride_auroc"] == 0.75
+    with pytest.raises(ValueError, match="differ in shape"):
+        stride_measures(np.ones(2), np.ones(3))
 
 
 def test_injected_faults_touch_only_what_they_say() -> None:

@@ -162,6 +162,22 @@ def test_evaluate_errors_are_clear(trained: tuple[Path, Path], tmp_path: Path, c
     report, _ = run_evaluate(model, all_invalid, capsys)
     assert report["participants"]["Q02"]["model"]["n_samples"] == 0
     assert report["summary"]["model"] == {} and report["verdict"]["beats_phase_template"] is False
+    assert cli(["evaluate", str(model), str(all_invalid), "--participants", "Q02,Q09"]) == 2
+    assert "no trials of participant(s) Q09" in capsys.readouterr().err
+    assert cli(["evaluate", str(model), str(all_invalid), "--participants", ","]) == 2
+    assert "no participants named" in capsys.readouterr().err
+
+
+def test_evaluate_scores_only_the_participants_named(
+    trained: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    model, _ = trained
+    data = write_dataset(tmp_path / "two", ["Q01", "Q02"], seed=40)
+    both, _ = run_evaluate(model, data, capsys)
+    one, _ = run_evaluate(model, data, capsys, "--participants", "Q02")
+    assert sorted(both["participants"]) == ["Q01", "Q02"] and list(one["participants"]) == ["Q02"]
+    assert {row["participant_id"] for row in one["trials"]} == {"Q02"}
+    assert one["participants"]["Q02"] == both["participants"]["Q02"]
 
 
 def test_stance_peak_errors_score_covered_push_offs_only() -> None:

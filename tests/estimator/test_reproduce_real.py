@@ -136,16 +136,25 @@ def test_reproduce_real_cv_holds_out_and_stops_on_other_people(sim: Path, tmp_pa
     real = _real(tmp_path / "real", ids=("R01", "R02", "R03"))
     out = tmp_path / "out"
     base = ["reproduce", "real-cv", "--sim", str(sim), "--real", str(real), "--out", str(out), "--folds", "3"]
-    assert cli([*base, "--real-repeat", "2", *TINY]) == 0
+    assert cli([*base, "--real-repeat", "2", "--confidence-epochs", "1", *TINY]) == 0
     table = json.loads((out / "real_cv.json").read_text())
     assert sorted(p for f in table["folds"] for p in f["held_out"]) == ["R01", "R02", "R03"]
     for k, fold in enumerate(table["folds"]):
         assert not set(fold["validation"]) & set(fold["held_out"])
-        trained = set(load_artifact(out / "models" / f"fold{k}_seed0.npz").provenance["participants"])
+        fold_model = load_artifact(out / "models" / f"fold{k}_seed0.npz")
+        trained = set(fold_model.provenance["participants"])
         assert not trained & (set(fold["held_out"]) | set(fold["validation"])) and "U01" in trained
         for encoder in ("recorded", "foot_pitch"):
             entry = fold["scores"][encoder]["participants"][fold["held_out"][0]]
             assert entry["model"]["r2"] is not None and "delivered" in entry["model"]["push_off"]
+        # The fold's confidence: members stopped on its validation people, scored on its held-out people only.
+        ensemble = fold_model.confidence["ensemble"]
+        assert ensemble["fit"]["val_participants"] == fold["validation"] and ensemble["fit"]["epochs"] == 1
+        assert fold["confidence"]["representation"] == "ensemble" and fold["confidence"]["n_strides"] > 0
+    pooled = table["confidence"]
+    assert pooled["n_strides"] == sum(f["confidence"]["n_strides"] for f in table["folds"])
+    assert len(pooled["strides"]["confidence"]) == pooled["n_strides"] and table["settings"]["confidence_epochs"] == 1
+    assert cli([*base, "--confidence-epochs", "-1", *TINY]) == 2
     model = tmp_path / "m.npz"
     assert cli([*base, "--model-out", str(model), "--val-participants", "R02", *TINY]) == 0
     shipped = load_artifact(model)
