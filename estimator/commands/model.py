@@ -85,6 +85,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="ensemble: take the members of this model file (trained on the same trials with the same recipe) "
         "and only calibrate them to MODEL",
     )
+    p.add_argument("--member-epochs", type=int, default=None, help="ensemble: epochs of each member (default 8)")
+    p.add_argument(
+        "--member-fraction",
+        type=float,
+        default=1.0,
+        help="ensemble: train each member on this fraction of the training participants (its own random draw)",
+    )
     p.set_defaults(func=_attach_confidence, parser=p)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's Table I or Table II, or evaluate on real walking")
@@ -139,6 +146,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="also train each fold model's ensemble confidence members this many epochs and score the confidence on "
         "the held-out people (0: no confidence)",
+    )
+    g.add_argument(
+        "--member-fraction",
+        type=float,
+        default=1.0,
+        help="with --confidence-epochs: train each member on this fraction of the training participants",
     )
     g.add_argument(
         "--val-participants",
@@ -352,6 +365,8 @@ def _attach_confidence(args: argparse.Namespace) -> int:
             args.representation,
             progress=True,
             members_from=None if args.members_from is None else load_artifact(args.members_from),
+            member_epochs=args.member_epochs,
+            member_fraction=args.member_fraction,
         )
         out = artifact.save(args.out or args.model)
     except ValueError as exc:
@@ -403,6 +418,7 @@ def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) ->
         sim_every=args.sim_every,
         command=_command_line(args),
         confidence_epochs=args.confidence_epochs,
+        member_fraction=args.member_fraction,
     )
     print(f"wrote {args.out}/real_cv.json in {table['wall_time_s']:.0f} s")
     return 0

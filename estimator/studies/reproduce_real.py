@@ -318,6 +318,7 @@ def run_real_cv(
     kind: str = "tcn2out",
     command: str = "",
     confidence_epochs: int = 0,
+    member_fraction: float = 1.0,
 ) -> dict[str, Any]:
     """Simulator + real training, validated and scored on real participants it never trained on.
 
@@ -329,7 +330,8 @@ def run_real_cv(
     names real participants left out of training (not of testing); ``sim_every`` = k keeps every k-th
     simulated trial (a cheaper run). ``confidence_epochs`` > 0 also gives each fold model the shipped
     kind of ensemble confidence (members trained that many epochs on the fold's training trials,
-    stopped on its validation people, calibrated on its training trials) and scores it on the held-out
+    stopped on its validation people, calibrated on its training trials; each on ``member_fraction`` of
+    the training participants, see :func:`estimator.training.ensemble_fit.train_members`) and scores it on the held-out
     people, per fold and pooled over folds (``confidence``). Writes ``real_cv.json``.
     """
     from estimator.evaluation.evaluate import evaluate_model
@@ -357,7 +359,13 @@ def run_real_cv(
             if confidence_epochs:
                 val_real = [t for t in real if t.participant_id in val_ids]
                 artifact.confidence = _fold_confidence(
-                    artifact, [*sim, *train_real], val_real, val_ids, confidence_epochs, settings.progress
+                    artifact,
+                    [*sim, *train_real],
+                    val_real,
+                    val_ids,
+                    confidence_epochs,
+                    member_fraction,
+                    settings.progress,
                 )
             artifact.save(out / "models" / f"fold{k}_seed{seed}.npz")
             fold: dict[str, Any] = {
@@ -399,6 +407,7 @@ def run_real_cv(
             "seeds": list(seeds),
             "sim_every": sim_every,
             "confidence_epochs": confidence_epochs,
+            "member_fraction": member_fraction,
         },
         excluded_from_training=list(exclude),
         wall_time_s=round(time.perf_counter() - started, 1),
@@ -415,6 +424,7 @@ def _fold_confidence(
     val_trials: Sequence[LoadedTrial],
     val_ids: Sequence[str],
     epochs: int,
+    member_fraction: float,
     progress: bool,
 ) -> dict[str, Any]:
     """The fold model's confidence entry like the shipped one's: training-distance statistics and an
@@ -428,6 +438,7 @@ def _fold_confidence(
         [*train_trials, *val_trials],
         epochs=epochs,
         val_participants=val_ids,
+        participant_fraction=member_fraction,
         progress=progress,
         source=f"{len(train_trials)} training trials of the fold",
     )

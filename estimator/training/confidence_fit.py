@@ -193,23 +193,29 @@ def attach_confidence(
     representation: str = DEFAULT_REPRESENTATION,
     progress: bool = False,
     members_from: ModelArtifact | None = None,
+    member_epochs: int | None = None,
+    member_fraction: float = 1.0,
 ) -> tuple[ModelArtifact, str]:
     """``artifact`` with confidence statistics fitted on a dataset, and a line saying on which trials.
 
     A model that lists its training trials uses those of them found in ``data_dir`` (an error if none
     is); an older model uses every trial of ``cohorts`` (all when None): pass its training data.
-    ``representation`` "ensemble" also trains the streamed members on those trials (minutes), or takes
-    them from ``members_from`` (an artifact whose members were trained on the same trials with the same
-    recipe) and only calibrates them to this model.
+    ``representation`` "ensemble" also trains the streamed members on those trials (minutes; each on
+    ``member_fraction`` of the training participants, ``member_epochs`` epochs, stopped on the model's
+    validation participants where ``data_dir`` holds them) and calibrates them there, or takes them from
+    ``members_from`` (an artifact whose members were trained on the same trials with the same recipe)
+    and only calibrates them to this model.
     """
     from estimator.data.loaded_trials import load_trials
-    from estimator.training.ensemble_fit import calibrate, fit_ensemble, input_set_of
+    from estimator.training.ensemble_fit import DEFAULT_MEMBER_EPOCHS, calibrate, input_set_of, train_members
 
     if representation not in CONFIDENCE_KINDS:
         raise ValueError(f"confidence representation must be one of {CONFIDENCE_KINDS}, got {representation!r}")
     if artifact.kind not in ("tcn1out", "tcn2out"):
         raise ValueError(f"unsupported model kind {artifact.kind!r}")
     trials = load_trials(data_dir, cohorts, progress=False)
+    validation = set(artifact.provenance.get("validation_participants", []))
+    val_trials = [t for t in trials if t.participant_id in validation]
     input_set = input_set_of(artifact)
     if artifact.training_trials:
         trained = {e["sha256"] for e in artifact.training_trials}
@@ -227,7 +233,16 @@ def attach_confidence(
         from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY, ensemble_of
 
         if members_from is None:
-            spec = fit_ensemble(artifact, trials, source=source, progress=progress)
+            members = train_members(
+                artifact,
+                [*trials, *val_trials],
+                epochs=member_epochs or DEFAULT_MEMBER_EPOCHS,
+                val_participants=sorted({t.participant_id for t in val_trials}),
+                participant_fraction=member_fraction,
+                progress=progress,
+                source=source,
+            )
+            spec = calibrate(artifact, members, trials)
         else:
             given = ensemble_of(members_from.confidence)
             if given is None:

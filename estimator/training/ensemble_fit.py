@@ -70,16 +70,22 @@ def train_members(
     epochs: int = DEFAULT_MEMBER_EPOCHS,
     first_seed: int = FIRST_MEMBER_SEED,
     val_participants: Sequence[str] = (),
+    participant_fraction: float = 1.0,
     progress: bool = False,
     source: str = "",
 ) -> EnsembleSpec:
     """Train the members on ``trials`` with ``artifact``'s recipe; the mapping is not fitted yet (ratio 1).
 
-    The members depend on the model only through its recipe and sizes, so members trained once serve
-    every model trained on the same trials with the same recipe (:func:`calibrate`).
+    ``participant_fraction`` < 1 trains each member on its own random subset of the training
+    participants (that fraction of them, drawn with the member's seed): the members then disagree
+    where the estimate depends on which people were learned from, which is the uncertainty of a
+    person never seen. The members depend on the model only through its recipe and sizes, so members
+    trained once serve every model trained on the same trials with the same recipe (:func:`calibrate`).
     """
     if n_members < 1 or member_channels < 1 or epochs < 1:
         raise ValueError(f"need >= 1 member, channel and epoch, got {n_members}, {member_channels}, {epochs}")
+    if not 0.0 < participant_fraction <= 1.0:
+        raise ValueError(f"participant fraction must be in (0, 1], got {participant_fraction}")
     if not trials:
         raise ValueError("no trials to train the ensemble members on")
     hp = artifact.hyperparameters
@@ -93,7 +99,8 @@ def train_members(
         train = TrainConfig(epochs=epochs, seed=first_seed + i, progress=False, device="cpu", **recipe)
         if val_participants:  # stop and select on these participants, as the model did
             train = dataclasses.replace(train, val_participants=tuple(val_participants))
-        fitted = fit(config, trials, train, input_set=input_set_of(artifact), desc=f"member {i + 1}")
+        mine = _participant_subset(trials, val_participants, participant_fraction, first_seed + i)
+        fitted = fit(config, mine, train, input_set=input_set_of(artifact), desc=f"member {i + 1}")
         members.append(state_to_numpy(fitted.model))
         standardizer = fitted.standardizer
     assert standardizer is not None
@@ -111,9 +118,23 @@ def train_members(
             "epochs": epochs,
             "seeds": [first_seed + i for i in range(n_members)],
             "val_participants": list(val_participants),
+            "participant_fraction": participant_fraction,
             "recipe": {**recipe, "augment": None if recipe["augment"] is None else recipe["augment"].to_dict()},
         },
     )
+
+
+def _participant_subset(
+    trials: Sequence[LoadedTrial], val_participants: Sequence[str], fraction: float, seed: int
+) -> list[LoadedTrial]:
+    """The validation participants' trials and those of ``fraction`` of the others (at least one), drawn with ``seed``."""
+    if fraction >= 1.0:
+        return list(trials)
+    held = set(val_participants)
+    people = sorted({t.participant_id for t in trials} - held)
+    n_keep = max(1, round(fraction * len(people)))
+    kept = set(np.random.default_rng(seed).choice(people, size=n_keep, replace=False).tolist()) | held
+    return [t for t in trials if t.participant_id in kept]
 
 
 def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[LoadedTrial]) -> EnsembleSpec:

@@ -14,7 +14,13 @@ from estimator.data.loaded_trials import load_trials
 from estimator.runtime.artifact import load_artifact
 from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY, EnsembleMonitor, EnsembleSpec, ensemble_of, member_sigma
 from estimator.runtime.streaming import StreamingEstimator
-from estimator.training.ensemble_fit import fit_ensemble, member_estimates, recipe_of
+from estimator.training.ensemble_fit import (
+    _participant_subset,
+    fit_ensemble,
+    member_estimates,
+    recipe_of,
+    train_members,
+)
 from server.cli import main as cli
 from tests.estimator.test_evaluate_baselines import TINY, write_dataset
 
@@ -43,6 +49,21 @@ def test_members_follow_the_model_recipe_and_fit_a_ratio(tiny) -> None:
     assert np.abs(w0[:, [i for i, c in enumerate(artifact.channels) if "_x_" in c]]).max() == 0.0
     back = EnsembleSpec.from_dict(spec.to_dict())
     assert back.ratio == pytest.approx(spec.ratio) and back.n_members == 3
+
+
+def test_members_on_participant_subsets(tiny) -> None:
+    """With a participant fraction each member learns from its own people; validation people always stay."""
+    artifact, trials, _, _ = tiny
+    people = lambda ts: sorted({t.participant_id for t in ts})  # noqa: E731
+    assert _participant_subset(trials, (), 1.0, 0) == list(trials)
+    drawn = [people(_participant_subset(trials, (), 0.5, seed)) for seed in range(8)]
+    assert all(len(d) == 1 for d in drawn) and {d[0] for d in drawn} == {"P01", "P02"}  # seeds draw different people
+    assert people(_participant_subset(trials, ("P02",), 0.1, 3)) == ["P01", "P02"]  # at least one besides validation
+    spec = train_members(artifact, trials, n_members=2, member_channels=8, epochs=1, participant_fraction=0.5)
+    assert spec.fit is not None and spec.fit["participant_fraction"] == 0.5
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="participant fraction"):
+            train_members(artifact, trials, n_members=1, member_channels=8, epochs=1, participant_fraction=bad)
 
 
 def test_streamed_members_match_torch_and_the_confidence_follows_their_spread(tiny) -> None:
@@ -96,3 +117,10 @@ def test_attach_command_calibrates_given_members_to_a_model(tiny, tmp_path: Path
     assert attached is not None and attached.n_members == 3
     assert attached.ratio == pytest.approx(spec.ratio, rel=1e-4)  # same model, same trials: same calibration
     assert cli([*args, "--members-from", str(model_path)]) == 2  # a file without members is refused
+    # Trained here: each member on its own half of the training people, for the epochs asked.
+    trained = ["--member-epochs", "1", "--member-fraction", "0.5", "--out", str(tmp_path / "own.npz")]
+    assert cli([*args, *trained]) == 0
+    own = ensemble_of(load_artifact(tmp_path / "own.npz").confidence)
+    assert own is not None and own.fit is not None
+    assert own.fit["epochs"] == 1 and own.fit["participant_fraction"] == 0.5 and own.ratio > 0
+    assert cli([*args, "--member-fraction", "0"]) == 2
