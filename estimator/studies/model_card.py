@@ -108,6 +108,38 @@ def plot_real_cv(results: Sequence[Mapping[str, Any]], labels: Sequence[str], pa
     plt.close(fig)
 
 
+def plot_stride_confidence(results: Sequence[Mapping[str, Any]], labels: Sequence[str], path: Path) -> None:
+    """Each held-out stride's mean confidence against its RMSE, one panel per ``reproduce real-cv`` result
+    run with ``--confidence-epochs``, with the bad-stride and low-confidence lines and the pooled AUROC."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from estimator.runtime.confidence import BAD_STRIDE_RMSE_NM_PER_KG, LOW_CONFIDENCE
+
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.8), sharey=True, squeeze=False)
+    for ax, result, label in zip(axes[0], results, labels, strict=True):
+        pooled = result["confidence"]
+        rmse = np.asarray(pooled["strides"]["rmse_nm_per_kg"])
+        conf = np.asarray(pooled["strides"]["confidence"])
+        bad = rmse > BAD_STRIDE_RMSE_NM_PER_KG
+        ax.scatter(rmse[~bad], conf[~bad], s=14, label="usable stride")
+        ax.scatter(rmse[bad], conf[bad], s=14, color="tab:red", label="bad stride")
+        ax.axvline(BAD_STRIDE_RMSE_NM_PER_KG, color="k", lw=0.8, ls="--")
+        ax.axhline(LOW_CONFIDENCE, color="k", lw=0.8, ls=":")
+        auroc = pooled.get("stride_auroc")
+        ax.set_title(f"{label}\nstride AUROC {auroc:.2f}" if auroc is not None else label, fontsize=9)
+        ax.set_xlabel("stride RMSE (Nm/kg)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("mean confidence of the stride")
+    axes[0][0].set_ylim(-0.02, 1.02)
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_push_off(
     models: Mapping[str, str | Path], data_dir: str | Path, path: Path, encoder: str = "recorded", n_max: int = 6
 ) -> None:

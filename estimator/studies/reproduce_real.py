@@ -330,7 +330,7 @@ def run_real_cv(
     names real participants left out of training (not of testing); ``sim_every`` = k keeps every k-th
     simulated trial (a cheaper run). ``confidence_epochs`` > 0 also gives each fold model the shipped
     kind of ensemble confidence (members trained that many epochs on the fold's training trials,
-    stopped on its validation people, calibrated on its training trials; each on ``member_fraction`` of
+    stopped on and calibrated on its validation people; each on ``member_fraction`` of
     the training participants, see :func:`estimator.training.ensemble_fit.train_members`) and scores it on the held-out
     people, per fold and pooled over folds (``confidence``). Writes ``real_cv.json``.
     """
@@ -443,7 +443,7 @@ def _fold_confidence(
         source=f"{len(train_trials)} training trials of the fold",
     )
     stats = fit_confidence(artifact, [t.inputs(input_set_of(artifact)) for t in train_trials], source=members.source)
-    return {**stats.to_dict(), ENSEMBLE_KEY: calibrate(artifact, members, train_trials).to_dict()}
+    return {**stats.to_dict(), ENSEMBLE_KEY: calibrate(artifact, members, val_trials).to_dict()}
 
 
 def pooled_stride_confidence(folds: Sequence[dict[str, Any]]) -> dict[str, Any]:

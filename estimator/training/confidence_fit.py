@@ -202,7 +202,8 @@ def attach_confidence(
     is); an older model uses every trial of ``cohorts`` (all when None): pass its training data.
     ``representation`` "ensemble" also trains the streamed members on those trials (minutes; each on
     ``member_fraction`` of the training participants, ``member_epochs`` epochs, stopped on the model's
-    validation participants where ``data_dir`` holds them) and calibrates them there, or takes them from
+    validation participants where ``data_dir`` holds them) and calibrates them on those validation
+    participants (else on the training trials), or takes them from
     ``members_from`` (an artifact whose members were trained on the same trials with the same recipe)
     and only calibrates them to this model.
     """
@@ -242,7 +243,10 @@ def attach_confidence(
                 progress=progress,
                 source=source,
             )
-            spec = calibrate(artifact, members, trials)
+            # People neither the model nor the members learned from show the spread-to-error ratio of a
+            # new person; on training strides both fit well and the ratio comes out lenient.
+            spec = calibrate(artifact, members, val_trials or trials)
+            note += f"; calibrated on {'its validation participants' if val_trials else 'its training trials'}"
         else:
             given = ensemble_of(members_from.confidence)
             if given is None:

@@ -2,9 +2,11 @@
 
 Each member is a small TCN (same kind, blocks and kernel as the model, fewer channels) trained with
 :func:`estimator.training.trainer.fit` on the trials given (the model's training trials), with the model's own
-recipe as its provenance records it (target, lead, ignored inputs, augmentation) and a seed of its own.
-The mapping's ``ratio`` is then the median over those trials' strides of (the model's stride RMSE) /
-(the stride's mean member spread σ), on scored samples (warmed up, ground truth valid).
+recipe as its provenance records it (target, lead, ignored inputs, augmentation) and a seed of its own,
+optionally on its own random share of the training participants. The mapping's ``ratio`` is then the
+median over the calibration trials' strides of (the model's stride RMSE) / (the stride's mean member
+spread σ), on scored samples (warmed up, ground truth valid); the calibration trials are best people
+neither the model nor the members learned from.
 """
 
 from __future__ import annotations
@@ -138,7 +140,8 @@ def _participant_subset(
 
 
 def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[LoadedTrial]) -> EnsembleSpec:
-    """``spec`` with its ratio fitted to ``artifact`` on ``trials`` (the model's training trials)."""
+    """``spec`` with its ratio fitted to ``artifact`` on ``trials``: best people neither learned from
+    (validation participants), else the model's training trials."""
     if spec.n_inputs != int(artifact.hyperparameters["n_inputs"]):
         raise ValueError(
             f"ensemble members read {spec.n_inputs} inputs, the model {artifact.hyperparameters['n_inputs']}"
