@@ -202,10 +202,10 @@ def attach_confidence(
     is); an older model uses every trial of ``cohorts`` (all when None): pass its training data.
     ``representation`` "ensemble" also trains the streamed members on those trials (minutes; each on
     ``member_fraction`` of the training participants, ``member_epochs`` epochs, stopped on the model's
-    validation participants where ``data_dir`` holds them) and calibrates them on those validation
-    participants (else on the training trials), or takes them from
-    ``members_from`` (an artifact whose members were trained on the same trials with the same recipe)
-    and only calibrates them to this model.
+    validation participants where ``data_dir`` holds them), or takes them from ``members_from`` (an
+    artifact whose members were trained on the same trials with the same recipe); either way they are
+    calibrated to this model on its validation participants where ``data_dir`` holds them, else on the
+    training trials.
     """
     from estimator.data.loaded_trials import load_trials
     from estimator.training.ensemble_fit import DEFAULT_MEMBER_EPOCHS, calibrate, input_set_of, train_members
@@ -243,15 +243,14 @@ def attach_confidence(
                 progress=progress,
                 source=source,
             )
-            # People neither the model nor the members learned from show the spread-to-error ratio of a
-            # new person; on training strides both fit well and the ratio comes out lenient.
-            spec = calibrate(artifact, members, val_trials or trials)
-            note += f"; calibrated on {'its validation participants' if val_trials else 'its training trials'}"
         else:
             given = ensemble_of(members_from.confidence)
             if given is None:
                 raise ValueError(f"model {members_from.model_id} carries no ensemble members")
-            spec = calibrate(artifact, given, trials)
-        confidence[ENSEMBLE_KEY] = spec.to_dict()
-        note += "" if members_from is None else f"; members of {members_from.model_id}"
+            members = given
+            note += f"; members of {members_from.model_id}"
+        # People neither the model nor the members learned from show the spread-to-error ratio of a new
+        # person; on training strides both fit well and the ratio comes out lenient.
+        confidence[ENSEMBLE_KEY] = calibrate(artifact, members, val_trials or trials).to_dict()
+        note += f"; calibrated on {'its validation participants' if val_trials else 'its training trials'}"
     return dataclasses.replace(artifact, confidence=confidence), note
