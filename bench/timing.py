@@ -58,7 +58,7 @@ def _summary(block: dict[str, Any]) -> dict[str, Any]:
 
 def time_model(path: Path, prepared: Any) -> dict[str, Any]:
     """Raw and delivered peak errors of one model on the prepared demo walk."""
-    from estimator.data.loaded_trials import channel_names, targets_of
+    from estimator.data.loaded_trials import targets_of
     from estimator.evaluation.evaluate import model_target
     from estimator.evaluation.report import peak_error_report
     from estimator.runtime.artifact import load_artifact
@@ -66,7 +66,7 @@ def time_model(path: Path, prepared: Any) -> dict[str, Any]:
     from estimator.runtime.streaming import StreamingEstimator
 
     artifact = load_artifact(path)
-    input_set = "model" if tuple(artifact.channels) == channel_names("model") else "imu27"
+    input_set = artifact.input_set
     target, lead = model_target(artifact)
     engine = StreamingEstimator(artifact)
     estimate, _ = engine.run(prepared.x_model if input_set == "model" else prepared.x_imu27)

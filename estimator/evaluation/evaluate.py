@@ -149,14 +149,6 @@ def _flat(entry: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
-def _input_set(artifact: ModelArtifact) -> str:
-    if tuple(artifact.channels) == tuple(channels.MODEL_CHANNELS):
-        return "model"
-    if tuple(artifact.channels) == tuple(channels.ALL_IMU_CHANNELS):
-        return "imu27"
-    raise ValueError(f"model {artifact.model_id}: unsupported channel list {list(artifact.channels)[:3]}…")
-
-
 def _folder_trial_sets(data_dir: str | Path) -> dict[str, set[tuple[str, str, str]]]:
     """(participant, trial, file sha256) of every trial in the data folder, and per cohort."""
 
@@ -227,7 +219,7 @@ def evaluate_model(
     picks the encoder configuration scored (default: the one the loop runs), ``participants`` (all
     when None) which participants' trials."""
 
-    input_set = _input_set(artifact)
+    input_set = artifact.input_set
     target, lead = model_target(artifact)
     stored = artifact.baselines.get("phase_template")
     stored_template = PhaseTemplate.from_dict(stored) if stored else None

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from estimator.runtime.channels import ALL_IMU_CHANNELS, MODEL_CHANNELS
 from estimator.runtime.confidence import ConfidenceStats
 from estimator.runtime.standardizer import Standardizer
 
@@ -111,6 +112,15 @@ class ModelArtifact:
         if not self.model_id:
             stamp = self.created_utc.replace("-", "").replace(":", "")[:15]
             self.model_id = f"{self.kind}-{self.fingerprint[:8]}-{stamp}"
+
+    @property
+    def input_set(self) -> str:
+        """The trial inputs it reads: ``model`` (the model channels) or ``imu27`` (all IMU channels)."""
+        if tuple(self.channels) == tuple(MODEL_CHANNELS):
+            return "model"
+        if tuple(self.channels) == tuple(ALL_IMU_CHANNELS):
+            return "imu27"
+        raise ValueError(f"model {self.model_id}: unsupported channel list {list(self.channels)[:3]}…")
 
     def metadata(self) -> dict[str, Any]:
         return {

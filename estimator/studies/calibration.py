@@ -92,17 +92,6 @@ class CalibrationResult:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def input_set_of(artifact: ModelArtifact) -> str:
-    """The training input set (``model`` or ``imu27``) of an artifact's channel list."""
-    from estimator.runtime import channels
-
-    if tuple(artifact.channels) == tuple(channels.MODEL_CHANNELS):
-        return "model"
-    if tuple(artifact.channels) == tuple(channels.ALL_IMU_CHANNELS):
-        return "imu27"
-    raise ValueError(f"model {artifact.model_id}: unsupported channel list, cannot calibrate it")
-
-
 def fitted_from_artifact(artifact: ModelArtifact) -> Any:
     """The artifact as a :class:`estimator.training.trainer.FittedModel` (torch), ready to fine-tune or score."""
     from estimator.training.tcn import TCNConfig, model_from_weights
@@ -115,7 +104,7 @@ def fitted_from_artifact(artifact: ModelArtifact) -> Any:
     return FittedModel(
         model,
         artifact.standardizer,
-        input_set_of(artifact),
+        artifact.input_set,
         result,
         trained_on,
         target=target,

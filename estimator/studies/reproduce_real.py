@@ -431,7 +431,7 @@ def _fold_confidence(
     ensemble (see :func:`run_real_cv`)."""
     from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY
     from estimator.training.confidence_fit import fit_confidence
-    from estimator.training.ensemble_fit import calibrate, input_set_of, train_members
+    from estimator.training.ensemble_fit import calibrate, train_members
 
     members = train_members(
         artifact,
@@ -442,7 +442,7 @@ def _fold_confidence(
         progress=progress,
         source=f"{len(train_trials)} training trials of the fold",
     )
-    stats = fit_confidence(artifact, [t.inputs(input_set_of(artifact)) for t in train_trials], source=members.source)
+    stats = fit_confidence(artifact, [t.inputs(artifact.input_set) for t in train_trials], source=members.source)
     return {**stats.to_dict(), ENSEMBLE_KEY: calibrate(artifact, members, val_trials).to_dict()}
 
 

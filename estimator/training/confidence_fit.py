@@ -208,7 +208,7 @@ def attach_confidence(
     training trials.
     """
     from estimator.data.loaded_trials import load_trials
-    from estimator.training.ensemble_fit import DEFAULT_MEMBER_EPOCHS, calibrate, input_set_of, train_members
+    from estimator.training.ensemble_fit import DEFAULT_MEMBER_EPOCHS, calibrate, train_members
 
     if representation not in CONFIDENCE_KINDS:
         raise ValueError(f"confidence representation must be one of {CONFIDENCE_KINDS}, got {representation!r}")
@@ -217,7 +217,7 @@ def attach_confidence(
     trials = load_trials(data_dir, cohorts, progress=False)
     validation = set(artifact.provenance.get("validation_participants", []))
     val_trials = [t for t in trials if t.participant_id in validation]
-    input_set = input_set_of(artifact)
+    input_set = artifact.input_set
     if artifact.training_trials:
         trained = {e["sha256"] for e in artifact.training_trials}
         trials = [t for t in trials if t.file_sha256 in trained]

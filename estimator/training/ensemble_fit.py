@@ -102,7 +102,7 @@ def train_members(
         if val_participants:  # stop and select on these participants, as the model did
             train = dataclasses.replace(train, val_participants=tuple(val_participants))
         mine = _participant_subset(trials, val_participants, participant_fraction, first_seed + i)
-        fitted = fit(config, mine, train, input_set=input_set_of(artifact), desc=f"member {i + 1}")
+        fitted = fit(config, mine, train, input_set=artifact.input_set, desc=f"member {i + 1}")
         members.append(state_to_numpy(fitted.model))
         standardizer = fitted.standardizer
     assert standardizer is not None
@@ -146,7 +146,7 @@ def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[Load
         raise ValueError(
             f"ensemble members read {spec.n_inputs} inputs, the model {artifact.hyperparameters['n_inputs']}"
         )
-    ratio, n_strides = _fit_ratio(artifact, spec, trials, input_set_of(artifact), recipe_of(artifact))
+    ratio, n_strides = _fit_ratio(artifact, spec, trials, artifact.input_set, recipe_of(artifact))
     return dataclasses.replace(
         spec, ratio=ratio, fit={**(spec.fit or {}), "ratio_strides": n_strides, "calibrated_on": artifact.model_id}
     )
@@ -155,11 +155,6 @@ def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[Load
 def fit_ensemble(artifact: ModelArtifact, trials: Sequence[LoadedTrial], **options: Any) -> EnsembleSpec:
     """:func:`train_members` on ``trials``, then :func:`calibrate` there."""
     return calibrate(artifact, train_members(artifact, trials, **options), trials)
-
-
-def input_set_of(artifact: ModelArtifact) -> str:
-    """The trial input set the model reads: the model channels, or all 27 IMU channels."""
-    return "model" if len(artifact.channels) == len(channels.MODEL_CHANNELS) else "imu27"
 
 
 def member_estimates(spec: EnsembleSpec, x_raw: np.ndarray) -> np.ndarray:
