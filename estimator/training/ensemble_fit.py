@@ -152,11 +152,6 @@ def calibrate(artifact: ModelArtifact, spec: EnsembleSpec, trials: Sequence[Load
     )
 
 
-def fit_ensemble(artifact: ModelArtifact, trials: Sequence[LoadedTrial], **options: Any) -> EnsembleSpec:
-    """:func:`train_members` on ``trials``, then :func:`calibrate` there."""
-    return calibrate(artifact, train_members(artifact, trials, **options), trials)
-
-
 def member_estimates(spec: EnsembleSpec, x_raw: np.ndarray) -> np.ndarray:
     """(K, T) causal estimates of every member over a whole trial (torch; the study and the fit)."""
     hp = {"kind": "tcn1out", "n_inputs": spec.n_inputs, "n_blocks": spec.n_blocks, "kernel_size": spec.kernel_size}

@@ -16,7 +16,7 @@ from estimator.runtime.confidence_ensemble import ENSEMBLE_KEY, EnsembleMonitor,
 from estimator.runtime.streaming import StreamingEstimator
 from estimator.training.ensemble_fit import (
     _participant_subset,
-    fit_ensemble,
+    calibrate,
     member_estimates,
     recipe_of,
     train_members,
@@ -34,7 +34,8 @@ def tiny(tmp_path_factory: pytest.TempPathFactory):
     assert cli([*args, "--inputs", "sagittal", "--target", "biological"]) == 0
     artifact = load_artifact(path)
     trials = load_trials(data, progress=False)
-    spec = fit_ensemble(artifact, trials, n_members=3, member_channels=8, epochs=1, source="test")
+    members = train_members(artifact, trials, n_members=3, member_channels=8, epochs=1, source="test")
+    spec = calibrate(artifact, members, trials)
     return artifact, trials, spec, data
 
 
