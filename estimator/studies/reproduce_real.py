@@ -379,7 +379,9 @@ def run_real_cv(
                 "scores": {},
             }
             for encoder in CV_ENCODERS:
-                report = evaluate_model(artifact, real_dir, encoder=encoder, participants=held_out)
+                # The confidence is scored in the loop's configuration only; elsewhere its members need not run.
+                scored = artifact if encoder == "recorded" else replace(artifact, confidence={})
+                report = evaluate_model(scored, real_dir, encoder=encoder, participants=held_out)
                 if confidence_epochs and encoder == "recorded":
                     fold["confidence"] = report["confidence"]
                 fold["scores"][encoder] = {
