@@ -23,11 +23,15 @@ $(NPM_STAMP): webui/package.json webui/package-lock.json
 demo: setup
 	$(BIN)/exostride demo
 
+# Two pytest-xdist workers, each test file whole on one (its module-scoped servers, its order) and
+# with a PostgreSQL test database of its own (tests/helpers/server.py); then the browser tests on
+# their own, since chromium's software rendering must not share the two cores with other tests.
 test: setup
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not browser"
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m browser
 
 test-fast: setup
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not browser and not slow"
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not browser and not slow"
 
 lint: setup
 	$(BIN)/ruff check .

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -13,23 +12,13 @@ from sqlalchemy import inspect
 from server.db.engine import make_engine
 from server.db.models import Base
 from server.migrate import downgrade, upgrade
+from tests.helpers.server import backend_params, reset_postgres
 
-PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
 
-
-@pytest.fixture(
-    params=[
-        "sqlite",
-        pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set")),
-    ]
-)
+@pytest.fixture(params=backend_params())
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     if request.param == "postgresql":
-        from tests.helpers.server import reset_postgres
-
-        assert PG_URL
-        reset_postgres(PG_URL)
-        return PG_URL
+        return reset_postgres()
     return f"sqlite:///{tmp_path / 'm.db'}"
 
 

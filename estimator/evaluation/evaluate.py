@@ -398,7 +398,7 @@ def format_evaluation(report: Mapping[str, Any]) -> str:
             f"  {pid:<14}PF magnitude {num(raw['pf_magnitude_error']['mean_abs'], 2)}/"
             f"{num(dlv['pf_magnitude_error']['mean_abs'], 2)} Nm/kg, PF timing "
             f"{num(raw['pf_timing_error']['mean_abs'], 1)}/{num(dlv['pf_timing_error']['mean_abs'], 1)} % GC "
-            f"(n {raw['pf_timing_error']['n']})"
+            f"(delivered median {num(dlv['pf_timing_error']['median_abs'], 1)}; n {raw['pf_timing_error']['n']})"
         )
     lines += ["", f"mean ± SD over {len(report['participants'])} participant(s):"]
     for m in METHODS:

@@ -191,12 +191,16 @@ def stance_peak_errors(
 
 
 def summarize_peak_rows(rows: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float | int | None]]:
-    """Mean |error|, bias (mean signed error) and count of each peak error over ``rows``."""
+    """Mean |error|, median |error|, bias (mean signed error) and count of each peak error over ``rows``.
+
+    The median says what a typical stance gets where a few stances are far off (a double-humped true
+    moment whose larger hump is the mid-stance one puts the PF peak 20 % GC away from push-off)."""
     out: dict[str, dict[str, float | int | None]] = {}
     for key in ("pf_magnitude_error", "pf_timing_error", "df_magnitude_error", "df_timing_error"):
         v = np.array([r[key] for r in rows if key in r], dtype=np.float64)
         out[key] = {
             "mean_abs": float(np.abs(v).mean()) if v.size else None,
+            "median_abs": float(np.median(np.abs(v))) if v.size else None,
             "bias": float(v.mean()) if v.size else None,
             "n": int(v.size),
         }

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from sqlalchemy import text
+from sqlalchemy import create_engine, make_url, text
 
 from server.app import create_app
 from server.auth import Role, hash_password, issue_token
@@ -42,31 +42,51 @@ PG_URL = os.environ.get("EXOSTRIDE_TEST_PG_URL")
 T = TypeVar("T")
 
 
-def reset_postgres(url: str) -> None:
-    """An empty public schema, so every PostgreSQL test starts from nothing."""
+@functools.cache
+def postgres_url() -> str:
+    """This test process's PostgreSQL database: EXOSTRIDE_TEST_PG_URL itself, or under pytest-xdist
+    (``make test`` runs two workers) a database of its own beside it, created on first use, since
+    every PostgreSQL test empties the schema of the database it runs on."""
+    assert PG_URL, "EXOSTRIDE_TEST_PG_URL is not set"
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker:
+        return PG_URL
+    base = make_url(PG_URL)
+    name = f"{base.database}_{worker}"
+    engine = create_engine(base, isolation_level="AUTOCOMMIT")
+    try:
+        with engine.connect() as conn:
+            if conn.execute(text("SELECT 1 FROM pg_database WHERE datname = :n"), {"n": name}).first() is None:
+                conn.execute(text(f'CREATE DATABASE "{name}"'))  # needs CREATEDB (.ci/run grants it)
+    finally:
+        engine.dispose()
+    return base.set(database=name).render_as_string(hide_password=False)
+
+
+def reset_postgres() -> str:
+    """An empty public schema on this process's database (``postgres_url``), so every PostgreSQL
+    test starts from nothing; returns its URL."""
+    url = postgres_url()
     engine = make_engine(url)
     with engine.begin() as conn:
         conn.execute(text("DROP SCHEMA public CASCADE"))
         conn.execute(text("CREATE SCHEMA public"))
     engine.dispose()
+    return url
 
 
 def backend_params() -> list[object]:
     """The database backends to run on: SQLite always, PostgreSQL when EXOSTRIDE_TEST_PG_URL is set."""
-    params: list[object] = ["sqlite"]
-    params.append(
-        pytest.param("postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set"))
+    postgresql = pytest.param(
+        "postgresql", marks=pytest.mark.skipif(not PG_URL, reason="EXOSTRIDE_TEST_PG_URL not set")
     )
-    return params
+    return ["sqlite", postgresql]
 
 
 def make_settings(tmp_path: Path, backend: str = "sqlite", **overrides: Any) -> Settings:
     """Settings on a fresh data dir under ``tmp_path`` with the database migrated to head; ``overrides``
     are Settings fields (typed and validated by Settings itself, which the tests also feed bad values)."""
-    db_url = PG_URL if backend == "postgresql" else ""
-    if backend == "postgresql":
-        assert PG_URL
-        reset_postgres(PG_URL)
+    db_url = reset_postgres() if backend == "postgresql" else ""
     settings = Settings(data_dir=tmp_path / "data", db_url=db_url or "", **overrides)
     settings.ensure_data_dir()
     if backend == "sqlite" and settings.db_url == f"sqlite:///{settings.data_dir / SQLITE_NAME}":

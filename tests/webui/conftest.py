@@ -113,9 +113,12 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
         proc.wait()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Browser]:
-    """Debian's chromium, headless; Playwright gives every launch a fresh temporary profile."""
+    """Debian's chromium, headless; Playwright gives every launch a fresh temporary profile.
+
+    Package-scoped: Playwright's sync API keeps an asyncio loop running in the main thread while it
+    is open, which would break ``asyncio.run`` in tests that a pytest-xdist worker runs after these."""
     with sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, timeout=60_000)
         yield chromium
