@@ -137,7 +137,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("real-cv only (docs/reproduction.md, learning from real walking)")
     g.add_argument("--folds", type=int, default=3, help="participant folds (each real participant held out once)")
     g.add_argument("--real-repeat", type=int, default=3, help="times each real trial enters an epoch (augmented)")
-    g.add_argument("--seeds", default="0", help="comma list of training seeds per fold")
+    g.add_argument("--seeds", default=None, help="comma list of training seeds per fold (default: --seed)")
     g.add_argument("--sim-every", type=int, default=1, help="keep every k-th simulated trial (cheaper runs)")
     g.add_argument("--exclude", default="", help="comma list of real participants never trained on (still tested)")
     g.add_argument(
@@ -204,7 +204,8 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--augment",
         default="none",
-        help="none (default), default (rotation,noise,bias,warp), all, or a comma list of rotation,mirror,noise,bias,warp",
+        help="none (default), default (rotation,noise,bias,warp,encoder), all, or a comma list of "
+        "rotation,mirror,noise,bias,warp,tempo,encoder",
     )
     g.add_argument(
         "--rotation-deg",
@@ -217,6 +218,12 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
         type=float,
         default=5.0,
         help="SD of the random encoder zero drawn per chunk by the encoder augmentation (default 5)",
+    )
+    g.add_argument(
+        "--tempo-min",
+        type=float,
+        default=0.7,
+        help="slowest cadence factor of the tempo augmentation: half the chunks walk at k in [this, 1] (default 0.7)",
     )
 
 
@@ -244,7 +251,10 @@ def _settings(args: argparse.Namespace) -> ReproduceSettings:
         lead_ms=args.lead_ms,
         inputs=args.inputs,
         augment=AugmentConfig.from_names(
-            args.augment, rotation_deg=args.rotation_deg, encoder_offset_deg=args.encoder_offset_deg
+            args.augment,
+            rotation_deg=args.rotation_deg,
+            encoder_offset_deg=args.encoder_offset_deg,
+            tempo_min=args.tempo_min,
         ),
     )
     overrides = {}
@@ -405,7 +415,7 @@ def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) ->
         artifact.save(args.model_out)
         print(f"wrote {args.model_out} ({artifact.model_id})")
         return 0
-    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()] if args.seeds is not None else [args.seed]
     table = reproduce_real.run_real_cv(
         args.data,
         args.real,

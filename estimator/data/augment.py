@@ -20,6 +20,10 @@ standardization) and is redrawn for every chunk in every epoch:
 - ``warp``: a smooth time warp with fixed ends, ``s(τ) = τ + a·(L−1)/(2π)·(sin(2πτ/(L−1) + φ) − sin φ)``
   (local walking speed 1 ± a); angles and targets are resampled at ``s(τ)``, gyros are also scaled
   by ``ds/dτ`` because angular rates scale with speed.
+- ``tempo``: half the chunks are read at one slower rate ``k`` drawn in [``tempo_min``, 1] from a
+  random start, ``s(τ) = τ₀ + k·τ`` (after the warp where both run): the same walking at ``k`` times
+  its cadence, every stride ``1/k`` as long, gyros scaled by ``k``. The real walkers of the archive
+  are mostly children with short strides; adults, and people after a stroke, walk with longer ones.
 
 The moment target is left as it is apart from the warp: a mounting error changes what the sensors
 read, not what the ankle does.
@@ -37,7 +41,7 @@ from scipy.spatial.transform import Rotation
 from estimator.data.windows import Chunks
 from estimator.runtime import channels
 
-AUGMENTATIONS: tuple[str, ...] = ("rotation", "mirror", "noise", "bias", "warp", "encoder")
+AUGMENTATIONS: tuple[str, ...] = ("rotation", "mirror", "noise", "bias", "warp", "tempo", "encoder")
 # What ``--augment default`` switches on. Mirroring is measured separately (docs/reproduction.md).
 DEFAULT_AUGMENTATIONS: tuple[str, ...] = ("rotation", "noise", "bias", "warp", "encoder")
 OUT_OF_PLANE_AXES: tuple[str, ...] = ("x", "z")
@@ -54,6 +58,7 @@ class AugmentConfig:
     gyro_noise_dps: float = 3.0
     gyro_bias_dps: float = 3.0
     warp_amplitude: float = 0.1
+    tempo_min: float = 0.7
     encoder_offset_deg: float = 5.0
     encoder_lag_samples: int = 3
 
@@ -82,6 +87,8 @@ class AugmentConfig:
             raise ValueError(f"encoder lag must be at most 20 samples, got {self.encoder_lag_samples}")
         if not 0.0 <= self.warp_amplitude < 0.5:
             raise ValueError(f"time-warp amplitude must be in [0, 0.5), got {self.warp_amplitude}")
+        if not 0.0 < self.tempo_min <= 1.0:
+            raise ValueError(f"slowest tempo must be in (0, 1], got {self.tempo_min}")
 
     @classmethod
     def from_names(cls, spec: str, **strengths: Any) -> AugmentConfig | None:
@@ -164,6 +171,26 @@ def _warp(n: int, length: int, amplitude: float, rng: np.random.Generator) -> tu
     return np.clip(s, 0.0, length - 1.0), 1.0 + a * np.cos(w * tau + phi)
 
 
+def _time_map(
+    n: int, length: int, config: AugmentConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Source times s (n, L) and rates ds/dτ (n, L) of the warp and tempo augmentations; None where neither runs."""
+    on = set(config.enabled)
+    warp = "warp" in on and config.warp_amplitude > 0.0
+    tempo = "tempo" in on and config.tempo_min < 1.0
+    if not (warp or tempo):
+        return None
+    if warp:
+        s, rate = _warp(n, length, config.warp_amplitude, rng)
+    else:
+        s, rate = np.tile(np.arange(length, dtype=np.float64), (n, 1)), np.ones((n, length))
+    if tempo:
+        k = np.where(rng.random((n, 1)) < 0.5, rng.uniform(config.tempo_min, 1.0, size=(n, 1)), 1.0)
+        start = rng.uniform(0.0, 1.0, size=(n, 1)) * (1.0 - k) * (length - 1)
+        s, rate = start + k * s, k * rate
+    return s, rate
+
+
 def _resample(values: np.ndarray, s: np.ndarray) -> np.ndarray:
     """values (N, C, L) or (N, L) read at fractional times s (N, L) by linear interpolation."""
     lo = np.floor(s).astype(np.int64)
@@ -204,8 +231,9 @@ def augment_chunks(chunks: Chunks, names: Sequence[str], config: AugmentConfig, 
     angle_cols = [c for seg in segments if seg.angle for c in seg.angle]
     if angle_cols:  # continuous angles, so that resampling never interpolates across ±180°
         x[:, angle_cols, :] = np.unwrap(x[:, angle_cols, :], period=360.0, axis=2)
-    if "warp" in on and config.warp_amplitude > 0.0:
-        s, rate = _warp(n, length, config.warp_amplitude, rng)
+    time_map = _time_map(n, length, config, rng)
+    if time_map is not None:
+        s, rate = time_map
         x = _resample(x, s)
         for seg in segments:
             if seg.gyro:

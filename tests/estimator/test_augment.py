@@ -107,6 +107,29 @@ def test_warp_resamples_consistently_and_keeps_the_ends() -> None:
     assert not out.mask[:, :56].any()
 
 
+def test_tempo_slows_half_the_chunks_to_one_uniform_rate() -> None:
+    chunks = _chunks(200)
+    out = augment_chunks(chunks, NAMES, AugmentConfig(enabled=("tempo",), tempo_min=0.7), np.random.default_rng(6))
+    assert _gyro_error_dps(out) < 1.0  # gyros scaled by k with the angles they belong to
+    foot = NAMES.index("foot_gyro_y_dps")  # 100·sin(t/10) read at s = τ₀ + k·τ: 100·k·sin((τ₀ + kτ)/10)
+    tau = np.arange(L)
+    k_fit = []
+    for i in range(len(out)):
+        amplitude = np.abs(out.x[i, foot]).max() / 100.0
+        k = amplitude if amplitude < 0.999 else 1.0
+        starts = np.linspace(0.0, (1.0 - k) * (L - 1), 400)
+        fits = [np.abs(out.x[i, foot] - 100.0 * k * np.sin((t0 + k * tau) / 10.0)).max() for t0 in starts]
+        assert min(fits) < 2.0  # one uniform rate from one start (2 % of the swing), never past the end
+        k_fit.append(k)
+    slowed = np.array(k_fit) < 0.999
+    assert 0.4 < slowed.mean() < 0.6 and np.min(k_fit) >= 0.7 - 1e-3
+    unchanged = ~slowed
+    np.testing.assert_allclose(out.x[unchanged], chunks.x[unchanged], atol=1e-4)
+    assert not out.mask[:, :56].any() and "tempo" not in AugmentConfig().enabled
+    with pytest.raises(ValueError, match="slowest tempo"):
+        AugmentConfig(tempo_min=0.0)
+
+
 def test_noise_and_bias_have_the_stated_size() -> None:
     chunks = _chunks(50)
     cfg = AugmentConfig(enabled=("noise",), gyro_noise_dps=3.0, angle_noise_deg=0.5)

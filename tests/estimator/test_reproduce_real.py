@@ -136,12 +136,13 @@ def test_reproduce_real_cv_holds_out_and_stops_on_other_people(sim: Path, tmp_pa
     real = _real(tmp_path / "real", ids=("R01", "R02", "R03"))
     out = tmp_path / "out"
     base = ["reproduce", "real-cv", "--sim", str(sim), "--real", str(real), "--out", str(out), "--folds", "3"]
-    assert cli([*base, "--real-repeat", "2", "--confidence-epochs", "1", *TINY]) == 0
+    assert cli([*base, "--real-repeat", "2", "--confidence-epochs", "1", "--seed", "3", *TINY]) == 0
     table = json.loads((out / "real_cv.json").read_text())
     assert sorted(p for f in table["folds"] for p in f["held_out"]) == ["R01", "R02", "R03"]
+    assert table["settings"]["seeds"] == [3]  # without --seeds, --seed is the one training seed
     for k, fold in enumerate(table["folds"]):
         assert not set(fold["validation"]) & set(fold["held_out"])
-        fold_model = load_artifact(out / "models" / f"fold{k}_seed0.npz")
+        fold_model = load_artifact(out / "models" / f"fold{k}_seed3.npz")
         trained = set(fold_model.provenance["participants"])
         assert not trained & (set(fold["held_out"]) | set(fold["validation"])) and "U01" in trained
         for encoder in ("recorded", "foot_pitch"):
