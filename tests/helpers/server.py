@@ -19,6 +19,7 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, make_url, text
+from sqlalchemy.exc import DBAPIError
 
 from server.app import create_app
 from server.auth import Role, hash_password, issue_token
@@ -57,7 +58,13 @@ def postgres_url() -> str:
     try:
         with engine.connect() as conn:
             if conn.execute(text("SELECT 1 FROM pg_database WHERE datname = :n"), {"n": name}).first() is None:
-                conn.execute(text(f'CREATE DATABASE "{name}"'))  # needs CREATEDB (.ci/run grants it)
+                try:
+                    conn.execute(text(f'CREATE DATABASE "{name}"'))
+                except DBAPIError as exc:
+                    raise RuntimeError(
+                        f"pytest-xdist worker {worker} needs a database of its own, {name}: grant the role of "
+                        "EXOSTRIDE_TEST_PG_URL CREATEDB (as .ci/run does), or run pytest without -n"
+                    ) from exc
     finally:
         engine.dispose()
     return base.set(database=name).render_as_string(hide_password=False)
