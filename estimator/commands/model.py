@@ -431,6 +431,12 @@ def _reproduce_real_cv(args: argparse.Namespace, settings: ReproduceSettings) ->
         member_fraction=args.member_fraction,
     )
     print(f"wrote {args.out}/real_cv.json in {table['wall_time_s']:.0f} s")
+    timing = table["push_off"]["recorded"]["model"]["delivered"]["pf_timing_error"]
+    if timing["n"]:
+        print(
+            f"delivered PF timing over {timing['n']} held-out push-offs (encoder recorded): "
+            f"mean |error| {timing['mean_abs']:.2f}, median {timing['median_abs']:.2f}, bias {timing['bias']:+.2f} % GC"
+        )
     return 0
 
 

@@ -401,6 +401,7 @@ def run_real_cv(
             _write_json(out / "real_cv.partial.json", results)
     if confidence_epochs:
         results["confidence"] = pooled_stride_confidence(results["folds"])
+    results["push_off"] = pooled_push_off(results["folds"])
     results.update(
         settings={
             **settings.describe(),
@@ -456,6 +457,23 @@ def pooled_stride_confidence(folds: Sequence[dict[str, Any]]) -> dict[str, Any]:
     conf = [c for part in parts for c in part["confidence"]]
     rmse = [r for part in parts for r in part["rmse_nm_per_kg"]]
     return stride_measures(np.asarray(conf), np.asarray(rmse))
+
+
+def pooled_push_off(folds: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per encoder configuration and method, the peak errors over every fold's held-out push-offs
+    together, raw and delivered (``summarize_peak_rows``: mean and median |error|, bias, count)."""
+    from estimator.evaluation.metrics import summarize_peak_rows
+
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for encoder in CV_ENCODERS:
+        for method in METHODS:
+            rows: dict[str, list[dict[str, float]]] = {"raw": [], "delivered": []}
+            for fold in folds:
+                for entry in fold["scores"][encoder]["participants"].values():
+                    for kind, kind_rows in (entry[method].get("push_off_rows") or {}).items():
+                        rows[kind] += kind_rows
+            out.setdefault(encoder, {})[method] = {kind: summarize_peak_rows(v) for kind, v in rows.items()}
+    return out
 
 
 def fit_sim_real(

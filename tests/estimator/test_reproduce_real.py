@@ -152,6 +152,17 @@ def test_reproduce_real_cv_holds_out_and_stops_on_other_people(sim: Path, tmp_pa
         ensemble = fold_model.confidence["ensemble"]
         assert ensemble["fit"]["val_participants"] == fold["validation"] and ensemble["fit"]["epochs"] == 1
         assert fold["confidence"]["representation"] == "ensemble" and fold["confidence"]["n_strides"] > 0
+    # Push-offs pooled over the folds' held-out people, per encoder configuration and method.
+    for encoder in ("recorded", "foot_pitch"):
+        rows = [
+            r
+            for f in table["folds"]
+            for e in f["scores"][encoder]["participants"].values()
+            for r in e["model"]["push_off_rows"]["delivered"]
+        ]
+        timing = table["push_off"][encoder]["model"]["delivered"]["pf_timing_error"]
+        assert timing["n"] == len(rows) > 0
+        assert timing["median_abs"] == pytest.approx(float(np.median([abs(r["pf_timing_error"]) for r in rows])))
     pooled = table["confidence"]
     assert pooled["n_strides"] == sum(f["confidence"]["n_strides"] for f in table["folds"])
     assert len(pooled["strides"]["confidence"]) == pooled["n_strides"] and table["settings"]["confidence_epochs"] == 1
