@@ -140,6 +140,55 @@ def plot_stride_confidence(results: Sequence[Mapping[str, Any]], labels: Sequenc
     plt.close(fig)
 
 
+PAPER_PF_TIMING_PCT_GC: float = 1.56  # the paper's PF peak timing error (Table III), the target
+
+
+def plot_push_off_timing(
+    results: Sequence[Mapping[str, Any]], labels: Sequence[str], path: Path, encoder: str = "recorded"
+) -> None:
+    """Each held-out push-off's delivered PF timing error, one row per ``reproduce real-cv`` result,
+    with its mean and median |error| and the paper's ±1.56 % GC; errors past ±12 % GC sit on the edge."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    edge = 12.0
+    fig, ax = plt.subplots(figsize=(8.0, 0.9 + 0.75 * len(results)))
+    ax.axvspan(-PAPER_PF_TIMING_PCT_GC, PAPER_PF_TIMING_PCT_GC, color="tab:green", alpha=0.15, label="paper ±1.56")
+    rng = np.random.default_rng(0)
+    for row, result in enumerate(results):
+        errors = np.array(
+            [
+                r["pf_timing_error"]
+                for fold in result["folds"]
+                for entry in fold["scores"][encoder]["participants"].values()
+                for r in entry["model"]["push_off_rows"]["delivered"]
+                if r.get("pf_timing_error") is not None
+            ]
+        )
+        y = row + rng.uniform(-0.18, 0.18, errors.size)
+        shown = np.clip(errors, -edge, edge)
+        beyond = np.abs(errors) > edge
+        ax.scatter(shown[~beyond], y[~beyond], s=12, color="tab:blue")
+        ax.scatter(shown[beyond], y[beyond], s=22, marker=">", color="tab:red")
+        if errors.size:
+            a = np.abs(errors)
+            ax.text(
+                edge + 1.2, row, f"mean {a.mean():.2f}\nmedian {np.median(a):.2f}\nn {a.size}", va="center", fontsize=7
+            )
+    ax.set_yticks(range(len(results)), labels, fontsize=8)
+    ax.set_ylim(len(results) - 0.5, -0.5)
+    ax.set_xlim(-edge - 0.5, edge + 5.0)
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("delivered PF peak timing error (% gait cycle; > 0 late)")
+    ax.legend(fontsize=7, loc="lower left")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_push_off(
     models: Mapping[str, str | Path], data_dir: str | Path, path: Path, encoder: str = "recorded", n_max: int = 6
 ) -> None:
