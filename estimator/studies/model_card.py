@@ -153,20 +153,15 @@ def plot_push_off_timing(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from estimator.studies.reproduce_real import held_out_push_offs
+
     edge = 12.0
     fig, ax = plt.subplots(figsize=(8.0, 0.9 + 0.75 * len(results)))
     ax.axvspan(-PAPER_PF_TIMING_PCT_GC, PAPER_PF_TIMING_PCT_GC, color="tab:green", alpha=0.15, label="paper ±1.56")
     rng = np.random.default_rng(0)
     for row, result in enumerate(results):
-        errors = np.array(
-            [
-                r["pf_timing_error"]
-                for fold in result["folds"]
-                for entry in fold["scores"][encoder]["participants"].values()
-                for r in entry["model"]["push_off_rows"]["delivered"]
-                if r.get("pf_timing_error") is not None
-            ]
-        )
+        rows = held_out_push_offs(result["folds"], encoder, "model", "delivered")
+        errors = np.array([r["pf_timing_error"] for r in rows if r.get("pf_timing_error") is not None])
         y = row + rng.uniform(-0.18, 0.18, errors.size)
         shown = np.clip(errors, -edge, edge)
         beyond = np.abs(errors) > edge

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -273,6 +273,10 @@ def real_markdown(table: dict[str, Any]) -> str:
 
 # Encoder configurations every held-out participant is scored in (preprocess.ENCODER_SOURCES).
 CV_ENCODERS: tuple[str, ...] = ("recorded", "foot_pitch")
+PEAK_KINDS: tuple[str, ...] = (
+    "raw",
+    "delivered",
+)  # the estimate as it leaves the model, and as the loop's filter delivers it
 # A trial whose shank heading spans more than this is a turning trial (reported apart).
 TURNING_HEADING_DEG: float = 45.0
 
@@ -459,21 +463,30 @@ def pooled_stride_confidence(folds: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return stride_measures(np.asarray(conf), np.asarray(rmse))
 
 
-def pooled_push_off(folds: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+def held_out_push_offs(
+    folds: Sequence[Mapping[str, Any]], encoder: str, method: str, kind: str
+) -> list[dict[str, float]]:
+    """The push-off rows (``kind``: raw or delivered) of ``method`` over every fold's held-out people."""
+    return [
+        row
+        for fold in folds
+        for entry in fold["scores"][encoder]["participants"].values()
+        for row in (entry[method].get("push_off_rows") or {}).get(kind, [])
+    ]
+
+
+def pooled_push_off(folds: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Per encoder configuration and method, the peak errors over every fold's held-out push-offs
     together, raw and delivered (``summarize_peak_rows``: mean and median |error|, bias, count)."""
     from estimator.evaluation.metrics import summarize_peak_rows
 
-    out: dict[str, dict[str, dict[str, Any]]] = {}
-    for encoder in CV_ENCODERS:
-        for method in METHODS:
-            rows: dict[str, list[dict[str, float]]] = {"raw": [], "delivered": []}
-            for fold in folds:
-                for entry in fold["scores"][encoder]["participants"].values():
-                    for kind, kind_rows in (entry[method].get("push_off_rows") or {}).items():
-                        rows[kind] += kind_rows
-            out.setdefault(encoder, {})[method] = {kind: summarize_peak_rows(v) for kind, v in rows.items()}
-    return out
+    return {
+        encoder: {
+            method: {kind: summarize_peak_rows(held_out_push_offs(folds, encoder, method, kind)) for kind in PEAK_KINDS}
+            for method in METHODS
+        }
+        for encoder in CV_ENCODERS
+    }
 
 
 def fit_sim_real(

@@ -196,5 +196,7 @@ def test_stance_peak_errors_score_covered_push_offs_only() -> None:
     assert len(rows) == 2 and "df_magnitude_error" in rows[0] and "df_magnitude_error" not in rows[1]
     s = summarize_peak_rows(rows)
     assert s["pf_timing_error"]["bias"] == pytest.approx(100 * 3 / stride)
-    assert s["pf_timing_error"]["median_abs"] == pytest.approx(100 * 3 / stride)
+    # A typical push-off and a far-off one: the median says the first, the mean is pulled by the second.
+    spread = summarize_peak_rows([{"pf_timing_error": e} for e in (1.0, -2.0, 30.0)])["pf_timing_error"]
+    assert spread["median_abs"] == 2.0 and spread["mean_abs"] == pytest.approx(11.0) and spread["n"] == 3
     assert s["pf_magnitude_error"]["bias"] == pytest.approx(-0.15, abs=0.01) and s["df_timing_error"]["n"] == 1
