@@ -115,12 +115,17 @@ Command = Start | Stop | SetGain | EStop | Rearm | Pause | Resume | Shutdown
 
 @dataclass(frozen=True)
 class Ack:
-    """The loop's answer to one command: whether it was done, why not, and the state after it."""
+    """The loop's answer to one command: whether it was done, why not, and the state after it.
+
+    ``seq`` numbers the loop's Acks in the order it sent them (1, 2, ...; 0: an Ack the server
+    made up for a command that got no answer), so that the server can order them against
+    telemetry, which carries ``Telemetry.acks_sent``."""
 
     command: str
     ok: bool
     message: str
     state: LoopState
+    seq: int = 0
 
 
 # -- records, loop → server -------------------------------------------------------------------------
@@ -221,6 +226,9 @@ class Telemetry:
     scale_changes: list[ScaleChange] = field(default_factory=list)
     # Armed with the gain ramping to zero after a Pause (the state turns "paused" at zero).
     pausing: bool = False
+    # How many Acks the loop had sent when it sent this batch: an Ack whose ``seq`` is higher was
+    # sent after this batch, so its state is newer than the batch's (Acks and telemetry travel apart).
+    acks_sent: int = 0
 
 
 # -- how a loop is started --------------------------------------------------------------------------

@@ -35,7 +35,7 @@ import queue
 import signal
 import time
 from ctypes import c_double
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from multiprocessing.connection import Connection
 from multiprocessing.queues import Queue
 from pathlib import Path
@@ -65,9 +65,10 @@ _SERIES = (
 
 
 def telemetry_batch(
-    seq: int, records: list[TickRecord], loop: ControlLoop, health: LoopHealth, dropped: int
+    seq: int, records: list[TickRecord], loop: ControlLoop, health: LoopHealth, dropped: int, acks_sent: int = 0
 ) -> Telemetry:
-    """One Telemetry from the ticks since the last one (empty while stopped: state and health only)."""
+    """One Telemetry from the ticks since the last one (empty while stopped: state and health only);
+    ``acks_sent``: the Acks the loop had sent by the last of them."""
     series = {name: np.array([getattr(r, name) for r in records], dtype=np.float32) for name in _SERIES}
     features = np.stack([r.features for r in records]) if records else np.empty((0, len(channels.MODEL_CHANNELS)))
     imu27 = np.stack([r.imu27 for r in records]) if records else np.empty((0, len(channels.IMU_COLUMNS)))
@@ -89,6 +90,7 @@ def telemetry_batch(
         lower_gain_when_unsure=loop.confidence_gain is not None,
         scale_changes=loop.new_scale_changes(),
         pausing=loop.pausing,
+        acks_sent=acks_sent,
     )
 
 
@@ -193,6 +195,8 @@ class LoopChild:
         self.monotonic = MonotonicClock()
         self.pending_ack_id: int | None = None
         self.seq = 0
+        self.acks_sent = 0  # Acks sent so far; the last is numbered acks_sent (Ack.seq)
+        self.batch_acks_sent = 0  # acks_sent at the batch's last tick
         self.dropped = 0
         self.batch: list[TickRecord] = []
         self.batch_phase: tuple[LoopState, bool] = (LoopState.STOPPED, False)  # (state, pausing) of the batch's ticks
@@ -279,8 +283,9 @@ class LoopChild:
             self.running = False
 
     def _reply(self, cmd_id: int, ack: Ack) -> None:
+        self.acks_sent += 1
         try:
-            self.conn.send((cmd_id, ack))
+            self.conn.send((cmd_id, replace(ack, seq=self.acks_sent)))
         except (BrokenPipeError, OSError):
             self.server_lost_reason = "command channel closed"
 
@@ -297,6 +302,7 @@ class LoopChild:
             if not self.batch:
                 self.batch_phase = phase
             self.batch.append(record)
+            self.batch_acks_sent = self.acks_sent
         full = len(self.batch) >= self.config.telemetry_batch
         idle = record is None and self.ticks_since_publish >= STOPPED_TELEMETRY_TICKS
         if not (full or idle or (record is None and self.batch)):
@@ -306,7 +312,10 @@ class LoopChild:
     def _send_batch(self, phase: tuple[LoopState, bool] | None = None) -> None:
         """Queue the batch (``phase``: the state its ticks had, when the loop's has moved on)."""
         self.ticks_since_publish = 0
-        batch = telemetry_batch(self.seq, self.batch, self.loop, self._health(), self.dropped)
+        # A batch in an earlier phase holds its ticks' state, so the Acks sent by its last tick count;
+        # otherwise its state is the loop's now.
+        acks_sent = self.batch_acks_sent if phase is not None else self.acks_sent
+        batch = telemetry_batch(self.seq, self.batch, self.loop, self._health(), self.dropped, acks_sent)
         if phase is not None:
             batch.state, batch.pausing = phase
         self.seq += 1

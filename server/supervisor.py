@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 import time
 from collections.abc import Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
@@ -90,28 +91,31 @@ async def send_command(process: LoopProcess, cmd: Command, timeout_s: float) -> 
 
 @dataclass
 class ReportedState:
-    """The loop state the server reports for a live session: the latest telemetry's, except that
-    after an Ack that took the session out of ``armed`` (an e-stop), telemetry still reading
-    ``armed`` is from before the command (Acks and telemetry travel apart, docs/loop-channel.md)
-    and is not believed until the loop's telemetry has caught up or an arming command was sent.
-    So once an e-stop answered 200, the session never reads ``armed`` again until a re-arm."""
+    """The loop state the server reports for a live session: the newer of the latest Ack's and the
+    latest telemetry's. Acks and telemetry travel apart (docs/loop-channel.md), so a batch sent
+    before an Ack can arrive after it; each batch says how many Acks the loop had sent by its last
+    tick (``Telemetry.acks_sent``) and each Ack its number (``Ack.seq``), and a batch older than the
+    latest Ack received is not believed. So once an e-stop answered 200 the session never reads
+    ``armed`` again until a re-arm, and once a re-arm answered ``armed`` it does not read
+    ``disarmed`` from a batch of before it."""
 
     state: LoopState = LoopState.DISARMED
-    held: bool = False  # an Ack left armed; telemetry still saying armed is older than it
+    ack_seq: int = 0  # the latest Ack received: telemetry with fewer Acks sent is older
 
-    def acknowledged(self, state: LoopState) -> None:
-        self.state = state
-        self.held = state != LoopState.ARMED
+    def acknowledged(self, ack: Ack) -> None:
+        """An Ack from the loop, or one the server made up (``seq`` 0: no answer, the loop's last
+        known state) that later telemetry may correct."""
+        if ack.seq == 0 or ack.seq >= self.ack_seq:
+            self.state = ack.state
+            self.ack_seq = max(self.ack_seq, ack.seq)
 
-    def arming(self) -> None:
-        """A Rearm or Resume is on its way: telemetry may say armed again."""
-        self.held = False
+    def ended(self, state: LoopState) -> None:
+        """The session ended in ``state``: no telemetry changes it any more."""
+        self.state, self.ack_seq = state, sys.maxsize
 
-    def telemetry(self, state: LoopState) -> None:
-        if self.held and state == LoopState.ARMED:
-            return  # a batch from before the Ack
-        self.held = False
-        self.state = state
+    def telemetry(self, batch: Telemetry) -> None:
+        if batch.acks_sent >= self.ack_seq:
+            self.state = batch.state
 
 
 @dataclass
@@ -145,10 +149,6 @@ class LiveSession:
     def state(self) -> LoopState:
         """The loop state as the API reports it (see :class:`ReportedState`)."""
         return self.reported.state
-
-    @state.setter
-    def state(self, value: LoopState) -> None:
-        self.reported.acknowledged(value)
 
 
 def telemetry_frame(session_id: int, batch: Telemetry) -> dict[str, object]:
@@ -383,9 +383,8 @@ class Supervisor:
             raise SessionError(f"session {session_id} is not running")
         if isinstance(cmd, Rearm | Resume):  # only these arm: the watchdog's clock starts with them
             live.armed_at, live.watchdog_fired = time.monotonic(), False
-            live.reported.arming()
         ack = await send_command(live.process, cmd, COMMAND_TIMEOUT_S)
-        live.state = ack.state
+        live.reported.acknowledged(ack)
         return ack
 
     async def estop(self, session_id: int, reason: str) -> Ack:
@@ -396,7 +395,7 @@ class Supervisor:
         if live is None:
             raise SessionError(f"session {session_id} is not running")
         ack = await send_command(live.process, EStop(reason=reason), ESTOP_TIMEOUT_S)
-        live.state = ack.state
+        live.reported.acknowledged(ack)
         return ack
 
     async def stop(
@@ -460,7 +459,7 @@ class Supervisor:
         try:
             await self._record_end(live, end)
         finally:
-            live.state = final_state
+            live.reported.ended(final_state)
             live.writer.shutdown(wait=False)
             live.poller.shutdown(wait=False)
             self.live.pop(live.session_id, None)
@@ -540,7 +539,7 @@ class Supervisor:
                 if cmd_id
                 else live.process.no_ack(0, "EStop", 0.0)
             )
-            live.state = ack.state
+            live.reported.acknowledged(ack)
             with self.database.session() as db:
                 audit(db, live.session_id, "estop", None, LoopState.ARMED, ack.state, message, kind="fault")
             live.hub.publish_control(
@@ -592,7 +591,7 @@ class Supervisor:
         task.add_done_callback(live.background.discard)
 
     def _deliver(self, live: LiveSession, batch: Telemetry) -> None:
-        live.reported.telemetry(batch.state)
+        live.reported.telemetry(batch)
         live.gain_target = float(batch.gain_target)
         live.gain_applied = float(batch.gain_applied)
         live.recorder.add(batch)

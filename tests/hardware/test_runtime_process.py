@@ -69,6 +69,13 @@ def test_commands_telemetry_and_server_loss(tmp_path: Path) -> None:
         ack = loop.send(EStop("operator"))
         assert (ack.ok, ack.state) == (True, "faulted")
         after = _drain(loop, 0.3)
+        # Acks are numbered in the order sent and each batch says how many were sent by its last
+        # tick, so the server can tell the batches from before the e-stop's Ack (docs/loop-channel.md).
+        assert 0 < bad.seq < ack.seq
+        assert [t.state for t in after if t.acks_sent >= ack.seq] and all(
+            t.state == "faulted" for t in after if t.acks_sent >= ack.seq
+        )
+        assert all(t.acks_sent < ack.seq for t in telemetry + after if t.state == "armed")
         assert any(f.code == "estop" for t in after for f in t.faults)
         assert after[-1].command_nm[-1] == 0.0
         assert after[-1].health.estops_measured >= 1
