@@ -226,8 +226,8 @@ class Telemetry:
     scale_changes: list[ScaleChange] = field(default_factory=list)
     # Armed with the gain ramping to zero after a Pause (the state turns "paused" at zero).
     pausing: bool = False
-    # How many Acks the loop had sent when it sent this batch: an Ack whose ``seq`` is higher was
-    # sent after this batch, so its state is newer than the batch's (Acks and telemetry travel apart).
+    # How many Acks the loop had sent by this batch's last tick: an Ack whose ``seq`` is higher came
+    # after those ticks, so its state is newer than the batch's (Acks and telemetry travel apart).
     acks_sent: int = 0
 
 
