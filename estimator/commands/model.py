@@ -225,6 +225,12 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
         default=0.7,
         help="slowest cadence factor of the tempo augmentation: half the chunks walk at k in [this, 1] (default 0.7)",
     )
+    g.add_argument(
+        "--push-off-weight",
+        type=float,
+        default=0.0,
+        help="W of the torque loss (1 + W·max(moment, 0))·error²: push-off counts more (default 0, the MSE)",
+    )
 
 
 def _settings(args: argparse.Namespace) -> ReproduceSettings:
@@ -250,6 +256,7 @@ def _settings(args: argparse.Namespace) -> ReproduceSettings:
         target=args.target,
         lead_ms=args.lead_ms,
         inputs=args.inputs,
+        push_off_weight=args.push_off_weight,
         augment=AugmentConfig.from_names(
             args.augment,
             rotation_deg=args.rotation_deg,

@@ -89,7 +89,7 @@ class DataParallel:
 
         s = slice(self.rank, None, self.world_size)
         mask = None if batch.mask is None else batch.mask[s]
-        return Batch(batch.x[s], batch.y[s], batch.stance[s], mask)
+        return Batch(batch.x[s], batch.y[s], batch.stance[s], mask, batch.push_off_weight)
 
     def _global_count(self, batch: Batch) -> int:
         return int(batch.mask.sum()) if batch.mask is not None else len(batch.y)

@@ -1,5 +1,9 @@
 """Batches and losses of the two-task TCN: the masked torque and stance losses, the EMA loss
 balancer of TCN2OUT, and the batch source that serves sequence chunks or windows.
+
+The torque loss is the MSE, or with a push-off weight ``W`` > 0 the weighted MSE
+``mean((1 + W·max(y, 0))·(ŷ − y)²)``: samples count more the larger the plantarflexion moment they
+should be, so that push-off, a few samples of a stride, weighs more against swing and early stance.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ class Batch:
     y: torch.Tensor  # (B, L) or (B,)
     stance: torch.Tensor  # (B, L) or (B,)
     mask: torch.Tensor | None  # (B, L) bool for sequence batches, None for windows (last output)
+    push_off_weight: float = 0.0  # W of the torque loss (module docstring); 0: the plain MSE
 
 
 def task_losses(model: torch.nn.Module, batch: Batch, reduction: str = "mean") -> list[torch.Tensor]:
@@ -58,7 +63,11 @@ def task_losses(model: torch.nn.Module, batch: Batch, reduction: str = "mean") -
         torque = torque[batch.mask]
         logits = logits.transpose(1, 2)[batch.mask] if logits is not None else None
         y, stance = batch.y[batch.mask], batch.stance[batch.mask]
-    losses = [F.mse_loss(torque, y, reduction=reduction)]
+    if batch.push_off_weight > 0.0:
+        weighted = (1.0 + batch.push_off_weight * torch.clamp(y, min=0.0)) * (torque - y) ** 2
+        losses = [weighted.mean() if reduction == "mean" else weighted.sum()]
+    else:
+        losses = [F.mse_loss(torque, y, reduction=reduction)]
     if logits is not None:
         losses.append(F.cross_entropy(logits, stance.long(), reduction=reduction))
     return losses
@@ -67,8 +76,11 @@ def task_losses(model: torch.nn.Module, batch: Batch, reduction: str = "mean") -
 class BatchSource:
     """Shuffled batches of a chunk set, as sequence chunks or as the windows they contain."""
 
-    def __init__(self, chunks: Chunks, mode: str, batch_size: int, device: torch.device) -> None:
+    def __init__(
+        self, chunks: Chunks, mode: str, batch_size: int, device: torch.device, push_off_weight: float = 0.0
+    ) -> None:
         self.chunks, self.mode, self.batch_size, self.device = chunks, mode, batch_size, device
+        self.push_off_weight = push_off_weight
         self._x = torch.from_numpy(chunks.x).to(device)
         self._y = torch.from_numpy(chunks.y_nm_per_kg).to(device)
         self._s = torch.from_numpy(chunks.stance).to(device)
@@ -91,9 +103,9 @@ class BatchSource:
     def _batch(self, index: np.ndarray) -> Batch:
         if self.mode == "sequence":
             idx = torch.from_numpy(index).to(self.device)
-            return Batch(self._x[idx], self._y[idx], self._s[idx], self._m[idx])
+            return Batch(self._x[idx], self._y[idx], self._s[idx], self._m[idx], self.push_off_weight)
         x, y, s = self.chunks.gather_windows(self._win_chunk[index], self._win_end[index])
-        return Batch(self._on_device(x), self._on_device(y), self._on_device(s), None)
+        return Batch(self._on_device(x), self._on_device(y), self._on_device(s), None, self.push_off_weight)
 
     def _on_device(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a)).to(self.device)

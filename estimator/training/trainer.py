@@ -76,6 +76,9 @@ class TrainConfig:
     # Validation (early stopping, checkpoint choice) on these participants' trials, which are then
     # not trained on; empty: a random ``val_fraction`` of the chunks (the paper's split).
     val_participants: tuple[str, ...] = ()
+    # W of the push-off-weighted torque loss, in training and validation (estimator.training.losses);
+    # 0: the paper's MSE.
+    push_off_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
@@ -95,6 +98,8 @@ class TrainConfig:
             raise ValueError(f"EMA alpha must be in (0, 1], got {self.ema_alpha}")
         if self.lr <= 0.0:
             raise ValueError(f"learning rate must be positive, got {self.lr}")
+        if not 0.0 <= self.push_off_weight <= 100.0:
+            raise ValueError(f"push-off weight must be in [0, 100], got {self.push_off_weight}")
 
     @property
     def lead_samples(self) -> int:
@@ -137,8 +142,8 @@ def train(
     net = dp.wrap(model) if dp is not None else model
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     balancer = EMALossBalancer(config.ema_alpha) if model.config.has_stance_head else None
-    train_src = BatchSource(train_chunks, config.mode, config.batch_size, device)
-    val_src = BatchSource(val_chunks, "sequence", config.batch_size, device)
+    train_src = BatchSource(train_chunks, config.mode, config.batch_size, device, config.push_off_weight)
+    val_src = BatchSource(val_chunks, "sequence", config.batch_size, device, config.push_off_weight)
     best_state, best_val, best_epoch = copy.deepcopy(model.state_dict()), math.inf, 0
     history: list[dict[str, float]] = []
     start = time.perf_counter()
@@ -152,7 +157,9 @@ def train(
     for epoch in bar:
         running, n_batches = 0.0, 0
         if epoch_chunks is not None:
-            train_src = BatchSource(epoch_chunks(augment_rng), config.mode, config.batch_size, device)
+            train_src = BatchSource(
+                epoch_chunks(augment_rng), config.mode, config.batch_size, device, config.push_off_weight
+            )
         for batch in train_src.batches(rng):
             losses = task_losses(model, batch) if dp is None else dp.task_losses(net, batch)
             loss = balancer(losses) if balancer is not None else losses[0]

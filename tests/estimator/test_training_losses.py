@@ -45,6 +45,29 @@ def test_one_sequence_batch_equals_the_batch_of_its_windows() -> None:
         assert float(a.detach()) == pytest.approx(float(b.detach()), rel=1e-5)
 
 
+def test_the_push_off_weight_counts_each_error_by_the_moment_it_should_be() -> None:
+    torch.manual_seed(2)
+    model = TCN(TCNConfig(kind="tcn2out"))
+    chunks = make_chunks(_sequences((300, 130), seed=3), chunk_len=128, receptive_field=57)
+    cpu = torch.device("cpu")
+    batch = BatchSource(chunks, "sequence", len(chunks), cpu, push_off_weight=3.0).batches(None)[0]
+    assert batch.mask is not None
+    with torch.no_grad():
+        torque = model(batch.x)[0][batch.mask].numpy()
+        weighted, stance = task_losses(model, batch)
+        plain = task_losses(model, BatchSource(chunks, "sequence", len(chunks), cpu).batches(None)[0])
+    y = batch.y[batch.mask].numpy()
+    assert (y > 0).any() and (y < 0).any()
+    by_hand = np.mean((1.0 + 3.0 * np.maximum(y, 0.0)) * (torque - y) ** 2)
+    assert float(weighted) == pytest.approx(by_hand, rel=1e-5)
+    assert float(plain[0]) == pytest.approx(np.mean((torque - y) ** 2), rel=1e-5)
+    assert float(stance) == pytest.approx(float(plain[1]))  # the stance loss is not weighted
+    # Weighted as the paper's windows would be: sequence and windowed batches agree.
+    seq = mean_task_losses(model, BatchSource(chunks, "sequence", 32, cpu, push_off_weight=3.0))
+    win = mean_task_losses(model, BatchSource(chunks, "windowed", 32, cpu, push_off_weight=3.0))
+    np.testing.assert_allclose(seq, win, rtol=1e-5, atol=1e-7)
+
+
 def test_ema_balancing_matches_hand_computation() -> None:
     balancer = EMALossBalancer(alpha=0.9)
     l1, l2 = torch.tensor(2.0, requires_grad=True), torch.tensor(0.5, requires_grad=True)
@@ -91,6 +114,8 @@ def test_bad_training_settings_are_rejected() -> None:
         TrainConfig(mode="online")
     with pytest.raises(ValueError, match="epochs"):
         TrainConfig(epochs=0)
+    with pytest.raises(ValueError, match="push-off weight"):
+        TrainConfig(push_off_weight=-1.0)
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA is not available"):
             resolve_device("cuda")
