@@ -140,14 +140,15 @@ def plot_stride_confidence(results: Sequence[Mapping[str, Any]], labels: Sequenc
     plt.close(fig)
 
 
-PAPER_PF_TIMING_PCT_GC: float = 1.56  # the paper's PF peak timing error (Table III), the target
+# The paper's PF peak timing error on its worn prototype (1.56 ± 0.95 % GC), the target.
+PAPER_PF_TIMING_PCT_GC: float = 1.56
 
 
 def plot_push_off_timing(
     results: Sequence[Mapping[str, Any]], labels: Sequence[str], path: Path, encoder: str = "recorded"
 ) -> None:
     """Each held-out push-off's delivered PF timing error, one row per ``reproduce real-cv`` result,
-    with its mean and median |error| and the paper's ±1.56 % GC; errors past ±12 % GC sit on the edge."""
+    with its mean and median |error| and the paper's ±``PAPER_PF_TIMING_PCT_GC``; errors past ±12 % GC sit on the edge."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -157,7 +158,13 @@ def plot_push_off_timing(
 
     edge = 12.0
     fig, ax = plt.subplots(figsize=(8.0, 0.9 + 0.75 * len(results)))
-    ax.axvspan(-PAPER_PF_TIMING_PCT_GC, PAPER_PF_TIMING_PCT_GC, color="tab:green", alpha=0.15, label="paper ±1.56")
+    ax.axvspan(
+        -PAPER_PF_TIMING_PCT_GC,
+        PAPER_PF_TIMING_PCT_GC,
+        color="tab:green",
+        alpha=0.15,
+        label=f"paper ±{PAPER_PF_TIMING_PCT_GC:g}",
+    )
     rng = np.random.default_rng(0)
     for row, result in enumerate(results):
         rows = held_out_push_offs(result["folds"], encoder, "model", "delivered")

@@ -273,10 +273,8 @@ def real_markdown(table: dict[str, Any]) -> str:
 
 # Encoder configurations every held-out participant is scored in (preprocess.ENCODER_SOURCES).
 CV_ENCODERS: tuple[str, ...] = ("recorded", "foot_pitch")
-PEAK_KINDS: tuple[str, ...] = (
-    "raw",
-    "delivered",
-)  # the estimate as it leaves the model, and as the loop's filter delivers it
+# The estimate as it leaves the model, and as the loop's filter delivers it.
+PEAK_KINDS: tuple[str, ...] = ("raw", "delivered")
 # A trial whose shank heading spans more than this is a turning trial (reported apart).
 TURNING_HEADING_DEG: float = 45.0
 

@@ -118,7 +118,8 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Browser]:
     """Debian's chromium, headless; Playwright gives every launch a fresh temporary profile.
 
     Package-scoped: Playwright's sync API keeps an asyncio loop running in the main thread while it
-    is open, which would break ``asyncio.run`` in tests that a pytest-xdist worker runs after these."""
+    is open, which would break ``asyncio.run`` in any test that the same process runs after these
+    (a plain ``pytest`` of the whole suite, or a pytest-xdist worker given browser tests)."""
     with sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, timeout=60_000)
         yield chromium
