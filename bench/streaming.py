@@ -105,14 +105,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)
     artifact = load_artifact(args.model or default_model_path())
     model = model_from_weights(TCNConfig.from_dict(artifact.hyperparameters), artifact.weights)
-    engine = StreamingEstimator(artifact)
+    # At the reference height a size-scaled engine is the network itself, as torch computes it.
+    engine = StreamingEstimator(artifact, height_m=artifact.reference_height_m)
     rf = engine.receptive_field
     rng = np.random.default_rng(args.seed)
     x = _inputs(artifact, args.steps, rng)
     confident, stats_from = _with_confidence(
         artifact, _inputs(artifact, 3000, np.random.default_rng(args.seed)), args.representation
     )
-    conf_engine = StreamingEstimator(confident)
+    conf_engine = StreamingEstimator(confident, height_m=artifact.reference_height_m)
     mean = torch.from_numpy(artifact.standardizer.mean.astype(np.float32))[:, None]
     std = torch.from_numpy(artifact.standardizer.std.astype(np.float32))[:, None]
 
@@ -142,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 full_us[j] = (time.perf_counter() - t0) * 1e6
                 j += 1
         # Second pass: the step with confidence against a fresh plain engine, alternating.
-        plain_engine = StreamingEstimator(artifact)
+        plain_engine = StreamingEstimator(artifact, height_m=artifact.reference_height_m)
         plain_us = np.empty(args.steps)
         for t in range(args.steps):
             t0 = time.perf_counter()

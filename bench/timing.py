@@ -56,8 +56,8 @@ def _summary(block: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def time_model(path: Path, prepared: Any) -> dict[str, Any]:
-    """Raw and delivered peak errors of one model on the prepared demo walk."""
+def time_model(path: Path, prepared: Any, height_m: float) -> dict[str, Any]:
+    """Raw and delivered peak errors of one model on the prepared demo walk (of a walker ``height_m`` tall)."""
     from estimator.data.loaded_trials import targets_of
     from estimator.evaluation.evaluate import model_target
     from estimator.evaluation.report import peak_error_report
@@ -68,7 +68,7 @@ def time_model(path: Path, prepared: Any) -> dict[str, Any]:
     artifact = load_artifact(path)
     input_set = artifact.input_set
     target, lead = model_target(artifact)
-    engine = StreamingEstimator(artifact)
+    engine = StreamingEstimator(artifact, height_m=height_m)
     estimate, _ = engine.run(prepared.x_model if input_set == "model" else prepared.x_imu27)
     truth, stance, valid = targets_of(prepared, target, 0)
     valid = valid & (np.arange(len(truth)) >= engine.receptive_field - 1)
@@ -101,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seconds": args.seconds,
         "seed": args.seed,
         "paper_timing_error_pct_gc": {"df": 1.94, "pf": 1.56},
-        "models": [time_model(m, prepared) for m in models],
+        "models": [time_model(m, prepared, participant.height_m) for m in models],
     }
     if not args.json:
         for m in result["models"]:

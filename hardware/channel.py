@@ -244,6 +244,9 @@ class LoopConfig:
     source: SourceName
     # The source's own options (``hardware.rig.SOURCES`` documents each source's).
     source_options: dict[str, Any] = field(default_factory=dict)
+    # The participant's height, which a size-scaled model scales its estimate by (estimator.runtime.body_size);
+    # None: not recorded, and such a model assumes an adult of DEFAULT_ADULT_HEIGHT_M.
+    height_m: float | None = None
     # The leg the exo and its sensors are worn on (the participant's paretic side, left when none):
     # a right leg's as-worn rows are mirrored into the models' left-leg convention (hardware.sources.leg_side).
     leg_side: LegSide = "left"

@@ -27,6 +27,7 @@ import can
 import numpy as np
 
 from estimator.runtime.artifact import default_model_path, load_artifact
+from estimator.runtime.body_size import DEFAULT_ADULT_HEIGHT_M, size_factor
 from estimator.runtime.leg_side import LegSide, leg_side
 from estimator.runtime.streaming import StreamingEstimator
 from hardware.actuators.base import Actuator, ActuatorName
@@ -78,8 +79,11 @@ class LoopRig:
         self.loop.source.close()
 
 
-def _load_estimator(model_path: str) -> StreamingEstimator:
-    return StreamingEstimator(load_artifact(model_path or default_model_path()))
+def _load_estimator(model_path: str, height_m: float | None) -> StreamingEstimator:
+    return StreamingEstimator(
+        load_artifact(model_path or default_model_path()),
+        height_m=DEFAULT_ADULT_HEIGHT_M if height_m is None else height_m,
+    )
 
 
 def check_model_supports(config: LoopConfig, estimator: Estimator) -> None:
@@ -147,6 +151,8 @@ def validate_config(config: LoopConfig) -> None:
     leg_side(config.leg_side)
     validate_gain_fraction(config.gain_fraction)
     TorqueCommander(config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp())
+    if config.height_m is not None:
+        size_factor(config.height_m)  # the range check
     if config.model_path and not Path(config.model_path).is_file():
         raise ValueError(f"model file not found: {config.model_path}")
     if not 1 <= config.telemetry_batch <= 100:
@@ -172,7 +178,7 @@ def build_rig(
 ) -> LoopRig:
     """Assemble the loop of ``config``. ``estimator``/``source``/``clock`` override for tests."""
     realtime = config.realtime if realtime is None else realtime
-    model: Estimator = estimator if estimator is not None else _load_estimator(config.model_path)
+    model: Estimator = estimator if estimator is not None else _load_estimator(config.model_path, config.height_m)
     check_model_supports(config, model)  # before any bus is opened
     clock = clock or (MonotonicClock() if realtime else SimulatedClock())
     actuator = resolve_actuator(config.actuator)

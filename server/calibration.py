@@ -38,6 +38,7 @@ from typing import Any
 from sqlalchemy.orm import Session as OrmSession
 
 from estimator.data.trial import TrialFormatError, read_trial
+from estimator.runtime.body_size import DEFAULT_ADULT_HEIGHT_M
 from server.db.engine import Database
 from server.db.models import Participant, Session
 from server.model_registry import personal_dir, resolve_model, sync_models
@@ -51,8 +52,6 @@ JOB_STATES: tuple[str, ...] = ("queued", "running", "paused", "done", "failed", 
 FINISHED: tuple[str, ...] = ("done", "failed", "cancelled")
 CALIBRATION_DIR = "calibrations"
 HOLD_POLL_S = 0.5
-# A participant record needs a height; the preprocessing does not use it (body mass only).
-UNKNOWN_HEIGHT_M = 1.70
 
 
 class CalibrationRequestError(ValueError):
@@ -164,7 +163,13 @@ def _child_main(spec: JobSpec, progress: Any, cancel_event: Any, hold_event: Any
             df = read_trial(bout.path)
             speed = float(df[channels.SPEED].median())
             trials.append(
-                LoadedTrial(prepare_trial(df, person, bout.bout_id), "post_stroke", file_sha256(bout.path), speed)
+                LoadedTrial(
+                    prepare_trial(df, person, bout.bout_id),
+                    "post_stroke",
+                    file_sha256(bout.path),
+                    speed,
+                    person.height_m,
+                )
             )
         progress.put(("progress", 0.0, f"read {len(trials)} bouts"))
 
@@ -327,7 +332,7 @@ class CalibrationService:
             job_id=job_id,
             participant_code=participant.code,
             body_mass_kg=participant.body_mass_kg,
-            height_m=participant.height_m or UNKNOWN_HEIGHT_M,
+            height_m=participant.height_m or DEFAULT_ADULT_HEIGHT_M,
             paretic_side=participant.paretic_side,
             base_model_path=base.path,
             bouts=tuple(bouts),

@@ -292,6 +292,7 @@ class Supervisor:
         config = LoopConfig(
             session_id=session.id,
             body_mass_kg=session.body_mass_kg,
+            height_m=participant.height_m,
             gain_fraction=session.gain_fraction,
             max_torque_nm=min(session.max_torque_nm, self.settings.limits.device_max_torque_nm),
             model_path=session.model_path,

@@ -231,6 +231,14 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
         default=0.0,
         help="W of the torque loss (1 + W·max(moment, 0))·error²: push-off counts more (default 0, the MSE)",
     )
+    g.add_argument(
+        "--reference-height-m",
+        type=float,
+        default=None,
+        help="size-scaled target: learn the moment of a walker this tall (Nm/kg × reference / height; "
+        "the engine scales by the participant's height; 1.5 the reference walker, docs/reproduction.md, Body size); "
+        "default: Nm/kg as recorded",
+    )
 
 
 def _settings(args: argparse.Namespace) -> ReproduceSettings:
@@ -257,6 +265,7 @@ def _settings(args: argparse.Namespace) -> ReproduceSettings:
         lead_ms=args.lead_ms,
         inputs=args.inputs,
         push_off_weight=args.push_off_weight,
+        reference_height_m=args.reference_height_m,
         augment=AugmentConfig.from_names(
             args.augment,
             rotation_deg=args.rotation_deg,

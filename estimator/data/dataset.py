@@ -24,12 +24,12 @@ from estimator.data.trial import (
     trial_id_of,
 )
 from estimator.runtime import channels
+from estimator.runtime.body_size import HEIGHT_RANGE_M
 
 PARTICIPANTS_FILE = "participants.csv"
 
 # Plausible ranges (inclusive) of the numeric participant fields.
 BODY_MASS_RANGE_KG: tuple[float, float] = (20.0, 250.0)
-HEIGHT_RANGE_M: tuple[float, float] = (0.5, 2.5)
 SPEED_RANGE_MPS: tuple[float, float] = (0.1, 3.0)
 
 NUMERIC_FIELDS = frozenset({"body_mass_kg", "height_m", "comfortable_speed_mps"})

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from estimator.data.preprocess import prepare_trial
 from estimator.data.trial import read_trial, trial_id_of
 from estimator.runtime import channels
 from estimator.runtime.artifact import file_sha256
+from estimator.runtime.body_size import size_factor
 
 # net: the inverse-dynamics ankle moment (the paper's target); biological: net − assist / body mass.
 TARGETS: tuple[str, ...] = ("net", "biological")
@@ -37,6 +38,7 @@ class LoadedTrial:
     cohort: str
     file_sha256: str
     speed_mps: float = math.nan  # median treadmill speed (the normative baseline's fallback)
+    height_m: float = math.nan  # the participant's (a size-scaled model's scale)
 
     @property
     def participant_id(self) -> str:
@@ -90,7 +92,22 @@ def load_trials(
         df = read_trial(path)
         prepared = prepare_trial(df, p, trial_id_of(path), encoder)
         speed_mps = float(np.median(df[channels.SPEED].to_numpy(dtype=np.float64)))
-        out.append(LoadedTrial(prepared, p.cohort, file_sha256(path), speed_mps))
+        out.append(LoadedTrial(prepared, p.cohort, file_sha256(path), speed_mps, p.height_m))
+    return out
+
+
+def size_normalized(trials: Sequence[LoadedTrial], reference_height_m: float | None) -> list[LoadedTrial]:
+    """The trials with their moments as a walker of ``reference_height_m`` would develop them
+    (× reference / height, estimator.runtime.body_size): what a size-scaled model learns; None: unchanged."""
+    if reference_height_m is None:
+        return list(trials)
+    out = []
+    for t in trials:
+        k = 1.0 / size_factor(t.height_m, reference_height_m)
+        p = t.prepared
+        biological = None if p.y_biological_nm_per_kg is None else p.y_biological_nm_per_kg * np.float32(k)
+        prepared = replace(p, y_nm_per_kg=p.y_nm_per_kg * np.float32(k), y_biological_nm_per_kg=biological)
+        out.append(replace(t, prepared=prepared))
     return out
 
 

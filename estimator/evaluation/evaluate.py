@@ -241,6 +241,7 @@ def evaluate_model(
     push_off: dict[str, dict[str, dict[str, list[dict[str, float]]]]] = {}
     for t in trials:
         engine.reset()
+        engine.set_height(t.height_m)
         torque, p_stance, confidence = engine.run_with_confidence(t.inputs(input_set))
         truth, stance, valid = targets_of(t.prepared, target, lead)
         truth_now, _, valid_now = targets_of(t.prepared, target, 0)

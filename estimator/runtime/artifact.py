@@ -122,6 +122,13 @@ class ModelArtifact:
             return "imu27"
         raise ValueError(f"model {self.model_id}: unsupported channel list {list(self.channels)[:3]}…")
 
+    @property
+    def reference_height_m(self) -> float | None:
+        """The height of the walker whose moment a size-scaled model estimates (estimator.runtime.body_size);
+        None: the model estimates the participant's moment per body mass directly (every older model)."""
+        value = self.provenance.get("reference_height_m")
+        return None if value is None else float(value)
+
     def metadata(self) -> dict[str, Any]:
         return {
             "format_version": FORMAT_VERSION,

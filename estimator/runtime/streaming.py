@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from estimator.runtime.artifact import ModelArtifact
+from estimator.runtime.body_size import size_factor
 from estimator.runtime.causal_conv import CausalStack
 from estimator.runtime.confidence import ConfidenceMonitor, ConfidenceStats, representation_dim
 from estimator.runtime.confidence_ensemble import EnsembleMonitor, ensemble_of
@@ -30,10 +31,11 @@ class StreamingEstimator:
     ``p_stance`` is NaN for TCN1OUT models. ``dtype`` float32 (default) keeps a step cheap and
     agrees with the float32 torch forward to ~1e-6; float64 is available for reference runs.
     ``step_with_confidence`` also returns the confidence in [0, 1], NaN while unknown (warm-up, or
-    ``has_confidence`` False: the artifact has no confidence statistics).
+    ``has_confidence`` False: the artifact has no confidence statistics). A size-scaled model
+    (``artifact.reference_height_m``) needs the participant's height, here or by :meth:`set_height`.
     """
 
-    def __init__(self, artifact: ModelArtifact, dtype: type = np.float32) -> None:
+    def __init__(self, artifact: ModelArtifact, dtype: type = np.float32, height_m: float | None = None) -> None:
         hp = artifact.hyperparameters
         self.kind = artifact.kind
         self.model_id = artifact.model_id
@@ -46,6 +48,10 @@ class StreamingEstimator:
                 f"artifact lists {len(artifact.channels)} channels but the model has {self.n_inputs} inputs"
             )
         self.receptive_field = 1 + 2 * (self.kernel_size - 1) * sum(2**i for i in range(self.n_blocks))
+        self.reference_height_m = artifact.reference_height_m
+        self._size = 1.0
+        self.height_m: float | None = None
+        self.set_height(height_m)
         self._dtype = np.dtype(dtype)
         self._mean = np.asarray(artifact.standardizer.mean, dtype=np.float64)
         self._std = np.asarray(artifact.standardizer.std, dtype=np.float64)
@@ -92,6 +98,13 @@ class StreamingEstimator:
                 n = self.n_inputs
                 self._feature_parts = (self._features[:n], self._features[n : 2 * n], self._features[2 * n :])
 
+    def set_height(self, height_m: float | None) -> None:
+        """The participant's height (m), which a size-scaled model scales its estimate by; ignored by
+        other models. None leaves a size-scaled model unusable until it is set."""
+        self.height_m = height_m
+        if self.reference_height_m is not None and height_m is not None:
+            self._size = size_factor(height_m, self.reference_height_m)
+
     @property
     def warmed_up(self) -> bool:
         """True once 56 samples are buffered: from the next step on, the output's whole receptive field is real data."""
@@ -126,7 +139,7 @@ class StreamingEstimator:
             if self._ensemble_synced != self._n_seen - 1:  # plain steps in between: the members missed inputs
                 self._ensemble.reset()
                 self._ensemble_seen = 0
-            confidence = self._ensemble.update(features_raw, torque)
+            confidence = self._ensemble.update(features_raw, torque / self._size)  # the members' units
             self._ensemble_seen += 1
             self._ensemble_synced = self._n_seen
             if self._ensemble_seen < self.receptive_field:
@@ -149,12 +162,17 @@ class StreamingEstimator:
             raise ValueError(f"expected {self.n_inputs} features, got shape {x.shape}")
         if not math.isfinite(x.sum()):
             raise ValueError(f"non-finite model input at feature index {np.flatnonzero(~np.isfinite(x)).tolist()}")
+        if self.reference_height_m is not None and self.height_m is None:
+            raise ValueError(
+                f"model {self.model_id} estimates the moment of a {self.reference_height_m:g}-m walker and scales it "
+                "by the participant's height: give the height (StreamingEstimator(..., height_m=…) or set_height)"
+            )
         stack = self._stack
         np.divide(np.subtract(x, self._mean, out=self._diff), self._std, out=stack.input_row())
         stack.push()
         self._n_seen += 1
         heads = (self._head_w @ self._h).tolist()
-        torque = heads[0] + self._head_b[0]
+        torque = (heads[0] + self._head_b[0]) * self._size
         if self.kind != "tcn2out":
             return torque, math.nan
         return torque, _sigmoid(heads[1] + self._head_b[1])

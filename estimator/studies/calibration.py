@@ -111,6 +111,7 @@ def fitted_from_artifact(artifact: ModelArtifact) -> Any:
         lead_samples=lead,
         ignored_channels=tuple(artifact.provenance.get("ignored_channels", []) or ()),
         augment=artifact.provenance.get("augment"),
+        reference_height_m=artifact.reference_height_m,
     )
 
 
@@ -194,7 +195,7 @@ def _fine_tune(
     """
     import torch
 
-    from estimator.data.loaded_trials import channel_names
+    from estimator.data.loaded_trials import channel_names, size_normalized
     from estimator.data.windows import make_chunks
     from estimator.training.device import seed_everything
     from estimator.training.losses import BatchSource, EMALossBalancer, mean_task_losses, task_losses
@@ -203,7 +204,13 @@ def _fine_tune(
     names = channel_names(fitted.input_set)
     ignored = [names.index(c) for c in fitted.ignored_channels if c in names]
     raw = make_chunks(
-        to_sequences(held_in, None, fitted.input_set, fitted.target, fitted.lead_samples),
+        to_sequences(
+            size_normalized(held_in, fitted.reference_height_m),
+            None,
+            fitted.input_set,
+            fitted.target,
+            fitted.lead_samples,
+        ),
         config.chunk_len,
         fitted.model.receptive_field,
     )
@@ -307,6 +314,7 @@ def calibrate(
         lead_samples=base_fitted.lead_samples,
         ignored_channels=base_fitted.ignored_channels,
         augment=base_fitted.augment,
+        reference_height_m=base_fitted.reference_height_m,
     )
     if is_cancelled():
         raise CalibrationCancelled("calibration cancelled")

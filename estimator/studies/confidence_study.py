@@ -57,7 +57,7 @@ from scipy.stats import spearmanr
 from tqdm.auto import tqdm
 
 from estimator.data.augment import rotate_segment
-from estimator.data.loaded_trials import LoadedTrial, load_trials, targets_of
+from estimator.data.loaded_trials import LoadedTrial, load_trials, size_normalized, targets_of
 from estimator.evaluation.baselines import PhaseTemplate
 from estimator.evaluation.evaluate import json_ready, model_target
 from estimator.evaluation.stride_confidence import StrideSummary, auroc, stride_separation, summarize_trial
@@ -247,6 +247,7 @@ def collect(
 ) -> dict[str, Pool]:
     """Run every condition over every trial; pools per condition."""
     target, lead = model_target(scorer.artifact)
+    trials = size_normalized(trials, scorer.artifact.reference_height_m)  # in the network's units, as its outputs
     pools = {c: Pool({}, []) for c in conditions}
     rng = np.random.default_rng(seed)
     jobs = [(t, c) for t in trials for c in conditions]

@@ -227,7 +227,7 @@ def plot_push_off(
         ax.plot(x, truth[lo:hi], "k", lw=2, label="truth")
         ax.axvspan(a / 100.0, b / 100.0, color="0.9")
         for i, (label, artifact) in enumerate(engines.items()):
-            engine = StreamingEstimator(artifact)
+            engine = StreamingEstimator(artifact, height_m=t.height_m)
             est = engine.run(t.inputs("model"))[0]
             color = f"C{i}"
             ax.plot(x, est[lo:hi], color=color, lw=1, ls=":", label=f"{label} raw")

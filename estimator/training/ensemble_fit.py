@@ -19,7 +19,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from estimator.data.augment import AugmentConfig
-from estimator.data.loaded_trials import LoadedTrial, targets_of
+from estimator.data.loaded_trials import LoadedTrial, size_normalized, targets_of
 from estimator.evaluation.stride_confidence import stride_units
 from estimator.runtime import channels
 from estimator.runtime.artifact import ModelArtifact
@@ -56,6 +56,7 @@ def recipe_of(artifact: ModelArtifact) -> dict[str, Any]:
         "lead_ms": float(prov.get("lead_ms", 0.0)),
         "inputs": inputs,
         "augment": augment,
+        "reference_height_m": artifact.reference_height_m,
     }
 
 
@@ -171,7 +172,7 @@ def _fit_ratio(
     first = config.receptive_field - 1
     lead = round(recipe["lead_ms"] * channels.SAMPLE_RATE_HZ / 1000.0)
     rmse, sigma = [], []
-    for t in trials:
+    for t in size_normalized(trials, artifact.reference_height_m):  # the members' and the network's units
         x = t.inputs(input_set)
         if len(x) <= first:
             continue

@@ -46,6 +46,7 @@ def to_artifact(
             "lead_ms": fitted.lead_samples * 1000.0 / channels.SAMPLE_RATE_HZ,
             "ignored_channels": list(fitted.ignored_channels),
             "augment": fitted.augment,
+            "reference_height_m": fitted.reference_height_m,
             **provenance,
         },
         training_trials=training_trial_entries(fitted.trained_on),

@@ -27,11 +27,12 @@ import torch
 from tqdm.auto import tqdm
 
 from estimator.data.augment import AugmentConfig, augment_chunks
-from estimator.data.loaded_trials import TARGETS, LoadedTrial, channel_names, targets_of
+from estimator.data.loaded_trials import TARGETS, LoadedTrial, channel_names, size_normalized, targets_of
 from estimator.data.windows import Chunks, TrialSequence, make_chunks
 from estimator.evaluation.evaluate import evaluate_model
 from estimator.evaluation.metrics import torque_metrics
 from estimator.runtime import channels
+from estimator.runtime.body_size import size_factor
 from estimator.runtime.standardizer import Standardizer
 from estimator.training import distributed
 from estimator.training.device import resolve_device, seed_everything
@@ -79,6 +80,8 @@ class TrainConfig:
     # W of the push-off-weighted torque loss, in training and validation (estimator.training.losses);
     # 0: the paper's MSE.
     push_off_weight: float = 0.0
+    # Size-scaled target: the moment of a walker this tall (estimator.runtime.body_size); None: Nm/kg as recorded.
+    reference_height_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.target not in TARGETS:
@@ -100,6 +103,8 @@ class TrainConfig:
             raise ValueError(f"learning rate must be positive, got {self.lr}")
         if not 0.0 <= self.push_off_weight <= 100.0:
             raise ValueError(f"push-off weight must be in [0, 100], got {self.push_off_weight}")
+        if self.reference_height_m is not None:
+            size_factor(self.reference_height_m, self.reference_height_m)  # validates the reference
 
     @property
     def lead_samples(self) -> int:
@@ -229,6 +234,7 @@ class FittedModel:
     lead_samples: int = 0
     ignored_channels: tuple[str, ...] = ()
     augment: dict[str, Any] | None = None
+    reference_height_m: float | None = None  # size-scaled: the outputs are a walker of this height's moment
 
 
 def standardize_chunks(chunks: Chunks, standardizer: Any, ignored: Sequence[int] = ()) -> Chunks:
@@ -282,6 +288,8 @@ def fit(
         trials = [t for t in trials if t.participant_id not in held]
         if not trials:
             raise ValueError("every trial belongs to a validation participant: nothing left to train on")
+    trials = size_normalized(trials, config.reference_height_m)
+    val_trials = size_normalized(val_trials, config.reference_height_m)
     standardizer = init.standardizer if init is not None else Standardizer.fit([t.inputs(input_set) for t in trials])
 
     def raw_chunks(subset: Sequence[LoadedTrial]) -> Chunks:
@@ -326,6 +334,7 @@ def fit(
         lead_samples=config.lead_samples,
         ignored_channels=tuple(names[i] for i in ignored),
         augment=None if config.augment is None else config.augment.to_dict(),
+        reference_height_m=config.reference_height_m,
     )
 
 
@@ -367,6 +376,8 @@ def predict_trials(fitted: FittedModel, trials: Sequence[LoadedTrial], transform
         if len(x_raw) < rf:
             continue
         torque, p_stance = predict(fitted.model, fitted.standardizer.transform(x_raw).astype(np.float32))
+        if fitted.reference_height_m is not None:  # the participant's moment, as the engine gives it
+            torque = torque * size_factor(t.height_m, fitted.reference_height_m)
         y, stance, valid = targets_of(t.prepared, fitted.target, fitted.lead_samples)
         parts.append((y[rf - 1 :], torque[rf - 1 :], stance[rf - 1 :], p_stance[rf - 1 :], valid[rf - 1 :]))
         now, _, valid_now = targets_of(t.prepared, fitted.target, 0)

@@ -1,7 +1,7 @@
 """Joint angle and ankle moment curves of one participant, stride by stride.
 
 Each stride starts from the normative curves of Schwartz et al. (2008) interpolated to the stride's
-speed, adds the participant's personal deviation (a smooth periodic curve in units of the normative
+speed (its moment scaled to the participant's height: estimator.runtime.body_size), adds the participant's personal deviation (a smooth periodic curve in units of the normative
 SD) and phenotype (post-stroke changes), then a stride-specific realization: stance fraction, time
 warp, plantarflexor amplitude and timing, angle deviations and a moment shape perturbation that is
 only partly reflected in the kinematics.
@@ -20,6 +20,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from estimator.data.normative import STANDARD_GRAVITY_MPS2, load_normative, speed_category_weights
+from estimator.runtime.body_size import size_factor
 from hardware.sim.participant import (
     CURVE_QUANTITIES,
     PERSONAL_HARMONICS,
@@ -171,6 +172,10 @@ class GaitPattern:
         mean = np.tensordot(weights, self.cycles.mean, axes=1)
         sd = np.tensordot(weights, self.cycles.sd, axes=1)
         toe_off = toe_off_phase(mean[MOMENT_INDEX], self.cycles.grid)
+        # Dynamic similarity: the normative moments are a reference walker's; a taller one's per kg are larger.
+        size = size_factor(self.profile.height_m)
+        mean[MOMENT_INDEX] *= size
+        sd[MOMENT_INDEX] *= size
         personal = self._personal_z
         if reference:
             personal = personal.copy()

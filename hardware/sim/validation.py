@@ -16,6 +16,7 @@ from estimator.data.dataset import Dataset
 from estimator.data.normative import load_normative, normative_band
 from estimator.data.trial import trial_id_of
 from estimator.runtime import channels
+from estimator.runtime.body_size import size_factor
 from estimator.runtime.gait_cycle import normalize_strides, segment_strides, stride_peaks
 from hardware.sim.participant import LEG_LENGTH_FRACTION_OF_HEIGHT
 
@@ -70,10 +71,13 @@ def steady_stride_time_cv(durations_s: np.ndarray, stride_speeds_mps: list[float
     return float(np.sqrt(squares / sum(len(r) - 1 for r in kept)))
 
 
-def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | None = None) -> GaitSummary:
+def summarize_gait(
+    frame: pd.DataFrame, leg_length_m: float, speed_mps: float | None = None, height_m: float | None = None
+) -> GaitSummary:
     """Stride statistics of ``frame`` and its mean moment against the normative band at ``speed_mps``.
 
-    ``speed_mps`` defaults to the mean treadmill speed of the frame.
+    ``speed_mps`` defaults to the mean treadmill speed of the frame. Given ``height_m`` the band is
+    scaled to the walker's size, as the simulator scales the moment (estimator.runtime.body_size).
     """
     time_s = frame[channels.TIME].to_numpy()
     stance = frame[channels.STANCE].to_numpy()
@@ -89,6 +93,8 @@ def summarize_gait(frame: pd.DataFrame, leg_length_m: float, speed_mps: float | 
     mean_curve = curves.mean(axis=0)
     speed = float(frame[channels.SPEED].mean()) if speed_mps is None else speed_mps
     _, band_mean, band_sd = normative_band("ankle_plantarflexor_moment", speed, leg_length_m)
+    if height_m is not None:
+        band_mean, band_sd = band_mean * size_factor(height_m), band_sd * size_factor(height_m)
     inside = np.abs(mean_curve - band_mean) <= band_sd
     belt = frame[channels.SPEED].to_numpy()
     stride_speeds = [float(belt[s.start]) if np.ptp(belt[s.start : s.end + 1]) < 1e-6 else None for s in strides]
@@ -124,7 +130,7 @@ def validate_dataset(dataset_dir: str | Path) -> dict[str, pd.DataFrame]:
             frame = dataset.read_trial(p.participant_id, trial_id_of(path))
             if p.cohort == "unimpaired":
                 frame = frame.iloc[len(frame) // 2 + int(RAMP_MARGIN_S * channels.SAMPLE_RATE_HZ) :]
-            summary = summarize_gait(frame, leg_length_m)
+            summary = summarize_gait(frame, leg_length_m, height_m=p.height_m)
             row: dict[str, object] = {
                 "participant_id": p.participant_id,
                 "cohort": p.cohort,
@@ -143,7 +149,9 @@ def validate_dataset(dataset_dir: str | Path) -> dict[str, pd.DataFrame]:
             if p.cohort == "post_stroke":
                 biological = frame.copy()
                 biological[channels.MOMENT] -= frame[channels.ASSIST] / p.body_mass_kg
-                row["biological_pf_peak_nm_per_kg"] = summarize_gait(biological, leg_length_m).pf_peak_nm_per_kg
+                row["biological_pf_peak_nm_per_kg"] = summarize_gait(
+                    biological, leg_length_m, height_m=p.height_m
+                ).pf_peak_nm_per_kg
             rows.append(row)
     table = pd.DataFrame(rows)
     numeric = [c for c in table.columns if c not in ("participant_id", "cohort")]

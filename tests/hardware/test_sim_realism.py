@@ -21,7 +21,11 @@ def cohort():
 @pytest.fixture(scope="module")
 def unimpaired_at_1_2(cohort) -> list[GaitSummary]:
     return [
-        summarize_gait(SimulatedWalker(p, constant_speed(1.2), seed=i, exo_active=False).run(SECONDS), p.leg_length_m)
+        summarize_gait(
+            SimulatedWalker(p, constant_speed(1.2), seed=i, exo_active=False).run(SECONDS),
+            p.leg_length_m,
+            height_m=p.height_m,
+        )
         for i, p in enumerate(cohort)
         if p.cohort == "unimpaired"
     ]
@@ -36,7 +40,7 @@ def post_stroke_assisted(cohort) -> list[GaitSummary]:
         speed = post_stroke_speeds(p.comfortable_speed_mps)["comfortable"]
         assist = PhaseBasedAssist(p.body_mass_kg, speed, p.leg_length_m, np.random.default_rng(i))
         frame = SimulatedWalker(p, constant_speed(speed), seed=i, exo_active=True).run(SECONDS, assist=assist)
-        summaries.append(summarize_gait(frame, p.leg_length_m))
+        summaries.append(summarize_gait(frame, p.leg_length_m, height_m=p.height_m))
     return summaries
 
 
