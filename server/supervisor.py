@@ -319,6 +319,7 @@ class Supervisor:
             "lower_gain_when_unsure": config.lower_gain_when_unsure,
             "unsure_strides": config.unsure_strides,
             "leg_side": config.leg_side,  # recordings are in the left-leg convention (docs/data-format.md)
+            "height_m": config.height_m,  # a size-scaled model's scale (docs/safety.md); None: 1.70 m assumed
         }
         loop = asyncio.get_running_loop()
         try:

@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
+from estimator.runtime.body_size import DEFAULT_ADULT_HEIGHT_M
 from hardware.channel import FaultCode
 from server.db.models import Event
 from server.vocabulary import FAULT_EXPLANATIONS, FAULT_HEADLINES, GENERIC_FAULT_EXPLANATION, GENERIC_FAULT_HEADLINE
@@ -138,6 +139,13 @@ def _settings_text(value: str | None) -> str:
         parts.append(f"lower assistance when unsure after {data.get('unsure_strides')} strides")
     else:
         parts.append("assistance not lowered when unsure")
+    if "height_m" in data:  # recorded since 2026-12-24
+        height = data["height_m"]
+        parts.append(
+            f"height {float(height):g} m"
+            if height is not None
+            else f"no height recorded ({DEFAULT_ADULT_HEIGHT_M:g} m assumed)"
+        )
     return ", ".join(parts)
 
 

@@ -132,6 +132,11 @@ def test_assistance_settings_in_words() -> None:
     assert (
         event_text(event) == "Assistance settings at start: proportional profile, assistance not lowered when unsure."
     )
+    scaled = {"assistance_profile": "proportional", "lower_gain_when_unsure": False, "leg_side": "left"}
+    event.new_value = json.dumps({**scaled, "height_m": 1.82})
+    assert event_text(event).endswith("assistance not lowered when unsure, height 1.82 m.")
+    event.new_value = json.dumps({**scaled, "height_m": None})
+    assert event_text(event).endswith("no height recorded (1.7 m assumed).")
 
 
 def test_each_fault_is_told_once() -> None:

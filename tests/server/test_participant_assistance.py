@@ -117,6 +117,6 @@ def test_session_start_passes_the_settings_or_refuses_what_the_model_cannot_serv
     [settings] = [e for e in events if e["action"] == "assistance_settings"]
     assert json.loads(settings["new_value"]) == {
         "assistance_profile": "stance_aware", "swing_df_floor_nm": 1.5, "lower_gain_when_unsure": False, "unsure_strides": 3,
-        "leg_side": "left",
+        "leg_side": "left", "height_m": 1.7,
     }  # fmt: skip
     assert api.client.post(f"/api/sessions/{sid}/stop", headers=api.auth("op1")).status_code == 200
