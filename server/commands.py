@@ -15,6 +15,7 @@ from server.settings import Settings
 
 DEMO_OPERATOR = "demo"
 DEMO_PARTICIPANT = "DEMO-PS01"
+DEMO_WALKER_HEIGHT_M = 1.63  # hardware.sim.participant.sample_profile("post_stroke", "SIM01", seed 0)
 
 
 def _data_options(parser: argparse.ArgumentParser) -> None:
@@ -185,7 +186,8 @@ def ensure_demo(settings: Settings) -> str | None:
                     Participant(
                         code=DEMO_PARTICIPANT,
                         body_mass_kg=72.0,
-                        height_m=1.72,
+                        # the simulated walker's (SIM01, seed 0), whom the size-scaled model scales its estimate for
+                        height_m=DEMO_WALKER_HEIGHT_M,
                         paretic_side="left",
                         gain_fraction=settings.limits.gain_fraction_default,
                         max_torque_nm=30.0,

@@ -75,3 +75,13 @@ def test_demo_creates_its_operator_once(tmp_path: Path) -> None:
     with database.session() as db:
         assert db.scalar(select(Participant.paretic_side).where(Participant.code == DEMO_PARTICIPANT)) == "left"
     database.dispose()
+
+
+def test_the_demo_participant_is_as_tall_as_the_walker_it_shows() -> None:
+    import numpy as np
+
+    from hardware.sim.participant import sample_profile
+    from server.commands import DEMO_WALKER_HEIGHT_M
+
+    walker = sample_profile("post_stroke", "SIM01", np.random.default_rng(0), paretic_side="left")
+    assert DEMO_WALKER_HEIGHT_M == pytest.approx(walker.height_m, abs=0.005)
