@@ -21,7 +21,7 @@ from hardware.assistance_profile import PROFILES, STANCE_AWARE
 from hardware.channel import LoopConfig, Rearm, SourceName, Start
 from hardware.loop import PERIOD_S, TickRecord
 from hardware.rig import build_rig, validate_config
-from hardware.sources.simulated import SimulatedSource
+from hardware.sources.simulated import SimulatedSource, simulated_profile
 from hardware.torque_command import GAIN_RAMP_PER_S
 
 SETTLE_S: float = 1.0  # after the ramp reaches its target
@@ -54,9 +54,11 @@ def phase_peaks(records: list[TickRecord]) -> dict[str, float]:
 def run_profile(
     profile: str, duration_s: float, seed: int, gain_fraction: float, swing_df_floor_nm: float | None, model_path: str
 ) -> dict[str, object]:
+    walker = simulated_profile({"seed": seed})  # the participant record of the walker simulated
     config = LoopConfig(
-        session_id=0, body_mass_kg=70.0, gain_fraction=gain_fraction, max_torque_nm=35.0, model_path=model_path,
-        source=SourceName.SIMULATED, source_options={"seed": seed}, realtime=False, assistance_profile=profile,
+        session_id=0, body_mass_kg=walker.body_mass_kg, height_m=walker.height_m, gain_fraction=gain_fraction,
+        max_torque_nm=35.0, model_path=model_path, source=SourceName.SIMULATED, source_options={"seed": seed},
+        realtime=False, assistance_profile=profile,
         swing_df_floor_nm=swing_df_floor_nm if profile == STANCE_AWARE else None,
     )  # fmt: skip
     validate_config(config)
@@ -65,7 +67,6 @@ def run_profile(
         loop = rig.loop
         if not isinstance(loop.source, SimulatedSource):
             raise TypeError(f"a simulated source was configured, {type(loop.source).__name__} was built")
-        loop.commander.body_mass_kg = loop.source.walker.profile.body_mass_kg
         loop.handle(Start())
         loop.handle(Rearm())
         settle_ticks = round((gain_fraction / GAIN_RAMP_PER_S + SETTLE_S) * 100)

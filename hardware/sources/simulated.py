@@ -14,7 +14,7 @@ import numpy as np
 
 from estimator.runtime import channels
 from estimator.runtime.leg_side import leg_side as checked_leg_side
-from hardware.sim.participant import sample_profile
+from hardware.sim.participant import ParticipantProfile, sample_profile
 from hardware.sim.speed_schedule import constant_speed
 from hardware.sim.walker import SimulatedWalker
 from hardware.sources.base import SensorSample, SensorSource
@@ -30,6 +30,27 @@ def sample_from_row(row: Mapping[str, float]) -> SensorSample:
         stance=float(row.get(channels.STANCE, math.nan)),
         speed_mps=float(row.get(channels.SPEED, math.nan)),
         vertical_grf_n=float(row.get(channels.GRF, math.nan)),
+    )
+
+
+def simulated_profile(options: Mapping[str, str | int | float | bool], leg_side: str = "left") -> ParticipantProfile:
+    """The walker ``source_options`` describe (its height and mass among the rest), instrumented on ``leg_side``."""
+    unknown = set(options) - {"cohort", "participant_id", "seed", "speed_mps", "exo_active"}
+    if unknown:
+        raise ValueError(f"unknown simulated source option(s): {', '.join(sorted(unknown))}")
+    cohort = str(options.get("cohort", "post_stroke"))
+    if cohort not in channels.COHORTS:
+        raise ValueError(f"cohort must be one of {channels.COHORTS}, got {cohort!r}")
+    side = checked_leg_side(leg_side)
+    if cohort == "unimpaired" and side == "right":
+        raise ValueError(
+            "the simulated unimpaired walker is instrumented on the left leg; a right leg needs cohort 'post_stroke'"
+        )
+    return sample_profile(
+        cohort,
+        str(options.get("participant_id", "SIM01")),
+        np.random.default_rng(int(options.get("seed", 0))),
+        paretic_side=side if cohort == "post_stroke" else None,
     )
 
 
@@ -58,27 +79,13 @@ class SimulatedSource(SensorSource):
         Keys: ``cohort`` ("post_stroke"), ``participant_id`` ("SIM01"), ``seed`` (0),
         ``speed_mps`` (the profile's comfortable speed), ``exo_active`` (True).
         """
-        unknown = set(options) - {"cohort", "participant_id", "seed", "speed_mps", "exo_active"}
-        if unknown:
-            raise ValueError(f"unknown simulated source option(s): {', '.join(sorted(unknown))}")
-        cohort = str(options.get("cohort", "post_stroke"))
-        if cohort not in channels.COHORTS:
-            raise ValueError(f"cohort must be one of {channels.COHORTS}, got {cohort!r}")
-        side = checked_leg_side(leg_side)
-        if cohort == "unimpaired" and side == "right":
-            raise ValueError(
-                "the simulated unimpaired walker is instrumented on the left leg; a right leg needs cohort 'post_stroke'"
-            )
-        seed = int(options.get("seed", 0))
-        profile = sample_profile(
-            cohort,
-            str(options.get("participant_id", "SIM01")),
-            np.random.default_rng(seed),
-            paretic_side=side if cohort == "post_stroke" else None,
-        )
+        profile = simulated_profile(options, leg_side)
         speed = float(options.get("speed_mps", profile.comfortable_speed_mps))
         walker = SimulatedWalker(
-            profile, constant_speed(speed), seed=seed, exo_active=bool(options.get("exo_active", True))
+            profile,
+            constant_speed(speed),
+            seed=int(options.get("seed", 0)),
+            exo_active=bool(options.get("exo_active", True)),
         )
         return cls(walker, assist_torque_nm)
 

@@ -121,9 +121,9 @@ def test_stance_aware_removes_late_swing_plantarflexion_of_proportional() -> Non
     # Late swing is judged on the walker's true stance: what is left is where the model still predicts
     # stance after the real toe-off (a limit of the profile, docs/safety.md), so it shrinks, not vanishes.
     # A model whose own estimate already falls in swing leaves proportional little to remove (the default
-    # of 2026-12-23: 0.6 Nm against 2.7 Nm before), so the residual is also bounded by 3 % of the stance peak.
+    # of 2026-12-23: 0.6 Nm against 2.7 Nm before; that of 2026-12-24: none in late swing), so the residual
+    # is also bounded by 3 % of the stance peak. The mechanism itself is the scripted test above.
     late_proportional = proportional["command_pf_peak_late_swing_nm"]
-    assert late_proportional > 0.0
     residual_bound = max(0.5 * late_proportional, 0.03 * stance_aware["command_pf_peak_stance_nm"])
     assert stance_aware["command_pf_peak_late_swing_nm"] <= residual_bound
     assert (
