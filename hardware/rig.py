@@ -27,7 +27,7 @@ import can
 import numpy as np
 
 from estimator.runtime.artifact import default_model_path, load_artifact
-from estimator.runtime.body_size import DEFAULT_ADULT_HEIGHT_M, size_factor
+from estimator.runtime.body_size import DEFAULT_ADULT_HEIGHT_M, checked_height_m
 from estimator.runtime.leg_side import LegSide, leg_side
 from estimator.runtime.streaming import StreamingEstimator
 from hardware.actuators.base import Actuator, ActuatorName
@@ -152,7 +152,7 @@ def validate_config(config: LoopConfig) -> None:
     validate_gain_fraction(config.gain_fraction)
     TorqueCommander(config.body_mass_kg, TorqueLimits(config.max_torque_nm), GainRamp())
     if config.height_m is not None:
-        size_factor(config.height_m)  # the range check
+        checked_height_m(config.height_m)
     if config.model_path and not Path(config.model_path).is_file():
         raise ValueError(f"model file not found: {config.model_path}")
     if not 1 <= config.telemetry_batch <= 100:

@@ -15,7 +15,6 @@ from server.settings import Settings
 
 DEMO_OPERATOR = "demo"
 DEMO_PARTICIPANT = "DEMO-PS01"
-DEMO_WALKER_HEIGHT_M = 1.63  # hardware.sim.participant.sample_profile("post_stroke", "SIM01", seed 0)
 
 
 def _data_options(parser: argparse.ArgumentParser) -> None:
@@ -170,6 +169,7 @@ def ensure_demo(settings: Settings) -> str | None:
     """Create the demo operator and participant if absent; returns a new password, or None if the account existed."""
     from sqlalchemy import select
 
+    from hardware.sources.simulated import simulated_profile
     from server.auth import Role, create_user
     from server.db.engine import Database
     from server.db.models import Participant, User
@@ -186,8 +186,8 @@ def ensure_demo(settings: Settings) -> str | None:
                     Participant(
                         code=DEMO_PARTICIPANT,
                         body_mass_kg=72.0,
-                        # the simulated walker's (SIM01, seed 0), whom the size-scaled model scales its estimate for
-                        height_m=DEMO_WALKER_HEIGHT_M,
+                        # the simulated walker's, whom the size-scaled model scales its estimate for
+                        height_m=round(simulated_profile({}, "left").height_m, 2),
                         paretic_side="left",
                         gain_fraction=settings.limits.gain_fraction_default,
                         max_torque_nm=30.0,

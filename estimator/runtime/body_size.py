@@ -2,7 +2,7 @@
 
 Walkers of different size move alike at the same dimensionless speed, and their joint moments per
 body mass then grow with their size (Hof 1996, "Scaling gait data to body size"): a 1.1-m child
-pushes off with about 0.75 Nm/kg where an adult of 1.7 m pushes off with 1.3-1.6. Body-worn
+pushes off with 0.75 Nm/kg where the archive's adults of 1.6-1.8 m push off with 1.15-1.61. Body-worn
 sensors barely see a person's size, so a size-scaled model learns the moment of a walker of
 ``REFERENCE_HEIGHT_M`` (Nm/kg × reference / height) and the engine scales its estimate back by the
 participant's height. The normative curves of the simulator are taken as those of that walker.
@@ -21,11 +21,14 @@ HEIGHT_RANGE_M: tuple[float, float] = (0.5, 2.5)
 DEFAULT_ADULT_HEIGHT_M: float = 1.70
 
 
-def size_factor(height_m: float, reference_height_m: float = REFERENCE_HEIGHT_M) -> float:
-    """How much more moment per body mass a walker of ``height_m`` develops than the reference walker."""
+def checked_height_m(height_m: float, what: str = "height") -> float:
+    """``height_m`` if a person can be that tall (``HEIGHT_RANGE_M``), else ValueError naming ``what``."""
     lo, hi = HEIGHT_RANGE_M
     if not (math.isfinite(height_m) and lo <= height_m <= hi):
-        raise ValueError(f"height must be in [{lo}, {hi}] m, got {height_m}")
-    if not (math.isfinite(reference_height_m) and lo <= reference_height_m <= hi):
-        raise ValueError(f"reference height must be in [{lo}, {hi}] m, got {reference_height_m}")
-    return height_m / reference_height_m
+        raise ValueError(f"{what} must be in [{lo}, {hi}] m, got {height_m}")
+    return height_m
+
+
+def size_factor(height_m: float, reference_height_m: float = REFERENCE_HEIGHT_M) -> float:
+    """How much more moment per body mass a walker of ``height_m`` develops than the reference walker."""
+    return checked_height_m(height_m) / checked_height_m(reference_height_m, "reference height")

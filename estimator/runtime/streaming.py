@@ -49,8 +49,8 @@ class StreamingEstimator:
             )
         self.receptive_field = 1 + 2 * (self.kernel_size - 1) * sum(2**i for i in range(self.n_blocks))
         self.reference_height_m = artifact.reference_height_m
-        self._size = 1.0
         self.height_m: float | None = None
+        self._size: float | None = 1.0  # None: a size-scaled model without a height, which cannot step
         self.set_height(height_m)
         self._dtype = np.dtype(dtype)
         self._mean = np.asarray(artifact.standardizer.mean, dtype=np.float64)
@@ -102,8 +102,8 @@ class StreamingEstimator:
         """The participant's height (m), which a size-scaled model scales its estimate by; ignored by
         other models. None leaves a size-scaled model unusable until it is set."""
         self.height_m = height_m
-        if self.reference_height_m is not None and height_m is not None:
-            self._size = size_factor(height_m, self.reference_height_m)
+        if self.reference_height_m is not None:
+            self._size = None if height_m is None else size_factor(height_m, self.reference_height_m)
 
     @property
     def warmed_up(self) -> bool:
@@ -139,7 +139,7 @@ class StreamingEstimator:
             if self._ensemble_synced != self._n_seen - 1:  # plain steps in between: the members missed inputs
                 self._ensemble.reset()
                 self._ensemble_seen = 0
-            confidence = self._ensemble.update(features_raw, torque / self._size)  # the members' units
+            confidence = self._ensemble.update(features_raw, torque / self._size_or_raise())  # the members' units
             self._ensemble_seen += 1
             self._ensemble_synced = self._n_seen
             if self._ensemble_seen < self.receptive_field:
@@ -162,20 +162,24 @@ class StreamingEstimator:
             raise ValueError(f"expected {self.n_inputs} features, got shape {x.shape}")
         if not math.isfinite(x.sum()):
             raise ValueError(f"non-finite model input at feature index {np.flatnonzero(~np.isfinite(x)).tolist()}")
-        if self.reference_height_m is not None and self.height_m is None:
-            raise ValueError(
-                f"model {self.model_id} estimates the moment of a {self.reference_height_m:g}-m walker and scales it "
-                "by the participant's height: give the height (StreamingEstimator(..., height_m=…) or set_height)"
-            )
+        size = self._size_or_raise()
         stack = self._stack
         np.divide(np.subtract(x, self._mean, out=self._diff), self._std, out=stack.input_row())
         stack.push()
         self._n_seen += 1
         heads = (self._head_w @ self._h).tolist()
-        torque = (heads[0] + self._head_b[0]) * self._size
+        torque = (heads[0] + self._head_b[0]) * size
         if self.kind != "tcn2out":
             return torque, math.nan
         return torque, _sigmoid(heads[1] + self._head_b[1])
+
+    def _size_or_raise(self) -> float:
+        if self._size is None:
+            raise ValueError(
+                f"model {self.model_id} estimates the moment of a {self.reference_height_m:g}-m walker and scales it "
+                "by the participant's height: give the height (StreamingEstimator(..., height_m=…) or set_height)"
+            )
+        return self._size
 
     def run(self, features_raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step through a (T, n_inputs) array; returns (torque, p_stance) arrays of length T."""

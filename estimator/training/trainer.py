@@ -32,7 +32,7 @@ from estimator.data.windows import Chunks, TrialSequence, make_chunks
 from estimator.evaluation.evaluate import evaluate_model
 from estimator.evaluation.metrics import torque_metrics
 from estimator.runtime import channels
-from estimator.runtime.body_size import size_factor
+from estimator.runtime.body_size import checked_height_m, size_factor
 from estimator.runtime.standardizer import Standardizer
 from estimator.training import distributed
 from estimator.training.device import resolve_device, seed_everything
@@ -104,7 +104,7 @@ class TrainConfig:
         if not 0.0 <= self.push_off_weight <= 100.0:
             raise ValueError(f"push-off weight must be in [0, 100], got {self.push_off_weight}")
         if self.reference_height_m is not None:
-            size_factor(self.reference_height_m, self.reference_height_m)  # validates the reference
+            checked_height_m(self.reference_height_m, "reference height")
 
     @property
     def lead_samples(self) -> int:
@@ -288,6 +288,11 @@ def fit(
         trials = [t for t in trials if t.participant_id not in held]
         if not trials:
             raise ValueError("every trial belongs to a validation participant: nothing left to train on")
+    if init is not None and init.reference_height_m != config.reference_height_m:
+        raise ValueError(
+            f"fine-tuning a model of reference height {init.reference_height_m} with reference {config.reference_height_m}: "
+            "its outputs would change meaning"
+        )
     trials = size_normalized(trials, config.reference_height_m)
     val_trials = size_normalized(val_trials, config.reference_height_m)
     standardizer = init.standardizer if init is not None else Standardizer.fit([t.inputs(input_set) for t in trials])

@@ -75,6 +75,13 @@ def test_a_size_scaled_model_streams_its_network_times_the_height_ratio(make_tri
     np.testing.assert_allclose(engine.run(x)[0], network, atol=1e-5)
     with pytest.raises(ValueError, match="scales it by the participant's height"):
         StreamingEstimator(artifact).step(x[0])
+    with pytest.raises(ValueError, match="would change meaning"):  # fine-tuning keeps what the outputs mean
+        fit(
+            TCNConfig(kind="tcn2out", n_channels=8),
+            trials,
+            dataclasses.replace(config, reference_height_m=None),
+            init=fitted,
+        )
     plain = to_artifact(dataclasses.replace(fitted, reference_height_m=None), {}, {})
     assert plain.reference_height_m is None
     np.testing.assert_allclose(StreamingEstimator(plain, height_m=1.8).run(x)[0], network, atol=1e-5)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
+from hardware.sources.simulated import simulated_profile
 from server.auth import verify_password
 from server.cli import build_parser, main
 from server.commands import DEMO_OPERATOR, DEMO_PARTICIPANT, ensure_demo, prepare, settings_from
@@ -74,14 +75,7 @@ def test_demo_creates_its_operator_once(tmp_path: Path) -> None:
     database = Database(settings.db_url)
     with database.session() as db:
         assert db.scalar(select(Participant.paretic_side).where(Participant.code == DEMO_PARTICIPANT)) == "left"
+        # as tall as the simulated walker it shows, whom the size-scaled model scales its estimate for
+        height_m = db.scalar(select(Participant.height_m).where(Participant.code == DEMO_PARTICIPANT))
     database.dispose()
-
-
-def test_the_demo_participant_is_as_tall_as_the_walker_it_shows() -> None:
-    import numpy as np
-
-    from hardware.sim.participant import sample_profile
-    from server.commands import DEMO_WALKER_HEIGHT_M
-
-    walker = sample_profile("post_stroke", "SIM01", np.random.default_rng(0), paretic_side="left")
-    assert DEMO_WALKER_HEIGHT_M == pytest.approx(walker.height_m, abs=0.005)
+    assert height_m == pytest.approx(simulated_profile({}, "left").height_m, abs=0.005)
